@@ -1,0 +1,3 @@
+"""torchrl_wamopd.baselines."""
+
+__all__: list[str] = []

@@ -1,0 +1,3 @@
+"""torchrl_wamopd.envs."""
+
+__all__: list[str] = []

@@ -1,0 +1,3 @@
+"""torchrl_wamopd.evaluation."""
+
+__all__: list[str] = []

@@ -1,0 +1,3 @@
+"""torchrl_wamopd.models."""
+
+__all__: list[str] = []

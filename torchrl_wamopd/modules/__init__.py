@@ -1,0 +1,3 @@
+"""torchrl_wamopd.modules."""
+
+__all__: list[str] = []

@@ -1,0 +1,3 @@
+"""torchrl_wamopd.objectives."""
+
+__all__: list[str] = []

@@ -1,0 +1,3 @@
+"""torchrl_wamopd.trainers."""
+
+__all__: list[str] = []

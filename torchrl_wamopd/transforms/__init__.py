@@ -1,0 +1,3 @@
+"""torchrl_wamopd.transforms."""
+
+__all__: list[str] = []
