@@ -1,3 +1,32 @@
-"""torchrl_wamopd.evaluation."""
+"""torchrl_wamopd.evaluation: exact-paired evaluation, small-sample statistics, reports.
 
-__all__: list[str] = []
+Examples:
+    >>> from torchrl_wamopd.evaluation import mcnemar_exact
+    >>> mcnemar_exact([0, 0, 0], [1, 1, 0])
+    0.5
+"""
+
+from torchrl_wamopd.evaluation.paired import PairedResult, paired_evaluate, policy_fingerprint
+from torchrl_wamopd.evaluation.plots import plot_plan_strip, plot_success_bars
+from torchrl_wamopd.evaluation.statistics import (
+    binomial_cdf,
+    binomial_two_sided_p,
+    clopper_pearson,
+    discordant_counts,
+    mcnemar_exact,
+    paired_bootstrap_ci,
+)
+
+__all__ = [
+    "PairedResult",
+    "binomial_cdf",
+    "binomial_two_sided_p",
+    "clopper_pearson",
+    "discordant_counts",
+    "mcnemar_exact",
+    "paired_bootstrap_ci",
+    "paired_evaluate",
+    "plot_plan_strip",
+    "plot_success_bars",
+    "policy_fingerprint",
+]
