@@ -386,7 +386,12 @@ def _obs_fingerprint(td: TensorDictBase, keys: Sequence[NestedKey]) -> str:
 def _observation_keys(env: Any, td: TensorDictBase) -> list[NestedKey]:
     spec = getattr(env, "observation_spec", None)
     keys = list(spec.keys(True, True)) if spec is not None else []
-    keys = [k for k in keys if k in td.keys(True, True)]
+    # Labels ("scene_seed") and episode flags ("info") say nothing about the state.
+    keys = [
+        k
+        for k in keys
+        if k in td.keys(True, True) and _as_tuple(k)[0] not in ("scene_seed", "info")
+    ]
     if not keys:
         keys = [k for k in ("observation", "pixels", "proprio", "task_cond") if k in td.keys()]
     if not keys:
@@ -537,6 +542,7 @@ def paired_evaluate(
     on_step: Callable[..., Any] | None = None,
     policy_ids: Mapping[str, str] | None = None,
     progress_bar: bool = True,
+    close_envs: bool = True,
 ) -> PairedResult:
     """Evaluate several policies on exactly paired ``(task, seed, bank)`` units.
 
@@ -578,6 +584,7 @@ def paired_evaluate(
             td=)`` after every env step (e.g. to collect plan frames).
         policy_ids: ``name -> id`` stored instead of the weight fingerprint.
         progress_bar: show a tqdm bar over units.
+        close_envs: close the envs built from ``env_fn`` at the end.
 
     Returns:
         The :class:`PairedResult`.
@@ -732,7 +739,7 @@ def paired_evaluate(
     finally:
         if bar is not None:
             bar.close()
-        for e in env_cache.values():
+        for e in env_cache.values() if close_envs else ():
             close = getattr(e, "close", None)
             if close is not None:
                 try:
