@@ -1,3 +1,20 @@
-"""torchrl_wamopd.envs."""
+"""torchrl_wamopd.envs: ManiSkill3 as TorchRL envs, demonstrations and collectors."""
 
-__all__: list[str] = []
+from torchrl_wamopd.envs.maniskill import (
+    SUPPORTED_OBS_MODES,
+    ManiSkillEnv,
+    ManiSkillWrapper,
+    check_task_assets,
+)
+from torchrl_wamopd.envs.tasks import TASK_COND_DIM, TASKS, TaskSpec, get_task_spec
+
+__all__ = [
+    "ManiSkillEnv",
+    "ManiSkillWrapper",
+    "check_task_assets",
+    "SUPPORTED_OBS_MODES",
+    "TASKS",
+    "TASK_COND_DIM",
+    "TaskSpec",
+    "get_task_spec",
+]

@@ -1,0 +1,269 @@
+"""ManiSkillEnv on the real simulator (CPU sim, lavapipe rendering), small sizes."""
+
+import subprocess
+import sys
+import textwrap
+
+import gymnasium as gym
+import pytest
+import torch
+from tensordict import TensorDict
+from torchrl.envs.utils import check_env_specs
+
+from torchrl_wamopd.envs import ManiSkillEnv, ManiSkillWrapper, check_task_assets
+
+TASK = "PickCube-v1"
+
+
+@pytest.fixture(scope="module")
+def rgb_base():
+    """One rgb ManiSkill env shared by several wrappers (building one costs seconds)."""
+    import mani_skill.envs  # noqa: F401
+
+    env = gym.make(
+        TASK,
+        obs_mode="rgb",
+        render_backend="cpu",
+        control_mode="pd_joint_pos",
+        sensor_configs=dict(width=32, height=32),
+    )
+    yield env
+    env.close()
+
+
+@pytest.fixture(scope="module")
+def state_env():
+    env = ManiSkillEnv(TASK, obs_mode="state")
+    yield env
+    env.close()
+
+
+@pytest.mark.parametrize("chunk", [1, 8])
+def test_check_env_specs_state(chunk):
+    env = ManiSkillEnv(TASK, obs_mode="state", action_chunk=chunk)
+    check_env_specs(env, seed=0)
+    td = env.reset(seed=0)
+    assert td["observation"].shape == (1, 42)
+    assert td["proprio"].shape == (1, 18) and td["proprio"].dtype == torch.float32
+    assert td["task_cond"].shape == (1, 3)
+    assert env.action_spec.shape == ((1, 8, 8) if chunk == 8 else (1, 8))
+    env.close()
+
+
+@pytest.mark.parametrize("chunk", [1, 8])
+def test_check_env_specs_rgb(rgb_base, chunk):
+    env = ManiSkillWrapper(rgb_base, action_chunk=chunk, relative_actions=True)
+    check_env_specs(env, seed=0)
+    td = env.reset(seed=0)
+    assert td["pixels"].shape == (1, 32, 32, 3) and td["pixels"].dtype == torch.uint8
+    assert "observation" not in td.keys()
+    assert td["info", "success"].dtype == torch.bool
+    assert td["info", "progress"].shape == (1, 1)
+
+
+def test_image_size_and_camera_errors():
+    env = ManiSkillEnv(TASK, obs_mode="rgb", image_size=16, render_backend="cpu")
+    assert env.observation_spec["pixels"].shape == (1, 16, 16, 3)
+    assert env.reset(seed=0)["pixels"].shape == (1, 16, 16, 3)
+    with pytest.raises(ValueError, match="unknown camera 'nope'"):
+        ManiSkillWrapper(env.unwrapped, camera="nope")
+    env.close()
+
+
+def test_render_once_per_macro_step(rgb_base):
+    env = ManiSkillWrapper(rgb_base, action_chunk=8, relative_actions=True)
+    scene = env.unwrapped.scene
+    calls = []
+    original = scene.update_render
+
+    def counting(*args, **kwargs):
+        calls.append(1)
+        return original(*args, **kwargs)
+
+    scene.update_render = counting  # a spy on ManiSkill's render entry point
+    try:
+        env.render_count = 0
+        env.set_seed(0)
+        rollout = env.rollout(4, break_when_any_done=False)
+    finally:
+        scene.update_render = original
+    assert rollout.shape == (1, 4)
+    assert env.unwrapped.elapsed_steps.item() == 32  # 4 chunks x 8 control steps
+    assert len(calls) == 5 == env.render_count  # 1 reset + 1 per macro-step, not 32
+
+
+def test_chunk_equals_substeps(rgb_base):
+    """A chunk of 8 == 8 single steps: summed reward, same final state."""
+    single = ManiSkillWrapper(rgb_base, action_chunk=1)
+    chunked = ManiSkillWrapper(rgb_base, action_chunk=8)
+    gen = torch.Generator().manual_seed(0)
+    td = single.reset(seed=5)
+    actions = torch.rand(1, 8, 8, generator=gen) * 0.2 - 0.1  # absolute pd_joint_pos targets
+    actions[..., :7] += td["proprio"][:, :7].unsqueeze(1)
+    total = 0.0
+    for h in range(8):
+        td = single.step(td.set("action", actions[:, h]))["next"]
+        total += td["reward"].item()
+    td_c = chunked.reset(seed=5)
+    out = chunked.step(td_c.set("action", actions))["next"]
+    assert out["reward"].item() == pytest.approx(total, rel=1e-5)
+    assert torch.equal(out["proprio"], td["proprio"])
+    assert torch.equal(out["pixels"], td["pixels"])
+
+
+def test_episode_end_inside_chunk_stops_and_latches_success():
+    env = ManiSkillEnv(TASK, obs_mode="state", action_chunk=8, relative_actions=True)
+    td = env.reset(seed=0)
+    base = env.unwrapped
+    base.goal_site.set_pose(base.cube.pose)  # put the goal at the cube: success at once
+    hold = torch.zeros(1, 8, 8)
+    hold[..., -1] = 1.0  # relative arm targets 0 = hold, gripper open
+    out = env.step(td.set("action", hold))["next"]
+    assert out["info", "success"].item() and out["terminated"].item() and out["done"].item()
+    assert base.elapsed_steps.item() == 1  # the other 7 actions were not executed
+    assert out["info", "progress"].item() == pytest.approx(1.0, abs=1e-4)
+    env.close()
+
+
+def test_truncation_inside_chunk():
+    env = ManiSkillEnv(TASK, obs_mode="state", action_chunk=8, max_episode_steps=5)
+    env.set_seed(0)
+    rollout = env.rollout(3)
+    assert rollout.shape == (1, 1)  # first macro-step already truncates
+    assert rollout["next", "truncated"].all() and not rollout["next", "terminated"].any()
+    assert env.unwrapped.elapsed_steps.item() == 5
+    env.close()
+
+
+def test_relative_actions_hold_position(rgb_base):
+    env = ManiSkillWrapper(rgb_base, action_chunk=4, relative_actions=True)
+    td = env.reset(seed=1)
+    hold = torch.zeros(1, 4, 8)
+    hold[..., -1] = 1.0
+    out = env.step(td.set("action", hold))["next"]
+    assert torch.allclose(out["proprio"][:, :7], td["proprio"][:, :7], atol=2e-3)
+
+
+def test_seeded_resets_equal_and_different(rgb_base):
+    env = ManiSkillWrapper(rgb_base)
+    a, b = env.reset(seed=7), env.reset(seed=7)
+    c = env.reset(TensorDict(scene_seed=torch.tensor([7]), batch_size=[1]))
+    for other in (b, c):
+        assert torch.equal(a["pixels"], other["pixels"])
+        assert torch.equal(a["proprio"], other["proprio"])
+        assert torch.equal(a["task_cond"], other["task_cond"])
+    assert a["scene_seed"].tolist() == [7]
+    d = env.reset(seed=8)
+    assert not torch.equal(a["pixels"], d["pixels"])
+    assert not torch.equal(a["task_cond"], d["task_cond"])
+
+
+def test_unseeded_resets_are_replayable(state_env):
+    state_env.set_seed(123)
+    first = state_env.reset()
+    replay = state_env.reset(seed=int(first["scene_seed"]))
+    assert torch.equal(first["observation"], replay["observation"])
+    state_env.set_seed(123)
+    assert state_env.reset()["scene_seed"].tolist() == first["scene_seed"].tolist()
+
+
+def test_task_cond_registry():
+    push = ManiSkillEnv("PushCube-v1", obs_mode="state")
+    td = push.reset(seed=0)
+    assert torch.equal(td["task_cond"], torch.zeros(1, 3))
+    assert td["info", "progress"].item() == 0.0
+    push.close()
+    pick = ManiSkillEnv(TASK, obs_mode="state")
+    td = pick.reset(seed=0)
+    assert torch.equal(td["task_cond"], pick.unwrapped.goal_site.pose.p)
+    pick.close()
+    other = ManiSkillEnv("PullCube-v1", obs_mode="state")
+    assert torch.isnan(other.reset(seed=0)["info", "progress"]).all()
+    other.close()
+
+
+@pytest.mark.parametrize("mode", ["pd_joint_delta_pos", "pd_ee_delta_pose"])
+def test_plain_control_modes(mode):
+    env = ManiSkillEnv(TASK, obs_mode="state", control_mode=mode, action_chunk=2)
+    assert env.action_dim == (8 if mode == "pd_joint_delta_pos" else 7)
+    env.set_seed(0)
+    assert env.rollout(2, break_when_any_done=False).shape == (1, 2)
+    env.close()
+
+
+def test_bad_actions(state_env):
+    td = state_env.reset(seed=0)
+    with pytest.raises(ValueError, match=r"'action' has shape \(1, 7\)"):
+        state_env.step(td.set("action", torch.zeros(1, 7)))
+    with pytest.raises(TypeError, match="floating-point"):
+        state_env.step(td.set("action", torch.zeros(1, 8, dtype=torch.int64)))
+    for bad in (float("nan"), float("inf")):
+        action = torch.zeros(1, 8)
+        action[0, 3] = bad
+        with pytest.raises(ValueError, match="NaN or inf"):
+            state_env.step(td.set("action", action))
+
+
+def test_bad_construction():
+    with pytest.raises(KeyError, match="unknown ManiSkill task 'PickCub-v1'"):
+        ManiSkillEnv("PickCub-v1")
+    with pytest.raises(ValueError, match="unsupported obs_mode 'depth'"):
+        ManiSkillEnv(TASK, obs_mode="depth")
+    with pytest.raises(ValueError, match="unsupported control_mode 'bogus'"):
+        ManiSkillEnv(TASK, control_mode="bogus")
+    with pytest.raises(ValueError, match="relative_actions=True needs control_mode"):
+        ManiSkillEnv(TASK, control_mode="pd_joint_delta_pos", relative_actions=True)
+    if not torch.cuda.is_available():
+        with pytest.raises(ValueError, match="needs CUDA"):
+            ManiSkillEnv(TASK, num_envs=4)
+
+
+def test_missing_assets_raise_without_prompt():
+    """A YCB task must raise naming the asset group, never wait on stdin."""
+    from mani_skill.utils import assets
+
+    if assets.is_data_source_downloaded("ycb"):
+        pytest.skip("YCB assets are downloaded on this machine")
+    code = textwrap.dedent(
+        """
+        from torchrl_wamopd.envs import ManiSkillEnv
+        try:
+            ManiSkillEnv("PickSingleYCB-v1")
+        except ValueError as err:
+            print("ERR", err)
+        """
+    )
+    proc = subprocess.run(
+        [sys.executable, "-c", code],
+        stdin=subprocess.DEVNULL,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert "ERR task 'PickSingleYCB-v1' needs asset group 'ycb'" in proc.stdout, proc.stderr
+    with pytest.raises(ValueError, match="asset group 'ycb'"):
+        check_task_assets("PickSingleYCB-v1")
+
+
+@pytest.mark.gpu
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="GPU sim (physx_cuda) needs CUDA")
+def test_gpu_batched_partial_reset():
+    env = ManiSkillEnv(TASK, obs_mode="state", num_envs=4, action_chunk=2)
+    assert env.batch_size == (4,)
+    check_env_specs(env, seed=0)
+    td = env.reset(seed=[10, 11, 12, 13])
+    td = env.rand_step(td)
+    mask = torch.tensor([True, False, True, False], device=env.device).unsqueeze(-1)
+    before = td["next", "observation"].clone()
+    reset = env.reset(
+        TensorDict(
+            _reset=mask,
+            scene_seed=torch.tensor([10, 0, 12, 0], device=env.device),
+            batch_size=[4],
+            device=env.device,
+        )
+    )
+    assert reset["scene_seed"].tolist() == [10, 11, 12, 13]
+    assert torch.equal(reset["observation"][[0, 2]], td["observation"][[0, 2]])
+    assert torch.equal(reset["observation"][[1, 3]], before[[1, 3]])
+    env.close()

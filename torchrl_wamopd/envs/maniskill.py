@@ -1,0 +1,535 @@
+"""A TorchRL environment over ManiSkill3, with action chunks rendered once per chunk.
+
+TorchRL's ``GymWrapper`` cannot wrap ManiSkill (its observations are already
+batched torch tensors, pytorch/rl#2736). :class:`ManiSkillWrapper` talks to the
+unwrapped ManiSkill ``BaseEnv`` directly: one TorchRL step runs ``H`` control
+steps (``action_chunk=H``), evaluates success/reward after each, and computes
+observations (one render in ``"rgb"`` mode) only once, at the end of the chunk.
+"""
+
+from __future__ import annotations
+
+import difflib
+import inspect
+
+import numpy as np
+import torch
+from tensordict import TensorDict, TensorDictBase
+from torchrl.data import Bounded, Categorical, Composite, Unbounded
+from torchrl.envs import EnvBase
+
+from torchrl_wamopd.envs.tasks import TASK_COND_DIM, get_task_spec
+
+__all__ = ["ManiSkillEnv", "ManiSkillWrapper", "check_task_assets", "SUPPORTED_OBS_MODES"]
+
+SUPPORTED_OBS_MODES = ("state", "rgb")
+_SEED_HIGH = 2**31 - 1
+
+
+def _registered_envs() -> dict:
+    import mani_skill.envs  # noqa: F401  (registers the tasks)
+    from mani_skill.utils.registration import REGISTERED_ENVS
+
+    return REGISTERED_ENVS
+
+
+def _missing_sources(group: str) -> list[str]:
+    from mani_skill.utils import assets
+
+    if group in assets.DATA_GROUPS:
+        ids = assets.expand_data_group_into_individual_data_source_ids(group)
+    elif group in assets.DATA_SOURCES:
+        ids = [group]
+    else:
+        return []
+    return sorted(i for i in ids if not assets.is_data_source_downloaded(i))
+
+
+def check_task_assets(task: str, *, robot_uids: str | None = None) -> None:
+    """Raise before building if ``task`` needs assets that are not downloaded.
+
+    ManiSkill would otherwise ask on stdin (and exit, or hang a worker). The
+    error names the missing asset group and the command that downloads it.
+
+    Args:
+        task: a registered ManiSkill task id.
+        robot_uids: the robot, if not the task's default.
+
+    Raises:
+        KeyError: ``task`` is not a registered ManiSkill task.
+        ValueError: an asset group the task or robot needs is missing.
+
+    Examples:
+        >>> check_task_assets("PickCube-v1")  # bundled assets: no error
+    """
+    registry = _registered_envs()
+    if task not in registry:
+        close = difflib.get_close_matches(task, registry.keys(), n=3)
+        raise KeyError(f"unknown ManiSkill task {task!r}; did you mean one of {close}?")
+    spec = registry[task]
+    groups = list(spec.asset_download_ids or [])
+    if robot_uids is None:
+        param = inspect.signature(spec.cls.__init__).parameters.get("robot_uids")
+        robot_uids = param.default if param is not None else None
+    if isinstance(robot_uids, str):
+        groups.append(robot_uids)
+    for group in groups:
+        missing = _missing_sources(group)
+        if missing:
+            raise ValueError(
+                f"task {task!r} needs asset group {group!r} (missing: {', '.join(missing)}); "
+                f"download it with `python -m mani_skill.utils.download_asset {group}`"
+            )
+
+
+def _auto_backends(obs_mode: str, num_envs: int, sim_backend: str, render_backend: str):
+    cuda = torch.cuda.is_available()
+    if sim_backend == "auto":
+        sim_backend = "physx_cuda" if num_envs > 1 else "physx_cpu"
+    if sim_backend in ("gpu", "cuda", "physx_cuda") and not cuda:
+        raise ValueError(
+            f"num_envs={num_envs} / sim_backend={sim_backend!r} needs CUDA (ManiSkill's GPU sim); "
+            "on CPU use num_envs=1 and several processes (make_collector(num_workers=...))"
+        )
+    if render_backend == "auto":
+        if obs_mode == "state":
+            render_backend = "none"  # no Vulkan device needed without pixels
+        else:
+            render_backend = "gpu" if cuda else "cpu"
+    return sim_backend, render_backend
+
+
+class ManiSkillWrapper(EnvBase):
+    """Wraps an already built ManiSkill3 env as a TorchRL env with action chunks.
+
+    One TorchRL step executes ``action_chunk`` control actions. The reward is
+    summed over the executed sub-steps, success is latched until the episode
+    ends, a chunk stops executing once its episode ends, and observations
+    (pixels included) are computed once per chunk.
+
+    Args:
+        env: a ManiSkill env (``gym.make(...)`` result or its ``.unwrapped``),
+            built with ``obs_mode`` ``"state"`` or ``"rgb"``.
+
+    Keyword Args:
+        action_chunk (int): control actions per TorchRL step, ``H``. ``"action"``
+            is ``[B, H, A]`` for ``H > 1`` and ``[B, A]`` for ``H = 1``.
+        relative_actions (bool): only with ``control_mode="pd_joint_pos"``: arm
+            targets are given relative to the arm joint positions at the start of
+            the chunk, the gripper stays absolute. The recommended WAM convention.
+        max_episode_steps (int, optional): control steps before truncation;
+            defaults to the task's registered limit.
+        camera (str, optional): sensor whose rgb is ``"pixels"`` (default: first).
+        task (str, optional): task id for the task registry (default: env's spec id).
+        device: TorchRL device (default: the ManiSkill device).
+
+    Examples:
+        >>> import gymnasium as gym
+        >>> import mani_skill.envs
+        >>> from torchrl_wamopd.envs import ManiSkillWrapper
+        >>> base = gym.make("PushCube-v1", obs_mode="state", render_backend="none")
+        >>> env = ManiSkillWrapper(base, action_chunk=4)
+        >>> env.action_spec.shape
+        torch.Size([1, 4, 8])
+        >>> env.close()
+    """
+
+    def __init__(
+        self,
+        env,
+        *,
+        action_chunk: int = 1,
+        relative_actions: bool = False,
+        max_episode_steps: int | None = None,
+        camera: str | None = None,
+        task: str | None = None,
+        device=None,
+    ):
+        base = env.unwrapped
+        if task is None:
+            spec = getattr(base, "spec", None) or getattr(env, "spec", None)
+            task = getattr(spec, "id", None) or type(base).__name__
+        if max_episode_steps is None:
+            spec = getattr(env, "spec", None)
+            max_episode_steps = getattr(spec, "max_episode_steps", None)
+            if max_episode_steps is None:
+                max_episode_steps = getattr(_registered_envs().get(task), "max_episode_steps", None)
+        if not isinstance(action_chunk, int) or action_chunk < 1:
+            raise ValueError(f"action_chunk must be a positive int, got {action_chunk!r}")
+        obs_mode = base.obs_mode
+        if obs_mode not in SUPPORTED_OBS_MODES:
+            raise ValueError(
+                f"unsupported obs_mode {obs_mode!r}; ManiSkillEnv supports {SUPPORTED_OBS_MODES}"
+            )
+        if relative_actions and base.control_mode != "pd_joint_pos":
+            raise ValueError(
+                f"relative_actions=True needs control_mode='pd_joint_pos', got {base.control_mode!r}"
+            )
+        ms_device = torch.device(str(base.device))
+        super().__init__(
+            device=ms_device if device is None else device, batch_size=torch.Size([base.num_envs])
+        )
+        self._env = env
+        self._base = base
+        self.task = task
+        self.obs_mode = obs_mode
+        self.action_chunk = action_chunk
+        self.relative_actions = relative_actions
+        self.max_episode_steps = max_episode_steps
+        self.num_envs = base.num_envs
+        self._ms_device = ms_device
+        self._task_spec = get_task_spec(task)
+        self.render_count = 0
+        """Sensor renders done by this env (resets included)."""
+
+        if obs_mode == "rgb":
+            sensors = list(base.scene.sensors)
+            if camera is None:
+                camera = sensors[0]
+            elif camera not in sensors:
+                raise ValueError(f"unknown camera {camera!r}; task {task!r} has {sensors}")
+        self.camera = camera
+
+        controller = base.agent.controller
+        self._arm_slice = None
+        self._arm_joints = None
+        if relative_actions:
+            start, end = controller.action_mapping["arm"]
+            self._arm_slice = slice(start, end)
+            self._arm_joints = controller.controllers["arm"].active_joint_indices.to(ms_device)
+
+        self._seed_rng = np.random.default_rng()
+        self._success = torch.zeros(self.num_envs, dtype=torch.bool, device=ms_device)
+        self._d0 = torch.ones(self.num_envs, device=ms_device)
+        self._scene_seed = torch.zeros(self.num_envs, dtype=torch.int64, device=ms_device)
+        self._make_specs()
+
+    # ------------------------------------------------------------------ specs
+    def _make_specs(self) -> None:
+        base, B, H = self._base, self.num_envs, self.action_chunk
+        space = base.single_action_space
+        low = torch.as_tensor(space.low, dtype=torch.float32)
+        high = torch.as_tensor(space.high, dtype=torch.float32)
+        if self.relative_actions:
+            span = high[self._arm_slice] - low[self._arm_slice]
+            low, high = low.clone(), high.clone()
+            low[self._arm_slice], high[self._arm_slice] = -span, span
+        self._act_dim = A = low.numel()
+        self._abs_low = torch.as_tensor(space.low, dtype=torch.float32, device=self._ms_device)
+        self._abs_high = torch.as_tensor(space.high, dtype=torch.float32, device=self._ms_device)
+        shape = (B, H, A) if H > 1 else (B, A)
+        self.action_spec = Bounded(
+            low=low.expand(shape).clone(),
+            high=high.expand(shape).clone(),
+            shape=shape,
+            dtype=torch.float32,
+            device=self.device,
+        )
+        qpos = base.agent.robot.get_qpos()
+        self._proprio_dim = P = 2 * qpos.shape[-1]
+        obs = {
+            "proprio": Unbounded(shape=(B, P), dtype=torch.float32, device=self.device),
+            "task_cond": Unbounded(
+                shape=(B, TASK_COND_DIM), dtype=torch.float32, device=self.device
+            ),
+            "scene_seed": Unbounded(shape=(B,), dtype=torch.int64, device=self.device),
+            "info": Composite(
+                success=Categorical(2, shape=(B, 1), dtype=torch.bool, device=self.device),
+                progress=Unbounded(shape=(B, 1), dtype=torch.float32, device=self.device),
+                shape=(B,),
+                device=self.device,
+            ),
+        }
+        if self.obs_mode == "state":
+            D = int(np.prod(base.single_observation_space.shape))
+            obs["observation"] = Unbounded(shape=(B, D), dtype=torch.float32, device=self.device)
+        else:
+            cam = base.scene.sensors[self.camera].config
+            obs["pixels"] = Bounded(
+                low=0,
+                high=255,
+                shape=(B, cam.height, cam.width, 3),
+                dtype=torch.uint8,
+                device=self.device,
+            )
+        self.observation_spec = Composite(obs, shape=(B,), device=self.device)
+        self.reward_spec = Unbounded(shape=(B, 1), dtype=torch.float32, device=self.device)
+        done = Categorical(2, shape=(B, 1), dtype=torch.bool, device=self.device)
+        self.done_spec = Composite(
+            done=done.clone(),
+            terminated=done.clone(),
+            truncated=done.clone(),
+            shape=(B,),
+            device=self.device,
+        )
+
+    @property
+    def proprio_dim(self) -> int:
+        """Width P of ``"proprio"`` (robot qpos and qvel)."""
+        return self._proprio_dim
+
+    @property
+    def action_dim(self) -> int:
+        """Width A of one control action."""
+        return self._act_dim
+
+    @property
+    def unwrapped(self):
+        """The underlying ManiSkill ``BaseEnv``."""
+        return self._base
+
+    # --------------------------------------------------------------- helpers
+    def _observe(self, info: dict, obs=None) -> dict:
+        # ``obs``: what ManiSkill already computed (its reset renders once).
+        base = self._base
+        out = {}
+        if obs is None:
+            obs = base.get_obs(info)
+            if self.obs_mode == "rgb":
+                self.render_count += 1
+        if self.obs_mode == "rgb":
+            out["pixels"] = obs["sensor_data"][self.camera]["rgb"]
+        else:
+            out["observation"] = obs
+        robot = base.agent.robot
+        out["proprio"] = torch.cat([robot.get_qpos(), robot.get_qvel()], dim=-1)
+        spec = self._task_spec
+        if spec.task_cond is not None:
+            out["task_cond"] = spec.task_cond(base).to(torch.float32)
+        else:
+            out["task_cond"] = torch.zeros(self.num_envs, TASK_COND_DIM, device=self._ms_device)
+        if spec.distance is not None:
+            prog = (1.0 - spec.distance(base) / self._d0).clamp(0.0, 1.0)
+        else:
+            prog = torch.full((self.num_envs,), float("nan"), device=self._ms_device)
+        out["info"] = {"success": self._success.unsqueeze(-1), "progress": prog.unsqueeze(-1)}
+        out["scene_seed"] = self._scene_seed.clone()
+        return out
+
+    def _to_td(self, data: dict) -> TensorDictBase:
+        td = TensorDict(data, batch_size=self.batch_size, device=self._ms_device)
+        if self.device != self._ms_device:
+            td = td.to(self.device)
+        return td
+
+    def _check_action(self, action) -> torch.Tensor:
+        if not isinstance(action, torch.Tensor):
+            raise TypeError(f"'action' must be a torch.Tensor, got {type(action).__name__}")
+        if not action.is_floating_point():
+            raise TypeError(f"'action' must be a floating-point tensor, got dtype {action.dtype}")
+        expected = self.action_spec.shape
+        if action.shape != expected:
+            raise ValueError(
+                f"'action' has shape {tuple(action.shape)}, expected {tuple(expected)} "
+                f"(batch {self.num_envs}, chunk {self.action_chunk}, action dim {self._act_dim})"
+            )
+        if not torch.isfinite(action).all():
+            raise ValueError("'action' contains NaN or inf")
+        action = action.to(device=self._ms_device, dtype=torch.float32)
+        return action if self.action_chunk > 1 else action.unsqueeze(1)
+
+    # ------------------------------------------------------------ EnvBase API
+    def _set_seed(self, seed: int | None) -> None:
+        self._seed_rng = np.random.default_rng(seed)
+
+    def _reset(self, tensordict: TensorDictBase | None = None, *, seed=None, **kwargs):
+        base, B = self._base, self.num_envs
+        mask = None
+        if tensordict is not None and "_reset" in tensordict.keys():
+            mask = tensordict.get("_reset").reshape(B).to(self._ms_device)
+        idx = (
+            torch.arange(B, device=self._ms_device) if mask is None else mask.nonzero().squeeze(-1)
+        )
+        # Scene seeds: explicit ones (kwarg > "scene_seed" entry) or drawn from the
+        # env's own generator, so every episode can be replayed from its seed.
+        if seed is not None:
+            seeds = torch.as_tensor(seed, dtype=torch.int64).reshape(-1)
+            if seeds.numel() == 1:
+                seeds = seeds + torch.arange(B)  # env i of a batch gets seed + i
+            if seeds.numel() != B:
+                raise ValueError(f"reset seed has {seeds.numel()} entries, expected 1 or {B}")
+        elif tensordict is not None and "scene_seed" in tensordict.keys():
+            seeds = tensordict.get("scene_seed").reshape(B).to(torch.int64)
+        else:
+            seeds = torch.as_tensor(
+                self._seed_rng.integers(0, _SEED_HIGH, size=B), dtype=torch.int64
+            )
+        new = self._scene_seed.clone()
+        new[idx] = seeds.to(self._ms_device)[idx]
+        if B == 1:
+            obs, info = base.reset(seed=int(new[0]))
+        else:
+            obs, info = base.reset(seed=new.tolist(), options={"env_idx": idx})
+        self._scene_seed = new
+        self._success[idx] = False
+        if self._task_spec.distance is not None:
+            self._d0[idx] = self._task_spec.distance(base)[idx].clamp_min(1e-6)
+        if self.obs_mode == "rgb":
+            self.render_count += 1  # base.reset rendered once
+        data = self._observe(info, obs)
+        false = torch.zeros(B, 1, dtype=torch.bool, device=self._ms_device)
+        data.update(done=false, terminated=false.clone(), truncated=false.clone())
+        return self._to_td(data)
+
+    def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
+        base, B, H = self._base, self.num_envs, self.action_chunk
+        actions = self._check_action(tensordict.get("action"))
+        if self.relative_actions:
+            start_q = base.agent.robot.get_qpos()[:, self._arm_joints]
+            actions = actions.clone()
+            actions[..., self._arm_slice] += start_q.unsqueeze(1)
+        reward = torch.zeros(B, device=self._ms_device)
+        terminated = torch.zeros(B, dtype=torch.bool, device=self._ms_device)
+        truncated = torch.zeros(B, dtype=torch.bool, device=self._ms_device)
+        active = torch.ones(B, dtype=torch.bool, device=self._ms_device)
+        held = None
+        info = None
+        for h in range(H):
+            a = actions[:, h]
+            if held is not None and not active.all():
+                # Finished envs of a batched sim hold their last action.
+                a = torch.where(active.unsqueeze(-1), a, held)
+            a = base._step_action(a.clamp(self._abs_low, self._abs_high))
+            held = a
+            base._elapsed_steps += 1
+            info = base.get_info()
+            r = base.get_reward(obs=None, action=a, info=info)
+            reward += torch.where(active, r.to(reward.dtype), 0.0)
+            success = info.get("success", torch.zeros_like(active))
+            fail = info.get("fail", torch.zeros_like(active))
+            self._success |= success & active
+            terminated |= (success | fail) & active
+            if self.max_episode_steps is not None:
+                truncated |= (base.elapsed_steps >= self.max_episode_steps) & active & ~terminated
+            active = active & ~(terminated | truncated)
+            if not active.any():
+                break
+        data = self._observe(info)
+        data["reward"] = reward.unsqueeze(-1)
+        data["terminated"] = terminated.unsqueeze(-1)
+        data["truncated"] = truncated.unsqueeze(-1)
+        data["done"] = (terminated | truncated).unsqueeze(-1)
+        return self._to_td(data)
+
+    def close(self, *, raise_if_closed: bool = True):
+        env = getattr(self, "_env", None)
+        if env is not None:
+            env.close()
+            self._env = None
+        try:
+            super().close(raise_if_closed=raise_if_closed)
+        except TypeError:  # older EnvBase.close signature
+            super().close()
+
+
+class ManiSkillEnv(ManiSkillWrapper):
+    """A ManiSkill3 task as a TorchRL env (``batch_size=[num_envs]``).
+
+    Builds the ManiSkill env (CPU sim for one env, GPU sim for many when CUDA
+    is present) and wraps it with :class:`ManiSkillWrapper`.
+
+    Args:
+        task: ManiSkill task id, e.g. ``"PickCube-v1"``.
+
+    Keyword Args:
+        obs_mode (str): ``"state"`` (``"observation"``: flat state) or ``"rgb"``
+            (``"pixels"``: uint8 ``[B, S, S, 3]``). Both give ``"proprio"``,
+            ``"task_cond"``, ``("info", "success")``, ``("info", "progress")``
+            and ``"scene_seed"``.
+        image_size (int): camera resolution S in ``"rgb"`` mode.
+        action_chunk (int): control actions per TorchRL step.
+        control_mode (str, optional): ManiSkill control mode (default: the
+            task's). For the WAM use ``"pd_joint_pos"`` with ``relative_actions=True``.
+        relative_actions (bool): see :class:`ManiSkillWrapper`.
+        num_envs (int): parallel envs (``> 1`` needs CUDA).
+        max_episode_steps (int, optional): control-step limit (default: the task's).
+        sim_backend (str): ``"auto"`` (``physx_cpu`` for one env, ``physx_cuda`` for many).
+        render_backend (str): ``"auto"`` (none for state, ``"gpu"`` with CUDA, else ``"cpu"``).
+        device: TorchRL device (default: the ManiSkill device).
+        camera (str, optional): sensor for ``"pixels"`` (default: the task's first).
+        seed (int, optional): seeds the generator that draws scene seeds
+            when a reset does not name one (same as :meth:`set_seed`).
+        **maniskill_kwargs: passed on to ``gym.make``.
+
+    Raises:
+        KeyError: unknown task id.
+        ValueError: unsupported ``obs_mode`` or control mode, missing assets,
+            ``num_envs > 1`` without CUDA.
+
+    Examples:
+        >>> import torch
+        >>> from torchrl_wamopd.envs import ManiSkillEnv
+        >>> env = ManiSkillEnv("PushCube-v1", obs_mode="state", action_chunk=2)
+        >>> td = env.reset(seed=3)
+        >>> td["proprio"].shape, td["task_cond"].shape, td["scene_seed"].tolist()
+        (torch.Size([1, 18]), torch.Size([1, 3]), [3])
+        >>> td = env.rand_step(td)
+        >>> td["next", "reward"].shape, td["next", "info", "success"].dtype
+        (torch.Size([1, 1]), torch.bool)
+        >>> env.close()
+    """
+
+    def __init__(
+        self,
+        task: str,
+        *,
+        obs_mode: str = "state",
+        image_size: int = 64,
+        action_chunk: int = 1,
+        control_mode: str | None = None,
+        relative_actions: bool = False,
+        num_envs: int = 1,
+        max_episode_steps: int | None = None,
+        sim_backend: str = "auto",
+        render_backend: str = "auto",
+        device=None,
+        camera: str | None = None,
+        seed: int | None = None,
+        **maniskill_kwargs,
+    ):
+        import gymnasium as gym
+
+        if obs_mode not in SUPPORTED_OBS_MODES:
+            raise ValueError(
+                f"unsupported obs_mode {obs_mode!r}; ManiSkillEnv supports {SUPPORTED_OBS_MODES}"
+            )
+        if not isinstance(num_envs, int) or num_envs < 1:
+            raise ValueError(f"num_envs must be a positive int, got {num_envs!r}")
+        check_task_assets(task, robot_uids=maniskill_kwargs.get("robot_uids"))
+        if relative_actions and control_mode is None:
+            control_mode = "pd_joint_pos"
+        sim_backend, render_backend = _auto_backends(
+            obs_mode, num_envs, sim_backend, render_backend
+        )
+        kwargs = dict(
+            obs_mode=obs_mode,
+            num_envs=num_envs,
+            sim_backend=sim_backend,
+            render_backend=render_backend,
+            **maniskill_kwargs,
+        )
+        if obs_mode == "rgb":
+            kwargs.setdefault("sensor_configs", dict(width=image_size, height=image_size))
+        if control_mode is not None:
+            kwargs["control_mode"] = control_mode
+        try:
+            env = gym.make(task, **kwargs)
+        except AssertionError as err:
+            if control_mode is not None and "control_mode" not in maniskill_kwargs:
+                if "supported modes" in str(err) or control_mode in str(err):
+                    raise ValueError(
+                        f"unsupported control_mode {control_mode!r} for {task!r}: {err}"
+                    ) from err
+            raise
+        self.image_size = image_size
+        super().__init__(
+            env,
+            action_chunk=action_chunk,
+            relative_actions=relative_actions,
+            max_episode_steps=max_episode_steps,
+            camera=camera,
+            task=task,
+            device=device,
+        )
+        if seed is not None:
+            self.set_seed(seed)

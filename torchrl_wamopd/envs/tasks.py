@@ -1,0 +1,105 @@
+"""Per-task choices: task conditioning, progress measure and motion planner.
+
+The registry says, for each ManiSkill task we support first-class, what enters
+``"task_cond"`` (what the camera cannot show, never the object's true pose), how
+``("info", "progress")`` is measured, and which ManiSkill motion-planning
+solution generates its demonstrations. Unregistered tasks still run in
+:class:`~torchrl_wamopd.envs.ManiSkillEnv`: their ``"task_cond"`` is zeros and
+their progress is NaN.
+
+| task | task_cond (G = 3) | progress: fractional reduction of | planner |
+|---|---|---|---|
+| PickCube-v1 | goal position (the goal marker is hidden from the camera) | cube-to-goal distance (3-D) | ``solvePickCube`` |
+| PushCube-v1 | zeros (the goal region is visible) | cube-to-goal distance (x-y) | ``solvePushCube`` |
+| StackCube-v1 | zeros (both cubes are visible) | cube A to its stacked pose on cube B (3-D) | ``solveStackCube`` |
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import torch
+
+TASK_COND_DIM = 3
+"""Width G of ``"task_cond"`` for every task (zeros where nothing is hidden)."""
+
+
+@dataclass(frozen=True)
+class TaskSpec:
+    """What the env exposes for one task.
+
+    Attributes:
+        task_cond: maps the unwrapped ManiSkill env to a ``[B, 3]`` tensor of
+            hidden task information, or ``None`` for zeros.
+        distance: maps the unwrapped env to a ``[B]`` object-to-goal distance;
+            progress is ``clamp(1 - d / d_reset, 0, 1)``. ``None``: progress is NaN.
+        planner: name of the solver in ``mani_skill.examples.motionplanning.panda.solutions``
+            (``None``: no demonstrations).
+        description: what ``task_cond`` and progress mean, in words.
+    """
+
+    task_cond: Callable[[object], torch.Tensor] | None = None
+    distance: Callable[[object], torch.Tensor] | None = None
+    planner: str | None = None
+    description: str = ""
+
+
+def _pick_goal(env) -> torch.Tensor:
+    return env.goal_site.pose.p
+
+
+def _pick_distance(env) -> torch.Tensor:
+    return torch.linalg.norm(env.cube.pose.p - env.goal_site.pose.p, dim=-1)
+
+
+def _push_distance(env) -> torch.Tensor:
+    return torch.linalg.norm(env.obj.pose.p[..., :2] - env.goal_region.pose.p[..., :2], dim=-1)
+
+
+def _stack_distance(env) -> torch.Tensor:
+    target = env.cubeB.pose.p.clone()
+    target[..., 2] = target[..., 2] + 2 * env.cube_half_size[..., 2]
+    return torch.linalg.norm(env.cubeA.pose.p - target, dim=-1)
+
+
+TASKS: dict[str, TaskSpec] = {
+    "PickCube-v1": TaskSpec(
+        task_cond=_pick_goal,
+        distance=_pick_distance,
+        planner="solvePickCube",
+        description="task_cond = goal position (hidden marker); progress = cube-to-goal",
+    ),
+    "PushCube-v1": TaskSpec(
+        distance=_push_distance,
+        planner="solvePushCube",
+        description="task_cond = zeros (goal visible); progress = cube-to-goal in x-y",
+    ),
+    "StackCube-v1": TaskSpec(
+        distance=_stack_distance,
+        planner="solveStackCube",
+        description="task_cond = zeros; progress = cube A to its pose on top of cube B",
+    ),
+}
+"""Registry of first-class tasks. Add an entry to give a new task conditioning,
+progress and demonstrations.
+
+Examples:
+    >>> from torchrl_wamopd.envs.tasks import TASKS
+    >>> sorted(TASKS)
+    ['PickCube-v1', 'PushCube-v1', 'StackCube-v1']
+    >>> TASKS["PickCube-v1"].planner
+    'solvePickCube'
+"""
+
+
+def get_task_spec(task: str) -> TaskSpec:
+    """The registered :class:`TaskSpec` of ``task``, or an empty one (zeros / NaN).
+
+    Examples:
+        >>> get_task_spec("PushCube-v1").planner
+        'solvePushCube'
+        >>> get_task_spec("TurnFaucet-v1").distance is None
+        True
+    """
+    return TASKS.get(task, TaskSpec())
