@@ -1,6 +1,5 @@
 """Exact-paired evaluation on the real ManiSkill env (PushCube, state mode, CPU)."""
 
-import hashlib
 import json
 
 import pytest
@@ -9,6 +8,7 @@ from tensordict.nn import TensorDictModule
 
 from torchrl_wamopd.envs import ManiSkillEnv
 from torchrl_wamopd.evaluation import PairedResult, paired_evaluate
+from torchrl_wamopd.modules import LockedNoiseBank
 
 CHUNK = 4
 SEEDS = [0, 1]
@@ -144,50 +144,39 @@ def test_resume_skips_finished_units_and_refuses_mismatch(env, tmp_path):
         _run(env, pols, max_macro_steps=2, out_path=out)
 
 
-class _NoiseBank:
-    """Stand-in for ``LockedNoiseBank`` until modules land: noise from a SHA-256 key."""
-
-    def __init__(self, task, bank_id):
-        self.task, self.bank_id = task, bank_id
-
-    def noise(self, *, seed, role, chunk_index, shape):
-        key = f"{self.task}|{self.bank_id}|{seed}|{role}|{chunk_index}".encode()
-        g = torch.Generator().manual_seed(int(hashlib.sha256(key).hexdigest()[:15], 16))
-        return torch.randn(shape, generator=g)
-
-
 class _NoisePolicy(torch.nn.Module):
-    """A policy that, like ``WAMPolicy``, consumes ``("noise", "action")``."""
+    """A policy that, like ``WAMPolicy``, consumes ``("noise", "video")`` / ``("noise", "action")``."""
 
     def __init__(self, act_dim):
         super().__init__()
-        self.noise_shapes = {("noise", "action"): (CHUNK, act_dim)}
+        # Same shape on purpose: the two streams must still be independent draws.
+        self.noise_shapes = {
+            ("noise", "video"): (CHUNK, act_dim),
+            ("noise", "action"): (CHUNK, act_dim),
+        }
         self.seen = []
 
     def forward(self, td):
-        n = td.get(("noise", "action"))
-        self.seen.append(n.clone())
-        td.set("action", 0.2 * n.clamp(-1, 1))
+        self.seen.append((td.get(("noise", "video")).clone(), td.get(("noise", "action")).clone()))
+        td.set("action", 0.2 * td.get(("noise", "action")).clamp(-1, 1))
         return td
 
 
 def test_locked_noise_is_fed_identically(env):
     act_dim = env.action_spec.shape[-1]
     a, b = _NoisePolicy(act_dim), _NoisePolicy(act_dim)
-    banks = [_NoiseBank("PushCube-v1", i) for i in BANKS]
-    r = paired_evaluate(
-        {"a": a, "b": b},
-        lambda: env,
-        seeds=SEEDS,
-        noise_banks=banks,
-        max_macro_steps=2,
-        close_envs=False,
-        progress_bar=False,
-    )
+    r = _run(env, {"a": a, "b": b}, max_macro_steps=2)
     assert len(a.seen) == len(b.seen) == 2 * len(r.units)
-    assert all(torch.equal(x, y) for x, y in zip(a.seen, b.seen))
-    assert a.seen[0].shape == (1, CHUNK, act_dim)
-    assert not torch.equal(a.seen[0], a.seen[1])  # chunk index enters the key
-    assert not torch.equal(a.seen[0], a.seen[2])  # so does the bank
-    assert r.config["banks"] == BANKS
+    for (va, aa), (vb, ab) in zip(a.seen, b.seen):
+        assert torch.equal(va, vb) and torch.equal(aa, ab)
+        assert not torch.equal(va, aa)
+    # Exactly the LockedNoiseBank draw for (task, bank, seed, stream, chunk).
+    i = 0
+    for u in r.units:
+        bank = LockedNoiseBank("PushCube-v1", u["bank"])
+        for k in range(2):
+            want = bank.noise(seed=u["seed"], role="action", chunk_index=k, shape=(CHUNK, act_dim))
+            assert torch.equal(a.seen[i][1], want.unsqueeze(0))
+            i += 1
+    assert not torch.equal(a.seen[0][1], a.seen[2][1])  # the bank changes the noise
     assert r.compare("b")["mcnemar_p"] == 1.0

@@ -428,7 +428,14 @@ def _scalar(td: TensorDictBase, key: NestedKey) -> torch.Tensor | None:
     return None if v is None else v.detach().reshape(-1)
 
 
-def _draw_noise(bank: Any, *, seed: int, role: str, chunk: int, key: NestedKey, shape) -> Any:
+def _noise_role(noise_role: str | None, key: NestedKey) -> str:
+    # Same convention as ``LockedNoiseBank.batch``: the key's last element names the
+    # stream, so video and action noise are independent draws for every chunk.
+    stream = _as_tuple(key)[-1]
+    return stream if noise_role is None else f"{noise_role}/{stream}"
+
+
+def _draw_noise(bank: Any, *, seed: int, role: str, chunk: int, shape) -> Any:
     return bank.noise(seed=seed, role=role, chunk_index=chunk, shape=tuple(shape))
 
 
@@ -455,7 +462,7 @@ def _run_episode(
     reset_seed: int,
     bank_label: Any,
     bank: Any,
-    noise_role: str,
+    noise_role: str | None,
     limit: int,
     reset_fn: Callable[[Any, int], TensorDictBase],
     success_key: NestedKey,
@@ -483,8 +490,10 @@ def _run_episode(
     steps = 0
     while steps < limit:
         for key, shape in noise_shapes.items():
-            n = _draw_noise(bank, seed=seed, role=noise_role, chunk=steps, key=key, shape=shape)
-            td.set(key, torch.as_tensor(n).reshape(*td.batch_size, *shape).to(td.device))
+            role = _noise_role(noise_role, key)
+            n = _draw_noise(bank, seed=seed, role=role, chunk=steps, shape=shape)
+            n = torch.as_tensor(n).reshape(*td.batch_size, *shape)
+            td.set(key, n if td.device is None else n.to(td.device))
         with torch.no_grad(), set_exploration_type(exploration_type):
             td = policy(td)
             td = env.step(td)
@@ -530,7 +539,7 @@ def paired_evaluate(
     task: str | None = None,
     reference: str | None = None,
     out_path: str | Path | None = None,
-    noise_role: str = "student",
+    noise_role: str | None = None,
     bootstrap_seed: int = 0,
     bootstrap_resamples: int = 10_000,
     bootstrap_cluster: str = "seed",
@@ -550,9 +559,9 @@ def paired_evaluate(
     the first observations of all policies must be identical (else
     ``ValueError``). Before each policy call, a policy exposing
     ``noise_shapes`` (a ``WAMPolicy``) receives the bank's locked noise for the
-    chunk -- ``bank.noise(seed=seed, role=noise_role, chunk_index=k,
-    shape=shape)`` -- under the same role for every policy, so paired policies
-    consume identical noise. Other TorchRL policies are simply called. The
+    chunk -- ``bank.noise(seed=seed, role=..., chunk_index=k, shape=shape)`` for
+    each of its noise keys -- under the same role for every policy, so paired
+    policies consume identical noise. Other TorchRL policies are simply called. The
     episode runs until ``("next", "done")`` or ``max_macro_steps``.
 
     Args:
@@ -568,7 +577,9 @@ def paired_evaluate(
         reference: the policy others are compared against (default: the first).
         out_path: JSON file written after every unit; on start, finished units
             of a file with a matching config are reused (a mismatch raises).
-        noise_role: the noise-bank role shared by all policies.
+        noise_role: prefix of the noise-bank role shared by all policies. The
+            role is the noise key's last element (``"video"``, ``"action"``,
+            as in ``LockedNoiseBank.batch``), or ``f"{noise_role}/{stream}"``.
         bootstrap_seed, bootstrap_resamples, bootstrap_cluster: paired
             bootstrap settings (``cluster="seed"`` keeps the banks of a scene
             together; ``"unit"`` treats units as independent).
