@@ -1,3 +1,12 @@
-"""torchrl_wamopd.models."""
+"""torchrl_wamopd.models: tensor-only networks (frame codec, shared world-action transformer)."""
 
-__all__: list[str] = []
+from torchrl_wamopd.models.codec import CodecConfig, FrameAutoencoder, fit_frame_autoencoder
+from torchrl_wamopd.models.transformer import WAMConfig, WorldActionTransformer
+
+__all__ = [
+    "CodecConfig",
+    "FrameAutoencoder",
+    "WAMConfig",
+    "WorldActionTransformer",
+    "fit_frame_autoencoder",
+]

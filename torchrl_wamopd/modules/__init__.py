@@ -1,3 +1,31 @@
-"""torchrl_wamopd.modules."""
+"""torchrl_wamopd.modules: TensorDict wrappers (WorldActionModel, WAMPolicy), noise, JointLoRA."""
 
-__all__: list[str] = []
+from torchrl_wamopd.modules.lora import (
+    apply_joint_lora,
+    has_lora,
+    load_lora_adapters,
+    lora_parameters,
+    lora_state_dict,
+    merge_lora,
+    save_lora_adapters,
+    trainable_parameters,
+)
+from torchrl_wamopd.modules.noise_bank import LockedNoiseBank
+from torchrl_wamopd.modules.policy import WAMPolicy
+from torchrl_wamopd.modules.world_action_model import WAMKeys, WorldActionModel, shifted_sigmas
+
+__all__ = [
+    "LockedNoiseBank",
+    "WAMKeys",
+    "WAMPolicy",
+    "WorldActionModel",
+    "apply_joint_lora",
+    "has_lora",
+    "load_lora_adapters",
+    "lora_parameters",
+    "lora_state_dict",
+    "merge_lora",
+    "save_lora_adapters",
+    "shifted_sigmas",
+    "trainable_parameters",
+]

@@ -1,0 +1,451 @@
+"""The World Action Model as a TensorDict module: history in, video plan then action chunk out.
+
+Normalisation convention (one rule, everywhere):
+
+* At the TensorDict boundary, actions and proprioception are in **env units**:
+  ``("history", "actions")``, ``"proprio"``, ``"action_chunk"``, ``"action"`` and the
+  teacher label ``("teacher", "action_chunk")``.
+* Video quantities are always in the codec's **normalised latent** space
+  (``("history", "latents")``, ``"video_plan"``, ``("teacher", "video_plan")``).
+* Inside the model (velocities, samplers, noise ``("noise", "action")``) actions and
+  proprio are normalised with the model's buffers ``action_mean/std`` and
+  ``proprio_mean/std``, which travel with the checkpoint. Losses compare actions in
+  this normalised space (:meth:`WorldActionModel.normalize_action`).
+"""
+
+from __future__ import annotations
+
+import copy
+import json
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Literal
+
+import torch
+from tensordict import TensorDictBase
+from tensordict.nn import TensorDictModuleBase
+from tensordict.utils import NestedKey
+
+from torchrl_wamopd.models.transformer import WAMConfig, WorldActionTransformer
+
+__all__ = ["WAMKeys", "WorldActionModel", "shifted_sigmas"]
+
+_WEIGHTS = "model.safetensors"
+_CONFIG = "config.json"
+
+
+@dataclass
+class WAMKeys:
+    """TensorDict keys a :class:`WorldActionModel` reads and writes (docs/interfaces.md)."""
+
+    hist_latents: NestedKey = ("history", "latents")
+    hist_actions: NestedKey = ("history", "actions")
+    hist_mask: NestedKey = ("history", "mask")
+    proprio: NestedKey = "proprio"
+    task_cond: NestedKey = "task_cond"
+    video_plan: NestedKey = "video_plan"
+    action_chunk: NestedKey = "action_chunk"
+    noise_video: NestedKey = ("noise", "video")
+    noise_action: NestedKey = ("noise", "action")
+
+
+def shifted_sigmas(num_steps: int, shift: float, *, device=None) -> torch.Tensor:
+    """Euler grid ``[num_steps + 1]`` from 1 to 0 with the flow schedule shift.
+
+    ``sigma' = shift * s / (1 + (shift - 1) * s)`` on a uniform grid ``s`` (DESIGN §3:
+    shift 5 for video, 1 for action).
+
+    Examples:
+        >>> shifted_sigmas(2, 1.0)
+        tensor([1.0000, 0.5000, 0.0000])
+    """
+    if num_steps < 1:
+        raise ValueError(f"num_steps must be >= 1, got {num_steps}")
+    s = torch.linspace(1.0, 0.0, num_steps + 1, device=device)
+    return shift * s / (1.0 + (shift - 1.0) * s)
+
+
+class WorldActionModel(TensorDictModuleBase):
+    """LingBot-VA (teacher) / Flash-WAM (student) policy head around a shared transformer.
+
+    Deployment order (paper eq. student-forward): ``z = f_vid(h)`` then
+    ``a = f_act(h, sg(z))``. Two samplers:
+
+    * ``"euler"`` (teacher): Euler integration of the flow ODE from sigma = 1 to 0,
+      ``video_steps`` / ``action_steps`` steps with shifts ``video_shift`` /
+      ``action_shift``.
+    * ``"consistency"`` (student): the one-step consistency map at sigma = 1; action
+      ``f = x_sigma - sigma v``; video Karras ``f = c_skip x_sigma - c_out v`` with
+      ``c_skip = sd^2 / (sigma^2 + sd^2)``, ``c_out = sigma sd / sqrt(sigma^2 + sd^2)``,
+      ``sd = sigma_data = 0.5`` (more steps re-noise the endpoint with the same noise).
+
+    Noise: the ``noise`` argument, else the td's ``("noise", ...)`` entry (replay), else
+    drawn from ``generator`` -- and always written back, so any call can be replayed.
+
+    Args:
+        network: the :class:`~torchrl_wamopd.models.WorldActionTransformer` (or a
+            :class:`~torchrl_wamopd.models.WAMConfig` to build one).
+
+    Keyword Args:
+        sampler: ``"euler"`` or ``"consistency"``.
+        video_steps / action_steps: default sampler steps (None: 10 for euler, 1 for
+            consistency).
+        video_shift / action_shift: Euler schedule shifts.
+        sigma_data: the Karras sigma_d of the video consistency map.
+        keys: a :class:`WAMKeys` to rename the keys.
+
+    Examples:
+        >>> from tensordict import TensorDict
+        >>> cfg = WAMConfig(num_blocks=1, width=32, num_heads=2, history=2, chunk=2, action_dim=3,
+        ...                 latent_channels=2, latent_size=4, proprio_dim=4, task_cond_dim=3)
+        >>> model = WorldActionModel(cfg, sampler="consistency")
+        >>> td = TensorDict({("history", "latents"): torch.randn(5, 2, 2, 4, 4),
+        ...     ("history", "actions"): torch.zeros(5, 2, 2, 3),
+        ...     ("history", "mask"): torch.ones(5, 2, dtype=torch.bool),
+        ...     "proprio": torch.randn(5, 4), "task_cond": torch.randn(5, 3)}, [5])
+        >>> out = model(td)
+        >>> out["video_plan"].shape, out["action_chunk"].shape, out["noise", "action"].shape
+        (torch.Size([5, 1, 2, 4, 4]), torch.Size([5, 2, 3]), torch.Size([5, 2, 3]))
+    """
+
+    def __init__(
+        self,
+        network: WorldActionTransformer | WAMConfig,
+        *,
+        sampler: Literal["euler", "consistency"] = "euler",
+        video_steps: int | None = None,
+        action_steps: int | None = None,
+        video_shift: float = 5.0,
+        action_shift: float = 1.0,
+        sigma_data: float = 0.5,
+        keys: WAMKeys | None = None,
+    ):
+        super().__init__()
+        if isinstance(network, WAMConfig):
+            network = WorldActionTransformer(network)
+        if not isinstance(network, WorldActionTransformer):
+            raise TypeError(
+                f"network must be a WorldActionTransformer or WAMConfig, got {type(network)}"
+            )
+        if sampler not in ("euler", "consistency"):
+            raise ValueError(f"sampler must be 'euler' or 'consistency', got {sampler!r}")
+        self.network = network
+        self.sampler = sampler
+        default = 10 if sampler == "euler" else 1
+        self.video_steps = video_steps if video_steps is not None else default
+        self.action_steps = action_steps if action_steps is not None else default
+        self.video_shift, self.action_shift = float(video_shift), float(action_shift)
+        self.sigma_data = float(sigma_data)
+        self.keys = keys if keys is not None else WAMKeys()
+        c = network.config
+        self.register_buffer("action_mean", torch.zeros(c.action_dim))
+        self.register_buffer("action_std", torch.ones(c.action_dim))
+        self.register_buffer("proprio_mean", torch.zeros(max(c.proprio_dim, 0)))
+        self.register_buffer("proprio_std", torch.ones(max(c.proprio_dim, 0)))
+        k = self.keys
+        self.in_keys = [k.hist_latents, k.hist_actions, k.hist_mask, k.proprio]
+        if c.task_cond_dim > 0:
+            self.in_keys.append(k.task_cond)
+        self.out_keys = [k.video_plan, k.action_chunk, k.noise_video, k.noise_action]
+
+    # -- configuration --------------------------------------------------------------------
+    @property
+    def config(self) -> WAMConfig:
+        """The network's :class:`WAMConfig`."""
+        return self.network.config
+
+    @property
+    def noise_shapes(self) -> dict[NestedKey, tuple[int, ...]]:
+        """Shapes (without batch) of the noise each sampler consumes."""
+        c = self.config
+        return {
+            self.keys.noise_video: (c.plan_frames, *c.latent_shape),
+            self.keys.noise_action: (c.chunk, c.action_dim),
+        }
+
+    def sampler_config(self) -> dict:
+        """The JSON-able sampler settings (saved with the checkpoint)."""
+        return {
+            "sampler": self.sampler,
+            "video_steps": self.video_steps,
+            "action_steps": self.action_steps,
+            "video_shift": self.video_shift,
+            "action_shift": self.action_shift,
+            "sigma_data": self.sigma_data,
+        }
+
+    def set_normalization(
+        self,
+        *,
+        action_mean: torch.Tensor | None = None,
+        action_std: torch.Tensor | None = None,
+        proprio_mean: torch.Tensor | None = None,
+        proprio_std: torch.Tensor | None = None,
+        min_std: float = 1e-3,
+    ) -> WorldActionModel:
+        """Set the action / proprio statistics (env units); stds are floored at ``min_std``."""
+        for name, value in (
+            ("action_mean", action_mean),
+            ("action_std", action_std),
+            ("proprio_mean", proprio_mean),
+            ("proprio_std", proprio_std),
+        ):
+            if value is None:
+                continue
+            buf = getattr(self, name)
+            value = torch.as_tensor(value, dtype=buf.dtype).reshape(-1)
+            if value.shape != buf.shape:
+                raise ValueError(
+                    f"{name} must have shape {tuple(buf.shape)}, got {tuple(value.shape)}"
+                )
+            if name.endswith("std"):
+                value = value.clamp_min(min_std)
+            buf.copy_(value)
+        return self
+
+    def normalize_action(self, action: torch.Tensor) -> torch.Tensor:
+        """Env units -> model space, over the last dim."""
+        return (action - self.action_mean) / self.action_std
+
+    def denormalize_action(self, action: torch.Tensor) -> torch.Tensor:
+        """Model space -> env units, over the last dim."""
+        return action * self.action_std + self.action_mean
+
+    def normalize_proprio(self, proprio: torch.Tensor) -> torch.Tensor:
+        """Env units -> model space."""
+        return (proprio - self.proprio_mean) / self.proprio_std
+
+    # -- context ------------------------------------------------------------------------
+    def _get(self, td: TensorDictBase, key: NestedKey) -> torch.Tensor:
+        value = td.get(key, None)
+        if value is None:
+            raise KeyError(f"{type(self).__name__} needs the key {key!r}, missing from the input")
+        return value
+
+    def context(self, td: TensorDictBase | dict) -> dict[str, torch.Tensor]:
+        """Model-space conditioning tensors (flattened to one batch dim) from ``td``.
+
+        A dict already returned by this method is passed through.
+        """
+        if isinstance(td, dict):
+            return td
+        c, k = self.config, self.keys
+        lead = td.batch_size
+        n = int(torch.Size(lead).numel()) if len(lead) else 1
+
+        def flat(x, tail):
+            return x.reshape(n, *tail)
+
+        latents = self._get(td, k.hist_latents)
+        ctx = {
+            "hist_latents": flat(latents, (c.history, *c.latent_shape)),
+            "hist_actions": self.normalize_action(
+                flat(self._get(td, k.hist_actions), (c.history, c.chunk, c.action_dim))
+            ),
+            "hist_mask": flat(self._get(td, k.hist_mask), (c.history,)).bool(),
+            "proprio": None,
+            "task_cond": None,
+        }
+        # history entries that are not real must not leak through their content either
+        m = ctx["hist_mask"]
+        ctx["hist_latents"] = torch.where(m[:, :, None, None, None], ctx["hist_latents"], 0.0)
+        ctx["hist_actions"] = torch.where(m[:, :, None, None], ctx["hist_actions"], 0.0)
+        if c.proprio_dim > 0:
+            ctx["proprio"] = self.normalize_proprio(
+                flat(self._get(td, k.proprio), (c.proprio_dim,))
+            )
+        if c.task_cond_dim > 0:
+            ctx["task_cond"] = flat(self._get(td, k.task_cond), (c.task_cond_dim,)).float()
+        return ctx
+
+    # -- velocities and endpoints ----------------------------------------------------------
+    @staticmethod
+    def _sigma(sigma, n, device) -> torch.Tensor:
+        sigma = torch.as_tensor(sigma, dtype=torch.float32, device=device)
+        return sigma.expand(n) if sigma.ndim == 0 else sigma.reshape(n)
+
+    def video_velocity(self, td, x_video: torch.Tensor, sigma) -> torch.Tensor:
+        """``v_vid(x_sigma, sigma, h)`` ``[N, F, C, h, w]`` (paper eq. cfm); ``td`` or a context dict."""
+        ctx = self.context(td)
+        s = self._sigma(sigma, x_video.shape[0], x_video.device)
+        return self.network.video_velocity(**ctx, x_video=x_video, sigma=s)
+
+    def action_velocity(
+        self, td, plan: torch.Tensor, x_action: torch.Tensor, sigma
+    ) -> torch.Tensor:
+        """``v_act(x_sigma, sigma, h, z)`` ``[N, H, A]`` in model space (paper eq. cfm)."""
+        ctx = self.context(td)
+        s = self._sigma(sigma, x_action.shape[0], x_action.device)
+        return self.network.action_velocity(**ctx, plan=plan, x_action=x_action, sigma=s)
+
+    def karras_coefficients(self, sigma: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(c_skip, c_out)`` of the video consistency map at ``sigma``."""
+        sd2 = self.sigma_data**2
+        c_skip = sd2 / (sigma**2 + sd2)
+        c_out = sigma * self.sigma_data / torch.sqrt(sigma**2 + sd2)
+        return c_skip, c_out
+
+    def video_endpoint(self, td, x_video: torch.Tensor, sigma) -> torch.Tensor:
+        """Clean-endpoint estimate ``f_vid(x_sigma, sigma)`` under this model's parameterisation.
+
+        consistency: Karras ``c_skip x - c_out v``; euler: ``x - sigma v``.
+        """
+        s = self._sigma(sigma, x_video.shape[0], x_video.device)
+        v = self.video_velocity(td, x_video, s)
+        s = s.view(-1, 1, 1, 1, 1)
+        if self.sampler == "consistency":
+            c_skip, c_out = self.karras_coefficients(s)
+            return c_skip * x_video - c_out * v
+        return x_video - s * v
+
+    def action_endpoint(
+        self, td, plan: torch.Tensor, x_action: torch.Tensor, sigma
+    ) -> torch.Tensor:
+        """Clean-endpoint estimate ``f_act = x_sigma - sigma v`` (model space)."""
+        s = self._sigma(sigma, x_action.shape[0], x_action.device)
+        v = self.action_velocity(td, plan, x_action, s)
+        return x_action - s.view(-1, 1, 1) * v
+
+    # -- samplers (differentiable; model space) --------------------------------------------
+    def sample_video(
+        self, td, noise: torch.Tensor, *, num_steps: int | None = None
+    ) -> torch.Tensor:
+        """Video plan ``z`` ``[N, F, C, h, w]`` from ``noise`` (model space)."""
+        ctx = self.context(td)
+        steps = num_steps if num_steps is not None else self.video_steps
+        n = noise.shape[0]
+        if self.sampler == "consistency":
+            sig = torch.linspace(1.0, 0.0, steps + 1, device=noise.device)
+            x = noise
+            for i in range(steps):
+                z = self.video_endpoint(ctx, x, sig[i].expand(n))
+                x = (1 - sig[i + 1]) * z + sig[i + 1] * noise
+            return z
+        sig = shifted_sigmas(steps, self.video_shift, device=noise.device)
+        x = noise
+        for i in range(steps):
+            x = x + (sig[i + 1] - sig[i]) * self.video_velocity(ctx, x, sig[i].expand(n))
+        return x
+
+    def sample_action(
+        self, td, plan: torch.Tensor, noise: torch.Tensor, *, num_steps: int | None = None
+    ) -> torch.Tensor:
+        """Normalised action chunk ``[N, H, A]`` from ``noise`` given ``plan`` (used as given)."""
+        ctx = self.context(td)
+        steps = num_steps if num_steps is not None else self.action_steps
+        n = noise.shape[0]
+        if self.sampler == "consistency":
+            sig = torch.linspace(1.0, 0.0, steps + 1, device=noise.device)
+            x = noise
+            for i in range(steps):
+                a = self.action_endpoint(ctx, plan, x, sig[i].expand(n))
+                x = (1 - sig[i + 1]) * a + sig[i + 1] * noise
+            return a
+        sig = shifted_sigmas(steps, self.action_shift, device=noise.device)
+        x = noise
+        for i in range(steps):
+            x = x + (sig[i + 1] - sig[i]) * self.action_velocity(ctx, plan, x, sig[i].expand(n))
+        return x
+
+    # -- TensorDict API --------------------------------------------------------------------
+    def _noise(self, td, key, noise, generator) -> torch.Tensor:
+        lead = td.batch_size
+        n = int(torch.Size(lead).numel()) if len(lead) else 1
+        shape = self.noise_shapes[key]
+        if noise is None:
+            noise = td.get(key, None)
+        if noise is None:
+            dev = self.action_mean.device
+            noise = torch.randn((n, *shape), generator=generator, device=dev)
+        if tuple(noise.shape[-len(shape) :]) != tuple(shape) or noise.numel() != n * int(
+            torch.Size(shape).numel()
+        ):
+            raise ValueError(
+                f"noise for {key!r} must be [*batch, {', '.join(map(str, shape))}] with batch "
+                f"{tuple(lead)}, got {tuple(noise.shape)}"
+            )
+        return noise.reshape(n, *shape).to(self.action_mean.device)
+
+    def plan_video(
+        self,
+        td: TensorDictBase,
+        *,
+        num_steps: int | None = None,
+        noise: torch.Tensor | None = None,
+        generator: torch.Generator | None = None,
+    ) -> TensorDictBase:
+        """Write ``"video_plan"`` (z, model space) and ``("noise", "video")``; returns ``td``."""
+        k = self.keys
+        eps = self._noise(td, k.noise_video, noise, generator)
+        z = self.sample_video(td, eps, num_steps=num_steps)
+        lead = td.batch_size
+        td.set(k.noise_video, eps.reshape(*lead, *eps.shape[1:]))
+        td.set(k.video_plan, z.reshape(*lead, *z.shape[1:]))
+        return td
+
+    def act(
+        self,
+        td: TensorDictBase,
+        *,
+        num_steps: int | None = None,
+        noise: torch.Tensor | None = None,
+        generator: torch.Generator | None = None,
+    ) -> TensorDictBase:
+        """Write ``"action_chunk"`` (env units) from the history and the **detached** ``"video_plan"``."""
+        k, c = self.keys, self.config
+        n = int(torch.Size(td.batch_size).numel()) if len(td.batch_size) else 1
+        plan = self._get(td, k.video_plan).detach().reshape(n, c.plan_frames, *c.latent_shape)
+        eps = self._noise(td, k.noise_action, noise, generator)
+        a = self.denormalize_action(self.sample_action(td, plan, eps, num_steps=num_steps))
+        lead = td.batch_size
+        td.set(k.noise_action, eps.reshape(*lead, *eps.shape[1:]))
+        td.set(k.action_chunk, a.reshape(*lead, *a.shape[1:]))
+        return td
+
+    def forward(self, tensordict: TensorDictBase, *, generator: torch.Generator | None = None):
+        """Deployment order: :meth:`plan_video`, then :meth:`act` on the detached plan."""
+        self.plan_video(tensordict, generator=generator)
+        return self.act(tensordict, generator=generator)
+
+    # -- checkpoints ---------------------------------------------------------------------
+    def save_pretrained(self, directory: str | Path) -> Path:
+        """Write ``model.safetensors`` (network + normalisation buffers) and ``config.json``.
+
+        A model carrying LoRA adapters is saved merged (on a copy; ``self`` is unchanged);
+        use :func:`~torchrl_wamopd.modules.save_lora_adapters` for the adapters alone.
+        """
+        from safetensors.torch import save_file
+
+        from torchrl_wamopd.modules.lora import has_lora, merge_lora
+
+        model = self
+        if has_lora(self):
+            model = merge_lora(copy.deepcopy(self))
+        directory = Path(directory)
+        directory.mkdir(parents=True, exist_ok=True)
+        save_file(
+            {k: v.detach().contiguous() for k, v in model.state_dict().items()},
+            str(directory / _WEIGHTS),
+        )
+        cfg = {"network": asdict(self.config), "sampler": self.sampler_config()}
+        (directory / _CONFIG).write_text(json.dumps(cfg, indent=2))
+        return directory
+
+    @classmethod
+    def from_pretrained(cls, directory: str | Path, **sampler_overrides) -> WorldActionModel:
+        """Load a model written by :meth:`save_pretrained`; keywords override the sampler settings."""
+        from torchrl_wamopd.models._checkpoint import check_and_load, load_tensors
+
+        directory = Path(directory)
+        path = directory / _CONFIG
+        if not path.is_file():
+            raise ValueError(f"missing config file {path}")
+        try:
+            cfg = json.loads(path.read_text())
+            network_cfg = WAMConfig(**cfg["network"])
+            sampler = {**cfg.get("sampler", {}), **sampler_overrides}
+        except (json.JSONDecodeError, KeyError, TypeError) as err:
+            raise ValueError(f"corrupt or mismatched config file {path}: {err!r}") from err
+        model = cls(network_cfg, **sampler)
+        check_and_load(model, load_tensors(directory / _WEIGHTS), directory / _WEIGHTS)
+        return model
