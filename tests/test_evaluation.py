@@ -2,6 +2,7 @@
 
 import json
 
+import numpy as np
 import pytest
 import torch
 from tensordict.nn import TensorDictModule
@@ -180,3 +181,48 @@ def test_locked_noise_is_fed_identically(env):
             i += 1
     assert not torch.equal(a.seen[0][1], a.seen[2][1])  # the bank changes the noise
     assert r.compare("b")["mcnemar_p"] == 1.0
+
+
+class _PlanPolicy(torch.nn.Module):
+    """Writes an action and a "video plan" latent derived from the frame (rgb mode)."""
+
+    def __init__(self, act_dim, shift):
+        super().__init__()
+        self.act_dim, self.shift = act_dim, shift
+
+    def forward(self, td):
+        px = td.get("pixels").float() / 255.0  # [1, S, S, 3]
+        td.set("video_plan", (px.movedim(-1, -3) + self.shift).clamp(0, 1).unsqueeze(1))
+        td.set("action", torch.zeros(*td.batch_size, CHUNK, self.act_dim))
+        return td
+
+
+def test_evaluate_and_report_with_plan_strips(tmp_path):
+    from torchrl_wamopd.evaluation import PlanStripRecorder, evaluate_and_report
+
+    env = ManiSkillEnv("PushCube-v1", obs_mode="rgb", image_size=32, action_chunk=CHUNK)
+    act_dim = env.action_spec.shape[-1]
+    teacher = _PlanPolicy(act_dim, 0.3)
+    rec = PlanStripRecorder(
+        "student",
+        decode=lambda z: z,  # the latent *is* a float image here; the codec decodes in real use
+        teacher_plan=lambda td: teacher(td).get("video_plan"),
+        max_units=1,
+    )
+    r = evaluate_and_report(
+        {"released": _PlanPolicy(act_dim, 0.0), "student": _PlanPolicy(act_dim, 0.1)},
+        lambda: env,
+        seeds=[0],
+        noise_banks=[0, 1],
+        out_dir=tmp_path,
+        max_macro_steps=3,
+        plan_recorder=rec,
+        progress_bar=False,
+    )
+    assert len(r.units) == 2
+    assert {p.name for p in tmp_path.iterdir()} >= {"paired.json", "paired.md", "paired.png"}
+    strips = sorted((tmp_path / "plan_strips").iterdir())
+    assert [p.name for p in strips] == ["plan_strip_PushCube-v1_seed0_bank0.png"]
+    rows = rec.strips[("PushCube-v1", 0, 0)]
+    assert list(rows) == ["student plan", "teacher plan", "real next frame"]
+    assert all(v.shape == (3, 32, 32, 3) and v.dtype == np.uint8 for v in rows.values())

@@ -7,7 +7,9 @@ Examples:
 """
 
 from torchrl_wamopd.evaluation.paired import PairedResult, paired_evaluate, policy_fingerprint
+from torchrl_wamopd.evaluation.plan_strips import PlanStripRecorder, to_uint8_frames
 from torchrl_wamopd.evaluation.plots import plot_plan_strip, plot_success_bars
+from torchrl_wamopd.evaluation.report import evaluate_and_report, write_report
 from torchrl_wamopd.evaluation.statistics import (
     binomial_cdf,
     binomial_two_sided_p,
@@ -19,14 +21,18 @@ from torchrl_wamopd.evaluation.statistics import (
 
 __all__ = [
     "PairedResult",
+    "PlanStripRecorder",
     "binomial_cdf",
     "binomial_two_sided_p",
     "clopper_pearson",
     "discordant_counts",
+    "evaluate_and_report",
     "mcnemar_exact",
     "paired_bootstrap_ci",
     "paired_evaluate",
     "plot_plan_strip",
     "plot_success_bars",
     "policy_fingerprint",
+    "to_uint8_frames",
+    "write_report",
 ]
