@@ -601,7 +601,7 @@ def paired_evaluate(
         The :class:`PairedResult`.
 
     Examples:
-        >>> from torchrl.envs import GymEnv  # doctest: +SKIP
+        >>> from torchrl_wamopd.envs import ManiSkillEnv  # doctest: +SKIP
         >>> res = paired_evaluate({"released": pi0, "opd": pi1},
         ...                       lambda: ManiSkillEnv("PickCube-v1", action_chunk=8),
         ...                       seeds=range(6), noise_banks=[0, 1])  # doctest: +SKIP

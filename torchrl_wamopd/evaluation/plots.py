@@ -177,6 +177,9 @@ def plot_success_bars(
             hi_err.append(100 * (st["ci_high"] - st["success_rate"]))
         pos = x - 0.4 + width * (j + 0.5)
         ax.bar(pos, rates, width, yerr=[lo_err, hi_err], capsize=3, label=pol)
+        for xp, rate in zip(pos, rates):
+            if not np.isnan(rate):
+                ax.text(xp, 1.5, f"{rate:.1f}%", ha="center", va="bottom", fontsize=7)
     ax.set_xticks(x)
     ax.set_xticklabels([f"{t}\n(n={summary[t]['n_units']})" for t in tasks], fontsize=8)
     ax.set_ylabel("success (%) with exact 95% CI")
