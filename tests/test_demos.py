@@ -1,0 +1,128 @@
+"""Motion-planner demonstrations: generated, replayed into env format, reloaded."""
+
+import json
+import subprocess
+import sys
+
+import pytest
+import torch
+
+from torchrl_wamopd.envs import ManiSkillEnv
+from torchrl_wamopd.envs.demos import generate_demos, load_demos, read_demo_metadata
+
+H = 8
+
+
+@pytest.fixture(scope="module")
+def pick_demos(tmp_path_factory):
+    out = tmp_path_factory.mktemp("demos") / "pick"
+    rb = generate_demos(
+        "PickCube-v1", 2, out_dir=out, action_chunk=H, image_size=32, progress=False
+    )
+    return out, rb
+
+
+@pytest.mark.slow
+def test_pickcube_demos_format(pick_demos):
+    out, rb = pick_demos
+    data = rb[:]
+    meta = read_demo_metadata(out)
+    assert meta["num_transitions"] == len(rb) == data.shape[0]
+    assert meta["replay_successes"] == 2 and meta["planner_failures"] == 0
+    # Longer than the 50-step default limit: handled with max_steps.
+    assert all(steps > 40 for steps in meta["control_steps"])
+    assert data["pixels"].shape[1:] == (32, 32, 3) and data["pixels"].dtype == torch.uint8
+    assert data["next", "pixels"].shape[1:] == (32, 32, 3)
+    assert data["action"].shape[1:] == (H, 8)
+    assert data["action_mask"].shape[1:] == (H,)
+    assert data["proprio"].shape[1:] == (18,)
+    for key in ("episode", "macro_step", "scene_seed"):
+        assert data[key].dtype == torch.int64
+    assert data["episode"].unique().tolist() == [0, 1]
+    for ep in (0, 1):
+        sel = data[data["episode"] == ep]
+        assert sel["macro_step"].tolist() == list(range(sel.shape[0]))
+        assert sel["next", "info", "success"][-1].item()  # success at the end
+        assert sel["next", "done"][-1].item() and not sel["next", "done"][:-1].any()
+        assert sel["scene_seed"].unique().numel() == 1
+    assert meta["scene_seeds"] == [0, 1]
+
+
+@pytest.mark.slow
+def test_pickcube_demos_replay_in_env(pick_demos):
+    """Stored actions replay to success through a fresh env with the stored seed."""
+    _, rb = pick_demos
+    episode = rb[:][rb[:]["episode"] == 1]
+    env = ManiSkillEnv(
+        "PickCube-v1",
+        obs_mode="rgb",
+        image_size=32,
+        action_chunk=H,
+        relative_actions=True,
+        max_episode_steps=400,
+    )
+    td = env.reset(seed=int(episode["scene_seed"][0]))
+    assert torch.equal(td["pixels"][0], episode["pixels"][0])
+    for k in range(episode.shape[0]):
+        td = env.step(td.set("action", episode["action"][k : k + 1]))
+        td = td["next"]
+    assert td["info", "success"].item()
+    assert torch.equal(td["pixels"][0], episode["next", "pixels"][-1])
+    env.close()
+
+
+@pytest.mark.slow
+def test_demos_reload_in_new_process(pick_demos):
+    out, rb = pick_demos
+    code = (
+        "import sys; from torchrl_wamopd.envs.demos import load_demos; "
+        "rb = load_demos(sys.argv[1]); d = rb[:]; "
+        "print(len(rb), int(d['pixels'].long().sum()), int(d['episode'].max()))"
+    )
+    proc = subprocess.run(
+        [sys.executable, "-c", code, str(out)], capture_output=True, text=True, timeout=120
+    )
+    assert proc.returncode == 0, proc.stderr
+    data = rb[:]
+    expected = f"{len(rb)} {int(data['pixels'].long().sum())} 1"
+    assert proc.stdout.strip().splitlines()[-1] == expected
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("task", ["PushCube-v1", "StackCube-v1"])
+def test_other_tasks_demos(task, tmp_path):
+    rb = generate_demos(task, 1, out_dir=tmp_path / "d", image_size=16, progress=False)
+    data = rb[:]
+    assert data["next", "info", "success"][-1].item()
+    meta = json.loads((tmp_path / "d" / "demos.json").read_text())
+    assert meta["task"] == task and meta["replay_successes"] == 1
+
+
+def test_failed_plans_are_counted_not_stored(tmp_path):
+    # A 30-step limit is shorter than every plan: both seeds fail, nothing is stored.
+    with pytest.raises(ValueError, match=r"only 0/1 successful demos in 2 scene seeds \(2 planner"):
+        generate_demos(
+            "PushCube-v1",
+            1,
+            out_dir=tmp_path / "d",
+            image_size=16,
+            progress=False,
+            max_steps=30,
+            max_attempts=2,
+        )
+    assert not (tmp_path / "d" / "demos.json").exists()
+
+
+def test_load_errors(tmp_path):
+    with pytest.raises(ValueError, match=str(tmp_path / "missing")):
+        load_demos(tmp_path / "missing")
+    bad = tmp_path / "bad"
+    bad.mkdir()
+    (bad / "demos.json").write_text("{not json")
+    with pytest.raises(ValueError, match="corrupt demonstration metadata"):
+        load_demos(bad)
+    (bad / "demos.json").write_text(json.dumps({"num_transitions": 3}))
+    with pytest.raises(ValueError, match=f"corrupt demonstration buffer at {bad}"):
+        load_demos(bad)
+    with pytest.raises(ValueError, match="no motion planner registered for task 'PullCube-v1'"):
+        generate_demos("PullCube-v1", 1, out_dir=tmp_path / "x")
