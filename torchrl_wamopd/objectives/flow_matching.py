@@ -1,0 +1,176 @@
+"""WAMFlowMatchingLoss: teacher pretraining by conditional flow matching (paper eq. cfm)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+from tensordict import TensorDict, TensorDictBase, TensorDictParams
+from tensordict.utils import NestedKey
+from torchrl.objectives import LossModule
+
+from torchrl_wamopd.modules.world_action_model import WorldActionModel
+from torchrl_wamopd.objectives._common import (
+    get_key,
+    masked_reduce,
+    model_view,
+    sample_weight,
+    shift_sigma,
+)
+
+__all__ = ["WAMFlowMatchingLoss"]
+
+
+class WAMFlowMatchingLoss(LossModule):
+    """Conditional flow matching on the next video latent and on the action chunk.
+
+    ``x_sigma = (1 - sigma) x0 + sigma eps``, target velocity ``eps - x0`` (paper eqs.
+    linear-flow-path and cfm), sigma drawn uniformly and shifted per modality (video
+    ``video_shift``, action ``action_shift``). The action branch is conditioned on the
+    ground-truth next latent (teacher forcing). Actions are compared in the model's
+    normalised space.
+
+    Randomness: ``(sigma, eps)`` are read from ``("fm", "sigma_video")`` ``[B]``,
+    ``("fm", "noise_video")``, ``("fm", "sigma_action")``, ``("fm", "noise_action")`` when
+    present, else drawn from ``generator``.
+
+    Args:
+        model: the :class:`~torchrl_wamopd.modules.WorldActionModel` being trained.
+
+    Keyword Args:
+        video_coeff: weight of ``loss_video_fm``.
+        action_coeff: weight of ``loss_action_fm``.
+        video_shift / action_shift: sigma shifts (default: the model's sampler shifts).
+        reduction: ``"mean"`` | ``"sum"`` | ``"none"``.
+        generator: draws sigma and eps when not given.
+
+    Examples:
+        >>> from torchrl_wamopd.models import WAMConfig
+        >>> cfg = WAMConfig(num_blocks=1, width=32, num_heads=2, history=2, chunk=2, action_dim=3,
+        ...                 latent_channels=2, latent_size=4, proprio_dim=4, task_cond_dim=3)
+        >>> loss = WAMFlowMatchingLoss(WorldActionModel(cfg))
+        >>> td = TensorDict({("history", "latents"): torch.randn(4, 2, 2, 4, 4),
+        ...     ("history", "actions"): torch.zeros(4, 2, 2, 3),
+        ...     ("history", "mask"): torch.ones(4, 2, dtype=torch.bool),
+        ...     "proprio": torch.randn(4, 4), "task_cond": torch.randn(4, 3),
+        ...     ("target", "video_plan"): torch.randn(4, 1, 2, 4, 4),
+        ...     ("target", "action_chunk"): torch.randn(4, 2, 3)}, [4])
+        >>> out = loss(td)
+        >>> sorted(k for k in out.keys() if k.startswith("loss_"))
+        ['loss_action_fm', 'loss_video_fm']
+    """
+
+    @dataclass
+    class _AcceptedKeys:
+        """Keys read by the loss (all renamable with :meth:`set_keys`).
+
+        Attributes:
+            hist_latents, hist_actions, hist_mask, proprio, task_cond: the context.
+            target_video: ground-truth next latent ``[B, F, C, h, w]``.
+            target_action: ground-truth executed chunk ``[B, H, A]`` (env units).
+            sigma_video, noise_video, sigma_action, noise_action: optional explicit randomness.
+            collector_mask: optional ``[B]`` padding mask (True = real).
+            action_mask: optional ``[H]`` / ``[B, H]`` mask of real actions.
+        """
+
+        hist_latents: NestedKey = ("history", "latents")
+        hist_actions: NestedKey = ("history", "actions")
+        hist_mask: NestedKey = ("history", "mask")
+        proprio: NestedKey = "proprio"
+        task_cond: NestedKey = "task_cond"
+        target_video: NestedKey = ("target", "video_plan")
+        target_action: NestedKey = ("target", "action_chunk")
+        sigma_video: NestedKey = ("fm", "sigma_video")
+        noise_video: NestedKey = ("fm", "noise_video")
+        sigma_action: NestedKey = ("fm", "sigma_action")
+        noise_action: NestedKey = ("fm", "noise_action")
+        collector_mask: NestedKey = ("collector", "mask")
+        action_mask: NestedKey = "action_mask"
+
+    model_network: WorldActionModel
+    model_network_params: TensorDictParams
+    target_model_network_params: TensorDictParams
+    tensor_keys: _AcceptedKeys
+    default_keys = _AcceptedKeys
+    out_keys = ["loss_video_fm", "loss_action_fm", "video_fm_mse", "action_fm_mse"]
+
+    def __init__(
+        self,
+        model: WorldActionModel,
+        *,
+        video_coeff: float = 1.0,
+        action_coeff: float = 1.0,
+        video_shift: float | None = None,
+        action_shift: float | None = None,
+        reduction: str = "mean",
+        generator: torch.Generator | None = None,
+    ):
+        super().__init__()
+        if not isinstance(model, WorldActionModel):
+            raise TypeError(f"model must be a WorldActionModel, got {type(model)}")
+        self.convert_to_functional(model, "model_network")
+        self.register_buffer("video_coeff", torch.tensor(float(video_coeff)))
+        self.register_buffer("action_coeff", torch.tensor(float(action_coeff)))
+        self.video_shift = model.video_shift if video_shift is None else float(video_shift)
+        self.action_shift = model.action_shift if action_shift is None else float(action_shift)
+        self.reduction = reduction
+        self.generator = generator
+
+    def _forward_value_estimator_keys(self, **kwargs) -> None:
+        pass
+
+    @property
+    def in_keys(self):
+        k = self.tensor_keys
+        return [k.hist_latents, k.hist_actions, k.hist_mask, k.proprio, k.task_cond,
+                k.target_video, k.target_action]  # fmt: skip
+
+    def _draw(self, td, key, shape, device):
+        value = td.get(key, None)
+        if value is not None:
+            return value.reshape(shape).to(device)
+        return torch.randn(shape, generator=self.generator).to(device)
+
+    def _sigma(self, td, key, batch, shift, device):
+        """Explicit sigma ``[B]`` from ``td`` (used as given), else a shifted uniform draw."""
+        value = td.get(key, None)
+        if value is not None:
+            return value.reshape(batch).to(device)
+        return shift_sigma(torch.rand(batch, generator=self.generator), shift).to(device)
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDict:
+        k, model, name = self.tensor_keys, self.model_network, type(self).__name__
+        td = tensordict.reshape(-1) if tensordict.ndim != 1 else tensordict
+        x0_v = get_key(td, k.target_video, name).float()
+        x0_a = model.normalize_action(get_key(td, k.target_action, name).float())
+        b, dev = x0_v.shape[0], x0_v.device
+        w = sample_weight(td, k, b, dev)
+        amask = td.get(k.action_mask, None)
+        aw = (
+            w.view(b, 1, 1)
+            if amask is None
+            else w.view(b, 1, 1) * amask.reshape(-1, x0_a.shape[1], 1).to(w)
+        )
+        with self.model_network_params.to_module(model):
+            ctx = model.context(model_view(model, td, k, name))
+            s_v = self._sigma(td, k.sigma_video, b, self.video_shift, dev)
+            e_v = self._draw(td, k.noise_video, x0_v.shape, dev)
+            sv = s_v.view(b, *([1] * (x0_v.ndim - 1)))
+            v_vid = model.video_velocity(ctx, (1 - sv) * x0_v + sv * e_v, s_v)
+            err_v = (v_vid - (e_v - x0_v)) ** 2
+            s_a = self._sigma(td, k.sigma_action, b, self.action_shift, dev)
+            e_a = self._draw(td, k.noise_action, x0_a.shape, dev)
+            sa = s_a.view(b, 1, 1)
+            v_act = model.action_velocity(ctx, x0_v, (1 - sa) * x0_a + sa * e_a, s_a)
+            err_a = (v_act - (e_a - x0_a)) ** 2
+        vid = masked_reduce(err_v, w.view(b, *([1] * (x0_v.ndim - 1))), self.reduction)
+        act = masked_reduce(err_a, aw, self.reduction)
+        return TensorDict(
+            {
+                "loss_video_fm": self.video_coeff * vid,
+                "loss_action_fm": self.action_coeff * act,
+                "video_fm_mse": vid.detach(),
+                "action_fm_mse": act.detach(),
+            },
+            batch_size=[b] if self.reduction == "none" else [],
+        )
