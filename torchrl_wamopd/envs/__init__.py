@@ -1,5 +1,7 @@
 """torchrl_wamopd.envs: ManiSkill3 as TorchRL envs, demonstrations and collectors."""
 
+from torchrl_wamopd.envs.collectors import make_collector, make_env_fn
+from torchrl_wamopd.envs.demos import DEMO_TASKS, generate_demos, load_demos, read_demo_metadata
 from torchrl_wamopd.envs.maniskill import (
     SUPPORTED_OBS_MODES,
     ManiSkillEnv,
@@ -17,4 +19,10 @@ __all__ = [
     "TASK_COND_DIM",
     "TaskSpec",
     "get_task_spec",
+    "generate_demos",
+    "load_demos",
+    "read_demo_metadata",
+    "DEMO_TASKS",
+    "make_collector",
+    "make_env_fn",
 ]
