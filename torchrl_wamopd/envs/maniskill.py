@@ -181,6 +181,8 @@ class ManiSkillWrapper(EnvBase):
         self._task_spec = get_task_spec(task)
         self.render_count = 0
         """Sensor renders done by this env (resets included)."""
+        self.control_steps = 0
+        """Control steps executed by this env (sub-steps of chunks)."""
 
         if obs_mode == "rgb":
             sensors = list(base.scene.sensors)
@@ -392,6 +394,7 @@ class ManiSkillWrapper(EnvBase):
             a = base._step_action(a.clamp(self._abs_low, self._abs_high))
             held = a
             base._elapsed_steps += 1
+            self.control_steps += 1
             info = base.get_info()
             r = base.get_reward(obs=None, action=a, info=info)
             reward += torch.where(active, r.to(reward.dtype), 0.0)
