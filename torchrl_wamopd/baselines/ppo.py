@@ -10,7 +10,7 @@ components, so that it sits next to OPD in the same framework:
 * critic: :class:`~torchrl.modules.ValueOperator`;
 * data: :class:`~torchrl.collectors.Collector` (one process) or
   :class:`~torchrl.collectors.MultiSyncCollector` (several CPU env processes,
-  forkserver) feeding a :class:`~torchrl.data.TensorDictReplayBuffer` with
+  started with spawn: SAPIEN hangs under fork) feeding a :class:`~torchrl.data.TensorDictReplayBuffer` with
   :class:`~torchrl.data.SamplerWithoutReplacement` (one pass = one epoch);
 * objective: :class:`~torchrl.objectives.value.GAE` then
   :class:`~torchrl.objectives.ClipPPOLoss`;
@@ -81,6 +81,7 @@ __all__ = [
     "load_ppo_checkpoint",
     "make_ppo_env",
     "make_ppo_modules",
+    "ppo_update",
     "run_from_args",
     "train_ppo",
 ]
@@ -359,7 +360,53 @@ def evaluate_policy(
     }
 
 
-def _episode_stats(data: TensorDictBase) -> dict[str, float]:
+def ppo_update(
+    loss_module: ClipPPOLoss,
+    buffer: TensorDictReplayBuffer,
+    optimizer: torch.optim.Optimizer,
+    params: list[nn.Parameter],
+    *,
+    update_epochs: int,
+    num_minibatches: int,
+    max_grad_norm: float,
+    target_kl: float | None,
+) -> dict[str, float]:
+    """The PPO update of one batch: ``update_epochs`` passes of ``num_minibatches`` steps.
+
+    ``buffer`` holds the batch (with advantages) and samples without replacement,
+    so one pass visits every transition once. The loss is the sum of the
+    ``loss_*`` entries of ``loss_module``; gradients are clipped to
+    ``max_grad_norm``. Like ManiSkill's PPO, the remaining epochs are skipped
+    once an epoch's mean approximate KL exceeds ``target_kl``.
+
+    Returns:
+        Means over the gradient steps of ``loss_objective``, ``loss_critic``,
+        ``kl_approx``, ``clip_fraction``, ``grad_norm``; and ``update_steps``.
+    """
+    sums: dict[str, float] = {}
+    steps = 0
+    for _epoch in range(update_epochs):
+        epoch_kl = 0.0
+        for _ in range(num_minibatches):
+            losses = loss_module(buffer.sample())
+            total = sum(v for k, v in losses.items() if k.startswith("loss_"))
+            optimizer.zero_grad()
+            total.backward()
+            grad_norm = nn.utils.clip_grad_norm_(params, max_grad_norm)
+            optimizer.step()
+            steps += 1
+            epoch_kl += float(losses["kl_approx"].detach())
+            for k in ("loss_objective", "loss_critic", "kl_approx", "clip_fraction"):
+                sums[k] = sums.get(k, 0.0) + float(losses[k].detach())
+            sums["grad_norm"] = sums.get("grad_norm", 0.0) + float(grad_norm)
+        if target_kl is not None and epoch_kl / num_minibatches > target_kl:
+            break
+    out = {k: v / max(steps, 1) for k, v in sums.items()}
+    out["update_steps"] = float(steps)
+    return out
+
+
+def _episode_stats(data: TensorDictBase, length_key: str = "step_count") -> dict[str, float]:
     done = data["next", "done"].squeeze(-1)
     n = int(done.sum())
     if n == 0:
@@ -369,7 +416,7 @@ def _episode_stats(data: TensorDictBase) -> dict[str, float]:
         "train/episodes": float(n),
         "train/success_rate": float(nxt.get(SUCCESS_KEY).squeeze(-1)[done].float().mean()),
         "train/episode_return": float(nxt["episode_reward"].squeeze(-1)[done].mean()),
-        "train/episode_length": float(nxt["step_count"].squeeze(-1)[done].float().mean()),
+        "train/episode_length": float(nxt[length_key].squeeze(-1)[done].float().mean()),
     }
 
 
@@ -406,9 +453,13 @@ def _make_collector(
             auto_register_policy_transforms=False,
         )
     else:
-        # SAPIEN hangs in forked children; TorchRL takes the global start method.
-        if torch.multiprocessing.get_start_method(allow_none=True) is None:
-            torch.multiprocessing.set_start_method("forkserver")
+        # TorchRL starts its workers with the global start method (spawn unless set);
+        # SAPIEN hangs in forked children, so refuse fork outright
+        if torch.multiprocessing.get_start_method(allow_none=True) == "fork":
+            raise ValueError(
+                "num_workers > 1 needs the 'spawn' or 'forkserver' start method; SAPIEN hangs"
+                " under 'fork' (torch.multiprocessing.set_start_method('spawn', force=True))"
+            )
         collector = MultiSyncCollector(
             [env_fn] * config.num_workers,
             actor,
@@ -486,7 +537,8 @@ def train_ppo(
         loss_critic_type="l2",
         normalize_advantage=True,
     )
-    optimizer = torch.optim.Adam(loss_module.parameters(), lr=config.lr, eps=1e-5)
+    params = [p for p in loss_module.parameters() if p.requires_grad]
+    optimizer = torch.optim.Adam(params, lr=config.lr, eps=1e-5)
     log_std = actor.module[0].module[1].state_independent_scale
     iteration, frames = 0, 0
     if ckpt is not None:
@@ -546,33 +598,19 @@ def train_ppo(
                     data = gae(data)
                 buffer.empty()
                 buffer.extend(data.reshape(-1))
-                sums: dict[str, float] = {}
-                steps = 0
-                for _epoch in range(config.update_epochs):
-                    epoch_kl = 0.0
-                    for _ in range(config.num_minibatches):
-                        losses = loss_module(buffer.sample())
-                        total = sum(v for k, v in losses.items() if k.startswith("loss_"))
-                        optimizer.zero_grad()
-                        total.backward()
-                        grad_norm = nn.utils.clip_grad_norm_(
-                            loss_module.parameters(), config.max_grad_norm
-                        )
-                        optimizer.step()
-                        steps += 1
-                        epoch_kl += float(losses["kl_approx"].detach())
-                        for k in ("loss_objective", "loss_critic", "kl_approx", "clip_fraction"):
-                            sums[k] = sums.get(k, 0.0) + float(losses[k].detach())
-                        sums["grad_norm"] = sums.get("grad_norm", 0.0) + float(grad_norm)
-                    if (
-                        config.target_kl is not None
-                        and epoch_kl / config.num_minibatches > config.target_kl
-                    ):
-                        break
+                stats = ppo_update(
+                    loss_module,
+                    buffer,
+                    optimizer,
+                    params,
+                    update_epochs=config.update_epochs,
+                    num_minibatches=config.num_minibatches,
+                    max_grad_norm=config.max_grad_norm,
+                    target_kl=config.target_kl,
+                )
                 collector.update_policy_weights_()
                 now = time.time()
-                row.update({f"train/{k}": v / steps for k, v in sums.items()})
-                row["train/update_steps"] = float(steps)
+                row.update({f"train/{k}": v for k, v in stats.items()})
                 row["train/log_std"] = float(log_std.detach().mean())
                 row["train/lr"] = float(optimizer.param_groups[0]["lr"])
                 row["time/steps_per_s"] = n / max(now - t_last, 1e-9)
