@@ -1,3 +1,18 @@
-"""torchrl_wamopd.trainers."""
+"""torchrl_wamopd.trainers: the OPD trainer (TorchRL Trainer + hooks) and the release pipeline."""
 
-__all__: list[str] = []
+from torchrl_wamopd.trainers.config import OPDConfig, beta_at
+from torchrl_wamopd.trainers.mixing import BetaMixingPolicy
+from torchrl_wamopd.trainers.opd import OPDOptimizationStepper, OPDTrainer, make_logger
+from torchrl_wamopd.trainers.release import ReleaseConfig, load_released, release
+
+__all__ = [
+    "BetaMixingPolicy",
+    "OPDConfig",
+    "OPDOptimizationStepper",
+    "OPDTrainer",
+    "ReleaseConfig",
+    "beta_at",
+    "load_released",
+    "make_logger",
+    "release",
+]

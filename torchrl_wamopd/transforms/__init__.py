@@ -1,6 +1,8 @@
-"""torchrl_wamopd.transforms: frame encoding and the history window (env and replay buffer)."""
+"""torchrl_wamopd.transforms: frame encoding, the history window, teacher labels, the WAM env."""
 
 from torchrl_wamopd.transforms.encode_frames import EncodeFrames
 from torchrl_wamopd.transforms.history import WAMHistory, build_history_contexts
+from torchrl_wamopd.transforms.teacher_labeler import TeacherLabeler
+from torchrl_wamopd.transforms.wam_env import make_wam_env
 
-__all__ = ["EncodeFrames", "WAMHistory", "build_history_contexts"]
+__all__ = ["EncodeFrames", "TeacherLabeler", "WAMHistory", "build_history_contexts", "make_wam_env"]

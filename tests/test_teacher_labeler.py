@@ -1,0 +1,144 @@
+"""TeacherLabeler: labels are the frozen teacher's outputs for the stored contexts and noise."""
+
+import pytest
+import torch
+from tensordict import TensorDict
+from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
+
+from torchrl_wamopd.models import WAMConfig
+from torchrl_wamopd.modules import LockedNoiseBank, WAMPolicy, WorldActionModel
+from torchrl_wamopd.transforms.teacher_labeler import TeacherLabeler
+
+CFG = WAMConfig(
+    num_blocks=1,
+    width=32,
+    num_heads=2,
+    history=2,
+    chunk=2,
+    action_dim=3,
+    latent_channels=2,
+    latent_size=4,
+    proprio_dim=4,
+    task_cond_dim=3,
+)
+
+
+def _contexts(n: int, seed: int = 0) -> TensorDict:
+    g = torch.Generator().manual_seed(seed)
+    td = TensorDict(
+        {
+            ("history", "latents"): torch.randn(n, 2, 2, 4, 4, generator=g),
+            ("history", "actions"): torch.randn(n, 2, 2, 3, generator=g),
+            ("history", "mask"): torch.ones(n, 2, dtype=torch.bool),
+            "proprio": torch.randn(n, 4, generator=g),
+            "task_cond": torch.randn(n, 3, generator=g),
+            "scene_seed": torch.arange(n, dtype=torch.int64) // 3,
+            "macro_step": torch.arange(n, dtype=torch.int64) % 3,
+        },
+        [n],
+    )
+    # a student plan, as WAMPolicy writes it during collection
+    student = WorldActionModel(CFG, sampler="consistency")
+    WAMPolicy(student, generator=torch.Generator().manual_seed(1))(td)
+    return td
+
+
+@pytest.fixture(scope="module")
+def teacher():
+    torch.manual_seed(0)
+    return WorldActionModel(CFG, sampler="euler", video_steps=3, action_steps=3)
+
+
+def _expected(teacher, td, mode="coherent"):
+    """The teacher run by hand, context by context, on the bank's noise."""
+    bank = LockedNoiseBank("teacher", 0)
+    plans, chunks = [], []
+    for i in range(td.shape[0]):
+        one = td[i : i + 1].select(*teacher.in_keys).clone()
+        seed, idx = int(td["scene_seed"][i]), int(td["macro_step"][i])
+        ev = bank.noise(seed=seed, role="teacher_video", chunk_index=idx, shape=(1, 2, 4, 4))
+        ea = bank.noise(seed=seed, role="teacher_action", chunk_index=idx, shape=(2, 3))
+        with torch.no_grad():
+            teacher.plan_video(one, noise=ev[None])
+            if mode == "exact_condition":
+                one["video_plan"] = td["video_plan"][i : i + 1]
+            teacher.act(one, noise=ea[None])
+        plans.append(one["video_plan"])
+        chunks.append(one["action_chunk"])
+    return torch.cat(plans), torch.cat(chunks)
+
+
+def test_labels_on_extend_are_teacher_outputs_and_stable(teacher):
+    td = _contexts(7)
+    rb = TensorDictReplayBuffer(storage=LazyTensorStorage(7), batch_size=3)
+    rb.append_transform(TeacherLabeler(teacher, batch_size=3), invert=True)
+    rb.extend(td.clone())
+    stored = rb.storage[:7]
+    plan, chunk = _expected(teacher, td)
+    torch.testing.assert_close(stored["teacher", "video_plan"], plan, rtol=1e-5, atol=1e-5)
+    torch.testing.assert_close(stored["teacher", "action_chunk"], chunk, rtol=1e-5, atol=1e-5)
+    # sampling reads the stored labels (the transform's read direction is the identity)
+    for _ in range(3):
+        sample = rb.sample()
+        idx = sample["index"] if "index" in sample.keys() else None
+        assert ("teacher", "action_chunk") in sample.keys(True)
+        if idx is not None:
+            torch.testing.assert_close(sample["teacher", "action_chunk"], chunk[idx])
+    # the student's entries are untouched
+    torch.testing.assert_close(stored["video_plan"], td["video_plan"])
+
+
+def test_exact_condition_uses_the_student_plan(teacher):
+    td = _contexts(4)
+    coherent = TeacherLabeler(teacher)(td.clone())
+    exact = TeacherLabeler(teacher, mode="exact_condition")(td.clone())
+    _, chunk = _expected(teacher, td, mode="exact_condition")
+    torch.testing.assert_close(exact["teacher", "action_chunk"], chunk, rtol=1e-5, atol=1e-5)
+    torch.testing.assert_close(exact["teacher", "video_plan"], coherent["teacher", "video_plan"])
+    assert not torch.allclose(exact["teacher", "action_chunk"], coherent["teacher", "action_chunk"])
+
+
+def test_batching_and_postproc_give_the_same_labels(teacher):
+    td = _contexts(5)
+    a = TeacherLabeler(teacher, batch_size=1)(td.clone())
+    b = TeacherLabeler(teacher, batch_size=64)(td.clone())
+    torch.testing.assert_close(a["teacher", "action_chunk"], b["teacher", "action_chunk"])
+    # a collector batch [envs, time] is labelled the same way
+    c = TeacherLabeler(teacher)(td.clone().unsqueeze(0))
+    torch.testing.assert_close(c["teacher", "action_chunk"][0], a["teacher", "action_chunk"])
+
+
+def test_contexts_without_ids_are_hashed(teacher):
+    td = _contexts(3).exclude("scene_seed", "macro_step")
+    lab = TeacherLabeler(teacher)
+    x = lab(td.clone())["teacher", "action_chunk"]
+    y = lab(td.clone())["teacher", "action_chunk"]
+    torch.testing.assert_close(x, y)
+    assert not torch.allclose(x[0], x[1])
+
+
+def test_existing_labels_are_kept_unless_overwrite(teacher):
+    td = _contexts(2)
+    td["teacher", "action_chunk"] = torch.zeros(2, 2, 3)
+    td["teacher", "video_plan"] = torch.zeros(2, 1, 2, 4, 4)
+    assert TeacherLabeler(teacher)(td.clone())["teacher", "action_chunk"].abs().sum() == 0
+    relabeled = TeacherLabeler(teacher, overwrite=True)(td.clone())
+    assert relabeled["teacher", "action_chunk"].abs().sum() > 0
+
+
+def test_missing_key_names_it(teacher):
+    td = _contexts(2).exclude("proprio")
+    with pytest.raises(KeyError, match="proprio"):
+        TeacherLabeler(teacher)(td)
+    with pytest.raises(KeyError, match="video_plan"):
+        TeacherLabeler(teacher, mode="exact_condition")(_contexts(2).exclude("video_plan"))
+    with pytest.raises(ValueError, match="mode"):
+        TeacherLabeler(teacher, mode="nope")
+
+
+def test_teacher_is_frozen(teacher):
+    before = {k: v.clone() for k, v in teacher.state_dict().items()}
+    TeacherLabeler(teacher)(_contexts(3))
+    assert all(not p.requires_grad for p in teacher.parameters())
+    for k, v in teacher.state_dict().items():
+        assert torch.equal(v, before[k])

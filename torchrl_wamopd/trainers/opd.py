@@ -1,0 +1,609 @@
+"""OPDTrainer: WAM-OPD as a TorchRL algorithm on ``torchrl.trainers.Trainer`` and its hooks.
+
+One outer trainer iteration is one *epoch* over a fixed package (``mode="fixed_package"``,
+the paper's recipe) or one *round* of fresh student collection, teacher labelling and
+bounded updates (``mode="iterative"``, the paper's stated next step). Hooks:
+
+* ``batch_process``       -- write fresh contexts into the replay buffer; the
+  :class:`~torchrl_wamopd.transforms.TeacherLabeler` labels them on write;
+* ``pre_epoch``           -- a permutation of the buffer drawn from ``(seed, iteration,
+  epoch)``, so sampling is reproducible and resumable;
+* ``process_optim_batch`` -- the next minibatch of that permutation (``StopIteration``
+  ends the epoch);
+* the optimisation stepper -- :class:`OPDOptimizationStepper` (OPD loss, gradient
+  interaction diagnostic, clipping, AdamW on the LoRA parameters only);
+* ``post_steps``          -- checkpoint (adapters, optimiser, RNG, buffer, config),
+  screening evaluation, checkpoint selection, logging.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import shutil
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import torch
+from tensordict import TensorDict, TensorDictBase
+from torchrl.collectors import Collector
+from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
+from torchrl.trainers import Trainer
+from torchrl.trainers.trainers import OptimizationStepper
+
+from torchrl_wamopd.modules import (
+    LockedNoiseBank,
+    WAMPolicy,
+    WorldActionModel,
+    apply_joint_lora,
+    has_lora,
+    load_lora_adapters,
+    lora_parameters,
+    save_lora_adapters,
+)
+from torchrl_wamopd.objectives import OPDLoss, gradient_interaction
+from torchrl_wamopd.trainers.config import OPDConfig, beta_at
+from torchrl_wamopd.trainers.mixing import BetaMixingPolicy
+from torchrl_wamopd.transforms.teacher_labeler import TeacherLabeler
+
+__all__ = ["OPDOptimizationStepper", "OPDTrainer", "make_logger"]
+
+#: Entries of a collected context that OPD keeps (everything the student, the teacher
+#: and the diagnostics read); pixels and the "next" sub-TensorDict are dropped.
+_CONTEXT_KEYS = (
+    ("history", "latents"),
+    ("history", "actions"),
+    ("history", "mask"),
+    "proprio",
+    "task_cond",
+    "video_plan",
+    "action_chunk",
+    ("noise", "video"),
+    ("noise", "action"),
+    "scene_seed",
+    "macro_step",
+)
+
+
+def _mix_seed(*parts: int) -> int:
+    """A 63-bit seed from integers (stable across processes)."""
+    import hashlib
+
+    text = "|".join(str(int(p)) for p in parts)
+    return int.from_bytes(hashlib.sha256(text.encode()).digest()[:8], "little") >> 1
+
+
+def make_logger(kind: str, out_dir: str | Path, *, exp_name: str = "opd"):
+    """A TorchRL logger (``"csv"``, ``"tensorboard"`` or ``"wandb"``) writing under ``out_dir``.
+
+    Examples:
+        >>> import tempfile
+        >>> make_logger("csv", tempfile.mkdtemp()).__class__.__name__
+        'CSVLogger'
+    """
+    from torchrl.record.loggers import CSVLogger
+
+    if kind == "csv":
+        return CSVLogger(exp_name=exp_name, log_dir=str(out_dir))
+    if kind == "tensorboard":
+        from torchrl.record.loggers import TensorboardLogger
+
+        return TensorboardLogger(exp_name=exp_name, log_dir=str(out_dir))
+    if kind == "wandb":
+        from torchrl.record.loggers import WandbLogger
+
+        return WandbLogger(exp_name=exp_name, save_dir=str(out_dir), offline=True)
+    raise ValueError(f"logger must be 'csv', 'tensorboard' or 'wandb', got {kind!r}")
+
+
+class OPDOptimizationStepper(OptimizationStepper):
+    """One OPD optimiser step: loss, optional gradient-interaction diagnostic, update.
+
+    Keyword Args:
+        params: the trainable (LoRA) parameters.
+        grad_interaction_every: compute the video/action gradient cosine every N steps
+            (0 disables it).
+        clip_norm: gradient-norm clipping (``None``: no clipping).
+    """
+
+    def __init__(
+        self,
+        *,
+        params: list[torch.nn.Parameter],
+        grad_interaction_every: int = 10,
+        clip_norm: float | None = 1.0,
+    ):
+        self.params = list(params)
+        self.grad_interaction_every = int(grad_interaction_every)
+        self.clip_norm = clip_norm
+        self.steps = 0
+
+    def step(self, trainer: Trainer, sub_batch: TensorDictBase) -> TensorDictBase:
+        losses = trainer.loss_module(sub_batch)
+        metrics = {}
+        if self.grad_interaction_every and self.steps % self.grad_interaction_every == 0:
+            gi = gradient_interaction(losses, self.params)
+            metrics["grad_cosine_video_action"] = torch.as_tensor(float(gi))
+        total = sum(v for k, v in losses.items() if k.startswith("loss_"))
+        total.backward()
+        if self.clip_norm is not None:
+            gn = torch.nn.utils.clip_grad_norm_(self.params, self.clip_norm)
+        else:
+            gn = torch.sqrt(sum(p.grad.pow(2).sum() for p in self.params if p.grad is not None))
+        trainer.optimizer.step()
+        trainer.optimizer.zero_grad(set_to_none=True)
+        self.steps += 1
+        out = losses.detach().clone()
+        out.set("loss_total", total.detach())
+        out.set("grad_norm", torch.as_tensor(float(gn)))
+        for k, v in metrics.items():
+            out.set(k, v)
+        log = getattr(trainer, "_log_scalars", None)
+        if log is not None:
+            log({f"train/{k}": float(v) for k, v in out.items() if v.numel() == 1}, step=self.steps)
+        return out
+
+    def state_dict(self) -> dict[str, Any]:
+        return {"steps": self.steps}
+
+    def load_state_dict(self, state_dict: dict[str, Any]) -> None:
+        self.steps = int(state_dict.get("steps", 0))
+
+
+class _OPDSource:
+    """The trainer's data source: one item per outer iteration (epoch or round).
+
+    A fresh item (``batch["fresh"]``) holds newly collected student contexts; a reused
+    one (later epochs of a fixed package) is an empty marker: the data is in the buffer.
+    """
+
+    init_random_frames = 0
+
+    def __init__(self, trainer: OPDTrainer):
+        self._trainer = trainer
+
+    def __iter__(self):
+        t = self._trainer
+        while t.iteration < min(t.config.iterations, t.stop_after):
+            fresh = t.config.mode == "iterative" or len(t.replay_buffer) == 0
+            if fresh:
+                batch = t.collect(t.iteration)
+            else:
+                batch = TensorDict({}, batch_size=[t.config.contexts])
+            batch.set_non_tensor("fresh", fresh)
+            yield batch
+
+    # The Trainer treats its collector as a TorchRL collector; these are all it needs.
+    def shutdown(self, *args, **kwargs) -> None:
+        return None
+
+    def set_seed(self, seed: int, static_seed: bool = False) -> int:
+        return seed
+
+    def update_policy_weights_(self, *args, **kwargs) -> None:
+        return None
+
+    def state_dict(self) -> dict:
+        return {}
+
+    def load_state_dict(self, state_dict: dict) -> None:
+        return None
+
+
+class OPDTrainer(Trainer):
+    """On-policy distillation of a one-step WAM student from a frozen many-step teacher.
+
+    The student acts (its deployment graph; optionally DAgger beta-mixed with the
+    teacher in iterative mode), the :class:`~torchrl_wamopd.transforms.TeacherLabeler`
+    labels exactly the histories it visited when they are written into a TorchRL
+    replay buffer, and rank-``r`` JointLoRA adapters on the shared blocks are trained
+    with :class:`~torchrl_wamopd.objectives.OPDLoss` (paper eq. objective).
+
+    Checkpoints are written after each epoch (fixed package) or round (iterative):
+    ``checkpoints/iter_XXX/{adapters.safetensors, optimizer.pt, state.json}`` plus the
+    replay buffer under ``buffer/``; ``resume=True`` continues from the last complete
+    one and ends with the same adapters as an uninterrupted run. Every iteration the
+    student is screened on ``config.screening_seeds`` and the best checkpoint by the
+    predeclared order (success, then progress, then calibration loss) is copied to
+    ``selected/adapters.safetensors``.
+
+    Args:
+        student: the released student (``sampler="consistency"``); JointLoRA is
+            applied here if it has none.
+        teacher: the frozen teacher (``sampler="euler"``).
+        env_fn: factory of the env a WAM policy runs in (see
+            :func:`~torchrl_wamopd.transforms.make_wam_env`); it must produce
+            episodes of ``config.macro_steps_per_trajectory`` macro-steps at most.
+
+    Keyword Args:
+        config: the :class:`OPDConfig`.
+        out_dir: run folder (config, logs, checkpoints, buffer, screening results).
+        resume: continue from the last checkpoint in ``out_dir``.
+        progress: tqdm progress bars.
+        logger: a TorchRL logger (default: ``make_logger(config.logger, out_dir)``).
+        screen: run the screening evaluation each iteration (disable for speed).
+    """
+
+    def __init__(
+        self,
+        student: WorldActionModel,
+        teacher: WorldActionModel,
+        env_fn: Callable[[], Any],
+        *,
+        config: OPDConfig | None = None,
+        out_dir: str | Path,
+        resume: bool = False,
+        progress: bool = True,
+        logger=None,
+        screen: bool = True,
+    ):
+        config = config if config is not None else OPDConfig()
+        out_dir = Path(out_dir)
+        out_dir.mkdir(parents=True, exist_ok=True)
+        cfg_path = out_dir / "config.json"
+        if resume and cfg_path.exists():
+            stored = OPDConfig.load(cfg_path)
+            if stored != config:
+                diff = {
+                    k: (v, getattr(config, k))
+                    for k, v in stored.to_dict().items()
+                    if config.to_dict()[k] != v
+                }
+                raise ValueError(
+                    f"cannot resume {out_dir}: config differs from the stored one {diff}"
+                )
+        config.save(cfg_path)
+
+        if not has_lora(student):
+            apply_joint_lora(student, rank=config.lora_rank, alpha=config.lora_alpha)
+        params = [p for _, p in lora_parameters(student)]
+        if not params:
+            raise ValueError("the student has no LoRA parameters to train")
+        for p in teacher.parameters():
+            p.requires_grad_(False)
+        teacher.eval()
+
+        loss = OPDLoss(
+            student,
+            video_coeff=config.video_coeff,
+            action_coeff=config.action_coeff,
+            flow_coeff=config.flow_coeff,
+            delta=config.delta,
+            penalty=config.penalty,
+            action_only=config.action_only,
+        )
+        optimizer = torch.optim.AdamW(params, lr=config.lr, weight_decay=config.weight_decay)
+        self.config = config
+        self.out_dir = out_dir
+        self.student, self.teacher = student, teacher
+        self.env_fn = env_fn
+        self.screen_enabled = screen
+        self.iteration = 0
+        self.env_steps = 0
+        self.history: list[dict] = []
+        self.labeler = TeacherLabeler(
+            teacher,
+            mode=config.label_mode,
+            noise_bank=LockedNoiseBank(config.task, "teacher"),
+            batch_size=config.label_batch_size,
+        )
+        capacity = config.contexts * (config.rounds if config.aggregate else 1)
+        buffer = self._make_buffer(capacity)
+        self.calibration: TensorDictBase | None = None
+        self._perm: torch.Tensor | None = None
+        self._cursor = 0
+        self._epoch = 0
+        logger = logger if logger is not None else make_logger(config.logger, out_dir)
+        stepper = OPDOptimizationStepper(
+            params=params,
+            grad_interaction_every=config.grad_interaction_every,
+            clip_norm=config.grad_clip,
+        )
+        super().__init__(
+            collector=_OPDSource(self),
+            total_frames=config.iterations * config.contexts,
+            frame_skip=1,
+            optim_steps_per_batch=None,
+            loss_module=loss,
+            optimizer=optimizer,
+            optimization_stepper=stepper,
+            logger=logger,
+            clip_grad_norm=config.grad_clip is not None,
+            clip_norm=config.grad_clip,
+            progress_bar=progress,
+            num_epochs=1 if config.mode == "fixed_package" else config.epochs,
+            log_interval=1,
+            save_trainer_interval=10**12,
+            auto_log_optim_steps=False,
+        )
+        self.stepper = stepper
+        self.replay_buffer = buffer  # after Trainer.__init__, which resets the attribute
+        self.register_op("batch_process", self._write_batch)
+        self.register_op("pre_epoch", self._start_epoch)
+        self.register_op("process_optim_batch", self._next_minibatch)
+        self.register_op("post_steps", self._end_iteration)
+        self._last_beta = 0.0
+        self.stop_after = config.iterations
+        self._t0 = time.time()
+        if resume:
+            self._resume()
+
+    # ------------------------------------------------------------------ constructors
+    @classmethod
+    def from_env(
+        cls,
+        env_fn: Callable[[], Any],
+        student: WorldActionModel,
+        teacher: WorldActionModel,
+        config: OPDConfig | None = None,
+        **kwargs,
+    ) -> OPDTrainer:
+        """Build a trainer from an env factory and the two models (TorchRL ``from_env`` style)."""
+        return cls(student, teacher, env_fn, config=config, **kwargs)
+
+    def _make_buffer(self, capacity: int) -> TensorDictReplayBuffer:
+        rb = TensorDictReplayBuffer(
+            storage=LazyTensorStorage(capacity), batch_size=self.config.batch_size
+        )
+        rb.append_transform(self.labeler, invert=True)  # label on write, stored once
+        return rb
+
+    # ------------------------------------------------------------------ collection
+    def _policy(self, round_index: int, gen: torch.Generator):
+        student = WAMPolicy(self.student, generator=gen)
+        c = self.config
+        beta = (
+            beta_at(
+                c.beta_schedule, round_index, beta0=c.beta0, rounds=c.rounds, decay=c.beta_decay
+            )
+            if c.mode == "iterative"
+            else 0.0
+        )
+        if beta <= 0.0:
+            return student, 0.0
+        teacher = WAMPolicy(self.teacher, generator=gen)
+        return BetaMixingPolicy(student, teacher, beta=beta, generator=gen), beta
+
+    @torch.no_grad()
+    def rollout_contexts(self, *, frames: int, seed: int, round_index: int = 0) -> TensorDictBase:
+        """Collect ``frames`` student macro-steps with a TorchRL :class:`Collector`.
+
+        Scene seeds and policy noise derive from ``seed``; returns the kept context
+        entries (flat ``[frames]``), with ``"episode"`` ids and the executed flag.
+        """
+        gen = torch.Generator().manual_seed(_mix_seed(seed, 1))
+        policy, beta = self._policy(round_index, gen)
+        collector = Collector(
+            self.env_fn,
+            policy,
+            frames_per_batch=frames,
+            total_frames=frames,
+            max_frames_per_traj=self.config.macro_steps_per_trajectory,
+            auto_register_policy_transforms=False,
+        )
+        collector.set_seed(_mix_seed(seed, 2) % (2**31 - 1))
+        try:
+            batch = next(iter(collector))
+        finally:
+            collector.shutdown()
+        batch = batch.reshape(-1)
+        if ("collector", "mask") in batch.keys(True):
+            batch = batch[batch.get(("collector", "mask"))]
+        keep = [k for k in _CONTEXT_KEYS if k in batch.keys(True)]
+        out = batch.select(*keep).clone()
+        traj = batch.get(("collector", "traj_ids"), None)
+        if traj is not None:
+            out.set("episode", traj.reshape(-1).long())
+        out.set("success", batch.get(("next", "info", "success")).reshape(-1))
+        # eps_a of the flow-matching term, stored with the context so training is replayable.
+        c = self.student.config
+        flow_gen = torch.Generator().manual_seed(_mix_seed(seed, 3))
+        out.set(
+            ("noise", "flow"), torch.randn(out.shape[0], c.chunk, c.action_dim, generator=flow_gen)
+        )
+        if ("mixing", "teacher_executed") in batch.keys(True):
+            out.set("teacher_executed", batch.get(("mixing", "teacher_executed")).reshape(-1))
+        self._last_beta = beta
+        self.env_steps += int(frames) * self._chunk
+        return out
+
+    @property
+    def _chunk(self) -> int:
+        return self.student.config.chunk
+
+    def collect(self, iteration: int) -> TensorDictBase:
+        """The student contexts of one package (fixed) or round (iterative)."""
+        c = self.config
+        if self.calibration is None and c.calibration_trajectories > 0:
+            frames = c.calibration_trajectories * c.macro_steps_per_trajectory
+            calib = self.rollout_contexts(frames=frames, seed=_mix_seed(c.seed, 10_000))
+            self.calibration = self.labeler.label(calib)
+        return self.rollout_contexts(
+            frames=c.contexts, seed=_mix_seed(c.seed, iteration), round_index=iteration
+        )
+
+    # ------------------------------------------------------------------ hooks
+    def _write_batch(self, batch: TensorDictBase) -> TensorDictBase:
+        if batch.get_non_tensor("fresh"):
+            if not self.config.aggregate:
+                self.replay_buffer.empty()
+            data = batch.exclude("fresh")
+            n_traj = int(torch.unique(data["episode"]).numel()) if "episode" in data.keys() else -1
+            self.replay_buffer.extend(data)  # TeacherLabeler labels on write
+            self._log_scalars(
+                {
+                    "collect/contexts": data.shape[0],
+                    "collect/trajectories": n_traj,
+                    "collect/student_success_rate": float(data["success"].float().mean()),
+                    "collect/beta": self._last_beta,
+                    "collect/buffer_size": len(self.replay_buffer),
+                }
+            )
+        return batch
+
+    def _start_epoch(self, batch: TensorDictBase) -> TensorDictBase:
+        n = len(self.replay_buffer)
+        g = torch.Generator().manual_seed(
+            _mix_seed(self.config.seed, 7, self.iteration, self._epoch)
+        )
+        self._perm = torch.randperm(n, generator=g)
+        self._cursor = 0
+        self._epoch += 1
+        return batch
+
+    def _next_minibatch(self, batch: TensorDictBase) -> TensorDictBase:
+        if self._perm is None or self._cursor >= self._perm.numel():
+            raise StopIteration
+        idx = self._perm[self._cursor : self._cursor + self.config.batch_size]
+        self._cursor += self.config.batch_size
+        return self.replay_buffer.storage[idx]
+
+    def _log_scalars(self, values: dict[str, float], step: int | None = None) -> None:
+        step = self.stepper.steps if step is None else step
+        if self.logger is not None:
+            for k, v in values.items():
+                self.logger.log_scalar(k, float(v), step=step)
+
+    # ------------------------------------------------------------------ screening
+    def calibration_loss(self) -> float | None:
+        """The OPD loss on the disjoint calibration trajectories (no gradient)."""
+        if self.calibration is None:
+            return None
+        with torch.no_grad():
+            out = self.loss_module(self.calibration.clone())
+        return float(sum(v for k, v in out.items() if k.startswith("loss_")))
+
+    def screen(self) -> dict[str, float | None]:
+        """Screening-split success / progress of the current student, and calibration loss."""
+        from torchrl_wamopd.evaluation import paired_evaluate
+
+        c = self.config
+        res = {"success": None, "progress": None}
+        if self.screen_enabled and c.screening_seeds:
+            result = paired_evaluate(
+                {"student": WAMPolicy(self.student)},
+                self.env_fn,
+                seeds=list(c.screening_seeds),
+                noise_banks=list(c.screening_banks),
+                max_macro_steps=c.macro_steps_per_trajectory,
+                task=c.task,
+                progress_bar=False,
+            )
+            res["success"] = result.success_rate("student")
+            prog = [p for p in result.outcomes("student", "progress") if p is not None]
+            res["progress"] = float(sum(prog) / len(prog)) if prog else None
+        res["calibration_loss"] = self.calibration_loss()
+        return res
+
+    @staticmethod
+    def selection_key(entry: dict) -> tuple:
+        """Predeclared order: higher success, then higher progress, then lower calibration loss."""
+
+        def val(x, default):
+            return default if x is None or (isinstance(x, float) and math.isnan(x)) else x
+
+        return (
+            val(entry.get("success"), -1.0),
+            val(entry.get("progress"), -math.inf),
+            -val(entry.get("calibration_loss"), math.inf),
+        )
+
+    # ------------------------------------------------------------------ checkpoints
+    @property
+    def checkpoint_dir(self) -> Path:
+        return self.out_dir / "checkpoints"
+
+    def _end_iteration(self) -> None:
+        self.iteration += 1
+        screen = self.screen()
+        entry = {
+            "iteration": self.iteration,
+            "optim_steps": int(self.stepper.steps),
+            "env_steps": int(self.env_steps),
+            "wall_s": round(time.time() - self._t0, 2),
+            **screen,
+        }
+        self.history.append(entry)
+        self._log_scalars(
+            {f"screen/{k}": v for k, v in screen.items() if v is not None}
+            | {"env_steps": self.env_steps, "wall_s": entry["wall_s"]}
+        )
+        self.save_checkpoint()
+        best = max(self.history, key=self.selection_key)
+        sel = self.out_dir / "selected"
+        sel.mkdir(exist_ok=True)
+        shutil.copyfile(
+            self.checkpoint_dir / f"iter_{best['iteration']:03d}" / "adapters.safetensors",
+            sel / "adapters.safetensors",
+        )
+        (sel / "selection.json").write_text(
+            json.dumps({"selected": best, "history": self.history}, indent=2)
+        )
+
+    def save_checkpoint(self) -> Path:
+        """Write adapters, optimiser, RNG state, buffer and counters for this iteration."""
+        d = self.checkpoint_dir / f"iter_{self.iteration:03d}"
+        d.mkdir(parents=True, exist_ok=True)
+        save_lora_adapters(self.student, d / "adapters.safetensors")
+        torch.save(self.optimizer.state_dict(), d / "optimizer.pt")
+        torch.save({"torch": torch.get_rng_state()}, d / "rng.pt")
+        # Buffer and calibration set as memory-mapped TensorDicts (JSON + raw arrays, no pickle).
+        buf = self.out_dir / "buffer"
+        if buf.exists():
+            shutil.rmtree(buf)
+        self.replay_buffer.storage[: len(self.replay_buffer)].memmap(buf)
+        if self.calibration is not None:
+            if (d / "calibration").exists():
+                shutil.rmtree(d / "calibration")
+            self.calibration.memmap(d / "calibration")
+        state = {
+            "iteration": self.iteration,
+            "optim_steps": int(self.stepper.steps),
+            "collected_frames": int(self.collected_frames),
+            "env_steps": int(self.env_steps),
+            "epoch_counter": self._epoch,
+            "stepper": self.stepper.state_dict(),
+            "history": self.history,
+        }
+        # state.json last: its presence marks the checkpoint complete.
+        (d / "state.json").write_text(json.dumps(state, indent=2))
+        return d
+
+    def _resume(self) -> None:
+        done = sorted(p for p in self.checkpoint_dir.glob("iter_*") if (p / "state.json").exists())
+        if not done:
+            return
+        d = done[-1]
+        state = json.loads((d / "state.json").read_text())
+        load_lora_adapters(self.student, d / "adapters.safetensors")
+        self.optimizer.load_state_dict(torch.load(d / "optimizer.pt", weights_only=True))
+        torch.set_rng_state(torch.load(d / "rng.pt", weights_only=True)["torch"])
+        # Stored contexts carry their labels: the labeller passes them through unchanged.
+        self.replay_buffer.extend(TensorDict.load_memmap(self.out_dir / "buffer").clone())
+        if (d / "calibration").exists():
+            self.calibration = TensorDict.load_memmap(d / "calibration").clone()
+        self.iteration = state["iteration"]
+        self._optim_count = state["optim_steps"]
+        self.collected_frames = state["collected_frames"]
+        self.env_steps = state["env_steps"]
+        self._epoch = state["epoch_counter"]
+        self.stepper.load_state_dict(state["stepper"])
+        self.history = state["history"]
+
+    # ------------------------------------------------------------------ run
+    def train(self, *, max_iterations: int | None = None) -> dict:
+        """Run the remaining iterations (at most ``max_iterations`` more); returns the selection.
+
+        Stopping early leaves a complete checkpoint behind: a later ``resume=True``
+        trainer continues exactly where this one stopped.
+        """
+        todo = self.config.iterations - self.iteration
+        if max_iterations is not None:
+            todo = min(todo, int(max_iterations))
+        self.stop_after = self.iteration + todo
+        if todo > 0:
+            super().train()
+        sel = self.out_dir / "selected" / "selection.json"
+        return json.loads(sel.read_text()) if sel.exists() else {"history": self.history}

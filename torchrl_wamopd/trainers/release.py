@@ -1,0 +1,571 @@
+"""The release pipeline: demos -> frame codec -> teacher -> one-step student -> model card.
+
+This mirrors how the paper's starting point came about (LingBot-VA teacher, Flash-WAM
+student distilled from it) at a scale a 2-core CPU can run:
+
+1. motion-planner demonstrations replayed through ``ManiSkillEnv`` (rgb, macro-steps
+   of ``H`` relative joint targets),
+2. a frozen conv frame codec fitted on the demo frames,
+3. the teacher: a flow-matching WAM (:class:`~torchrl_wamopd.objectives.WAMFlowMatchingLoss`)
+   on history contexts built from the demos, with +-``pixel_shift`` px random-shift
+   augmentation precomputed in latent space,
+4. the released student: a copy of the teacher switched to the one-step consistency
+   parameterisation and distilled with :class:`~torchrl_wamopd.objectives.WAMConsistencyLoss`
+   for a fixed, documented budget (``student_steps``),
+5. screening evaluation of both and a model card (JSON + Markdown).
+"""
+
+from __future__ import annotations
+
+import copy
+import json
+import math
+import platform
+import shlex
+import sys
+import time
+from dataclasses import asdict, dataclass, field, fields
+from pathlib import Path
+
+import torch
+from tensordict import TensorDict, TensorDictBase
+from torchrl.objectives import SoftUpdate
+
+from torchrl_wamopd.models import CodecConfig, FrameAutoencoder, WAMConfig, fit_frame_autoencoder
+from torchrl_wamopd.modules import WAMPolicy, WorldActionModel
+from torchrl_wamopd.objectives import WAMConsistencyLoss, WAMFlowMatchingLoss
+from torchrl_wamopd.transforms.history import build_history_contexts
+from torchrl_wamopd.transforms.wam_env import make_wam_env
+
+__all__ = [
+    "ReleaseConfig",
+    "augmented_contexts",
+    "distill_student",
+    "fit_teacher",
+    "load_released",
+    "release",
+    "released_dir",
+    "screen_models",
+]
+
+CARD_SCHEMA = "torchrl_wamopd.model_card/v1"
+#: Where released checkpoints live inside the package (``torchrl_wamopd/released/<task>``).
+RELEASED_ROOT = Path(__file__).resolve().parent.parent / "released"
+
+
+@dataclass
+class ReleaseConfig:
+    """Everything that determines a release (the model card stores it verbatim).
+
+    Examples:
+        >>> cfg = ReleaseConfig(task="PushCube-v1")
+        >>> cfg.model_config().chunk, cfg.codec_config().latent_shape
+        (8, (8, 8, 8))
+        >>> ReleaseConfig.from_dict(cfg.to_dict()) == cfg
+        True
+    """
+
+    task: str = "PushCube-v1"
+    num_demos: int = 150
+    demo_seed: int = 0
+    action_chunk: int = 8
+    image_size: int = 64
+    # codec
+    latent_channels: int = 8
+    latent_size: int = 8
+    codec_hidden: int = 32
+    codec_epochs: int = 15
+    # model
+    history: int = 4
+    num_blocks: int = 4
+    width: int = 128
+    num_heads: int = 4
+    # teacher (flow matching)
+    pixel_shift: int = 4
+    augment_copies: int = 4
+    teacher_steps: int = 5000
+    teacher_batch_size: int = 64
+    teacher_lr: float = 3e-4
+    teacher_video_steps: int = 10
+    teacher_action_steps: int = 10
+    # student (consistency distillation, fixed budget)
+    student_steps: int = 200
+    student_batch_size: int = 32
+    student_lr: float = 1e-4
+    # screening
+    screening_seeds: tuple[int, ...] = field(default_factory=lambda: tuple(range(900_000, 900_010)))
+    screening_banks: tuple[int, ...] = (0,)
+    max_macro_steps: int = 20
+    seed: int = 0
+
+    def __post_init__(self):
+        self.screening_seeds = tuple(int(s) for s in self.screening_seeds)
+        self.screening_banks = tuple(int(b) for b in self.screening_banks)
+
+    def codec_config(self) -> CodecConfig:
+        """The frame codec's config."""
+        return CodecConfig(
+            image_size=self.image_size,
+            latent_channels=self.latent_channels,
+            latent_size=self.latent_size,
+            hidden=self.codec_hidden,
+        )
+
+    def model_config(
+        self, *, action_dim: int = 8, proprio_dim: int = 18, task_cond_dim: int = 3
+    ) -> WAMConfig:
+        """The WAM's config (dims of the task's env)."""
+        return WAMConfig(
+            num_blocks=self.num_blocks,
+            width=self.width,
+            num_heads=self.num_heads,
+            history=self.history,
+            chunk=self.action_chunk,
+            action_dim=action_dim,
+            latent_channels=self.latent_channels,
+            latent_size=self.latent_size,
+            proprio_dim=proprio_dim,
+            task_cond_dim=task_cond_dim,
+        )
+
+    def to_dict(self) -> dict:
+        d = asdict(self)
+        d["screening_seeds"] = list(self.screening_seeds)
+        d["screening_banks"] = list(self.screening_banks)
+        return d
+
+    @classmethod
+    def from_dict(cls, data: dict) -> ReleaseConfig:
+        known = {f.name for f in fields(cls)}
+        unknown = sorted(set(data) - known)
+        if unknown:
+            raise KeyError(f"unknown ReleaseConfig fields {unknown}")
+        return cls(**data)
+
+
+# ---------------------------------------------------------------------- data
+def _random_shift(frames: torch.Tensor, max_shift: int, gen: torch.Generator) -> torch.Tensor:
+    """DrQ-style random shift of uint8 ``[N, S, S, 3]`` frames (replicate padding)."""
+    if max_shift <= 0:
+        return frames
+    n, s = frames.shape[0], frames.shape[1]
+    x = frames.permute(0, 3, 1, 2).float()
+    x = torch.nn.functional.pad(x, (max_shift,) * 4, mode="replicate")
+    dx = torch.randint(0, 2 * max_shift + 1, (n,), generator=gen)
+    dy = torch.randint(0, 2 * max_shift + 1, (n,), generator=gen)
+    out = torch.stack([x[i, :, dy[i] : dy[i] + s, dx[i] : dx[i] + s] for i in range(n)])
+    return out.permute(0, 2, 3, 1).round().clamp(0, 255).to(torch.uint8)
+
+
+@torch.no_grad()
+def augmented_contexts(
+    demos: TensorDictBase,
+    codec: FrameAutoencoder,
+    *,
+    history: int,
+    copies: int = 1,
+    max_shift: int = 0,
+    seed: int = 0,
+) -> TensorDict:
+    """Training contexts (history + targets) from demo macro-steps, with shift augmentation.
+
+    Copy 0 is un-augmented; copies ``1..copies-1`` shift every frame (current and next)
+    independently by up to ``max_shift`` px before encoding.
+
+    Examples:
+        >>> demos = TensorDict({"pixels": torch.zeros(3, 16, 16, 3, dtype=torch.uint8),
+        ...     ("next", "pixels"): torch.zeros(3, 16, 16, 3, dtype=torch.uint8),
+        ...     "action": torch.zeros(3, 2, 8), "episode": torch.zeros(3, dtype=torch.long),
+        ...     "macro_step": torch.arange(3), "proprio": torch.zeros(3, 18),
+        ...     "task_cond": torch.zeros(3, 3)}, [3])
+        >>> codec = FrameAutoencoder(image_size=16, latent_channels=2, latent_size=4, hidden=4)
+        >>> augmented_contexts(demos, codec, history=2, copies=2, max_shift=2).shape
+        torch.Size([6])
+    """
+    gen = torch.Generator().manual_seed(seed)
+    keep = [k for k in ("action", "episode", "macro_step", "proprio", "task_cond", "scene_seed",
+                        "action_mask") if k in demos.keys()]  # fmt: skip
+    out = []
+    for c in range(copies):
+        shift = 0 if c == 0 else max_shift
+        data = demos.select(*keep).clone()
+        data.set("latent", codec.encode(_random_shift(demos["pixels"], shift, gen)))
+        data.set(
+            ("next", "latent"), codec.encode(_random_shift(demos["next", "pixels"], shift, gen))
+        )
+        ctx = build_history_contexts(data, history=history)
+        if "action_mask" in data.keys():
+            ctx.set("action_mask", data["action_mask"])
+        out.append(ctx)
+    return torch.cat(out, 0)
+
+
+def _stats(x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    flat = x.reshape(-1, x.shape[-1]).float()
+    return flat.mean(0), flat.std(0)
+
+
+# ---------------------------------------------------------------------- training
+def _train_loop(loss_fn, params, data: TensorDictBase, *, steps, batch_size, lr, seed, desc,
+                progress, after_step=None) -> list[float]:  # fmt: skip
+    """AdamW + cosine decay over random minibatches of ``data``; returns per-step losses."""
+    from tqdm.auto import tqdm
+
+    opt = torch.optim.AdamW(params, lr=lr, weight_decay=1e-4)
+    sched = torch.optim.lr_scheduler.LambdaLR(
+        opt, lambda i: 0.5 * (1 + math.cos(math.pi * min(i, steps) / max(steps, 1)))
+    )
+    gen = torch.Generator().manual_seed(seed)
+    losses = []
+    bar = tqdm(range(steps), desc=desc, disable=not progress)
+    for _ in bar:
+        idx = torch.randint(0, data.shape[0], (batch_size,), generator=gen)
+        out = loss_fn(data[idx])
+        total = sum(v for k, v in out.items() if k.startswith("loss_"))
+        opt.zero_grad(set_to_none=True)
+        total.backward()
+        torch.nn.utils.clip_grad_norm_(params, 1.0)
+        opt.step()
+        sched.step()
+        if after_step is not None:
+            after_step()
+        losses.append(float(total.detach()))
+        if len(losses) % 50 == 0:
+            bar.set_postfix(loss=sum(losses[-50:]) / 50)
+    return losses
+
+
+def fit_teacher(
+    contexts: TensorDictBase,
+    model_config: WAMConfig,
+    *,
+    steps: int,
+    batch_size: int = 64,
+    lr: float = 3e-4,
+    video_steps: int = 10,
+    action_steps: int = 10,
+    seed: int = 0,
+    progress: bool = True,
+) -> tuple[WorldActionModel, list[float]]:
+    """Train a teacher WAM by flow matching (teacher forcing) on demo contexts.
+
+    Returns the teacher (``sampler="euler"``) and its per-step loss curve.
+    """
+    torch.manual_seed(seed)
+    teacher = WorldActionModel(
+        model_config, sampler="euler", video_steps=video_steps, action_steps=action_steps
+    )
+    mean, std = _stats(contexts["target", "action_chunk"])
+    pmean, pstd = _stats(contexts["proprio"])
+    teacher.set_normalization(
+        action_mean=mean, action_std=std, proprio_mean=pmean, proprio_std=pstd
+    )
+    loss = WAMFlowMatchingLoss(teacher, generator=torch.Generator().manual_seed(seed + 1))
+    params = [p for p in teacher.parameters() if p.requires_grad]
+    curve = _train_loop(loss, params, contexts, steps=steps, batch_size=batch_size, lr=lr,
+                        seed=seed + 2, desc="teacher (flow matching)", progress=progress)  # fmt: skip
+    teacher.eval()
+    for p in teacher.parameters():
+        p.requires_grad_(False)
+    return teacher, curve
+
+
+def distill_student(
+    teacher: WorldActionModel,
+    contexts: TensorDictBase,
+    *,
+    steps: int,
+    batch_size: int = 32,
+    lr: float = 1e-4,
+    seed: int = 0,
+    progress: bool = True,
+) -> tuple[WorldActionModel, list[float]]:
+    """Flash-WAM-style one-step student: teacher weights, consistency sampler, distilled.
+
+    ``steps`` is the fixed distillation budget (0 gives the un-distilled one-step map).
+    """
+    student = WorldActionModel(
+        copy.deepcopy(teacher.network), sampler="consistency", video_steps=1, action_steps=1
+    )
+    student.load_state_dict(teacher.state_dict())
+    for p in student.parameters():
+        p.requires_grad_(True)
+    student.train()
+    curve: list[float] = []
+    if steps > 0:
+        loss = WAMConsistencyLoss(
+            student, teacher, generator=torch.Generator().manual_seed(seed + 1)
+        )
+        params = [p for p in loss.parameters() if p.requires_grad]
+        updater = SoftUpdate(loss, eps=0.95).step
+        curve = _train_loop(loss, params, contexts, steps=steps, batch_size=batch_size, lr=lr,
+                            seed=seed + 2, desc="student (consistency)", progress=progress,
+                            after_step=updater)  # fmt: skip
+    student.eval()
+    for p in student.parameters():
+        p.requires_grad_(False)
+    return student, curve
+
+
+def screen_models(
+    models: dict[str, WorldActionModel],
+    codec: FrameAutoencoder,
+    task: str,
+    *,
+    seeds,
+    banks,
+    max_macro_steps: int,
+    out_path: str | Path | None = None,
+    progress: bool = True,
+):
+    """Exact-paired screening of several WAMs on ``task`` (returns a ``PairedResult``)."""
+    from torchrl_wamopd.evaluation import paired_evaluate
+
+    cfg = next(iter(models.values())).config
+
+    def env_fn():
+        return make_wam_env(task, codec=codec, config=cfg, max_macro_steps=max_macro_steps)
+
+    return paired_evaluate(
+        {name: WAMPolicy(m) for name, m in models.items()},
+        env_fn,
+        seeds=list(seeds),
+        noise_banks=list(banks),
+        max_macro_steps=max_macro_steps,
+        task=task,
+        out_path=out_path,
+        progress_bar=progress,
+    )
+
+
+# ---------------------------------------------------------------------- pipeline
+def released_dir(task: str, root: str | Path | None = None) -> Path:
+    """Folder of a task's release (``torchrl_wamopd/released/<task>`` by default)."""
+    return Path(root) if root is not None else RELEASED_ROOT / task
+
+
+def release(
+    config: ReleaseConfig,
+    *,
+    out_dir: str | Path,
+    demos_dir: str | Path | None = None,
+    progress: bool = True,
+    command: str | None = None,
+) -> dict:
+    """Run the whole release of one task; writes ``codec/``, ``teacher/``, ``student/``,
+    ``card.json``, ``card.md`` into ``out_dir`` and returns the card.
+
+    ``demos_dir`` reuses demonstrations already generated with the same settings.
+    """
+    from torchrl_wamopd.envs.demos import generate_demos, load_demos, read_demo_metadata
+
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    t0 = time.time()
+    timings = {}
+    cfg = config
+    # 1. demonstrations
+    demos_dir = Path(demos_dir) if demos_dir is not None else out_dir / "work" / "demos"
+    if (demos_dir / "demos.json").exists():
+        meta = read_demo_metadata(demos_dir)
+        for k, want in (
+            ("task", cfg.task),
+            ("action_chunk", cfg.action_chunk),
+            ("image_size", cfg.image_size),
+        ):
+            if meta.get(k) != want:
+                raise ValueError(
+                    f"demos at {demos_dir} have {k}={meta.get(k)!r}, config wants {want!r}"
+                )
+        if meta["num_episodes"] < cfg.num_demos:
+            raise ValueError(
+                f"demos at {demos_dir} hold {meta['num_episodes']} < {cfg.num_demos} episodes"
+            )
+        rb = load_demos(demos_dir)
+    else:
+        rb = generate_demos(cfg.task, cfg.num_demos, out_dir=demos_dir, action_chunk=cfg.action_chunk,
+                            image_size=cfg.image_size, seed=cfg.demo_seed, progress=progress)  # fmt: skip
+        meta = read_demo_metadata(demos_dir)
+    demos = rb[:]
+    keep_eps = torch.unique(demos["episode"])[: cfg.num_demos]
+    demos = demos[torch.isin(demos["episode"], keep_eps)]
+    timings["demos_s"] = round(time.time() - t0, 1)
+
+    # 2. frame codec
+    t = time.time()
+    torch.manual_seed(cfg.seed)
+    codec = FrameAutoencoder(cfg.codec_config())
+    frames = torch.cat([demos["pixels"], demos["next", "pixels"][-1:]], 0)
+    codec_curve = fit_frame_autoencoder(codec, frames, epochs=cfg.codec_epochs, batch_size=64,
+                                        generator=torch.Generator().manual_seed(cfg.seed),
+                                        progress=progress)  # fmt: skip
+    codec.freeze()
+    timings["codec_s"] = round(time.time() - t, 1)
+
+    # 3. teacher
+    t = time.time()
+    contexts = augmented_contexts(demos, codec, history=cfg.history, copies=cfg.augment_copies,
+                                  max_shift=cfg.pixel_shift, seed=cfg.seed)  # fmt: skip
+    mcfg = cfg.model_config(action_dim=demos["action"].shape[-1], proprio_dim=demos["proprio"].shape[-1],
+                            task_cond_dim=demos["task_cond"].shape[-1])  # fmt: skip
+    teacher, teacher_curve = fit_teacher(
+        contexts, mcfg, steps=cfg.teacher_steps, batch_size=cfg.teacher_batch_size, lr=cfg.teacher_lr,
+        video_steps=cfg.teacher_video_steps, action_steps=cfg.teacher_action_steps, seed=cfg.seed,
+        progress=progress,
+    )  # fmt: skip
+    timings["teacher_s"] = round(time.time() - t, 1)
+
+    # 4. released student
+    t = time.time()
+    student, student_curve = distill_student(teacher, contexts, steps=cfg.student_steps,
+                                             batch_size=cfg.student_batch_size, lr=cfg.student_lr,
+                                             seed=cfg.seed, progress=progress)  # fmt: skip
+    timings["student_s"] = round(time.time() - t, 1)
+
+    codec.save_pretrained(out_dir / "codec")
+    teacher.save_pretrained(out_dir / "teacher")
+    student.save_pretrained(out_dir / "student")
+
+    # 5. screening
+    t = time.time()
+    result = screen_models({"teacher": teacher, "student": student}, codec, cfg.task,
+                           seeds=cfg.screening_seeds, banks=cfg.screening_banks,
+                           max_macro_steps=cfg.max_macro_steps,
+                           out_path=out_dir / "work" / "screening.json", progress=progress)  # fmt: skip
+    timings["screening_s"] = round(time.time() - t, 1)
+    timings["total_s"] = round(time.time() - t0, 1)
+    n_units = len(cfg.screening_seeds) * len(cfg.screening_banks)
+    card = {
+        "schema": CARD_SCHEMA,
+        "task": cfg.task,
+        "command": command or " ".join(shlex.quote(a) for a in sys.argv),
+        "release_config": cfg.to_dict(),
+        "model_config": asdict(mcfg),
+        "codec_config": asdict(cfg.codec_config()),
+        "teacher_sampler": teacher.sampler_config(),
+        "student_sampler": student.sampler_config(),
+        "data": {
+            "demos": int(keep_eps.numel()),
+            "demo_transitions": int(demos.shape[0]),
+            "training_contexts": int(contexts.shape[0]),
+            "demo_scene_seeds": [
+                int(meta["first_seed"]),
+                int(meta["first_seed"]) + int(meta["attempts"]) - 1,
+            ],
+            "planner_successes": meta.get("planner_successes"),
+            "planner_failures": meta.get("planner_failures"),
+            "replay_failures": meta.get("replay_failures"),
+        },
+        "training": {
+            "codec_final_mse": codec_curve[-1] if codec_curve else None,
+            "teacher_final_loss": sum(teacher_curve[-100:]) / max(len(teacher_curve[-100:]), 1),
+            "student_final_loss": (sum(student_curve[-50:]) / len(student_curve[-50:]))
+            if student_curve
+            else None,
+        },
+        "screening": {
+            "seeds": list(cfg.screening_seeds),
+            "banks": list(cfg.screening_banks),
+            "units": n_units,
+            "teacher_success": result.success_rate("teacher"),
+            "student_success": result.success_rate("student"),
+            "teacher_successes": sum(result.outcomes("teacher")),
+            "student_successes": sum(result.outcomes("student")),
+        },
+        "wall_time_s": timings,
+        "machine": {
+            "python": platform.python_version(),
+            "torch": torch.__version__,
+            "threads": torch.get_num_threads(),
+            "platform": platform.platform(),
+        },  # fmt: skip
+    }
+    gap = card["screening"]["teacher_success"] - card["screening"]["student_success"]
+    card["screening"]["gap_pp"] = round(100 * gap, 1)
+    (out_dir / "card.json").write_text(json.dumps(card, indent=2))
+    (out_dir / "card.md").write_text(card_markdown(card))
+    return card
+
+
+def card_markdown(card: dict) -> str:
+    """The Markdown model card."""
+    s = card["screening"]
+    cfg = card["release_config"]
+    lines = [
+        f"# Released WAM pair: {card['task']}",
+        "",
+        f"Made by: `{card['command']}`",
+        "",
+        "| | success on screening seeds | units |",
+        "|---|---|---|",
+        f"| teacher (Euler {card['teacher_sampler']['video_steps']}/{card['teacher_sampler']['action_steps']} steps) "
+        f"| {100 * s['teacher_success']:.1f}% ({s['teacher_successes']}/{s['units']}) | {s['units']} |",
+        f"| released student (one step) | {100 * s['student_success']:.1f}% ({s['student_successes']}/{s['units']}) "
+        f"| {s['units']} |",
+        "",
+        f"Teacher - student gap: {s['gap_pp']:+.1f} pp.",
+        "",
+        "## Data",
+        "",
+        f"- {card['data']['demos']} motion-planner demos ({card['data']['demo_transitions']} macro-steps of "
+        f"{cfg['action_chunk']} actions), {card['data']['training_contexts']} training contexts "
+        f"({cfg['augment_copies']} copies, +-{cfg['pixel_shift']} px shift).",
+        f"- Teacher: flow matching, {cfg['teacher_steps']} steps x batch {cfg['teacher_batch_size']}.",
+        f"- Student: consistency distillation, fixed budget {cfg['student_steps']} steps x batch "
+        f"{cfg['student_batch_size']}.",
+        f"- Screening seeds {s['seeds'][0]}..{s['seeds'][-1]}, banks {s['banks']}.",
+        "",
+        "## Wall time (s)",
+        "",
+        "| " + " | ".join(card["wall_time_s"]) + " |",
+        "|" + "---|" * len(card["wall_time_s"]),
+        "| " + " | ".join(str(v) for v in card["wall_time_s"].values()) + " |",
+        "",
+    ]
+    return "\n".join(lines)
+
+
+def load_released(
+    task: str | None = None, *, path: str | Path | None = None
+) -> tuple[WorldActionModel, WorldActionModel, FrameAutoencoder, dict]:
+    """Load a released ``(student, teacher, codec, card)``; checks the card against the configs.
+
+    Args:
+        task: a task with a release inside the package (``torchrl_wamopd/released``).
+
+    Keyword Args:
+        path: a release folder instead (e.g. one written by ``wamopd release``).
+
+    Raises:
+        FileNotFoundError: no release for ``task`` / at ``path`` (names the folder).
+        ValueError: the card does not match the stored configs.
+    """
+    if path is None:
+        if task is None:
+            raise ValueError("give a task or a path")
+        path = released_dir(task)
+    path = Path(path)
+    card_path = path / "card.json"
+    if not card_path.is_file():
+        available = sorted(p.name for p in RELEASED_ROOT.glob("*") if (p / "card.json").exists())
+        raise FileNotFoundError(
+            f"no released checkpoint at {path} (missing card.json); released tasks: {available}"
+        )
+    card = json.loads(card_path.read_text())
+    codec = FrameAutoencoder.from_pretrained(path / "codec")
+    teacher = WorldActionModel.from_pretrained(path / "teacher")
+    student = WorldActionModel.from_pretrained(path / "student")
+    if (
+        asdict(teacher.config) != card["model_config"]
+        or asdict(student.config) != card["model_config"]
+    ):
+        raise ValueError(
+            f"{card_path}: model_config does not match the stored teacher/student configs"
+        )
+    if asdict(codec.config) != card["codec_config"]:
+        raise ValueError(f"{card_path}: codec_config does not match {path / 'codec'}")
+    for m in (teacher, student, codec):
+        m.eval()
+        for p in m.parameters():
+            p.requires_grad_(False)
+    return student, teacher, codec, card

@@ -1,0 +1,229 @@
+"""TeacherLabeler: a frozen many-step teacher labels student contexts (paper §Method).
+
+The labeller is the one place where the teacher runs. It reads a student context
+(the history keys the :class:`~torchrl_wamopd.modules.WorldActionModel` reads), runs
+the frozen teacher under ``no_grad`` and writes the coherent pair
+
+* ``("teacher", "video_plan")`` -- ``z_T`` from the history, and
+* ``("teacher", "action_chunk")`` -- ``a_T`` generated under ``z_T`` (mode
+  ``"coherent"``, the paper's choice) or under the student's own plan ``z_S`` read
+  from ``"video_plan"`` (mode ``"exact_condition"``, removing the paper's stated
+  limitation that the teacher action is not queried at the student plan).
+
+The teacher's noise comes from a :class:`~torchrl_wamopd.modules.LockedNoiseBank`
+(roles ``"teacher_video"`` / ``"teacher_action"``), so labels are reproducible in any
+process. Each context's noise key is ``(scene seed, macro-step index)`` when the
+context carries them (``seed_key`` / ``index_key``), else a SHA-256 digest of the
+context itself, so identical contexts always get identical labels.
+
+It is a TorchRL :class:`~torchrl.envs.transforms.Transform`, usable
+
+* on a replay buffer, labelling on write: ``rb.append_transform(labeler, invert=True)``
+  (the labels are stored once and reused across epochs; reading is the identity);
+* as a collector ``postproc`` (``labeler(batch)``);
+* as an env transform (``TransformedEnv(env, labeler)``): reset and step outputs are
+  labelled.
+"""
+
+from __future__ import annotations
+
+import hashlib
+from typing import Literal
+
+import torch
+from tensordict import TensorDictBase
+from tensordict.utils import NestedKey
+from torchrl.data import Unbounded
+from torchrl.envs.transforms import Transform
+
+from torchrl_wamopd.modules import LockedNoiseBank, WorldActionModel
+
+__all__ = ["TeacherLabeler"]
+
+_MODES = ("coherent", "exact_condition")
+
+
+class TeacherLabeler(Transform):
+    """Label student contexts with the frozen teacher's ``(z_T, a_T)``.
+
+    Args:
+        teacher: the frozen teacher :class:`~torchrl_wamopd.modules.WorldActionModel`
+            (usually the many-step Euler sampler). Its parameters are frozen here.
+
+    Keyword Args:
+        mode: ``"coherent"`` (``a_T`` under ``z_T``; the paper) or ``"exact_condition"``
+            (``a_T`` under the student's ``"video_plan"``).
+        noise_bank: where the teacher's noise comes from; default
+            ``LockedNoiseBank("teacher", 0)``.
+        batch_size: contexts labelled per teacher call (internal batching).
+        video_steps / action_steps: teacher sampler steps (``None``: the teacher's own).
+        seed_key / index_key: entries that identify a context for its noise key.
+        video_label_key / action_label_key: where the labels are written.
+        student_plan_key: the student's plan, read in ``"exact_condition"`` mode.
+        overwrite: relabel contexts that already carry labels (default ``False``: labels
+            are computed once, e.g. when a checkpointed buffer is re-extended).
+
+    Examples:
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> from torchrl_wamopd.models import WAMConfig
+        >>> cfg = WAMConfig(num_blocks=1, width=32, num_heads=2, history=2, chunk=2, action_dim=3,
+        ...                 latent_channels=2, latent_size=4, proprio_dim=4, task_cond_dim=3)
+        >>> teacher = WorldActionModel(cfg, sampler="euler", video_steps=2, action_steps=2)
+        >>> labeler = TeacherLabeler(teacher, batch_size=2)
+        >>> td = TensorDict({("history", "latents"): torch.randn(3, 2, 2, 4, 4),
+        ...     ("history", "actions"): torch.zeros(3, 2, 2, 3),
+        ...     ("history", "mask"): torch.ones(3, 2, dtype=torch.bool),
+        ...     "proprio": torch.randn(3, 4), "task_cond": torch.randn(3, 3)}, [3])
+        >>> out = labeler(td)
+        >>> out["teacher", "video_plan"].shape, out["teacher", "action_chunk"].shape
+        (torch.Size([3, 1, 2, 4, 4]), torch.Size([3, 2, 3]))
+        >>> torch.equal(labeler(td.clone())["teacher", "action_chunk"], out["teacher", "action_chunk"])
+        True
+    """
+
+    def __init__(
+        self,
+        teacher: WorldActionModel,
+        *,
+        mode: Literal["coherent", "exact_condition"] = "coherent",
+        noise_bank: LockedNoiseBank | None = None,
+        batch_size: int = 64,
+        video_steps: int | None = None,
+        action_steps: int | None = None,
+        seed_key: NestedKey = "scene_seed",
+        index_key: NestedKey = "macro_step",
+        video_label_key: NestedKey = ("teacher", "video_plan"),
+        action_label_key: NestedKey = ("teacher", "action_chunk"),
+        student_plan_key: NestedKey = "video_plan",
+        overwrite: bool = False,
+    ):
+        if not isinstance(teacher, WorldActionModel):
+            raise TypeError(f"teacher must be a WorldActionModel, got {type(teacher)}")
+        if mode not in _MODES:
+            raise ValueError(f"mode must be one of {_MODES}, got {mode!r}")
+        if batch_size < 1:
+            raise ValueError(f"batch_size must be >= 1, got {batch_size}")
+        in_keys = list(teacher.in_keys)
+        if mode == "exact_condition":
+            in_keys.append(student_plan_key)
+        super().__init__(in_keys=in_keys, out_keys=[video_label_key, action_label_key])
+        self.teacher = teacher.eval()
+        for p in self.teacher.parameters():
+            p.requires_grad_(False)
+        self.mode = mode
+        self.noise_bank = noise_bank if noise_bank is not None else LockedNoiseBank("teacher", 0)
+        self.batch_size = int(batch_size)
+        self.video_steps, self.action_steps = video_steps, action_steps
+        self.seed_key, self.index_key = seed_key, index_key
+        self.video_label_key, self.action_label_key = video_label_key, action_label_key
+        self.student_plan_key = student_plan_key
+        self.overwrite = bool(overwrite)
+
+    # -- noise ---------------------------------------------------------------------------
+    def _context_ids(self, flat: TensorDictBase) -> list[tuple[int, int]]:
+        """One ``(seed, chunk_index)`` noise key per context."""
+        seeds = flat.get(self.seed_key, None)
+        index = flat.get(self.index_key, None)
+        if seeds is not None and index is not None:
+            s = seeds.reshape(flat.shape[0], -1)[:, 0].tolist()
+            i = index.reshape(flat.shape[0], -1)[:, 0].tolist()
+            return [(int(a), int(b)) for a, b in zip(s, i)]
+        # No identifiers: hash the context itself (bitwise), so equal contexts get equal noise.
+        ids = []
+        keys = [k for k in self.teacher.in_keys if k in flat.keys(True)]
+        for n in range(flat.shape[0]):
+            h = hashlib.sha256()
+            for k in keys:
+                h.update(flat.get(k)[n].detach().cpu().contiguous().numpy().tobytes())
+            ids.append((int.from_bytes(h.digest()[:7], "little"), -1))
+        return ids
+
+    def teacher_noise(self, flat: TensorDictBase) -> tuple[torch.Tensor, torch.Tensor]:
+        """The locked ``(video, action)`` noise for each context of a flat batch."""
+        shapes = self.teacher.noise_shapes
+        kv, ka = self.teacher.keys.noise_video, self.teacher.keys.noise_action
+        vids, acts = [], []
+        for seed, idx in self._context_ids(flat):
+            vids.append(
+                self.noise_bank.noise(
+                    seed=seed, role="teacher_video", chunk_index=idx, shape=shapes[kv]
+                )
+            )
+            acts.append(
+                self.noise_bank.noise(
+                    seed=seed, role="teacher_action", chunk_index=idx, shape=shapes[ka]
+                )
+            )
+        dev = self.teacher.action_mean.device
+        return torch.stack(vids).to(dev), torch.stack(acts).to(dev)
+
+    # -- labelling ----------------------------------------------------------------------
+    @torch.no_grad()
+    def label(self, tensordict: TensorDictBase) -> TensorDictBase:
+        """Write the teacher labels into ``tensordict`` (any batch shape) and return it."""
+        keys = tensordict.keys(True)
+        if not self.overwrite and self.video_label_key in keys and self.action_label_key in keys:
+            return tensordict
+        missing = [k for k in self.in_keys if k not in tensordict.keys(True)]
+        if missing:
+            raise KeyError(
+                f"TeacherLabeler needs the keys {missing} (mode={self.mode!r}); "
+                f"the input has {sorted(map(str, tensordict.keys(True, True)))}"
+            )
+        lead = tensordict.batch_size
+        flat = tensordict.reshape(-1) if len(lead) != 1 else tensordict
+        if len(lead) == 0:
+            flat = tensordict.unsqueeze(0)
+        n = flat.shape[0]
+        plans, chunks = [], []
+        for start in range(0, n, self.batch_size):
+            part = flat[start : start + self.batch_size]
+            ctx = part.select(*self.teacher.in_keys, strict=True).clone(False)
+            eps_v, eps_a = self.teacher_noise(part)
+            self.teacher.plan_video(ctx, num_steps=self.video_steps, noise=eps_v)
+            plans.append(ctx.get(self.teacher.keys.video_plan))  # z_T, before any swap
+            if self.mode == "exact_condition":
+                ctx.set(self.teacher.keys.video_plan, part.get(self.student_plan_key))
+            self.teacher.act(ctx, num_steps=self.action_steps, noise=eps_a)
+            chunks.append(ctx.get(self.teacher.keys.action_chunk))
+        plan = torch.cat(plans).reshape(*lead, *plans[0].shape[1:])
+        chunk = torch.cat(chunks).reshape(*lead, *chunks[0].shape[1:])
+        tensordict.set(self.video_label_key, plan.to(tensordict.device or plan.device))
+        tensordict.set(self.action_label_key, chunk.to(tensordict.device or chunk.device))
+        return tensordict
+
+    # -- Transform API ------------------------------------------------------------------
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        return self.label(tensordict)
+
+    def _call(self, next_tensordict: TensorDictBase) -> TensorDictBase:
+        return self.label(next_tensordict)
+
+    def _inv_call(self, tensordict: TensorDictBase) -> TensorDictBase:
+        # Reading from a buffer that labelled on write: labels are already stored.
+        return tensordict
+
+    def _reset(
+        self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase
+    ) -> TensorDictBase:
+        return self.label(tensordict_reset)
+
+    def transform_observation_spec(self, observation_spec):
+        c = self.teacher.config
+        shape = observation_spec.shape
+        observation_spec.set(
+            self.video_label_key,
+            Unbounded(shape=(*shape, c.plan_frames, *c.latent_shape), dtype=torch.float32),
+        )
+        observation_spec.set(
+            self.action_label_key,
+            Unbounded(shape=(*shape, c.chunk, c.action_dim), dtype=torch.float32),
+        )
+        return observation_spec
+
+    def __repr__(self) -> str:
+        return (
+            f"{type(self).__name__}(mode={self.mode!r}, batch_size={self.batch_size}, "
+            f"noise_bank={self.noise_bank!r})"
+        )
