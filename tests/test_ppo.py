@@ -118,3 +118,14 @@ def test_two_cpu_env_processes(tmp_path):
     summary = train_ppo(_tiny(num_workers=2), out_dir=tmp_path, progress=False)
     assert summary["frames"] == 800
     assert all(math.isfinite(r["train/loss_objective"]) for r in summary["history"])
+
+
+def test_success_flag_is_a_snapshot_not_a_view_of_env_state():
+    from torchrl_wamopd.baselines.ppo import make_ppo_env
+
+    env = make_ppo_env(_tiny())
+    td = env.rand_step(env.reset())
+    flag = td["next", "info", "success"]
+    state = env.base_env._success
+    assert flag.untyped_storage().data_ptr() != state.untyped_storage().data_ptr()
+    env.close()

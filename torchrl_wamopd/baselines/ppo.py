@@ -75,6 +75,7 @@ from torchrl.weight_update import SharedMemWeightSyncScheme
 
 __all__ = [
     "PPOConfig",
+    "SnapshotKeys",
     "add_ppo_arguments",
     "config_from_args",
     "evaluate_policy",
@@ -204,6 +205,47 @@ class PPOConfig:
         return cls(**d)
 
 
+class SnapshotKeys(Transform):
+    """Stores copies of entries an env hands out as views of its own, mutable state.
+
+    ``ManiSkillEnv`` writes ``("info", "success")`` as a view of its latched-success
+    buffer, which it then updates in place (and clears on reset). A collector
+    stacks a batch after many steps and resets, so without a copy every stored
+    flag reads the buffer's *current* value: the success of finished episodes is
+    lost. This transform clones the entries on every step and reset.
+
+    Args:
+        keys: the entries to copy.
+
+    Examples:
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> state = torch.zeros(1, 1, dtype=torch.bool)
+        >>> nxt = SnapshotKeys()._step(TensorDict(), TensorDict({("info", "success"): state}, [1]))
+        >>> state.fill_(True); bool(nxt["info", "success"])
+        tensor([[True]])
+        False
+    """
+
+    def __init__(self, keys=(SUCCESS_KEY,)) -> None:
+        super().__init__(in_keys=list(keys), out_keys=list(keys))
+
+    def _snapshot(self, td: TensorDictBase) -> TensorDictBase:
+        for key in self.in_keys:
+            value = td.get(key, None)
+            if value is not None:
+                td.set(key, value.clone())
+        return td
+
+    def _step(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase) -> TensorDictBase:
+        return self._snapshot(next_tensordict)
+
+    def _reset(
+        self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase
+    ) -> TensorDictBase:
+        return self._snapshot(tensordict_reset)
+
+
 def _maniskill_env(config: PPOConfig) -> EnvBase:
     from torchrl_wamopd.envs import ManiSkillEnv  # late import: envs is a peer package
 
@@ -234,7 +276,7 @@ def make_ppo_env(
         and ``"step_count"``.
     """
     base = (base_env_fn or _maniskill_env)(config)
-    transforms: list[Transform] = []
+    transforms: list[Transform] = [SnapshotKeys()]
     if config.reward_scale != 1.0:
         transforms.append(RewardScaling(loc=0.0, scale=config.reward_scale))
     transforms += [RewardSum(), StepCounter()]
