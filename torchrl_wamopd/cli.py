@@ -1,21 +1,71 @@
 """The ``wamopd`` command line.
 
-Each sub-command writes its config, logs and results to an output folder.
+Sub-commands (each has ``--help``; each writes its config, logs and results to ``--out``):
+
+* ``demos``, ``train-codec``, ``train-teacher``, ``distill-student``: the release stages;
+* ``release``: all of them in order, plus screening and a model card;
+* ``opd``: on-policy distillation of a released student (fixed package or iterative);
+* ``eval``: exact-paired evaluation of released / adapted models;
+* ``ppo``, ``ppo-student``: the PPO baselines;
+* ``quickstart``: released pair -> OPD -> paired evaluation -> report;
+* ``smoke``: a ManiSkill roll-out with random actions (checks the simulator).
+
+Options given on the command line override those of ``--config FILE.json``.
 
 Examples:
     >>> from torchrl_wamopd.cli import build_parser
     >>> build_parser().parse_args(["smoke", "--out", "/tmp/x"]).command
     'smoke'
+    >>> build_parser().parse_args(["opd", "--task", "PushCube-v1", "--out", "/tmp/o"]).mode
+    'fixed_package'
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
+import sys
 import time
 from pathlib import Path
 
 
+# ---------------------------------------------------------------------- helpers
+def _write_config(out: Path, args: argparse.Namespace, **extra) -> None:
+    out.mkdir(parents=True, exist_ok=True)
+    data = {k: v for k, v in vars(args).items() if k != "func"}
+    data.update(extra)
+    data["argv"] = sys.argv
+    (out / "command.json").write_text(json.dumps(data, indent=2, default=str))
+
+
+def _dataclass_from(cls, args: argparse.Namespace, names: dict[str, str]):
+    """Build ``cls`` from ``--config`` JSON, overridden by the flags the user set."""
+    data = {}
+    if getattr(args, "config", None):
+        path = Path(args.config)
+        if not path.is_file():
+            raise FileNotFoundError(f"--config {path}: no such file")
+        try:
+            data = json.loads(path.read_text())
+        except json.JSONDecodeError as err:
+            raise ValueError(f"--config {path} is not valid JSON: {err}") from err
+        known = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(data) - known)
+        if unknown:
+            raise KeyError(f"--config {path}: unknown {cls.__name__} fields {unknown}")
+    for flag, field in names.items():
+        value = getattr(args, flag, None)
+        if value is not None:
+            data[field] = value
+    return cls(**data)
+
+
+def _print(obj) -> None:
+    print(json.dumps(obj, indent=2, default=str))
+
+
+# ---------------------------------------------------------------------- smoke
 def _cmd_smoke(args: argparse.Namespace) -> int:
     """Build a ManiSkill task with CPU rendering, roll it out and save a frame."""
     import gymnasium as gym
@@ -60,14 +110,245 @@ def _cmd_smoke(args: argparse.Namespace) -> int:
         "wall_s": round(time.time() - t0, 2),
     }
     (out / "summary.json").write_text(json.dumps(summary, indent=2))
-    print(json.dumps(summary, indent=2))
+    _print(summary)
     return 0
 
 
+# ---------------------------------------------------------------------- release stages
+_RELEASE_FLAGS = {
+    "task": "task",
+    "num_demos": "num_demos",
+    "teacher_steps": "teacher_steps",
+    "student_steps": "student_steps",
+    "seed": "seed",
+}
+
+
+def _release_config(args):
+    from torchrl_wamopd.trainers.release import ReleaseConfig
+
+    return _dataclass_from(ReleaseConfig, args, _RELEASE_FLAGS)
+
+
+def _cmd_demos(args) -> int:
+    from torchrl_wamopd.envs.demos import generate_demos, read_demo_metadata
+
+    cfg = _release_config(args)
+    out = Path(args.out)
+    generate_demos(
+        cfg.task,
+        cfg.num_demos,
+        out_dir=out,
+        action_chunk=cfg.action_chunk,
+        image_size=cfg.image_size,
+        seed=cfg.demo_seed,
+    )
+    _print(read_demo_metadata(out))
+    return 0
+
+
+def _cmd_train_codec(args) -> int:
+    from torchrl_wamopd.trainers.release import load_demo_data, train_codec
+
+    cfg = _release_config(args)
+    out = Path(args.out)
+    _write_config(out, args, release_config=cfg.to_dict())
+    demos, _ = load_demo_data(cfg, args.demos)
+    codec, curve = train_codec(cfg, demos)
+    codec.save_pretrained(out / "codec")
+    _print({"codec": str(out / "codec"), "mse_per_epoch": curve})
+    return 0
+
+
+def _cmd_train_teacher(args) -> int:
+    from torchrl_wamopd.models import FrameAutoencoder
+    from torchrl_wamopd.trainers.release import demo_contexts, load_demo_data, train_teacher
+
+    cfg = _release_config(args)
+    out = Path(args.out)
+    _write_config(out, args, release_config=cfg.to_dict())
+    demos, _ = load_demo_data(cfg, args.demos)
+    codec = FrameAutoencoder.from_pretrained(args.codec)
+    teacher, curve = train_teacher(cfg, demo_contexts(cfg, demos, codec))
+    teacher.save_pretrained(out / "teacher")
+    _print({"teacher": str(out / "teacher"), "final_loss": sum(curve[-100:]) / len(curve[-100:])})
+    return 0
+
+
+def _cmd_distill_student(args) -> int:
+    from torchrl_wamopd.models import FrameAutoencoder
+    from torchrl_wamopd.modules import WorldActionModel
+    from torchrl_wamopd.trainers.release import demo_contexts, load_demo_data, train_student
+
+    cfg = _release_config(args)
+    out = Path(args.out)
+    _write_config(out, args, release_config=cfg.to_dict())
+    demos, _ = load_demo_data(cfg, args.demos)
+    codec = FrameAutoencoder.from_pretrained(args.codec)
+    teacher = WorldActionModel.from_pretrained(args.teacher)
+    student, curve = train_student(cfg, teacher, demo_contexts(cfg, demos, codec))
+    student.save_pretrained(out / "student")
+    _print({"student": str(out / "student"), "steps": len(curve)})
+    return 0
+
+
+def _cmd_release(args) -> int:
+    from torchrl_wamopd.trainers.release import release
+
+    cfg = _release_config(args)
+    card = release(cfg, out_dir=args.out, demos_dir=args.demos, command=" ".join(sys.argv))
+    _print(card["screening"])
+    return 0
+
+
+def _add_release_flags(p: argparse.ArgumentParser, *, demos: bool = True) -> None:
+    p.add_argument("--task", default=None, help="ManiSkill task (default PushCube-v1)")
+    p.add_argument("--config", default=None, help="ReleaseConfig JSON")
+    p.add_argument("--num-demos", dest="num_demos", type=int, default=None)
+    p.add_argument("--teacher-steps", dest="teacher_steps", type=int, default=None)
+    p.add_argument("--student-steps", dest="student_steps", type=int, default=None)
+    p.add_argument("--seed", type=int, default=None)
+    if demos:
+        p.add_argument("--demos", default=None, help="folder of demonstrations")
+
+
+# ---------------------------------------------------------------------- OPD / eval
+_OPD_FLAGS = {
+    "task": "task",
+    "mode": "mode",
+    "trajectories": "num_trajectories",
+    "contexts": "contexts",
+    "epochs": "epochs",
+    "batch_size": "batch_size",
+    "lr": "lr",
+    "rounds": "rounds",
+    "beta_schedule": "beta_schedule",
+    "beta0": "beta0",
+    "label_mode": "label_mode",
+    "seed": "seed",
+    "logger": "logger",
+}
+
+
+def _add_opd_flags(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--task", default="PushCube-v1")
+    p.add_argument("--config", default=None, help="OPDConfig JSON")
+    p.add_argument("--release", default=None, help="release folder (default: the packaged one)")
+    p.add_argument("--mode", default="fixed_package", choices=["fixed_package", "iterative"])
+    p.add_argument("--trajectories", type=int, default=None)
+    p.add_argument("--contexts", type=int, default=None)
+    p.add_argument("--epochs", type=int, default=None)
+    p.add_argument("--batch-size", dest="batch_size", type=int, default=None)
+    p.add_argument("--lr", type=float, default=None)
+    p.add_argument("--rounds", type=int, default=None)
+    p.add_argument(
+        "--beta-schedule",
+        dest="beta_schedule",
+        default=None,
+        choices=["none", "constant", "linear", "exponential"],
+    )
+    p.add_argument("--beta0", type=float, default=None)
+    p.add_argument(
+        "--label-mode", dest="label_mode", default=None, choices=["coherent", "exact_condition"]
+    )
+    p.add_argument("--seed", type=int, default=None)
+    p.add_argument("--logger", default=None, choices=["csv", "tensorboard", "wandb"])
+
+
+def _cmd_opd(args) -> int:
+    from torchrl_wamopd.trainers import OPDConfig
+    from torchrl_wamopd.workflows import opd_from_release
+
+    cfg = _dataclass_from(OPDConfig, args, _OPD_FLAGS)
+    out = Path(args.out)
+    _write_config(out, args, opd_config=cfg.to_dict())
+    _, summary = opd_from_release(cfg, out_dir=out, release_path=args.release, resume=args.resume)
+    _print(summary)
+    return 0
+
+
+def _cmd_eval(args) -> int:
+    from torchrl_wamopd.trainers import load_released
+    from torchrl_wamopd.workflows import EVAL_SEED_BASE, evaluate_models, load_adapted
+
+    student, teacher, codec, _ = load_released(
+        args.task if args.release is None else None, path=args.release
+    )
+    models = {"teacher": teacher, "released": student}
+    for spec in args.adapters or []:
+        name, _, path = spec.partition("=")
+        if not path:
+            raise ValueError(f"--adapters expects NAME=PATH, got {spec!r}")
+        models[name] = load_adapted(args.task, path, release_path=args.release)
+    seeds = list(
+        range(EVAL_SEED_BASE + args.first_seed, EVAL_SEED_BASE + args.first_seed + args.seeds)
+    )
+    out = Path(args.out)
+    _write_config(out, args)
+    result = evaluate_models(
+        args.task,
+        models,
+        codec,
+        seeds=seeds,
+        banks=args.banks,
+        out_dir=out,
+        max_macro_steps=args.max_macro_steps,
+        reference="released",
+        teacher=teacher,
+        plan_policy=next((n for n in models if n not in ("teacher", "released")), "released"),
+    )
+    print(result.to_markdown())
+    return 0
+
+
+def _cmd_quickstart(args) -> int:
+    from torchrl_wamopd.workflows import quickstart
+
+    modes = ["fixed_package", "iterative"] if args.mode == "both" else [args.mode]
+    overrides = {}
+    for flag, field in (("contexts", "contexts"), ("trajectories", "num_trajectories"),
+                        ("epochs", "epochs")):  # fmt: skip
+        if getattr(args, flag) is not None:
+            overrides[field] = getattr(args, flag)
+    if args.no_screen:
+        overrides["screening_seeds"] = ()
+    out = Path(args.out)
+    _write_config(out, args)
+    summary = quickstart(
+        args.task,
+        out_dir=out,
+        num_seeds=args.seeds,
+        banks=args.banks,
+        modes=modes,
+        release_path=args.release,
+        opd_overrides=overrides,
+        max_macro_steps=args.max_macro_steps,
+    )
+    print((out / "report" / "paired.md").read_text())
+    print("gap recovery:", json.dumps(summary["gap_recovery"]))
+    print(f"report: {out / 'report'}  (paired.md, paired.json, paired.png, plan_strips/)")
+    print(f"wall time: {summary['wall_s']} s")
+    return 0
+
+
+def _cmd_ppo(args) -> int:
+    from torchrl_wamopd.baselines import run_from_args
+
+    return int(run_from_args(args) or 0)
+
+
+def _cmd_ppo_student(args) -> int:
+    from torchrl_wamopd.baselines import run_student_from_args
+
+    return int(run_student_from_args(args) or 0)
+
+
+# ---------------------------------------------------------------------- parser
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of ``wamopd`` (one sub-parser per sub-command)."""
     parser = argparse.ArgumentParser(prog="wamopd", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True)
+
     smoke = sub.add_parser("smoke", help="roll out a ManiSkill task with random actions")
     smoke.add_argument("--task", default="PickCube-v1")
     smoke.add_argument("--steps", type=int, default=20)
@@ -75,13 +356,79 @@ def build_parser() -> argparse.ArgumentParser:
     smoke.add_argument("--image-size", type=int, default=64)
     smoke.add_argument("--out", default="outputs/smoke")
     smoke.set_defaults(func=_cmd_smoke)
-    quick = sub.add_parser("quickstart", help="the main job (currently: the smoke roll-out)")
-    quick.add_argument("--task", default="PickCube-v1")
-    quick.add_argument("--steps", type=int, default=20)
-    quick.add_argument("--seed", type=int, default=0)
-    quick.add_argument("--image-size", type=int, default=64)
-    quick.add_argument("--out", default="outputs/quickstart")
-    quick.set_defaults(func=_cmd_smoke)
+
+    p = sub.add_parser("demos", help="generate motion-planner demonstrations")
+    _add_release_flags(p, demos=False)
+    p.add_argument("--out", required=True)
+    p.set_defaults(func=_cmd_demos)
+
+    p = sub.add_parser("train-codec", help="fit the frame codec on demonstrations")
+    _add_release_flags(p)
+    p.add_argument("--out", required=True)
+    p.set_defaults(func=_cmd_train_codec)
+
+    p = sub.add_parser("train-teacher", help="flow-matching teacher on demonstrations")
+    _add_release_flags(p)
+    p.add_argument("--codec", required=True, help="codec folder (train-codec's out/codec)")
+    p.add_argument("--out", required=True)
+    p.set_defaults(func=_cmd_train_teacher)
+
+    p = sub.add_parser("distill-student", help="consistency-distil the one-step student")
+    _add_release_flags(p)
+    p.add_argument("--codec", required=True)
+    p.add_argument("--teacher", required=True, help="teacher folder")
+    p.add_argument("--out", required=True)
+    p.set_defaults(func=_cmd_distill_student)
+
+    p = sub.add_parser("release", help="demos -> codec -> teacher -> student -> model card")
+    _add_release_flags(p)
+    p.add_argument("--out", required=True)
+    p.set_defaults(func=_cmd_release)
+
+    p = sub.add_parser("opd", help="on-policy distillation of a released student")
+    _add_opd_flags(p)
+    p.add_argument("--resume", action="store_true")
+    p.add_argument("--out", required=True)
+    p.set_defaults(func=_cmd_opd)
+
+    p = sub.add_parser("eval", help="exact-paired evaluation on held-out seeds x noise banks")
+    p.add_argument("--task", default="PushCube-v1")
+    p.add_argument("--release", default=None)
+    p.add_argument("--adapters", nargs="*", help="NAME=PATH of OPD adapters (safetensors)")
+    p.add_argument("--seeds", type=int, default=20)
+    p.add_argument("--first-seed", dest="first_seed", type=int, default=0)
+    p.add_argument("--banks", type=int, nargs="+", default=[0, 1])
+    p.add_argument("--max-macro-steps", dest="max_macro_steps", type=int, default=20)
+    p.add_argument("--out", required=True)
+    p.set_defaults(func=_cmd_eval)
+
+    p = sub.add_parser("quickstart", help="released pair -> OPD -> paired evaluation -> report")
+    p.add_argument("--task", default="PushCube-v1")
+    p.add_argument("--release", default=None)
+    p.add_argument(
+        "--mode", default="fixed_package", choices=["fixed_package", "iterative", "both"]
+    )
+    p.add_argument("--seeds", type=int, default=10, help="held-out scene seeds (x banks)")
+    p.add_argument("--banks", type=int, nargs="+", default=[0, 1])
+    p.add_argument("--contexts", type=int, default=None)
+    p.add_argument("--trajectories", type=int, default=None)
+    p.add_argument("--epochs", type=int, default=None)
+    p.add_argument("--max-macro-steps", dest="max_macro_steps", type=int, default=20)
+    p.add_argument("--no-screen", dest="no_screen", action="store_true", help="skip screening")
+    p.add_argument("--out", default="outputs/quickstart")
+    p.set_defaults(func=_cmd_quickstart)
+
+    try:
+        from torchrl_wamopd.baselines import add_ppo_arguments, add_student_ppo_arguments
+    except ImportError:  # pragma: no cover - baselines always ship with the package
+        add_ppo_arguments = add_student_ppo_arguments = None
+    if add_ppo_arguments is not None:
+        p = sub.add_parser("ppo", help="PPO from scratch on state observations")
+        add_ppo_arguments(p)
+        p.set_defaults(func=_cmd_ppo)
+        p = sub.add_parser("ppo-student", help="PPO post-training of a released student")
+        add_student_ppo_arguments(p)
+        p.set_defaults(func=_cmd_ppo_student)
     return parser
 
 

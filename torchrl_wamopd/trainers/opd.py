@@ -403,8 +403,10 @@ class OPDTrainer(Trainer):
         out.set(
             ("noise", "flow"), torch.randn(out.shape[0], c.chunk, c.action_dim, generator=flow_gen)
         )
-        if ("mixing", "teacher_executed") in batch.keys(True):
-            out.set("teacher_executed", batch.get(("mixing", "teacher_executed")).reshape(-1))
+        executed = batch.get(("mixing", "teacher_executed"), None)
+        if executed is None:  # beta = 0: the student executed every chunk
+            executed = torch.zeros(out.shape[0], dtype=torch.bool)
+        out.set("teacher_executed", executed.reshape(-1))
         self._last_beta = beta
         self.env_steps += int(frames) * self._chunk
         return out

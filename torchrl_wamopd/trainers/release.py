@@ -40,12 +40,17 @@ from torchrl_wamopd.transforms.wam_env import make_wam_env
 __all__ = [
     "ReleaseConfig",
     "augmented_contexts",
+    "demo_contexts",
     "distill_student",
     "fit_teacher",
+    "load_demo_data",
     "load_released",
     "release",
     "released_dir",
     "screen_models",
+    "train_codec",
+    "train_student",
+    "train_teacher",
 ]
 
 CARD_SCHEMA = "torchrl_wamopd.model_card/v1"
@@ -73,18 +78,19 @@ class ReleaseConfig:
     # codec
     latent_channels: int = 8
     latent_size: int = 8
-    codec_hidden: int = 32
-    codec_epochs: int = 15
-    # model
-    history: int = 4
-    num_blocks: int = 4
-    width: int = 128
+    codec_hidden: int = 16
+    codec_epochs: int = 8
+    # model (sized for a 2-core CPU: ~0.3 s per teacher step at batch 32)
+    history: int = 2
+    num_blocks: int = 3
+    width: int = 64
     num_heads: int = 4
+    patch_size: int = 4
     # teacher (flow matching)
     pixel_shift: int = 4
     augment_copies: int = 4
-    teacher_steps: int = 5000
-    teacher_batch_size: int = 64
+    teacher_steps: int = 3000
+    teacher_batch_size: int = 32
     teacher_lr: float = 3e-4
     teacher_video_steps: int = 10
     teacher_action_steps: int = 10
@@ -119,6 +125,7 @@ class ReleaseConfig:
             num_blocks=self.num_blocks,
             width=self.width,
             num_heads=self.num_heads,
+            patch_size=self.patch_size,
             history=self.history,
             chunk=self.action_chunk,
             action_dim=action_dim,
@@ -344,28 +351,15 @@ def released_dir(task: str, root: str | Path | None = None) -> Path:
     return Path(root) if root is not None else RELEASED_ROOT / task
 
 
-def release(
-    config: ReleaseConfig,
-    *,
-    out_dir: str | Path,
-    demos_dir: str | Path | None = None,
-    progress: bool = True,
-    command: str | None = None,
-) -> dict:
-    """Run the whole release of one task; writes ``codec/``, ``teacher/``, ``student/``,
-    ``card.json``, ``card.md`` into ``out_dir`` and returns the card.
+def load_demo_data(config: ReleaseConfig, demos_dir: str | Path, *, progress: bool = True):
+    """The first ``config.num_demos`` demo episodes at ``demos_dir`` (generated there if absent).
 
-    ``demos_dir`` reuses demonstrations already generated with the same settings.
+    Returns ``(demos [N] macro-steps, metadata)``; existing demos must match the task,
+    chunk and image size of ``config`` (the error names the mismatch).
     """
     from torchrl_wamopd.envs.demos import generate_demos, load_demos, read_demo_metadata
 
-    out_dir = Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
-    t0 = time.time()
-    timings = {}
-    cfg = config
-    # 1. demonstrations
-    demos_dir = Path(demos_dir) if demos_dir is not None else out_dir / "work" / "demos"
+    cfg, demos_dir = config, Path(demos_dir)
     if (demos_dir / "demos.json").exists():
         meta = read_demo_metadata(demos_dir)
         for k, want in (
@@ -387,46 +381,83 @@ def release(
                             image_size=cfg.image_size, seed=cfg.demo_seed, progress=progress)  # fmt: skip
         meta = read_demo_metadata(demos_dir)
     demos = rb[:]
-    keep_eps = torch.unique(demos["episode"])[: cfg.num_demos]
-    demos = demos[torch.isin(demos["episode"], keep_eps)]
-    timings["demos_s"] = round(time.time() - t0, 1)
+    keep = torch.unique(demos["episode"])[: cfg.num_demos]
+    return demos[torch.isin(demos["episode"], keep)], meta
 
-    # 2. frame codec
-    t = time.time()
-    torch.manual_seed(cfg.seed)
-    codec = FrameAutoencoder(cfg.codec_config())
+
+def train_codec(config: ReleaseConfig, demos: TensorDictBase, *, progress: bool = True):
+    """Fit and freeze the frame codec on the demo frames; returns ``(codec, mse curve)``."""
+    torch.manual_seed(config.seed)
+    codec = FrameAutoencoder(config.codec_config())
     frames = torch.cat([demos["pixels"], demos["next", "pixels"][-1:]], 0)
-    codec_curve = fit_frame_autoencoder(codec, frames, epochs=cfg.codec_epochs, batch_size=64,
-                                        generator=torch.Generator().manual_seed(cfg.seed),
-                                        progress=progress)  # fmt: skip
-    codec.freeze()
-    timings["codec_s"] = round(time.time() - t, 1)
+    curve = fit_frame_autoencoder(codec, frames, epochs=config.codec_epochs, batch_size=64,
+                                  generator=torch.Generator().manual_seed(config.seed),
+                                  progress=progress)  # fmt: skip
+    return codec.freeze(), curve
 
-    # 3. teacher
+
+def demo_contexts(
+    config: ReleaseConfig, demos: TensorDictBase, codec: FrameAutoencoder
+) -> TensorDict:
+    """Augmented training contexts of the release (see :func:`augmented_contexts`)."""
+    return augmented_contexts(demos, codec, history=config.history, copies=config.augment_copies,
+                              max_shift=config.pixel_shift, seed=config.seed)  # fmt: skip
+
+
+def train_teacher(config: ReleaseConfig, contexts: TensorDictBase, *, progress: bool = True):
+    """The release's teacher on ``contexts``; returns ``(teacher, loss curve)``."""
+    mcfg = config.model_config(action_dim=contexts["target", "action_chunk"].shape[-1],
+                               proprio_dim=contexts["proprio"].shape[-1],
+                               task_cond_dim=contexts["task_cond"].shape[-1])  # fmt: skip
+    return fit_teacher(contexts, mcfg, steps=config.teacher_steps, batch_size=config.teacher_batch_size,
+                       lr=config.teacher_lr, video_steps=config.teacher_video_steps,
+                       action_steps=config.teacher_action_steps, seed=config.seed,
+                       progress=progress)  # fmt: skip
+
+
+def train_student(config: ReleaseConfig, teacher: WorldActionModel, contexts: TensorDictBase, *,
+                  progress: bool = True):  # fmt: skip
+    """The released student distilled from ``teacher``; returns ``(student, loss curve)``."""
+    return distill_student(teacher, contexts, steps=config.student_steps,
+                           batch_size=config.student_batch_size, lr=config.student_lr,
+                           seed=config.seed, progress=progress)  # fmt: skip
+
+
+def release(
+    config: ReleaseConfig,
+    *,
+    out_dir: str | Path,
+    demos_dir: str | Path | None = None,
+    progress: bool = True,
+    command: str | None = None,
+) -> dict:
+    """Run the whole release of one task and return its model card.
+
+    Writes ``codec/``, ``teacher/``, ``student/``, ``card.json`` and ``card.md`` into
+    ``out_dir`` (demos and screening results under ``out_dir/work`` unless
+    ``demos_dir`` names demonstrations generated with the same settings).
+    """
+    cfg = config
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    (out_dir / "release_config.json").write_text(json.dumps(cfg.to_dict(), indent=2))
+    t0 = time.time()
+    timings = {}
+    demos, meta = load_demo_data(cfg, demos_dir or out_dir / "work" / "demos", progress=progress)
+    timings["demos_s"] = round(time.time() - t0, 1)
     t = time.time()
-    contexts = augmented_contexts(demos, codec, history=cfg.history, copies=cfg.augment_copies,
-                                  max_shift=cfg.pixel_shift, seed=cfg.seed)  # fmt: skip
-    mcfg = cfg.model_config(action_dim=demos["action"].shape[-1], proprio_dim=demos["proprio"].shape[-1],
-                            task_cond_dim=demos["task_cond"].shape[-1])  # fmt: skip
-    teacher, teacher_curve = fit_teacher(
-        contexts, mcfg, steps=cfg.teacher_steps, batch_size=cfg.teacher_batch_size, lr=cfg.teacher_lr,
-        video_steps=cfg.teacher_video_steps, action_steps=cfg.teacher_action_steps, seed=cfg.seed,
-        progress=progress,
-    )  # fmt: skip
-    timings["teacher_s"] = round(time.time() - t, 1)
-
-    # 4. released student
-    t = time.time()
-    student, student_curve = distill_student(teacher, contexts, steps=cfg.student_steps,
-                                             batch_size=cfg.student_batch_size, lr=cfg.student_lr,
-                                             seed=cfg.seed, progress=progress)  # fmt: skip
-    timings["student_s"] = round(time.time() - t, 1)
-
+    codec, codec_curve = train_codec(cfg, demos, progress=progress)
     codec.save_pretrained(out_dir / "codec")
+    timings["codec_s"] = round(time.time() - t, 1)
+    t = time.time()
+    contexts = demo_contexts(cfg, demos, codec)
+    teacher, teacher_curve = train_teacher(cfg, contexts, progress=progress)
     teacher.save_pretrained(out_dir / "teacher")
+    timings["teacher_s"] = round(time.time() - t, 1)
+    t = time.time()
+    student, student_curve = train_student(cfg, teacher, contexts, progress=progress)
     student.save_pretrained(out_dir / "student")
-
-    # 5. screening
+    timings["student_s"] = round(time.time() - t, 1)
     t = time.time()
     result = screen_models({"teacher": teacher, "student": student}, codec, cfg.task,
                            seeds=cfg.screening_seeds, banks=cfg.screening_banks,
@@ -440,18 +471,18 @@ def release(
         "task": cfg.task,
         "command": command or " ".join(shlex.quote(a) for a in sys.argv),
         "release_config": cfg.to_dict(),
-        "model_config": asdict(mcfg),
-        "codec_config": asdict(cfg.codec_config()),
+        "model_config": asdict(teacher.config),
+        "codec_config": asdict(codec.config),
         "teacher_sampler": teacher.sampler_config(),
         "student_sampler": student.sampler_config(),
         "data": {
-            "demos": int(keep_eps.numel()),
+            "demos": int(torch.unique(demos["episode"]).numel()),
             "demo_transitions": int(demos.shape[0]),
             "training_contexts": int(contexts.shape[0]),
-            "demo_scene_seeds": [
-                int(meta["first_seed"]),
-                int(meta["first_seed"]) + int(meta["attempts"]) - 1,
-            ],
+            "demo_scene_seeds": sorted({int(s) for s in demos["scene_seed"].reshape(-1).tolist()})[
+                :1
+            ]
+            + sorted({int(s) for s in demos["scene_seed"].reshape(-1).tolist()})[-1:],
             "planner_successes": meta.get("planner_successes"),
             "planner_failures": meta.get("planner_failures"),
             "replay_failures": meta.get("replay_failures"),
@@ -469,8 +500,8 @@ def release(
             "units": n_units,
             "teacher_success": result.success_rate("teacher"),
             "student_success": result.success_rate("student"),
-            "teacher_successes": sum(result.outcomes("teacher")),
-            "student_successes": sum(result.outcomes("student")),
+            "teacher_successes": int(sum(result.outcomes("teacher"))),
+            "student_successes": int(sum(result.outcomes("student"))),
         },
         "wall_time_s": timings,
         "machine": {

@@ -1,0 +1,176 @@
+"""OPDTrainer on real ManiSkill: fixed package, iterative rounds with beta mixing, resume."""
+
+import copy
+import json
+import math
+
+import pytest
+import torch
+
+from torchrl_wamopd.models import FrameAutoencoder, WAMConfig
+from torchrl_wamopd.modules import WorldActionModel, lora_state_dict
+from torchrl_wamopd.trainers import OPDConfig, OPDTrainer
+from torchrl_wamopd.transforms import make_wam_env
+
+CFG = WAMConfig(
+    num_blocks=1,
+    width=32,
+    num_heads=2,
+    history=2,
+    chunk=8,
+    action_dim=8,
+    latent_channels=8,
+    latent_size=8,
+    proprio_dim=18,
+    patch_size=4,
+)
+TASK = "PushCube-v1"
+
+
+@pytest.fixture(scope="module")
+def models():
+    torch.manual_seed(0)
+    codec = FrameAutoencoder(hidden=8).freeze()
+    teacher = WorldActionModel(CFG, sampler="euler", video_steps=2, action_steps=2)
+    student = WorldActionModel(copy.deepcopy(teacher.network), sampler="consistency")
+    return codec, teacher, student
+
+
+def _trainer(models, out, *, resume=False, **overrides):
+    codec, teacher, student = models
+    kw = dict(
+        task=TASK,
+        num_trajectories=2,
+        contexts=6,
+        epochs=2,
+        batch_size=2,
+        lr=1e-3,
+        screening_seeds=(),
+        calibration_trajectories=0,
+        grad_interaction_every=1,
+    )
+    kw.update(overrides)
+    cfg = OPDConfig(**kw)
+
+    def env_fn():
+        return make_wam_env(
+            TASK, codec=codec, config=CFG, max_macro_steps=cfg.macro_steps_per_trajectory
+        )
+
+    return OPDTrainer(
+        copy.deepcopy(student),
+        teacher,
+        env_fn,
+        config=cfg,
+        out_dir=out,
+        progress=False,
+        resume=resume,
+    )
+
+
+def _scalars(out):
+    root = out / "opd" / "scalars"
+    vals = {}
+    for f in root.rglob("*.csv"):
+        rows = [line.split(",") for line in f.read_text().strip().splitlines()]
+        vals[str(f.relative_to(root).with_suffix(""))] = [float(r[-1]) for r in rows]
+    return vals
+
+
+pytestmark = pytest.mark.slow
+
+
+def test_fixed_package_trains_only_lora_and_logs(models, tmp_path):
+    codec, teacher, student = models
+    teacher_before = copy.deepcopy(teacher.state_dict())
+    trainer = _trainer(
+        models, tmp_path / "run", screening_seeds=(900_000,), calibration_trajectories=1
+    )
+    base_before = {
+        k: v.clone() for k, v in trainer.student.state_dict().items() if "lora_" not in k
+    }
+    lora_before = {k: v.clone() for k, v in lora_state_dict(trainer.student).items()}
+    summary = trainer.train()
+    # 2 epochs x ceil(6 / 2) steps
+    assert trainer.stepper.steps == 6
+    assert [h["iteration"] for h in summary["history"]] == [1, 2]
+    assert summary["selected"]["success"] in (0.0, 1.0)
+    assert math.isfinite(summary["selected"]["calibration_loss"])
+    # only LoRA weights moved; the teacher never did
+    after = trainer.student.state_dict()
+    assert all(torch.equal(after[k], v) for k, v in base_before.items())
+    moved = [
+        k for k, v in lora_state_dict(trainer.student).items() if not torch.equal(v, lora_before[k])
+    ]
+    assert moved
+    assert all(torch.equal(teacher.state_dict()[k], v) for k, v in teacher_before.items())
+    # labels were stored once, for every context
+    stored = trainer.replay_buffer.storage[: len(trainer.replay_buffer)]
+    assert len(trainer.replay_buffer) == 6
+    assert ("teacher", "action_chunk") in stored.keys(True)
+    # logs: finite losses per step, gradient interaction, collection and screening entries
+    logs = _scalars(tmp_path / "run")
+    for name in (
+        "train/loss_video",
+        "train/loss_action",
+        "train/loss_flow",
+        "train/grad_cosine_video_action",
+    ):
+        assert len(logs[name]) == 6 and all(math.isfinite(v) for v in logs[name]), name
+    assert logs["screen/success"] == [0.0, 0.0] or len(logs["screen/success"]) == 2
+    assert logs["collect/contexts"] == [6.0]
+    run = tmp_path / "run"
+    assert (run / "selected" / "adapters.safetensors").exists()
+    assert json.loads((run / "selected" / "selection.json").read_text())["selected"][
+        "iteration"
+    ] in (1, 2)
+    for i in (1, 2):
+        d = run / "checkpoints" / f"iter_{i:03d}"
+        for f in ("adapters.safetensors", "optimizer.pt", "rng.pt", "state.json"):
+            assert (d / f).exists(), d / f
+
+
+def test_iterative_rounds_with_linear_beta(models, tmp_path):
+    trainer = _trainer(
+        models,
+        tmp_path / "it",
+        mode="iterative",
+        rounds=2,
+        epochs=1,
+        beta_schedule="linear",
+        beta0=1.0,
+        aggregate=True,
+    )
+    summary = trainer.train()
+    assert len(summary["history"]) == 2
+    assert len(trainer.replay_buffer) == 12  # both rounds kept (aggregate=True)
+    # round 0: beta = 1 (teacher executes every chunk), round 1: beta = 0
+    stored = trainer.replay_buffer.storage[:12]
+    executed = stored["teacher_executed"]
+    assert executed[:6].all() and not executed[6:].any()
+    # 1 epoch per round over the growing buffer: 3 + 6 steps
+    assert trainer.stepper.steps == 9
+    logs = _scalars(tmp_path / "it")
+    assert logs["collect/beta"] == [1.0, 0.0]
+
+
+def test_resume_gives_identical_adapters(models, tmp_path):
+    full = _trainer(models, tmp_path / "full")
+    full.train()
+    part = _trainer(models, tmp_path / "part")
+    part.train(max_iterations=1)
+    assert part.iteration == 1
+    resumed = _trainer(models, tmp_path / "part", resume=True)
+    assert resumed.iteration == 1 and len(resumed.replay_buffer) == 6
+    resumed.train()
+    a, b = lora_state_dict(full.student), lora_state_dict(resumed.student)
+    assert a.keys() == b.keys()
+    for k in a:
+        assert torch.equal(a[k], b[k]), k
+
+
+def test_resume_refuses_a_different_config(models, tmp_path):
+    t = _trainer(models, tmp_path / "r")
+    t.train(max_iterations=1)
+    with pytest.raises(ValueError, match="config differs"):
+        _trainer(models, tmp_path / "r", resume=True, lr=5e-4)

@@ -1,0 +1,236 @@
+"""End-to-end workflows behind the ``wamopd`` command: OPD from a release, evaluation, quickstart.
+
+Seed splits (kept disjoint on purpose): demonstrations use scene seeds from 0, OPD
+collection draws from the env's seeded generator, screening uses 900000+ and the
+held-out evaluation 1000000+.
+"""
+
+from __future__ import annotations
+
+import copy
+import json
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import torch
+
+from torchrl_wamopd.evaluation import PairedResult, PlanStripRecorder, evaluate_and_report
+from torchrl_wamopd.models import FrameAutoencoder
+from torchrl_wamopd.modules import (
+    LockedNoiseBank,
+    WAMPolicy,
+    WorldActionModel,
+    apply_joint_lora,
+    load_lora_adapters,
+)
+from torchrl_wamopd.trainers import OPDConfig, OPDTrainer, load_released
+from torchrl_wamopd.transforms import TeacherLabeler, make_wam_env
+
+__all__ = [
+    "EVAL_SEED_BASE",
+    "evaluate_models",
+    "gap_recovery",
+    "load_adapted",
+    "opd_from_release",
+    "quickstart",
+]
+
+EVAL_SEED_BASE = 1_000_000
+
+
+def _load(task: str, release_path: str | Path | None):
+    return load_released(task if release_path is None else None, path=release_path)
+
+
+def opd_from_release(
+    config: OPDConfig,
+    *,
+    out_dir: str | Path,
+    release_path: str | Path | None = None,
+    resume: bool = False,
+    progress: bool = True,
+    screen: bool = True,
+) -> tuple[WorldActionModel, dict]:
+    """Run OPD on a released (student, teacher) pair; returns the adapted student + selection.
+
+    The returned student carries the *selected* checkpoint's adapters.
+    """
+    student, teacher, codec, card = _load(config.task, release_path)
+    max_steps = config.macro_steps_per_trajectory
+
+    def env_fn():
+        return make_wam_env(
+            config.task, codec=codec, config=student.config, max_macro_steps=max_steps
+        )
+
+    trainer = OPDTrainer(
+        student,
+        teacher,
+        env_fn,
+        config=config,
+        out_dir=out_dir,
+        resume=resume,
+        progress=progress,
+        screen=screen,
+    )
+    summary = trainer.train()
+    selected = Path(out_dir) / "selected" / "adapters.safetensors"
+    if selected.exists():
+        load_lora_adapters(trainer.student, selected)
+    return trainer.student, summary
+
+
+def gap_recovery(teacher: float, student: float, opd: float) -> float | None:
+    """``(OPD - student) / (teacher - student)``; ``None`` when there is no gap.
+
+    Examples:
+        >>> gap_recovery(0.8, 0.2, 0.5)
+        0.5
+        >>> gap_recovery(0.5, 0.5, 0.6) is None
+        True
+    """
+    gap = teacher - student
+    return None if gap <= 0 else (opd - student) / gap
+
+
+def evaluate_models(
+    task: str,
+    models: dict[str, WorldActionModel],
+    codec: FrameAutoencoder,
+    *,
+    seeds,
+    banks=(0, 1),
+    out_dir: str | Path,
+    max_macro_steps: int = 20,
+    reference: str | None = None,
+    teacher: WorldActionModel | None = None,
+    plan_policy: str | None = None,
+    plan_units: int = 2,
+    progress: bool = True,
+) -> PairedResult:
+    """Exact-paired evaluation of several WAMs; writes ``paired.{json,md,png}`` and plan strips.
+
+    ``plan_policy`` names the model whose decoded plans are drawn next to the
+    ``teacher``'s plan for the same history and the real next frame.
+    """
+    cfg = next(iter(models.values())).config
+
+    def env_fn():
+        return make_wam_env(task, codec=codec, config=cfg, max_macro_steps=max_macro_steps)
+
+    recorder = None
+    if plan_policy is not None:
+        labeler = (
+            TeacherLabeler(teacher, noise_bank=LockedNoiseBank(task, "plan-strip"))
+            if teacher
+            else None
+        )
+
+        def teacher_plan(td):
+            ctx = td.select(*teacher.in_keys).clone()
+            return labeler.label(ctx).get(("teacher", "video_plan"))
+
+        def decode(z):
+            return codec.decode(z.reshape(-1, *codec.config.latent_shape))
+
+        recorder = PlanStripRecorder(
+            plan_policy,
+            decode=decode,
+            teacher_plan=teacher_plan if teacher is not None else None,
+            max_units=plan_units,
+        )
+    with torch.no_grad():
+        return evaluate_and_report(
+            {name: WAMPolicy(m) for name, m in models.items()},
+            env_fn,
+            seeds=list(seeds),
+            noise_banks=list(banks),
+            out_dir=out_dir,
+            plan_recorder=recorder,
+            max_macro_steps=max_macro_steps,
+            task=task,
+            reference=reference,
+            progress_bar=progress,
+        )
+
+
+def quickstart(
+    task: str = "PushCube-v1",
+    *,
+    out_dir: str | Path = "outputs/quickstart",
+    num_seeds: int = 10,
+    banks=(0, 1),
+    modes=("fixed_package",),
+    release_path: str | Path | None = None,
+    opd_overrides: dict | None = None,
+    max_macro_steps: int = 20,
+    progress: bool = True,
+) -> dict:
+    """Load the released pair, run OPD (paper recipe), evaluate exactly paired, write a report.
+
+    Returns a summary with per-policy success, paired statistics and gap recovery.
+    """
+    t0 = time.time()
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    student, teacher, codec, card = _load(task, release_path)
+    overrides = dict(opd_overrides or {})
+    models: dict[str, WorldActionModel] = {"teacher": teacher, "released": student}
+    opd_summaries = {}
+    for mode in modes:
+        cfg = OPDConfig(task=task, mode=mode, **overrides)
+        if mode == "iterative" and "rounds" not in overrides:
+            cfg = replace(cfg, rounds=3, epochs=1, beta_schedule="linear", beta0=0.5)
+        name = "opd" if mode == "fixed_package" else "opd_iterative"
+        adapted, summary = opd_from_release(
+            cfg, out_dir=out / name, release_path=release_path, progress=progress
+        )
+        models[name] = adapted
+        opd_summaries[name] = summary
+    seeds = list(range(EVAL_SEED_BASE, EVAL_SEED_BASE + num_seeds))
+    result = evaluate_models(
+        task,
+        models,
+        codec,
+        seeds=seeds,
+        banks=banks,
+        out_dir=out / "report",
+        max_macro_steps=max_macro_steps,
+        reference="released",
+        teacher=teacher,
+        plan_policy="opd" if "opd" in models else next(iter(models)),
+        progress=progress,
+    )
+    rates = {name: result.success_rate(name) for name in models}
+    summary = {
+        "task": task,
+        "units": len(seeds) * len(banks),
+        "success": rates,
+        "compare": {name: result.compare(name) for name in models if name != "released"},
+        "gap_recovery": {
+            name: gap_recovery(rates["teacher"], rates["released"], rates[name])
+            for name in models
+            if name.startswith("opd")
+        },
+        "opd": opd_summaries,
+        "release_card": card.get("screening"),
+        "wall_s": round(time.time() - t0, 1),
+    }
+    (out / "summary.json").write_text(json.dumps(summary, indent=2, default=str))
+    return summary
+
+
+def load_adapted(
+    task: str,
+    adapters: str | Path,
+    *,
+    release_path: str | Path | None = None,
+    rank: int = 8,
+    alpha: float = 16.0,
+) -> WorldActionModel:
+    """A released student with OPD adapters loaded from ``adapters`` (safetensors)."""
+    student, _, _, _ = _load(task, release_path)
+    student = copy.deepcopy(student)
+    apply_joint_lora(student, rank=rank, alpha=alpha)
+    return load_lora_adapters(student, adapters)
