@@ -10,7 +10,8 @@ components, so that it sits next to OPD in the same framework:
 * critic: :class:`~torchrl.modules.ValueOperator`;
 * data: :class:`~torchrl.collectors.Collector` (one process) or
   :class:`~torchrl.collectors.MultiSyncCollector` (several CPU env processes,
-  started with spawn: SAPIEN hangs under fork) feeding a :class:`~torchrl.data.TensorDictReplayBuffer` with
+  started with spawn: SAPIEN hangs under fork) feeding a
+  :class:`~torchrl.data.TensorDictReplayBuffer` with
   :class:`~torchrl.data.SamplerWithoutReplacement` (one pass = one epoch);
 * objective: :class:`~torchrl.objectives.value.GAE` then
   :class:`~torchrl.objectives.ClipPPOLoss`;
@@ -19,7 +20,8 @@ components, so that it sits next to OPD in the same framework:
 Hyper-parameters kept from ManiSkill's reference (state PPO): gamma 0.8,
 GAE lambda 0.9, clip 0.2, 4 update epochs, 32 minibatches, Adam lr 3e-4
 (eps 1e-5), no entropy bonus, value coefficient 0.5, gradient-norm clip 0.5,
-target KL 0.1, per-minibatch advantage normalisation, 3x256 tanh MLPs with
+target KL 0.1 (the defaults of its ``Args``; its per-task scripts raise the
+epochs to 8), per-minibatch advantage normalisation, 3x256 tanh MLPs with
 orthogonal init, initial log-std -0.5, ``pd_joint_delta_pos`` control, dense
 (normalised) reward, episodes that end on success. Scaled for a CPU: 512 GPU
 envs x 50 steps become ``num_workers`` CPU env processes sharing
@@ -40,6 +42,7 @@ Examples:
 from __future__ import annotations
 
 import argparse
+import contextlib
 import dataclasses
 import functools
 import json
@@ -91,6 +94,7 @@ SUCCESS_KEY = ("info", "success")
 REWARD_MODES = {"dense": "normalized_dense", "sparse": "sparse"}
 """``PPOConfig.reward`` -> ManiSkill ``reward_mode``."""
 CHECKPOINT_NAME = "checkpoint.pt"
+_RESUME_FREE = ("total_frames", "eval_every", "eval_episodes", "checkpoint_every", "num_threads")
 
 
 @dataclasses.dataclass
@@ -127,6 +131,10 @@ class PPOConfig:
         eval_episodes: episodes per evaluation.
         checkpoint_every: write ``checkpoint.pt`` every this many iterations
             (and always at the end).
+        num_threads: torch intra-op threads while training (restored after);
+            ``None`` leaves them. 1 by default: on a small shared CPU, intra-op
+            threads contend with the simulator and other processes (a student
+            call took 24 ms on 1 thread and 0.8-2.4 s on 2 threads, 2 busy cores).
         logger: TorchRL logger type (``"csv"``, ``"tensorboard"``, ``"wandb"``, ...).
 
     Examples:
@@ -165,6 +173,7 @@ class PPOConfig:
     eval_episodes: int = 8
     checkpoint_every: int = 5
     logger: str = "csv"
+    num_threads: int | None = 1
 
     def __post_init__(self) -> None:
         if self.reward not in ("dense", "sparse"):
@@ -244,6 +253,20 @@ class SnapshotKeys(Transform):
         self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase
     ) -> TensorDictBase:
         return self._snapshot(tensordict_reset)
+
+
+@contextlib.contextmanager
+def _num_threads(n: int | None):
+    """Sets torch's intra-op thread count for the block, then restores it."""
+    previous = torch.get_num_threads()
+    if n is not None:
+        if n < 1:
+            raise ValueError(f"num_threads must be >= 1 or None, got {n}")
+        torch.set_num_threads(n)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(previous)
 
 
 def _maniskill_env(config: PPOConfig) -> EnvBase:
@@ -535,8 +558,8 @@ def train_ppo(
         config: hyper-parameters (see :class:`PPOConfig`).
         out_dir: run folder.
         resume: continue from ``out_dir/checkpoint.pt`` (networks, optimiser,
-            iteration and frame counters); the config stored there is used and
-            ``config`` may only raise ``total_frames``.
+            iteration and frame counters). ``config`` must equal the stored one
+            except for ``total_frames`` and the evaluation / checkpoint / thread settings.
         progress: show a tqdm bar over env frames.
         env_fn: picklable zero-argument env factory; defaults to
             ``functools.partial(make_ppo_env, config)``.
@@ -546,16 +569,35 @@ def train_ppo(
         ``final_eval`` and ``history`` (one dict of logged scalars per iteration,
         with ``frames``).
     """
+    with _num_threads(config.num_threads):
+        return _train_ppo(config, out_dir=out_dir, resume=resume, progress=progress, env_fn=env_fn)
+
+
+def _train_ppo(
+    config: PPOConfig,
+    *,
+    out_dir: str | Path,
+    resume: bool = False,
+    progress: bool = True,
+    env_fn: Callable[[], EnvBase] | None = None,
+) -> dict[str, Any]:
+    """The body of :func:`train_ppo` (run under its thread setting)."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     ckpt = None
     if resume:
         ckpt = load_ppo_checkpoint(out / CHECKPOINT_NAME)
         saved = PPOConfig.from_dict({**ckpt["config"], "hidden": tuple(ckpt["config"]["hidden"])})
-        if dataclasses.replace(saved, total_frames=config.total_frames) != config:
+        free = {name: getattr(config, name) for name in _RESUME_FREE}
+        if dataclasses.replace(saved, **free) != config:
+            diff = [
+                f.name
+                for f in dataclasses.fields(config)
+                if getattr(saved, f.name) != getattr(config, f.name) and f.name not in free
+            ]
             raise ValueError(
                 f"resume: config differs from the one stored in {str(out / CHECKPOINT_NAME)!r}"
-                " (only total_frames may change)"
+                f" in {diff} (only {list(_RESUME_FREE)} may change)"
             )
     (out / "config.json").write_text(json.dumps(config.to_dict(), indent=2))
     env_fn = env_fn or functools.partial(make_ppo_env, config)

@@ -81,6 +81,7 @@ from torchrl_wamopd.baselines.ppo import (
     SUCCESS_KEY,
     SnapshotKeys,
     _episode_stats,
+    _num_threads,
     ppo_update,
 )
 
@@ -132,6 +133,10 @@ class StudentPPOConfig:
         eval_at_start: also evaluate before the first update (the released student).
         eval_episodes: episodes per evaluation.
         checkpoint_every: write the checkpoint every this many iterations (and at the end).
+        num_threads: torch intra-op threads while training (restored after);
+            ``None`` leaves them. 1 by default: on a small shared CPU, intra-op
+            threads contend with the simulator and other processes (a student
+            call took 24 ms on 1 thread and 0.8-2.4 s on 2 threads, 2 busy cores).
         logger: TorchRL logger type.
 
     Examples:
@@ -165,6 +170,7 @@ class StudentPPOConfig:
     eval_episodes: int = 8
     checkpoint_every: int = 5
     logger: str = "csv"
+    num_threads: int | None = 1
 
     def __post_init__(self) -> None:
         if self.reward not in REWARD_MODES:
@@ -479,6 +485,29 @@ def train_student_ppo(
         ``initial_eval`` (before any update, when ``eval_at_start``), ``final_eval``
         and ``history``.
     """
+    with _num_threads(config.num_threads):
+        return _train_student_ppo(
+            config,
+            student=student,
+            codec=codec,
+            out_dir=out_dir,
+            resume=resume,
+            progress=progress,
+            env_fn=env_fn,
+        )
+
+
+def _train_student_ppo(
+    config: StudentPPOConfig,
+    *,
+    student,
+    codec,
+    out_dir: str | Path,
+    resume: bool = False,
+    progress: bool = True,
+    env_fn: Callable[[], EnvBase] | None = None,
+) -> dict[str, Any]:
+    """The body of :func:`train_student_ppo` (run under its thread setting)."""
     from torchrl_wamopd.modules import load_lora_adapters, lora_parameters, save_lora_adapters
 
     out = Path(out_dir)
