@@ -31,6 +31,11 @@ class WAMPolicy(TensorDictModuleBase):
         action_key: where the executed chunk is written (default ``"action"``).
         generator: draws the noise when the td has none.
         no_grad: run without autograd (default True: collection and evaluation).
+        fresh_noise: ignore noise already in the td and draw new noise every call. Use
+            it in collectors: TorchRL's ``step_mdp`` carries the previous step's root
+            entries (noise included) into the next step, which would otherwise make
+            every chunk of a trajectory reuse one draw. Keep ``False`` (default) where
+            noise is fed explicitly, as in paired evaluation.
 
     Examples:
         >>> from tensordict import TensorDict
@@ -53,6 +58,7 @@ class WAMPolicy(TensorDictModuleBase):
         action_key: NestedKey = "action",
         generator: torch.Generator | None = None,
         no_grad: bool = True,
+        fresh_noise: bool = False,
     ):
         super().__init__()
         if not isinstance(model, WorldActionModel):
@@ -61,6 +67,7 @@ class WAMPolicy(TensorDictModuleBase):
         self.action_key = action_key
         self.generator = generator
         self.no_grad = no_grad
+        self.fresh_noise = bool(fresh_noise)
         self.in_keys = list(model.in_keys)
         self.out_keys = [action_key, *model.out_keys]
 
@@ -70,6 +77,8 @@ class WAMPolicy(TensorDictModuleBase):
         return self.model.noise_shapes
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        if self.fresh_noise:
+            tensordict.exclude(*self.noise_shapes, inplace=True)
         with torch.set_grad_enabled(torch.is_grad_enabled() and not self.no_grad):
             self.model.plan_video(tensordict, generator=self.generator)
             self.model.act(tensordict, generator=self.generator)

@@ -352,7 +352,7 @@ class OPDTrainer(Trainer):
 
     # ------------------------------------------------------------------ collection
     def _policy(self, round_index: int, gen: torch.Generator):
-        student = WAMPolicy(self.student, generator=gen)
+        student = WAMPolicy(self.student, generator=gen, fresh_noise=True)
         c = self.config
         beta = (
             beta_at(
@@ -363,7 +363,7 @@ class OPDTrainer(Trainer):
         )
         if beta <= 0.0:
             return student, 0.0
-        teacher = WAMPolicy(self.teacher, generator=gen)
+        teacher = WAMPolicy(self.teacher, generator=gen, fresh_noise=True)
         return BetaMixingPolicy(student, teacher, beta=beta, generator=gen), beta
 
     @torch.no_grad()

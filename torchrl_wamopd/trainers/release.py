@@ -440,31 +440,62 @@ def release(
     cfg = config
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    (out_dir / "release_config.json").write_text(json.dumps(cfg.to_dict(), indent=2))
+    cfg_path = out_dir / "release_config.json"
+    # An interrupted release continues: stages whose checkpoints exist are loaded, not
+    # retrained -- but only for the very same config.
+    resume = cfg_path.exists() and json.loads(cfg_path.read_text()) == cfg.to_dict()
+    cfg_path.write_text(json.dumps(cfg.to_dict(), indent=2))
+    curves_path = out_dir / "work" / "curves.json"
+    curves = json.loads(curves_path.read_text()) if resume and curves_path.exists() else {}
+    timings = json.loads((out_dir / "work" / "timings.json").read_text()) if resume and (
+        out_dir / "work" / "timings.json").exists() else {}  # fmt: skip
+
+    def done(name: str, weights: str) -> bool:
+        return resume and (out_dir / name / weights).exists()
+
+    def record(stage: str, t_start: float, curve=None) -> None:
+        timings[f"{stage}_s"] = round(time.time() - t_start, 1)
+        if curve is not None:
+            curves[stage] = curve
+        (out_dir / "work").mkdir(parents=True, exist_ok=True)
+        curves_path.write_text(json.dumps(curves))
+        (out_dir / "work" / "timings.json").write_text(json.dumps(timings))
+
     t0 = time.time()
-    timings = {}
     demos, meta = load_demo_data(cfg, demos_dir or out_dir / "work" / "demos", progress=progress)
-    timings["demos_s"] = round(time.time() - t0, 1)
+    timings.setdefault("demos_s", round(time.time() - t0, 1))
     t = time.time()
-    codec, codec_curve = train_codec(cfg, demos, progress=progress)
-    codec.save_pretrained(out_dir / "codec")
-    timings["codec_s"] = round(time.time() - t, 1)
+    if done("codec", "codec.safetensors"):
+        codec = FrameAutoencoder.from_pretrained(out_dir / "codec")
+    else:
+        codec, codec_curve = train_codec(cfg, demos, progress=progress)
+        codec.save_pretrained(out_dir / "codec")
+        record("codec", t, codec_curve)
     t = time.time()
     contexts = demo_contexts(cfg, demos, codec)
-    teacher, teacher_curve = train_teacher(cfg, contexts, progress=progress)
-    teacher.save_pretrained(out_dir / "teacher")
-    timings["teacher_s"] = round(time.time() - t, 1)
+    if done("teacher", "model.safetensors"):
+        teacher = WorldActionModel.from_pretrained(out_dir / "teacher")
+    else:
+        teacher, teacher_curve = train_teacher(cfg, contexts, progress=progress)
+        teacher.save_pretrained(out_dir / "teacher")
+        record("teacher", t, teacher_curve)
     t = time.time()
-    student, student_curve = train_student(cfg, teacher, contexts, progress=progress)
-    student.save_pretrained(out_dir / "student")
-    timings["student_s"] = round(time.time() - t, 1)
+    if done("student", "model.safetensors"):
+        student = WorldActionModel.from_pretrained(out_dir / "student")
+    else:
+        student, student_curve = train_student(cfg, teacher, contexts, progress=progress)
+        student.save_pretrained(out_dir / "student")
+        record("student", t, student_curve)
+    codec_curve = curves.get("codec", [])
+    teacher_curve = curves.get("teacher", [])
+    student_curve = curves.get("student", [])
     t = time.time()
     result = screen_models({"teacher": teacher, "student": student}, codec, cfg.task,
                            seeds=cfg.screening_seeds, banks=cfg.screening_banks,
                            max_macro_steps=cfg.max_macro_steps,
                            out_path=out_dir / "work" / "screening.json", progress=progress)  # fmt: skip
     timings["screening_s"] = round(time.time() - t, 1)
-    timings["total_s"] = round(time.time() - t0, 1)
+    timings["total_s"] = round(sum(v for k, v in timings.items() if k != "total_s"), 1)
     n_units = len(cfg.screening_seeds) * len(cfg.screening_banks)
     card = {
         "schema": CARD_SCHEMA,
@@ -489,7 +520,9 @@ def release(
         },
         "training": {
             "codec_final_mse": codec_curve[-1] if codec_curve else None,
-            "teacher_final_loss": sum(teacher_curve[-100:]) / max(len(teacher_curve[-100:]), 1),
+            "teacher_final_loss": (sum(teacher_curve[-100:]) / len(teacher_curve[-100:]))
+            if teacher_curve
+            else None,
             "student_final_loss": (sum(student_curve[-50:]) / len(student_curve[-50:]))
             if student_curve
             else None,

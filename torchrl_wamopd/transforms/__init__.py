@@ -3,6 +3,13 @@
 from torchrl_wamopd.transforms.encode_frames import EncodeFrames
 from torchrl_wamopd.transforms.history import WAMHistory, build_history_contexts
 from torchrl_wamopd.transforms.teacher_labeler import TeacherLabeler
-from torchrl_wamopd.transforms.wam_env import make_wam_env
+from torchrl_wamopd.transforms.wam_env import WAMEnv, make_wam_env
 
-__all__ = ["EncodeFrames", "TeacherLabeler", "WAMHistory", "build_history_contexts", "make_wam_env"]
+__all__ = [
+    "EncodeFrames",
+    "TeacherLabeler",
+    "WAMEnv",
+    "WAMHistory",
+    "build_history_contexts",
+    "make_wam_env",
+]

@@ -9,7 +9,23 @@ from torchrl_wamopd.models import FrameAutoencoder, WAMConfig
 from torchrl_wamopd.transforms.encode_frames import EncodeFrames
 from torchrl_wamopd.transforms.history import WAMHistory
 
-__all__ = ["make_wam_env"]
+__all__ = ["WAMEnv", "make_wam_env"]
+
+
+class WAMEnv(TransformedEnv):
+    """A ``TransformedEnv`` that forwards the reset TensorDict's ``"scene_seed"``.
+
+    ``TransformedEnv`` passes on only reset flags and state entries to its base env,
+    which would drop the ``"scene_seed"`` that collectors and the paired evaluator put
+    in the reset TensorDict; this forwards it as the ``seed`` of the ManiSkill reset.
+    """
+
+    def _reset(self, tensordict=None, **kwargs):
+        if tensordict is not None and "seed" not in kwargs:
+            seed = tensordict.get("scene_seed", None)
+            if seed is not None:
+                kwargs["seed"] = seed.reshape(-1)
+        return super()._reset(tensordict, **kwargs)
 
 
 def make_wam_env(
@@ -21,7 +37,7 @@ def make_wam_env(
     image_size: int = 64,
     seed: int | None = None,
     **env_kwargs,
-) -> TransformedEnv:
+) -> WAMEnv:
     """Build ``ManiSkillEnv(rgb, action_chunk=H, relative joint targets)`` + WAM transforms.
 
     The transforms are ``StepCounter`` (the macro-step index ``"macro_step"``, which
@@ -88,4 +104,4 @@ def make_wam_env(
             latent_shape=tuple(config.latent_shape),
         ),
     )
-    return TransformedEnv(base, transforms)
+    return WAMEnv(base, transforms)
