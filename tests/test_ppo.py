@@ -129,3 +129,11 @@ def test_success_flag_is_a_snapshot_not_a_view_of_env_state():
     state = env.base_env._success
     assert flag.untyped_storage().data_ptr() != state.untyped_storage().data_ptr()
     env.close()
+
+
+def test_same_seed_same_run(tmp_path):
+    cfg = _tiny(total_frames=400, eval_every=0, eval_episodes=0)
+    a = train_ppo(cfg, out_dir=tmp_path / "a", progress=False)["history"][0]
+    b = train_ppo(cfg, out_dir=tmp_path / "b", progress=False)["history"][0]
+    for key in ("train/episode_return", "train/loss_objective", "train/loss_critic"):
+        assert a[key] == b[key], key

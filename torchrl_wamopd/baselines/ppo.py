@@ -536,6 +536,7 @@ def _make_collector(
             weight_sync_schemes={"policy": SharedMemWeightSyncScheme(atomic=True)},
         )
     collector.set_seed(seed)
+    collector.reset()  # the first episodes were drawn before seeding
     return collector
 
 
@@ -569,7 +570,9 @@ def train_ppo(
         ``final_eval`` and ``history`` (one dict of logged scalars per iteration,
         with ``frames``).
     """
-    with _num_threads(config.num_threads):
+    # actions are sampled from torch's global RNG: seed it, and leave the caller's untouched
+    with _num_threads(config.num_threads), torch.random.fork_rng(devices=[]):
+        torch.manual_seed(config.seed)
         return _train_ppo(config, out_dir=out_dir, resume=resume, progress=progress, env_fn=env_fn)
 
 

@@ -485,7 +485,9 @@ def train_student_ppo(
         ``initial_eval`` (before any update, when ``eval_at_start``), ``final_eval``
         and ``history``.
     """
-    with _num_threads(config.num_threads):
+    # actions are sampled from torch's global RNG: seed it, and leave the caller's untouched
+    with _num_threads(config.num_threads), torch.random.fork_rng(devices=[]):
+        torch.manual_seed(config.seed)
         return _train_student_ppo(
             config,
             student=student,
@@ -596,6 +598,7 @@ def _train_student_ppo(
             auto_register_policy_transforms=False,
         )
         collector.set_seed(config.seed + 1000 * iteration)
+        collector.reset()  # the first episode was drawn before seeding
         bar = tqdm(total=config.total_frames, initial=frames, disable=not progress, unit="chunk")
         t_last = time.time()
         try:
