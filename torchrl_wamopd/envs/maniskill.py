@@ -304,7 +304,11 @@ class ManiSkillWrapper(EnvBase):
             prog = (1.0 - spec.distance(base) / self._d0).clamp(0.0, 1.0)
         else:
             prog = torch.full((self.num_envs,), float("nan"), device=self._ms_device)
-        out["info"] = {"success": self._success.unsqueeze(-1), "progress": prog.unsqueeze(-1)}
+        # clone: the latch is updated in place, and stored transitions must keep their value
+        out["info"] = {
+            "success": self._success.clone().unsqueeze(-1),
+            "progress": prog.unsqueeze(-1),
+        }
         out["scene_seed"] = self._scene_seed.clone()
         return out
 

@@ -257,7 +257,10 @@ class OPDTrainer(Trainer):
         config.save(cfg_path)
 
         if not has_lora(student):
-            apply_joint_lora(student, rank=config.lora_rank, alpha=config.lora_alpha)
+            # LoRA's A matrices are initialised randomly: seed that from the config too.
+            with torch.random.fork_rng():
+                torch.manual_seed(_mix_seed(config.seed, 11) % (2**63 - 1))
+                apply_joint_lora(student, rank=config.lora_rank, alpha=config.lora_alpha)
         params = [p for _, p in lora_parameters(student)]
         if not params:
             raise ValueError("the student has no LoRA parameters to train")
