@@ -8,7 +8,7 @@ from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 from typing import Literal
 
-__all__ = ["OPDConfig", "beta_at"]
+__all__ = ["JsonConfig", "OPDConfig", "beta_at"]
 
 _MODES = ("fixed_package", "iterative")
 _BETA = ("none", "constant", "linear", "exponential")
@@ -37,8 +37,47 @@ def beta_at(schedule: str, round_index: int, *, beta0: float, rounds: int, decay
     return float(beta0) * float(decay) ** round_index
 
 
+class JsonConfig:
+    """Mixin for config dataclasses: JSON round-trips with errors that name the field / file.
+
+    Tuples become lists in JSON and are turned back into tuples by ``__post_init__``.
+    """
+
+    def to_dict(self) -> dict:
+        """JSON-able dict."""
+        return {k: list(v) if isinstance(v, tuple) else v for k, v in asdict(self).items()}
+
+    @classmethod
+    def from_dict(cls, data: dict):
+        """Inverse of :meth:`to_dict`; unknown keys raise ``KeyError`` naming them."""
+        known = {f.name for f in fields(cls)}
+        unknown = sorted(set(data) - known)
+        if unknown:
+            raise KeyError(f"unknown {cls.__name__} fields {unknown}; known: {sorted(known)}")
+        return cls(**data)
+
+    def save(self, path: str | Path) -> Path:
+        """Write the config as JSON."""
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(json.dumps(self.to_dict(), indent=2))
+        return path
+
+    @classmethod
+    def load(cls, path: str | Path):
+        """Read a config written by :meth:`save` (errors name the file)."""
+        path = Path(path)
+        if not path.is_file():
+            raise FileNotFoundError(f"no {cls.__name__} at {path}")
+        try:
+            data = json.loads(path.read_text())
+        except json.JSONDecodeError as err:
+            raise ValueError(f"{path} is not valid JSON: {err}") from err
+        return cls.from_dict(data)
+
+
 @dataclass
-class OPDConfig:
+class OPDConfig(JsonConfig):
     """Configuration of an OPD run; JSON round-trips, so a run's config is data.
 
     Defaults reproduce the paper's protocol (DESIGN §4): 8 student trajectories, 160
@@ -145,38 +184,3 @@ class OPDConfig:
         """Optimiser steps of the whole run (without aggregation growth)."""
         per_round = self.optim_steps_per_epoch * self.epochs
         return per_round if self.mode == "fixed_package" else per_round * self.rounds
-
-    def to_dict(self) -> dict:
-        """JSON-able dict."""
-        d = asdict(self)
-        d["screening_seeds"] = list(self.screening_seeds)
-        d["screening_banks"] = list(self.screening_banks)
-        return d
-
-    @classmethod
-    def from_dict(cls, data: dict) -> OPDConfig:
-        """Inverse of :meth:`to_dict`; unknown keys raise ``KeyError`` naming them."""
-        known = {f.name for f in fields(cls)}
-        unknown = sorted(set(data) - known)
-        if unknown:
-            raise KeyError(f"unknown OPDConfig fields {unknown}; known: {sorted(known)}")
-        return cls(**data)
-
-    def save(self, path: str | Path) -> Path:
-        """Write the config as JSON."""
-        path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        path.write_text(json.dumps(self.to_dict(), indent=2))
-        return path
-
-    @classmethod
-    def load(cls, path: str | Path) -> OPDConfig:
-        """Read a config written by :meth:`save` (errors name the file)."""
-        path = Path(path)
-        if not path.is_file():
-            raise FileNotFoundError(f"no OPD config at {path}")
-        try:
-            data = json.loads(path.read_text())
-        except json.JSONDecodeError as err:
-            raise ValueError(f"{path} is not valid JSON: {err}") from err
-        return cls.from_dict(data)

@@ -24,7 +24,7 @@ import platform
 import shlex
 import sys
 import time
-from dataclasses import asdict, dataclass, field, fields
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import torch
@@ -34,6 +34,7 @@ from torchrl.objectives import SoftUpdate
 from torchrl_wamopd.models import CodecConfig, FrameAutoencoder, WAMConfig, fit_frame_autoencoder
 from torchrl_wamopd.modules import WAMPolicy, WorldActionModel
 from torchrl_wamopd.objectives import WAMConsistencyLoss, WAMFlowMatchingLoss
+from torchrl_wamopd.trainers.config import JsonConfig
 from torchrl_wamopd.transforms.history import build_history_contexts
 from torchrl_wamopd.transforms.wam_env import make_wam_env
 
@@ -59,7 +60,7 @@ RELEASED_ROOT = Path(__file__).resolve().parent.parent / "released"
 
 
 @dataclass
-class ReleaseConfig:
+class ReleaseConfig(JsonConfig):
     """Everything that determines a release (the model card stores it verbatim).
 
     Examples:
@@ -89,7 +90,7 @@ class ReleaseConfig:
     # teacher (flow matching)
     pixel_shift: int = 4
     augment_copies: int = 4
-    teacher_steps: int = 3000
+    teacher_steps: int = 10000
     teacher_batch_size: int = 32
     teacher_lr: float = 3e-4
     teacher_video_steps: int = 10
@@ -134,20 +135,6 @@ class ReleaseConfig:
             proprio_dim=proprio_dim,
             task_cond_dim=task_cond_dim,
         )
-
-    def to_dict(self) -> dict:
-        d = asdict(self)
-        d["screening_seeds"] = list(self.screening_seeds)
-        d["screening_banks"] = list(self.screening_banks)
-        return d
-
-    @classmethod
-    def from_dict(cls, data: dict) -> ReleaseConfig:
-        known = {f.name for f in fields(cls)}
-        unknown = sorted(set(data) - known)
-        if unknown:
-            raise KeyError(f"unknown ReleaseConfig fields {unknown}")
-        return cls(**data)
 
 
 # ---------------------------------------------------------------------- data
