@@ -85,7 +85,7 @@ def gap_recovery(teacher: float, student: float, opd: float) -> float | None:
     """``(OPD - student) / (teacher - student)``; ``None`` when there is no gap.
 
     Examples:
-        >>> gap_recovery(0.8, 0.2, 0.5)
+        >>> gap_recovery(0.75, 0.25, 0.5)
         0.5
         >>> gap_recovery(0.5, 0.5, 0.6) is None
         True

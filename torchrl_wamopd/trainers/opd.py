@@ -386,7 +386,10 @@ class OPDTrainer(Trainer):
             max_frames_per_traj=self.config.macro_steps_per_trajectory,
             auto_register_policy_transforms=False,
         )
+        # The collector reset its env once at construction, with an unseeded scene:
+        # seed the env, then reset again so every scene derives from ``seed``.
         collector.set_seed(_mix_seed(seed, 2) % (2**31 - 1))
+        collector.reset()
         try:
             batch = next(iter(collector))
         finally:
