@@ -91,7 +91,7 @@ def gap_recovery(teacher: float, student: float, opd: float) -> float | None:
         True
     """
     gap = teacher - student
-    return None if gap <= 0 else (opd - student) / gap
+    return None if gap <= 0 else round((opd - student) / gap, 6)
 
 
 def evaluate_models(
