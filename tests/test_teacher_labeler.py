@@ -142,3 +142,31 @@ def test_teacher_is_frozen(teacher):
     assert all(not p.requires_grad for p in teacher.parameters())
     for k, v in teacher.state_dict().items():
         assert torch.equal(v, before[k])
+
+
+def test_as_env_transform_labels_reset_and_step_observations():
+    from torchrl_wamopd.models import FrameAutoencoder
+    from torchrl_wamopd.transforms import make_wam_env
+
+    cfg = WAMConfig(num_blocks=1, width=32, num_heads=2, history=2, chunk=4, action_dim=8,
+                    latent_channels=8, latent_size=8, proprio_dim=18, patch_size=4)  # fmt: skip
+    torch.manual_seed(0)
+    teacher = WorldActionModel(cfg, sampler="euler", video_steps=2, action_steps=2)
+    env = make_wam_env("PushCube-v1", codec=FrameAutoencoder(hidden=4).freeze(), config=cfg,
+                       max_macro_steps=3)  # fmt: skip
+    labeler = TeacherLabeler(teacher)
+    env.append_transform(labeler)
+    try:
+        td = env.reset(seed=5)
+        assert td["teacher", "video_plan"].shape == (1, 1, 8, 8, 8)
+        assert td["teacher", "action_chunk"].shape == (1, 4, 8)
+        # the reset label is the teacher's output for that very context
+        ctx = td.exclude(("teacher", "video_plan"), ("teacher", "action_chunk"))
+        again = TeacherLabeler(teacher)(ctx.clone())
+        torch.testing.assert_close(again["teacher", "action_chunk"], td["teacher", "action_chunk"])
+        td["action"] = td["teacher", "action_chunk"]
+        out = env.step(td)
+        assert out["next", "teacher", "action_chunk"].shape == (1, 4, 8)
+        assert ("teacher", "video_plan") in env.observation_spec.keys(True)
+    finally:
+        env.close()
