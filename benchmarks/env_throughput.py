@@ -22,6 +22,8 @@ from torchrl_wamopd.envs.collectors import make_collector, make_env_fn
 CONTROL_MODE = "pd_joint_delta_pos"
 # A multiple of 8, so every chunk of an episode executes all its control steps.
 EPISODE_STEPS = 48
+# Control steps run before timing starts, by every runner alike.
+WARMUP_STEPS = 16
 
 
 def raw_loop(task: str, obs_mode: str, steps: int, image_size: int) -> float:
@@ -37,6 +39,9 @@ def raw_loop(task: str, obs_mode: str, steps: int, image_size: int) -> float:
     space = env.unwrapped.single_action_space
     low, high = torch.as_tensor(space.low), torch.as_tensor(space.high)
     gen = torch.Generator().manual_seed(0)
+    env.reset(seed=0)
+    for _ in range(WARMUP_STEPS):  # same untimed warm-up as the other runners
+        env.step(low + (high - low) * torch.rand(1, low.numel(), generator=gen))
     env.reset(seed=0)
     start = time.perf_counter()
     for _ in range(steps):
@@ -60,6 +65,8 @@ def env_rollout(task: str, obs_mode: str, chunk: int, steps: int, image_size: in
         max_episode_steps=EPISODE_STEPS,
     )
     env.set_seed(0)
+    # Untimed warm-up: the first TorchRL steps pay one-off costs (spec and key caches).
+    env.rollout(max(1, WARMUP_STEPS // chunk), break_when_any_done=False)
     td = env.reset()
     macro = max(1, steps // chunk)
     env.render_count = env.control_steps = 0
