@@ -10,6 +10,20 @@ import torch
 from torch import nn
 
 
+def save_checkpoint(
+    module: nn.Module, config: dict, directory: Path, *, weights: str, config_name: str
+) -> Path:
+    """Write ``module``'s state as safetensors and ``config`` as JSON into ``directory``."""
+    from safetensors.torch import save_file
+
+    directory = Path(directory)
+    directory.mkdir(parents=True, exist_ok=True)
+    state = {k: v.detach().contiguous() for k, v in module.state_dict().items()}
+    save_file(state, str(directory / weights))
+    (directory / config_name).write_text(json.dumps(config, indent=2))
+    return directory
+
+
 def load_config(path: Path, config_cls) -> dict:
     """Read a JSON config for ``config_cls``; errors name the file and the bad fields."""
     path = Path(path)

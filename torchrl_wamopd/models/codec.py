@@ -9,7 +9,6 @@ the checkpoint (``save_pretrained`` / ``from_pretrained``).
 
 from __future__ import annotations
 
-import json
 import math
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -156,16 +155,11 @@ class FrameAutoencoder(nn.Module):
     # -- checkpoints ---------------------------------------------------------------------
     def save_pretrained(self, directory: str | Path) -> Path:
         """Write ``codec.safetensors`` (weights + latent stats) and ``codec_config.json``."""
-        from safetensors.torch import save_file
+        from torchrl_wamopd.models._checkpoint import save_checkpoint
 
-        directory = Path(directory)
-        directory.mkdir(parents=True, exist_ok=True)
-        save_file(
-            {k: v.detach().contiguous() for k, v in self.state_dict().items()},
-            str(directory / _WEIGHTS),
+        return save_checkpoint(
+            self, asdict(self.config), directory, weights=_WEIGHTS, config_name=_CONFIG
         )
-        (directory / _CONFIG).write_text(json.dumps(asdict(self.config), indent=2))
-        return directory
 
     @classmethod
     def from_pretrained(cls, directory: str | Path) -> FrameAutoencoder:

@@ -23,7 +23,6 @@ history entries whose mask is False are never attended. All inputs are in model
 
 from __future__ import annotations
 
-import json
 import math
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -404,16 +403,11 @@ class WorldActionTransformer(nn.Module):
 
     def save_pretrained(self, directory: str | Path) -> Path:
         """Write ``model.safetensors`` and ``config.json``."""
-        from safetensors.torch import save_file
+        from torchrl_wamopd.models._checkpoint import save_checkpoint
 
-        directory = Path(directory)
-        directory.mkdir(parents=True, exist_ok=True)
-        save_file(
-            {k: v.detach().contiguous() for k, v in self.state_dict().items()},
-            str(directory / _WEIGHTS),
+        return save_checkpoint(
+            self, asdict(self.config), directory, weights=_WEIGHTS, config_name=_CONFIG
         )
-        (directory / _CONFIG).write_text(json.dumps(asdict(self.config), indent=2))
-        return directory
 
     @classmethod
     def from_pretrained(cls, directory: str | Path) -> WorldActionTransformer:

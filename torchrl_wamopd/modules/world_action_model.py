@@ -414,22 +414,12 @@ class WorldActionModel(TensorDictModuleBase):
         A model carrying LoRA adapters is saved merged (on a copy; ``self`` is unchanged);
         use :func:`~torchrl_wamopd.modules.save_lora_adapters` for the adapters alone.
         """
-        from safetensors.torch import save_file
-
+        from torchrl_wamopd.models._checkpoint import save_checkpoint
         from torchrl_wamopd.modules.lora import has_lora, merge_lora
 
-        model = self
-        if has_lora(self):
-            model = merge_lora(copy.deepcopy(self))
-        directory = Path(directory)
-        directory.mkdir(parents=True, exist_ok=True)
-        save_file(
-            {k: v.detach().contiguous() for k, v in model.state_dict().items()},
-            str(directory / _WEIGHTS),
-        )
+        model = merge_lora(copy.deepcopy(self)) if has_lora(self) else self
         cfg = {"network": asdict(self.config), "sampler": self.sampler_config()}
-        (directory / _CONFIG).write_text(json.dumps(cfg, indent=2))
-        return directory
+        return save_checkpoint(model, cfg, directory, weights=_WEIGHTS, config_name=_CONFIG)
 
     @classmethod
     def from_pretrained(cls, directory: str | Path, **sampler_overrides) -> WorldActionModel:
