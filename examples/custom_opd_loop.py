@@ -89,14 +89,11 @@ params = [p for _, p in lora_parameters(student)]
 optim = torch.optim.AdamW(params, lr=args.lr, weight_decay=0.0)
 
 # -- collect the package with the student's deployment policy --------------------------------
-policy = WAMPolicy(student, generator=torch.Generator().manual_seed(args.seed + 1))
-
-
-def student_policy(td):
-    # A collector carries the last step's root entries into the next step and WAMPolicy
-    # reuses noise it finds, so drop it: every macro-step draws fresh student noise.
-    return policy(td.exclude(("noise", "video"), ("noise", "action"), inplace=True))
-
+# fresh_noise: a collector carries the last step's noise into the next step; draw new
+# student noise for every macro-step instead of reusing it.
+student_policy = WAMPolicy(
+    student, generator=torch.Generator().manual_seed(args.seed + 1), fresh_noise=True
+)
 
 # Scene seeds come from the env's own generator (env_fn's seed=); no collector.set_seed,
 # which would reseed that generator after the first reset and repeat the first scene.
@@ -111,7 +108,7 @@ success = batch["next", "info", "success"].float().mean()
 contexts = batch.select(*CONTEXT_KEYS).clone()
 # eps_a of the flow term, stored with each context so every epoch (and a rerun) reuses it
 flow_gen = torch.Generator().manual_seed(args.seed + 2)
-contexts["noise", "flow"] = torch.randn(contexts.shape[0], *policy.noise_shapes[("noise", "action")],
+contexts["noise", "flow"] = torch.randn(contexts.shape[0], *student_policy.noise_shapes[("noise", "action")],
                                         generator=flow_gen)  # fmt: skip
 rb.extend(contexts)  # TeacherLabeler writes ("teacher", "video_plan"/"action_chunk") here
 print(
