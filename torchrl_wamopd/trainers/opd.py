@@ -18,6 +18,7 @@ bounded updates (``mode="iterative"``, the paper's stated next step). Hooks:
 
 from __future__ import annotations
 
+import hashlib
 import json
 import math
 import shutil
@@ -69,8 +70,6 @@ _CONTEXT_KEYS = (
 
 def _mix_seed(*parts: int) -> int:
     """A 63-bit seed from integers (stable across processes)."""
-    import hashlib
-
     text = "|".join(str(int(p)) for p in parts)
     return int.from_bytes(hashlib.sha256(text.encode()).digest()[:8], "little") >> 1
 
