@@ -8,14 +8,18 @@ from torchrl.objectives import ClipPPOLoss
 from torchrl.objectives.value import GAE
 
 from torchrl_wamopd.baselines.ppo_student import (
-    FreshNoise,
     StudentPPOConfig,
     make_student_env,
     make_student_ppo_modules,
     train_student_ppo,
 )
 from torchrl_wamopd.models import FrameAutoencoder, WAMConfig
-from torchrl_wamopd.modules import WorldActionModel, apply_joint_lora, load_lora_adapters
+from torchrl_wamopd.modules import (
+    WAMPolicy,
+    WorldActionModel,
+    apply_joint_lora,
+    load_lora_adapters,
+)
 
 CFG = WAMConfig(
     num_blocks=1,
@@ -61,8 +65,9 @@ def test_gradients_reach_only_lora_log_std_and_critic():
     cfg = _tiny()
     actor, critic = make_student_ppo_modules(student, config=cfg)
     env = make_student_env(cfg, codec=codec, model_config=CFG, seed=0)
+    policy = WAMPolicy(actor, generator=torch.Generator().manual_seed(0), fresh_noise=True)
     with torch.no_grad():
-        data = env.rollout(4, FreshNoise(actor, seed=0), break_when_any_done=False)
+        data = env.rollout(4, policy, break_when_any_done=False)
         data = GAE(gamma=0.9, lmbda=0.95, value_network=critic)(data)
     env.close()
     assert data["action"].shape == (1, 4, CFG.chunk, CFG.action_dim)

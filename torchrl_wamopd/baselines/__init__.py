@@ -26,7 +26,6 @@ from torchrl_wamopd.baselines.ppo import (
 )
 from torchrl_wamopd.baselines.ppo_student import (
     ChunkGaussianScale,
-    FreshNoise,
     HistoryCritic,
     StudentPPOConfig,
     add_student_ppo_arguments,
@@ -39,7 +38,6 @@ from torchrl_wamopd.baselines.ppo_student import (
 
 __all__ = [
     "ChunkGaussianScale",
-    "FreshNoise",
     "HistoryCritic",
     "PPOConfig",
     "SnapshotKeys",

@@ -18,18 +18,20 @@ A TorchRL step here is one macro-step (one chunk of ``H`` control actions), so
 ``frames`` count macro-steps and ``gamma`` is per macro-step.
 
 Noise: the student's samplers consume noise (``("noise", "video")``,
-``("noise", "action")``). :class:`FreshNoise` draws it from a seeded generator
-at every collection step and writes it into the TensorDict, so the replay
-buffer holds it and the loss recomputes exactly the mean that was acted on.
-(A collector carries root entries from one step to the next, so without
-redrawing, a policy that reuses noise found in its input would act with the
-first step's noise forever.)
+``("noise", "action")``). Collection wraps the actor in
+``WAMPolicy(actor, generator=..., fresh_noise=True)``
+(:class:`~torchrl_wamopd.modules.WAMPolicy`, the same wrapper OPD collects
+with), which draws it from a seeded generator at every step and writes it into
+the TensorDict, so the replay buffer holds it and the loss recomputes exactly
+the mean that was acted on. (A collector carries root entries from one step to
+the next, so without redrawing, a policy that reuses noise found in its input
+would act with the first step's noise forever.)
 
 Examples:
     >>> import torch
     >>> from tensordict import TensorDict
     >>> from torchrl_wamopd.models import WAMConfig
-    >>> from torchrl_wamopd.modules import WorldActionModel
+    >>> from torchrl_wamopd.modules import WAMPolicy, WorldActionModel
     >>> cfg = WAMConfig(num_blocks=1, width=32, num_heads=2, history=2, chunk=2, action_dim=3,
     ...                 latent_channels=2, latent_size=4, proprio_dim=4, task_cond_dim=3)
     >>> student = WorldActionModel(cfg, sampler="consistency")
@@ -38,7 +40,8 @@ Examples:
     ...     ("history", "actions"): torch.zeros(5, 2, 2, 3),
     ...     ("history", "mask"): torch.ones(5, 2, dtype=torch.bool),
     ...     "proprio": torch.randn(5, 4), "task_cond": torch.zeros(5, 3)}, [5])
-    >>> td = FreshNoise(actor, seed=0)(td)
+    >>> policy = WAMPolicy(actor, generator=torch.Generator().manual_seed(0), fresh_noise=True)
+    >>> td = policy(td)
     >>> td["action"].shape, td["action_log_prob"].shape, critic(td)["state_value"].shape
     (torch.Size([5, 2, 3]), torch.Size([5]), torch.Size([5, 1]))
 """
@@ -57,7 +60,6 @@ from pathlib import Path
 from typing import Any
 
 import torch
-from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModule, TensorDictModuleBase, TensorDictSequential
 from torch import nn
 from torchrl.collectors import Collector
@@ -87,7 +89,6 @@ from torchrl_wamopd.baselines.ppo import (
 
 __all__ = [
     "ChunkGaussianScale",
-    "FreshNoise",
     "HistoryCritic",
     "StudentPPOConfig",
     "add_student_ppo_arguments",
@@ -313,44 +314,17 @@ class HistoryCritic(nn.Module):
         return self.net(x)
 
 
-class FreshNoise(TensorDictModuleBase):
-    """Collection-time wrapper: draws new sampler noise, then runs the actor.
-
-    Writes ``("noise", "video")`` / ``("noise", "action")`` (shapes from the
-    student's ``noise_shapes``) from its own seeded generator, replacing whatever
-    the input held, so every macro-step gets fresh noise and the stored noise is
-    what the loss replays.
-
-    Args:
-        actor: the student PPO actor of :func:`make_student_ppo_modules`.
-
-    Keyword Args:
-        seed: seeds the noise generator.
-    """
-
-    def __init__(self, actor: ProbabilisticActor, *, seed: int) -> None:
-        super().__init__()
-        self.actor = actor
-        self.noise_shapes = dict(_student(actor).noise_shapes)
-        self.in_keys = [k for k in actor.in_keys if k not in self.noise_shapes]
-        self.out_keys = list(dict.fromkeys([*actor.out_keys, *self.noise_shapes]))
-        self.generator = torch.Generator().manual_seed(int(seed))
-
-    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
-        lead = tensordict.batch_size
-        for key, shape in self.noise_shapes.items():
-            noise = torch.randn((*lead, *shape), generator=self.generator)
-            tensordict.set(key, noise.to(tensordict.device or "cpu"))
-        return self.actor(tensordict)
-
-
 def _student(actor: ProbabilisticActor):
-    from torchrl_wamopd.modules import WorldActionModel
+    from torchrl_wamopd.modules import find_world_action_model
 
-    for m in actor.modules():
-        if isinstance(m, WorldActionModel):
-            return m
-    raise TypeError("the actor holds no WorldActionModel")
+    return find_world_action_model(actor)
+
+
+def _fresh_noise_policy(actor: ProbabilisticActor, *, seed: int) -> TensorDictModuleBase:
+    """The actor with new sampler noise from a generator seeded ``seed`` at every call."""
+    from torchrl_wamopd.modules import WAMPolicy
+
+    return WAMPolicy(actor, generator=torch.Generator().manual_seed(int(seed)), fresh_noise=True)
 
 
 def make_student_ppo_modules(
@@ -574,10 +548,10 @@ def _train_student_ppo(
         batch_size=config.minibatch_size,
     )
     buffer.set_rng(torch.Generator().manual_seed(config.seed + iteration))
-    policy = FreshNoise(actor, seed=config.seed + 7919 * (iteration + 1))
+    policy = _fresh_noise_policy(actor, seed=config.seed + 7919 * (iteration + 1))
     eval_env = env_fn()
     eval_env.set_seed(config.seed + 10_000)
-    eval_policy = FreshNoise(actor, seed=config.seed + 10_000)
+    eval_policy = _fresh_noise_policy(actor, seed=config.seed + 10_000)
     history: list[dict[str, float]] = []
     initial_eval: dict[str, float] = {}
     final_eval: dict[str, float] = {}

@@ -11,7 +11,7 @@ from torchrl_wamopd.modules.lora import (
     trainable_parameters,
 )
 from torchrl_wamopd.modules.noise_bank import LockedNoiseBank
-from torchrl_wamopd.modules.policy import WAMPolicy
+from torchrl_wamopd.modules.policy import WAMPolicy, find_world_action_model
 from torchrl_wamopd.modules.world_action_model import WAMKeys, WorldActionModel, shifted_sigmas
 
 __all__ = [
@@ -20,6 +20,7 @@ __all__ = [
     "WAMPolicy",
     "WorldActionModel",
     "apply_joint_lora",
+    "find_world_action_model",
     "has_lora",
     "load_lora_adapters",
     "lora_parameters",
