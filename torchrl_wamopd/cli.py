@@ -269,9 +269,14 @@ def _cmd_opd(args) -> int:
 
 def _cmd_eval(args) -> int:
     from torchrl_wamopd.trainers import load_released
-    from torchrl_wamopd.workflows import EVAL_SEED_BASE, evaluate_models, load_adapted
+    from torchrl_wamopd.workflows import (
+        EVAL_SEED_BASE,
+        evaluate_models,
+        load_adapted,
+        release_horizon,
+    )
 
-    student, teacher, codec, _ = load_released(
+    student, teacher, codec, card = load_released(
         args.task if args.release is None else None, path=args.release
     )
     models = {"teacher": teacher, "released": student}
@@ -292,7 +297,7 @@ def _cmd_eval(args) -> int:
         seeds=seeds,
         banks=args.banks,
         out_dir=out,
-        max_macro_steps=args.max_macro_steps,
+        max_macro_steps=args.max_macro_steps or release_horizon(card),
         reference="released",
         teacher=teacher,
         plan_policy=next((n for n in models if n not in ("teacher", "released")), "released"),
@@ -398,7 +403,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seeds", type=int, default=20)
     p.add_argument("--first-seed", dest="first_seed", type=int, default=0)
     p.add_argument("--banks", type=int, nargs="+", default=[0, 1])
-    p.add_argument("--max-macro-steps", dest="max_macro_steps", type=int, default=20)
+    p.add_argument("--max-macro-steps", dest="max_macro_steps", type=int, default=None,
+                   help="episode length in macro-steps (default: the release's horizon)")  # fmt: skip
     p.add_argument("--out", required=True)
     p.set_defaults(func=_cmd_eval)
 
@@ -413,7 +419,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--contexts", type=int, default=None)
     p.add_argument("--trajectories", type=int, default=None)
     p.add_argument("--epochs", type=int, default=None)
-    p.add_argument("--max-macro-steps", dest="max_macro_steps", type=int, default=20)
+    p.add_argument("--max-macro-steps", dest="max_macro_steps", type=int, default=None,
+                   help="episode length in macro-steps (default: the release's horizon)")  # fmt: skip
     p.add_argument("--no-screen", dest="no_screen", action="store_true", help="skip screening")
     p.add_argument("--out", default="outputs/quickstart")
     p.set_defaults(func=_cmd_quickstart)

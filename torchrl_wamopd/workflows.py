@@ -34,6 +34,7 @@ __all__ = [
     "load_adapted",
     "opd_from_release",
     "quickstart",
+    "release_horizon",
 ]
 
 EVAL_SEED_BASE = 1_000_000
@@ -79,6 +80,22 @@ def opd_from_release(
     if selected.exists():
         load_lora_adapters(trainer.student, selected)
     return trainer.student, summary
+
+
+def release_horizon(card: dict) -> int:
+    """Episode length in macro-steps that a release was screened with (its card's config).
+
+    Evaluation and OPD collection default to it, so a task whose demonstrations need
+    more than 20 macro-steps (LiftPegUpright-v1) is run at the horizon it was
+    released at.
+
+    Examples:
+        >>> release_horizon({"release_config": {"max_macro_steps": 32}})
+        32
+        >>> release_horizon({})
+        20
+    """
+    return int(card.get("release_config", {}).get("max_macro_steps", 20))
 
 
 def gap_recovery(teacher: float, student: float, opd: float) -> float | None:
@@ -164,10 +181,15 @@ def quickstart(
     modes=("fixed_package",),
     release_path: str | Path | None = None,
     opd_overrides: dict | None = None,
-    max_macro_steps: int = 20,
+    max_macro_steps: int | None = None,
     progress: bool = True,
 ) -> dict:
     """Load the released pair, run OPD (paper recipe), evaluate exactly paired, write a report.
+
+    ``max_macro_steps`` (``None``: the release's horizon, :func:`release_horizon`) is the
+    evaluation episode length; OPD trajectories have the same length, so when it is
+    not 20 the paper's 160 contexts come from ``160 // max_macro_steps`` trajectories
+    (unless ``opd_overrides`` sets ``num_trajectories``).
 
     Returns a summary with per-policy success, paired statistics and gap recovery.
     """
@@ -175,7 +197,12 @@ def quickstart(
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     student, teacher, codec, card = _load(task, release_path)
+    if max_macro_steps is None:
+        max_macro_steps = release_horizon(card)
     overrides = dict(opd_overrides or {})
+    if "num_trajectories" not in overrides:
+        contexts = int(overrides.get("contexts", OPDConfig().contexts))
+        overrides["num_trajectories"] = max(1, contexts // int(max_macro_steps))
     models: dict[str, WorldActionModel] = {"teacher": teacher, "released": student}
     opd_summaries = {}
     for mode in modes:

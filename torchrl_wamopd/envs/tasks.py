@@ -12,6 +12,8 @@ their progress is NaN.
 | PickCube-v1 | goal position (the goal marker is hidden from the camera) | cube-to-goal distance (3-D) | ``solvePickCube`` |
 | PushCube-v1 | zeros (the goal region is visible) | cube-to-goal distance (x-y) | ``solvePushCube`` |
 | StackCube-v1 | zeros (both cubes are visible) | cube A to its stacked pose on cube B (3-D) | ``solveStackCube`` |
+| PullCube-v1 | zeros (the goal region is visible) | cube-to-goal distance (x-y) | ``solvePullCube`` |
+| LiftPegUpright-v1 | zeros (upright is the only goal) | peg tilt ``1 - |cos|`` from vertical plus its height error | ``solveLiftPegUpright`` |
 """
 
 from __future__ import annotations
@@ -63,6 +65,15 @@ def _stack_distance(env) -> torch.Tensor:
     return torch.linalg.norm(env.cubeA.pose.p - target, dim=-1)
 
 
+def _peg_upright_distance(env) -> torch.Tensor:
+    # tilt of the peg's long (x) axis from vertical, 0 when upright, plus the
+    # height error of its centre above the table (ManiSkill's success terms).
+    qw, qx, qy, qz = env.peg.pose.q.unbind(-1)
+    axis_z = 2 * (qx * qz - qw * qy)  # z-component of R @ (1, 0, 0)
+    height = torch.abs(env.peg.pose.p[..., 2] - env.peg_half_length)
+    return (1 - axis_z.abs()) + height
+
+
 TASKS: dict[str, TaskSpec] = {
     "PickCube-v1": TaskSpec(
         task_cond=_pick_goal,
@@ -80,6 +91,16 @@ TASKS: dict[str, TaskSpec] = {
         planner="solveStackCube",
         description="task_cond = zeros; progress = cube A to its pose on top of cube B",
     ),
+    "PullCube-v1": TaskSpec(
+        distance=_push_distance,
+        planner="solvePullCube",
+        description="task_cond = zeros (goal visible); progress = cube-to-goal in x-y",
+    ),
+    "LiftPegUpright-v1": TaskSpec(
+        distance=_peg_upright_distance,
+        planner="solveLiftPegUpright",
+        description="task_cond = zeros; progress = peg tilt from vertical + height error",
+    ),
 }
 """Registry of first-class tasks. Add an entry to give a new task conditioning,
 progress and demonstrations.
@@ -87,7 +108,7 @@ progress and demonstrations.
 Examples:
     >>> from torchrl_wamopd.envs.tasks import TASKS
     >>> sorted(TASKS)
-    ['PickCube-v1', 'PushCube-v1', 'StackCube-v1']
+    ['LiftPegUpright-v1', 'PickCube-v1', 'PullCube-v1', 'PushCube-v1', 'StackCube-v1']
     >>> TASKS["PickCube-v1"].planner
     'solvePickCube'
 """
