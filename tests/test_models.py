@@ -109,3 +109,24 @@ def test_transformer_checkpoint_mismatch_names_key(tmp_path):
     (tmp_path / "m" / "config.json").write_text(json.dumps(cfg))
     with pytest.raises(ValueError, match="bogus"):
         WorldActionTransformer.from_pretrained(tmp_path / "m")
+
+
+def test_history_actions_off_masks_executed_chunks():
+    """``history_actions=False``: outputs ignore past chunks but still read the frames."""
+    from dataclasses import replace
+
+    c, plan, sig = ctx(b=2), torch.randn(2, 1, 2, 4, 4), torch.full((2,), 0.5)
+    xa = torch.randn(2, 4, 3)
+    for flag in (True, False):
+        torch.manual_seed(0)
+        net = WorldActionTransformer(replace(CFG, history_actions=flag))
+        other = dict(c, hist_actions=c["hist_actions"] + 3.0)
+        a1 = net.action_velocity(**c, plan=plan, x_action=xa, sigma=sig)
+        a2 = net.action_velocity(**other, plan=plan, x_action=xa, sigma=sig)
+        v1 = net.video_velocity(**c, x_video=plan, sigma=sig)
+        v2 = net.video_velocity(**other, x_video=plan, sigma=sig)
+        assert torch.allclose(a1, a2) is (not flag) and torch.allclose(v1, v2) is (not flag)
+        frames = dict(c, hist_latents=c["hist_latents"] + 1.0)
+        assert not torch.allclose(
+            a1, net.action_velocity(**frames, plan=plan, x_action=xa, sigma=sig)
+        )

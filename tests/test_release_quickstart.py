@@ -78,7 +78,9 @@ def test_packaged_release_loads_and_matches_its_card(task):
     assert card["task"] == task
     assert asdict(teacher.config) == card["model_config"] == asdict(student.config)
     assert asdict(codec.config) == card["codec_config"]
-    assert ReleaseConfig.from_dict(card["release_config"]).task == task
+    rc = ReleaseConfig.from_dict(card["release_config"])
+    assert rc.task == task
+    assert rc.history_actions == teacher.config.history_actions
     s = card["screening"]
     assert s["units"] == len(s["seeds"]) * len(s["banks"])
     assert 0.0 <= s["student_success"] <= 1.0 and 0.0 <= s["teacher_success"] <= 1.0

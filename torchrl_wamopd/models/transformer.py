@@ -55,6 +55,10 @@ class WAMConfig:
         task_cond_dim: G (0 disables the task token).
         patch_size: latent patch side p; a frame is ``(h/p)*(w/p)`` tokens.
         mlp_ratio: MLP hidden width / D.
+        history_actions: attend to the executed chunks of the history. ``False``
+            masks those tokens out, so the next chunk must be read from the frames
+            and proprio: with past actions visible, a behaviour-cloned WAM learns to
+            continue them ("copycat") and ignores the image.
 
     Examples:
         >>> WAMConfig(num_blocks=1, width=32, num_heads=2).latent_shape
@@ -74,6 +78,7 @@ class WAMConfig:
     task_cond_dim: int = 3
     patch_size: int = 2
     mlp_ratio: float = 4.0
+    history_actions: bool = True
 
     def __post_init__(self):
         if self.width % self.num_heads:
@@ -284,7 +289,8 @@ class WorldActionTransformer(nn.Module):
             ]
             slots += [torch.full((c.chunk,), act_slot), torch.full((n,), vid_slot)]
             m = hist_mask[:, i : i + 1].bool()
-            valid += [m.expand(b, c.chunk), m.expand(b, n)]
+            am = m if c.history_actions else torch.zeros_like(m)
+            valid += [am.expand(b, c.chunk), m.expand(b, n)]
             # group 1 = action embedder at sigma 0, group 0 = video embedder at sigma 0
             groups += [torch.ones(c.chunk, dtype=torch.long), torch.zeros(n, dtype=torch.long)]
         return tokens, slots, valid, groups

@@ -87,6 +87,7 @@ class ReleaseConfig(JsonConfig):
     width: int = 64
     num_heads: int = 4
     patch_size: int = 4
+    history_actions: bool = False  # see WAMConfig.history_actions (copycat)
     # teacher (flow matching)
     pixel_shift: int = 4
     augment_copies: int = 4
@@ -134,6 +135,7 @@ class ReleaseConfig(JsonConfig):
             latent_size=self.latent_size,
             proprio_dim=proprio_dim,
             task_cond_dim=task_cond_dim,
+            history_actions=self.history_actions,
         )
 
 
