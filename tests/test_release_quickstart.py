@@ -39,6 +39,14 @@ def test_release_then_quickstart_writes_a_complete_report(tmp_path):
     student, teacher, codec, loaded = load_released(path=tmp_path / "rel")
     assert loaded == json.loads((tmp_path / "rel" / "card.json").read_text())
     assert student.sampler == "consistency" and teacher.sampler == "euler"
+    assert teacher.config.history_actions is False  # the release recipe masks past chunks
+    for who in ("teacher", "student"):
+        rel = card["input_reliance"][who]
+        assert set(rel) == {"none", "shuffle_frames", "zero_past_actions", "shuffle_proprio",
+                            "zero_plan"}  # fmt: skip
+        # past actions are masked out, so zeroing them changes nothing
+        assert rel["zero_past_actions"] == pytest.approx(rel["none"], abs=1e-5)
+    assert "Input reliance" in (tmp_path / "rel" / "card.md").read_text()
 
     out = tmp_path / "qs"
     summary = quickstart(

@@ -9,6 +9,7 @@ Examples:
 from torchrl_wamopd.evaluation.paired import PairedResult, paired_evaluate, policy_fingerprint
 from torchrl_wamopd.evaluation.plan_strips import PlanStripRecorder, to_uint8_frames
 from torchrl_wamopd.evaluation.plots import plot_plan_strip, plot_success_bars
+from torchrl_wamopd.evaluation.reliance import ABLATIONS, input_reliance
 from torchrl_wamopd.evaluation.report import evaluate_and_report, write_report
 from torchrl_wamopd.evaluation.statistics import (
     binomial_cdf,
@@ -20,6 +21,7 @@ from torchrl_wamopd.evaluation.statistics import (
 )
 
 __all__ = [
+    "ABLATIONS",
     "PairedResult",
     "PlanStripRecorder",
     "binomial_cdf",
@@ -27,6 +29,7 @@ __all__ = [
     "clopper_pearson",
     "discordant_counts",
     "evaluate_and_report",
+    "input_reliance",
     "mcnemar_exact",
     "paired_bootstrap_ci",
     "paired_evaluate",

@@ -484,6 +484,11 @@ def release(
                            max_macro_steps=cfg.max_macro_steps,
                            out_path=out_dir / "work" / "screening.json", progress=progress)  # fmt: skip
     timings["screening_s"] = round(time.time() - t, 1)
+    from torchrl_wamopd.evaluation.reliance import input_reliance
+
+    plain = contexts[: contexts.shape[0] // max(cfg.augment_copies, 1)]  # un-augmented copy
+    reliance = {name: input_reliance(m, plain, seed=cfg.seed)
+                for name, m in (("teacher", teacher), ("student", student))}  # fmt: skip
     timings["total_s"] = round(sum(v for k, v in timings.items() if k != "total_s"), 1)
     n_units = len(cfg.screening_seeds) * len(cfg.screening_banks)
     card = {
@@ -525,6 +530,7 @@ def release(
             "teacher_successes": int(sum(result.outcomes("teacher"))),
             "student_successes": int(sum(result.outcomes("student"))),
         },
+        "input_reliance": reliance,
         "wall_time_s": timings,
         "machine": {
             "python": platform.python_version(),
@@ -538,6 +544,26 @@ def release(
     (out_dir / "card.json").write_text(json.dumps(card, indent=2))
     (out_dir / "card.md").write_text(card_markdown(card))
     return card
+
+
+def _reliance_lines(reliance: dict | None) -> list[str]:
+    if not reliance:
+        return []
+    names = list(next(iter(reliance.values())))
+    return [
+        "## Input reliance (normalised action MSE on the un-augmented demo contexts)",
+        "",
+        "An input the model uses raises the error when it is destroyed "
+        "(`torchrl_wamopd.evaluation.input_reliance`).",
+        "",
+        "| model | " + " | ".join(names) + " |",
+        "|---|" + "---|" * len(names),
+        *(
+            f"| {who} | " + " | ".join(f"{r[n]:.4f}" for n in names) + " |"
+            for who, r in reliance.items()
+        ),  # fmt: skip
+        "",
+    ]
 
 
 def card_markdown(card: dict) -> str:
@@ -568,6 +594,7 @@ def card_markdown(card: dict) -> str:
         f"{cfg['student_batch_size']}.",
         f"- Screening seeds {s['seeds'][0]}..{s['seeds'][-1]}, banks {s['banks']}.",
         "",
+        *_reliance_lines(card.get("input_reliance")),
         "## Wall time (s)",
         "",
         "| " + " | ".join(card["wall_time_s"]) + " |",
