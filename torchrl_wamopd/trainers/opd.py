@@ -283,7 +283,8 @@ class OPDTrainer(Trainer):
         self.env_fn = env_fn
         self.screen_enabled = screen
         self.iteration = 0
-        self.env_steps = 0
+        self.env_steps = 0  # control steps of collection (and calibration) roll-outs
+        self.screen_env_steps = 0  # control steps of screening roll-outs
         self.history: list[dict] = []
         self.labeler = TeacherLabeler(
             teacher,
@@ -499,6 +500,8 @@ class OPDTrainer(Trainer):
                 progress_bar=False,
             )
             res["success"] = result.success_rate("student")
+            steps = sum(int(m) for m in result.outcomes("student", "macro_steps"))
+            self.screen_env_steps += steps * self._chunk
             prog = [p for p in result.outcomes("student", "progress") if p is not None]
             res["progress"] = float(sum(prog) / len(prog)) if prog else None
         res["calibration_loss"] = self.calibration_loss()
@@ -529,6 +532,7 @@ class OPDTrainer(Trainer):
             "iteration": self.iteration,
             "optim_steps": int(self.stepper.steps),
             "env_steps": int(self.env_steps),
+            "screen_env_steps": int(self.screen_env_steps),
             "wall_s": round(time.time() - self._t0, 2),
             **screen,
         }
@@ -570,6 +574,7 @@ class OPDTrainer(Trainer):
             "optim_steps": int(self.stepper.steps),
             "collected_frames": int(self.collected_frames),
             "env_steps": int(self.env_steps),
+            "screen_env_steps": int(self.screen_env_steps),
             "epoch_counter": self._epoch,
             "stepper": self.stepper.state_dict(),
             "history": self.history,
@@ -595,6 +600,7 @@ class OPDTrainer(Trainer):
         self._optim_count = state["optim_steps"]
         self.collected_frames = state["collected_frames"]
         self.env_steps = state["env_steps"]
+        self.screen_env_steps = int(state.get("screen_env_steps", 0))
         self._epoch = state["epoch_counter"]
         self.stepper.load_state_dict(state["stepper"])
         self.history = state["history"]
