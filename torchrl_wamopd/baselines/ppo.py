@@ -82,6 +82,7 @@ __all__ = [
     "add_ppo_arguments",
     "config_from_args",
     "evaluate_policy",
+    "load_ppo_actor",
     "load_ppo_checkpoint",
     "make_ppo_env",
     "make_ppo_modules",
@@ -504,6 +505,59 @@ def load_ppo_checkpoint(path: str | Path) -> dict[str, Any]:
     if missing:
         raise KeyError(f"PPO checkpoint {str(path)!r} lacks {sorted(missing)}")
     return ckpt
+
+
+def load_ppo_actor(
+    path: str | Path,
+    *,
+    env: EnvBase | None = None,
+    obs_dim: int | None = None,
+    action_dim: int | None = None,
+    action_low: float | torch.Tensor = -1.0,
+    action_high: float | torch.Tensor = 1.0,
+) -> ProbabilisticActor:
+    """The trained actor of a :func:`train_ppo` checkpoint, for evaluation or deployment.
+
+    The networks are rebuilt from the checkpoint's config; sizes and action bounds
+    come from ``env`` (its ``"observation"`` spec and bounded action spec) or are
+    given explicitly.
+
+    Args:
+        path: a ``checkpoint.pt`` or the run folder holding one.
+
+    Keyword Args:
+        env: an env like the one trained on (e.g. :func:`make_ppo_env`).
+        obs_dim, action_dim, action_low, action_high: used when ``env`` is ``None``.
+
+    Returns:
+        The :class:`~torchrl.modules.ProbabilisticActor` (``eval()`` mode); under
+        ``ExplorationType.DETERMINISTIC`` it acts with the squashed mean.
+
+    Examples:
+        >>> import tempfile
+        >>> cfg = PPOConfig(hidden=(16,))
+        >>> actor, critic = make_ppo_modules(5, 2, config=cfg)
+        >>> path = Path(tempfile.mkdtemp()) / "checkpoint.pt"
+        >>> torch.save({"config": cfg.to_dict(), "actor": actor.state_dict(),
+        ...             "critic": critic.state_dict(), "optimizer": {}, "iteration": 1,
+        ...             "frames": 10}, path)
+        >>> loaded = load_ppo_actor(path, obs_dim=5, action_dim=2)
+        >>> all(torch.equal(a, b) for a, b in zip(actor.parameters(), loaded.parameters()))
+        True
+    """
+    ckpt = load_ppo_checkpoint(path)
+    config = PPOConfig.from_dict({**ckpt["config"], "hidden": tuple(ckpt["config"]["hidden"])})
+    if env is not None:
+        obs_dim = env.observation_spec["observation"].shape[-1]
+        action_low, action_high = _action_bounds(env)
+        action_dim = action_low.numel()
+    if obs_dim is None or action_dim is None:
+        raise ValueError("load_ppo_actor needs env= or both obs_dim= and action_dim=")
+    actor, _ = make_ppo_modules(
+        int(obs_dim), int(action_dim), config=config, action_low=action_low, action_high=action_high
+    )
+    actor.load_state_dict(ckpt["actor"])
+    return actor.eval()
 
 
 def _make_collector(
