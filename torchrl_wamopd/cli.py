@@ -8,6 +8,7 @@ Sub-commands (each has ``--help``; each writes its config, logs and results to `
 * ``eval``: exact-paired evaluation of released / adapted models;
 * ``ppo``, ``ppo-student``: the PPO baselines;
 * ``quickstart``: released pair -> OPD -> paired evaluation -> report;
+* ``compare``: OPD vs PPO (post-training and from scratch) at matched env-step budgets;
 * ``smoke``: a ManiSkill roll-out with random actions (checks the simulator).
 
 Options given on the command line override those of ``--config FILE.json``.
@@ -348,6 +349,18 @@ def _cmd_ppo_student(args) -> int:
     return int(run_student_from_args(args) or 0)
 
 
+def _cmd_compare(args) -> int:
+    from torchrl_wamopd.compare import compare_config_from_args, print_summary, run_comparison
+
+    out = Path(args.out)
+    _write_config(out, args)
+    record = run_comparison(
+        compare_config_from_args(args), out_dir=out, progress=not args.no_progress
+    )
+    print_summary(record, out)
+    return 0
+
+
 # ---------------------------------------------------------------------- parser
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of ``wamopd`` (one sub-parser per sub-command)."""
@@ -424,6 +437,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-screen", dest="no_screen", action="store_true", help="skip screening")
     p.add_argument("--out", default="outputs/quickstart")
     p.set_defaults(func=_cmd_quickstart)
+
+    from torchrl_wamopd.compare import add_compare_arguments
+
+    p = sub.add_parser("compare", help="OPD vs PPO at matched env-step budgets (paired eval)")
+    add_compare_arguments(p)
+    p.set_defaults(func=_cmd_compare)
 
     try:
         from torchrl_wamopd.baselines import add_ppo_arguments, add_student_ppo_arguments

@@ -1,0 +1,116 @@
+"""OPD vs PPO comparison (torchrl_wamopd.compare) at a tiny size on real ManiSkill."""
+
+import json
+import time
+
+import pytest
+
+from torchrl_wamopd.compare import CompareConfig, log_budgets, run_comparison, steps_to_reach
+from torchrl_wamopd.workflows import EVAL_SEED_BASE
+
+# 2 held-out seeds x 1 bank, 2-macro-step episodes; OPD rounds of 4 contexts
+# (32 env steps at H = 8), PPO from scratch at 200 and 400 env steps.
+TINY = dict(
+    task="PushCube-v1",
+    num_seeds=2,
+    banks=(0,),
+    max_macro_steps=2,
+    wam_budgets=(32, 64),
+    opd_trajectories=2,
+    opd_contexts=4,
+    opd_epochs=1,
+    opd_batch_size=2,
+    opd_calibration_trajectories=0,
+    ppo_budgets=(200, 400),
+    ppo_frames_per_batch=200,
+    ppo_num_minibatches=4,
+)
+
+
+def _check_point(name, p, n_units):
+    units = p["units"]
+    assert len(units) == p["n_units"] == n_units, name
+    k = sum(bool(u["success"]) for u in units)
+    assert p["successes"] == k, name
+    assert p["success_rate"] == pytest.approx(k / n_units), name
+    assert 0.0 <= p["success_rate"] <= 1.0, name
+    assert 0.0 <= p["ci_low"] <= p["success_rate"] <= p["ci_high"] <= 1.0, name
+    assert {u["seed"] for u in units} == {EVAL_SEED_BASE, EVAL_SEED_BASE + 1}, name
+    if name != "released":
+        assert 0.0 <= p["vs_released"]["mcnemar_p"] <= 1.0, name
+
+
+@pytest.mark.slow
+def test_tiny_comparison_writes_complete_consistent_report(tmp_path):
+    cfg = CompareConfig(**TINY)
+    rec = run_comparison(cfg, out_dir=tmp_path, progress=False)
+
+    for f in ("compare.json", "compare.md", "compare.png", "paired_all.json"):
+        assert (tmp_path / f).is_file(), f
+    assert (tmp_path / "compare.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert json.loads((tmp_path / "compare.json").read_text()) == json.loads(
+        json.dumps(rec, default=str)
+    )
+
+    expected = {
+        "opd_fixed@32",
+        "opd_iterative@32",
+        "opd_iterative@64",
+        "ppo_student@32",
+        "ppo_student@64",
+        "ppo_scratch@200",
+        "ppo_scratch@400",
+    }
+    assert set(rec["points"]) == expected
+    assert set(rec["references"]) == {"teacher", "released"}
+    n = 2
+    for name, p in {**rec["references"], **rec["points"]}.items():
+        _check_point(name, p, n)
+    for name, p in rec["points"].items():
+        assert p["env_steps"] == p["env_steps_train"] + p["env_steps_selection"], name
+        assert p["train_wall_s"] >= 0 and p["eval_wall_s"] >= 0, name
+        if p["method"].startswith("ppo"):
+            assert p["env_steps"] == p["budget"], name  # no selection roll-outs
+        else:
+            # no calibration trajectories: training steps are the collected packages
+            assert p["env_steps_train"] == p["budget"], name
+            assert p["env_steps_selection"] > 0, name  # screening roll-outs are counted
+    assert rec["points"]["ppo_scratch@400"]["env"] == "state"
+    assert rec["points"]["ppo_scratch@400"]["policy_calls_per_episode"] == 2 * rec["chunk"]
+    assert rec["pairing"]["wam_first_obs_equal"] and rec["pairing"]["scene_check"]["equal"]
+    assert set(rec["steps_to_teacher"]) == {
+        "opd_fixed",
+        "opd_iterative",
+        "ppo_student",
+        "ppo_scratch",
+    }
+    assert set(rec["ratios"]) == {"opd_fixed/ppo_scratch", "opd_iterative/ppo_scratch"}
+    assert set(rec["method_wall_s"]) == set(cfg.methods)
+
+    md = (tmp_path / "compare.md").read_text()
+    for p in {**rec["references"], **rec["points"]}.values():
+        assert f"({p['successes']}/{p['n_units']})" in md
+    for label in ("OPD, fixed package", "OPD, iterative", "PPO from scratch", "McNemar"):
+        assert label in md
+    assert "ratio opd_fixed / ppo_scratch" in md
+
+    # a rerun skips every finished point (and holds no renderer for it)
+    t0 = time.time()
+    again = run_comparison(cfg, out_dir=tmp_path, progress=False)
+    assert time.time() - t0 < 20
+    assert {k: v["units"] for k, v in again["points"].items()} == {
+        k: v["units"] for k, v in rec["points"].items()
+    }
+    # ... and refuses a different config in the same folder
+    with pytest.raises(ValueError, match="another config"):
+        run_comparison(CompareConfig(**{**TINY, "num_seeds": 3}), out_dir=tmp_path)
+
+
+def test_budget_helpers():
+    assert log_budgets(200_000, 6, step=2000) == [2000, 6000, 14000, 32000, 80000, 200000]
+    pts = [{"env_steps": 5, "success_rate": 0.5}, {"env_steps": 1, "success_rate": 0.0}]
+    assert steps_to_reach(pts, 0.5) == {"reached": True, "env_steps": 5, "max_env_steps": 5}
+    with pytest.raises(ValueError, match="linear"):
+        CompareConfig(iterative_beta_schedule="linear")
+    with pytest.raises(ValueError, match="unknown methods"):
+        CompareConfig(methods=("dagger",))
