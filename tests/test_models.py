@@ -130,3 +130,25 @@ def test_history_actions_off_masks_executed_chunks():
         assert not torch.allclose(
             a1, net.action_velocity(**frames, plan=plan, x_action=xa, sigma=sig)
         )
+
+
+def test_foreground_weight_keeps_small_objects():
+    """A 2x2 square on a static background survives a foreground-weighted codec better."""
+    g = torch.Generator().manual_seed(0)
+    frames = torch.full((96, 16, 16, 3), 120, dtype=torch.uint8)
+    ij = torch.randint(0, 14, (96, 2), generator=g)
+    mask = torch.zeros(96, 16, 16, dtype=torch.bool)
+    for n, (i, j) in enumerate(ij.tolist()):
+        mask[n, i : i + 2, j : j + 2] = True
+    frames[mask] = torch.tensor([30, 60, 250], dtype=torch.uint8)
+    errs = {}
+    for w in (0.0, 20.0):
+        torch.manual_seed(0)
+        codec = FrameAutoencoder(image_size=16, latent_channels=2, latent_size=4, hidden=8)
+        fit_frame_autoencoder(codec, frames, epochs=20, batch_size=16, foreground_weight=w,
+                              generator=torch.Generator().manual_seed(0), progress=False)  # fmt: skip
+        with torch.no_grad():
+            rec = codec.decode(codec.encode(frames))  # [N, 3, S, S] in [0, 1]
+        target = frames.movedim(-1, -3).float() / 255
+        errs[w] = ((rec - target) ** 2).mean(1)[mask].mean().item()
+    assert errs[20.0] < 0.5 * errs[0.0], errs

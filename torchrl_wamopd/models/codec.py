@@ -180,10 +180,17 @@ def fit_frame_autoencoder(
     epochs: int = 10,
     batch_size: int = 64,
     lr: float = 1e-3,
+    foreground_weight: float = 0.0,
     generator: torch.Generator | None = None,
     progress: bool = True,
 ) -> list[float]:
     """Fit ``codec`` on demonstration frames by pixel MSE, set its latent stats, freeze it.
+
+    Small objects (a 4 cm cube covers about 3x3 pixels of a 64x64 frame) hardly move
+    a plain MSE, and a plain-MSE codec erases them. ``foreground_weight`` > 0 weights
+    each pixel by ``1 + foreground_weight * m``, where ``m`` in ``[0, 1]`` is how far
+    the pixel is from the per-pixel median frame of ``frames`` (the static
+    background), saturating at a mean absolute difference of 0.1.
 
     Args:
         codec: the autoencoder to train (in place).
@@ -194,6 +201,7 @@ def fit_frame_autoencoder(
         epochs: passes over ``frames``.
         batch_size: minibatch size.
         lr: Adam learning rate.
+        foreground_weight: extra weight on pixels that differ from the median frame.
         generator: controls the shuffling.
         progress: show a tqdm progress bar.
 
@@ -217,6 +225,10 @@ def fit_frame_autoencoder(
     params = list(codec.encoder.parameters()) + list(codec.decoder.parameters())
     opt = torch.optim.Adam(params, lr=lr)
     n = frames.shape[0]
+    background = None
+    if foreground_weight > 0:
+        sample = frames[torch.randperm(n, generator=generator)[:512]]
+        background = codec._to_float_images(sample)[0].median(dim=0).values
     history: list[float] = []
     bar = tqdm(range(epochs), desc="fit codec", disable=not progress)
     for _ in bar:
@@ -225,7 +237,11 @@ def fit_frame_autoencoder(
         for start in range(0, n, batch_size):
             batch = frames[perm[start : start + batch_size]]
             target, _ = codec._to_float_images(batch)
-            loss = torch.mean((codec(batch).reshape_as(target) - target) ** 2)
+            err = (codec(batch).reshape_as(target) - target) ** 2
+            if background is not None:
+                fg = ((target - background).abs().mean(dim=-3, keepdim=True) / 0.1).clamp(max=1)
+                err = err * (1 + foreground_weight * fg)
+            loss = torch.mean(err)
             opt.zero_grad()
             loss.backward()
             opt.step()

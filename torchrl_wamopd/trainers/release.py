@@ -80,7 +80,8 @@ class ReleaseConfig(JsonConfig):
     latent_channels: int = 8
     latent_size: int = 8
     codec_hidden: int = 16
-    codec_epochs: int = 8
+    codec_epochs: int = 40
+    codec_foreground_weight: float = 20.0  # small objects survive the codec
     # model (sized for a 2-core CPU: ~0.3 s per teacher step at batch 32)
     history: int = 2
     num_blocks: int = 3
@@ -380,6 +381,7 @@ def train_codec(config: ReleaseConfig, demos: TensorDictBase, *, progress: bool 
     codec = FrameAutoencoder(config.codec_config())
     frames = torch.cat([demos["pixels"], demos["next", "pixels"][-1:]], 0)
     curve = fit_frame_autoencoder(codec, frames, epochs=config.codec_epochs, batch_size=64,
+                                  foreground_weight=config.codec_foreground_weight,
                                   generator=torch.Generator().manual_seed(config.seed),
                                   progress=progress)  # fmt: skip
     return codec.freeze(), curve
