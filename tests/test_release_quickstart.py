@@ -48,6 +48,19 @@ def test_release_then_quickstart_writes_a_complete_report(tmp_path):
         assert rel["zero_past_actions"] == pytest.approx(rel["none"], abs=1e-5)
     assert "Input reliance" in (tmp_path / "rel" / "card.md").read_text()
 
+    # a rerun with another student budget keeps codec and teacher, retrains the student
+    before = {d: (tmp_path / "rel" / d / f).read_bytes()
+              for d, f in (("codec", "codec.safetensors"), ("teacher", "model.safetensors"),
+                           ("student", "model.safetensors"))}  # fmt: skip
+    card2 = release(ReleaseConfig(**{**TINY, "student_steps": 3, "student_lr": 1e-3}),
+                    out_dir=tmp_path / "rel", progress=False, command="test")  # fmt: skip
+    after = {d: (tmp_path / "rel" / d / f).read_bytes()
+             for d, f in (("codec", "codec.safetensors"), ("teacher", "model.safetensors"),
+                          ("student", "model.safetensors"))}  # fmt: skip
+    assert after["codec"] == before["codec"] and after["teacher"] == before["teacher"]
+    assert after["student"] != before["student"]
+    assert card2["release_config"]["student_steps"] == 3
+
     out = tmp_path / "qs"
     summary = quickstart(
         "PushCube-v1",

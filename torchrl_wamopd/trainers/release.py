@@ -414,6 +414,18 @@ def train_student(config: ReleaseConfig, teacher: WorldActionModel, contexts: Te
                            seed=config.seed, progress=progress)  # fmt: skip
 
 
+_STAGES = ("codec", "teacher", "student")
+_STAGE_FIELDS = {
+    "codec": ("task", "num_demos", "demo_seed", "action_chunk", "image_size", "latent_channels",
+              "latent_size", "codec_hidden", "codec_epochs", "codec_foreground_weight", "seed"),
+    "teacher": ("history", "num_blocks", "width", "num_heads", "patch_size", "history_actions",
+                "pixel_shift", "augment_copies", "teacher_steps", "teacher_batch_size",
+                "teacher_lr", "teacher_video_steps", "teacher_action_steps"),
+    "student": ("student_steps", "student_batch_size", "student_lr"),
+}  # fmt: skip
+"""Config fields each release stage depends on (a rerun retrains from the first changed)."""
+
+
 def release(
     config: ReleaseConfig,
     *,
@@ -434,15 +446,25 @@ def release(
     cfg_path = out_dir / "release_config.json"
     # An interrupted release continues: stages whose checkpoints exist are loaded, not
     # retrained -- but only for the very same config.
-    resume = cfg_path.exists() and json.loads(cfg_path.read_text()) == cfg.to_dict()
+    previous = json.loads(cfg_path.read_text()) if cfg_path.exists() else None
+    resume = previous is not None
     cfg_path.write_text(json.dumps(cfg.to_dict(), indent=2))
     curves_path = out_dir / "work" / "curves.json"
     curves = json.loads(curves_path.read_text()) if resume and curves_path.exists() else {}
     timings = json.loads((out_dir / "work" / "timings.json").read_text()) if resume and (
         out_dir / "work" / "timings.json").exists() else {}  # fmt: skip
+    reused: set[str] = set()
 
     def done(name: str, weights: str) -> bool:
-        return resume and (out_dir / name / weights).exists()
+        # a stage is reused when it and every earlier stage ran with the same fields
+        fields_ = [f for st in _STAGES[: _STAGES.index(name) + 1] for f in _STAGE_FIELDS[st]]
+        same = previous is not None and all(previous.get(f) == cfg.to_dict()[f] for f in fields_)
+        if same and (out_dir / name / weights).exists():
+            reused.add(name)
+            return True
+        curves.pop(name, None)
+        timings.pop(f"{name}_s", None)
+        return False
 
     def record(stage: str, t_start: float, curve=None) -> None:
         timings[f"{stage}_s"] = round(time.time() - t_start, 1)
@@ -481,10 +503,17 @@ def release(
     teacher_curve = curves.get("teacher", [])
     student_curve = curves.get("student", [])
     t = time.time()
+    screen_path = out_dir / "work" / "screening.json"
+    screen_fields = ("screening_seeds", "screening_banks", "max_macro_steps")
+    same_screen = previous is not None and all(
+        previous.get(f) == cfg.to_dict()[f] for f in screen_fields
+    )
+    if screen_path.exists() and not (reused == set(_STAGES) and same_screen):
+        screen_path.unlink()  # other models or seeds: screen afresh
     result = screen_models({"teacher": teacher, "student": student}, codec, cfg.task,
                            seeds=cfg.screening_seeds, banks=cfg.screening_banks,
                            max_macro_steps=cfg.max_macro_steps,
-                           out_path=out_dir / "work" / "screening.json", progress=progress)  # fmt: skip
+                           out_path=screen_path, progress=progress)  # fmt: skip
     timings["screening_s"] = round(time.time() - t, 1)
     from torchrl_wamopd.evaluation.reliance import input_reliance
 
