@@ -26,6 +26,7 @@ Medium run (``docs/results/compare_pushcube``, about 35 min on one core)::
 from __future__ import annotations
 
 import argparse
+import sys
 
 from torchrl_wamopd.compare import (
     add_compare_arguments,
@@ -39,7 +40,11 @@ def main(argv: list[str] | None = None) -> int:
     parser = add_compare_arguments(argparse.ArgumentParser(description=__doc__.splitlines()[0]))
     args = parser.parse_args(argv)
     record = run_comparison(
-        compare_config_from_args(args), out_dir=args.out, progress=not args.no_progress
+        compare_config_from_args(args),
+        out_dir=args.out,
+        progress=not args.no_progress,
+        command="python examples/compare_opd_vs_ppo.py "
+        + " ".join(sys.argv[1:] if argv is None else argv),
     )
     print_summary(record, args.out)
     return 0

@@ -355,7 +355,10 @@ def _cmd_compare(args) -> int:
     out = Path(args.out)
     _write_config(out, args)
     record = run_comparison(
-        compare_config_from_args(args), out_dir=out, progress=not args.no_progress
+        compare_config_from_args(args),
+        out_dir=out,
+        progress=not args.no_progress,
+        command="wamopd " + " ".join(sys.argv[1:]),
     )
     print_summary(record, out)
     return 0

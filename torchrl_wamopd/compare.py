@@ -895,7 +895,11 @@ def _summarise(cmp: _Comparison) -> None:
 
 
 def run_comparison(
-    config: CompareConfig, *, out_dir: str | Path, progress: bool = True
+    config: CompareConfig,
+    *,
+    out_dir: str | Path,
+    progress: bool = True,
+    command: str | None = None,
 ) -> dict[str, Any]:
     """Run (or resume) the whole comparison and write its report; returns the JSON record.
 
@@ -905,12 +909,14 @@ def run_comparison(
     Keyword Args:
         out_dir: the output folder (see the module docstring for its contents).
         progress: tqdm bars (one over all points, and those of each stage).
+        command: the command line that made the run, written into the report.
 
     Returns:
         The content of ``compare.json``: ``config``, ``references`` (teacher,
         released), ``points`` (``"method@budget"`` -> env steps, wall times,
         successes, CIs, McNemar vs released, per-unit outcomes),
-        ``steps_to_teacher``, ``ratios``, ``pairing`` and ``method_wall_s``.
+        ``steps_to_teacher``, ``ratios``, ``pairing``, ``method_wall_s`` and
+        ``invocations`` (command, points run and wall time of every call).
 
     Examples:
         >>> cfg = CompareConfig(num_seeds=2, banks=(0,), max_macro_steps=2, wam_budgets=(8,),
@@ -955,7 +961,13 @@ def run_comparison(
         finally:
             bar.close()
         _summarise(cmp)
-        cmp.record["wall_s_last_run"] = round(time.time() - t_start, 2)
+        cmp.record.setdefault("invocations", []).append(
+            {
+                "command": command,
+                "points_run": len(pending),
+                "wall_s": round(time.time() - t_start, 2),
+            }
+        )
         cmp.save()
         write_compare_report(cmp.record, cmp.out)
     return cmp.record
@@ -1059,6 +1071,14 @@ def write_compare_report(record: dict[str, Any], out_dir: str | Path) -> dict[st
         lines += ["", "Wall time per method (training + evaluation, this machine): " + ", ".join(
             f"{LABELS[m]} {w:.0f} s" for m, w in walls.items()
         )]  # fmt: skip
+    release = record.get("release")
+    if release:
+        lines += ["", f"Release: {release.get('path') or 'packaged ' + release['task']}."]
+    runs = [r for r in record.get("invocations", []) if r.get("points_run")]
+    if runs:
+        lines += ["", "Made by (wall time, points run):", ""]
+        lines += [f"    {r['command'] or '(run_comparison)'}  # {r['wall_s']:.0f} s, "
+                  f"{r['points_run']} points" for r in runs]  # fmt: skip
     pairing = record.get("pairing", {})
     if pairing:
         lines += ["", f"Pairing checks: {json.dumps(pairing)}"]
