@@ -124,5 +124,5 @@ def test_load_errors(tmp_path):
     (bad / "demos.json").write_text(json.dumps({"num_transitions": 3}))
     with pytest.raises(ValueError, match=f"corrupt demonstration buffer at {bad}"):
         load_demos(bad)
-    with pytest.raises(ValueError, match="no motion planner registered for task 'PullCube-v1'"):
-        generate_demos("PullCube-v1", 1, out_dir=tmp_path / "x")
+    with pytest.raises(ValueError, match="no motion planner registered for task 'PokeCube-v1'"):
+        generate_demos("PokeCube-v1", 1, out_dir=tmp_path / "x")  # not in the task registry

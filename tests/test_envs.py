@@ -177,8 +177,11 @@ def test_task_cond_registry():
     td = pick.reset(seed=0)
     assert torch.equal(td["task_cond"], pick.unwrapped.goal_site.pose.p)
     pick.close()
-    other = ManiSkillEnv("PullCube-v1", obs_mode="state")
-    assert torch.isnan(other.reset(seed=0)["info", "progress"]).all()
+    other = ManiSkillEnv("PokeCube-v1", obs_mode="state")  # not in the registry
+    td = other.reset(seed=0)
+    assert torch.isnan(td["info", "progress"]).all()
+    assert torch.equal(td["task_cond"], torch.zeros(1, 3))
+    assert torch.isnan(other.rand_step(td)["next", "info", "progress"]).all()
     other.close()
 
 
@@ -197,11 +200,40 @@ def test_bad_actions(state_env):
         state_env.step(td.set("action", torch.zeros(1, 7)))
     with pytest.raises(TypeError, match="floating-point"):
         state_env.step(td.set("action", torch.zeros(1, 8, dtype=torch.int64)))
-    for bad in (float("nan"), float("inf")):
+    for bad in (float("nan"), float("inf"), -float("inf")):
         action = torch.zeros(1, 8)
         action[0, 3] = bad
         with pytest.raises(ValueError, match="NaN or inf"):
             state_env.step(td.set("action", action))
+    # finite entries whose sum overflows are fine (clamped to the bounds)
+    out = state_env.step(td.set("action", torch.full((1, 8), 3e38)))
+    assert torch.isfinite(out["next", "observation"]).all()
+
+
+@pytest.mark.parametrize("chunk", [1, 4])
+def test_rand_action_matches_spec_sampling(state_env, chunk):
+    """The fast ``rand_action`` draws what ``action_spec.rand()`` draws, in bounds."""
+    env = state_env if chunk == 1 else ManiSkillEnv(TASK, obs_mode="state", action_chunk=chunk)
+    td = env.reset(seed=0)
+    torch.manual_seed(3)
+    expected = env.action_spec.rand()
+    torch.manual_seed(3)
+    action = env.rand_action(td)["action"]
+    assert torch.equal(action, expected) and env.action_spec.is_in(action)
+    assert env.rand_action()["action"].shape == env.action_spec.shape
+    if chunk != 1:
+        env.close()
+
+
+def test_step_outputs_are_fresh_tensors(state_env):
+    """Entries of one step's output are not reused by the next (stored data stays put)."""
+    td = state_env.reset(seed=0)
+    first = state_env.rand_step(td)["next"]
+    snapshot = first.clone()
+    second = state_env.rand_step(first.exclude("reward"))["next"]
+    for key in first.keys(True, True):
+        assert first[key].data_ptr() != second[key].data_ptr(), key
+        assert torch.equal(first[key], snapshot[key]), key
 
 
 def test_bad_construction():

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import difflib
 import inspect
+import math
 
 import numpy as np
 import torch
@@ -204,6 +205,9 @@ class ManiSkillWrapper(EnvBase):
         self._success = torch.zeros(self.num_envs, dtype=torch.bool, device=ms_device)
         self._d0 = torch.ones(self.num_envs, device=ms_device)
         self._scene_seed = torch.zeros(self.num_envs, dtype=torch.int64, device=ms_device)
+        self._false = torch.zeros(self.num_envs, dtype=torch.bool, device=ms_device)
+        self._obs_key = "pixels" if obs_mode == "rgb" else "observation"
+        self._rand_cache = None
         self._make_specs()
 
     # ------------------------------------------------------------------ specs
@@ -220,6 +224,7 @@ class ManiSkillWrapper(EnvBase):
         self._abs_low = torch.as_tensor(space.low, dtype=torch.float32, device=self._ms_device)
         self._abs_high = torch.as_tensor(space.high, dtype=torch.float32, device=self._ms_device)
         shape = (B, H, A) if H > 1 else (B, A)
+        self._action_shape = torch.Size(shape)
         self.action_spec = Bounded(
             low=low.expand(shape).clone(),
             high=high.expand(shape).clone(),
@@ -281,41 +286,51 @@ class ManiSkillWrapper(EnvBase):
         return self._base
 
     # --------------------------------------------------------------- helpers
-    def _observe(self, info: dict, obs=None) -> dict:
+    # The per-step path below is written for a ~2 ms ManiSkill CPU step: every
+    # torch op or TensorDict construction costs microseconds, so the work that
+    # can be done once lives in ``__init__`` / ``_reset``.
+    def _observe(self, info: dict, obs=None) -> TensorDictBase:
         # ``obs``: what ManiSkill already computed (its reset renders once).
-        base = self._base
-        out = {}
+        base, B, device = self._base, self.batch_size, self._ms_device
         if obs is None:
             obs = base.get_obs(info)
             if self.obs_mode == "rgb":
                 self.render_count += 1
-        if self.obs_mode == "rgb":
-            out["pixels"] = obs["sensor_data"][self.camera]["rgb"]
-        else:
-            out["observation"] = obs
         robot = base.agent.robot
-        out["proprio"] = torch.cat([robot.get_qpos(), robot.get_qvel()], dim=-1)
         spec = self._task_spec
         if spec.task_cond is not None:
-            out["task_cond"] = spec.task_cond(base).to(torch.float32)
+            task_cond = spec.task_cond(base)
+            if task_cond.dtype is not torch.float32:
+                task_cond = task_cond.to(torch.float32)
         else:
-            out["task_cond"] = torch.zeros(self.num_envs, TASK_COND_DIM, device=self._ms_device)
+            task_cond = torch.zeros(self.num_envs, TASK_COND_DIM, device=device)
         if spec.distance is not None:
-            prog = (1.0 - spec.distance(base) / self._d0).clamp(0.0, 1.0)
+            prog = (1.0 - spec.distance(base) / self._d0).clamp_(0.0, 1.0)
         else:
-            prog = torch.full((self.num_envs,), float("nan"), device=self._ms_device)
+            prog = torch.full((self.num_envs,), float("nan"), device=device)
         # clone: the latch is updated in place, and stored transitions must keep their value
-        out["info"] = {
-            "success": self._success.clone().unsqueeze(-1),
-            "progress": prog.unsqueeze(-1),
+        info_td = TensorDict._new_unsafe(
+            {"success": self._success.unsqueeze(-1).clone(), "progress": prog.unsqueeze(-1)},
+            batch_size=B,
+            device=device,
+        )
+        if self.obs_mode == "rgb":
+            obs = obs["sensor_data"][self.camera]["rgb"]
+        return {
+            self._obs_key: obs,
+            "proprio": torch.cat([robot.get_qpos(), robot.get_qvel()], dim=-1),
+            "task_cond": task_cond,
+            "info": info_td,
+            "scene_seed": self._scene_seed.clone(),
         }
-        out["scene_seed"] = self._scene_seed.clone()
-        return out
 
     def _to_td(self, data: dict) -> TensorDictBase:
-        td = TensorDict(data, batch_size=self.batch_size, device=self._ms_device)
-        if self.device != self._ms_device:
-            td = td.to(self.device)
+        # Every entry is built above on the ManiSkill device with batch size [B]
+        # and the spec's shape, so the unchecked constructor is safe here.
+        td = TensorDict._new_unsafe(data, batch_size=self.batch_size, device=self._ms_device)
+        device = self.device  # (``env.to(device)`` may change it)
+        if device != self._ms_device:
+            td = td.to(device)
         return td
 
     def _check_action(self, action) -> torch.Tensor:
@@ -323,16 +338,19 @@ class ManiSkillWrapper(EnvBase):
             raise TypeError(f"'action' must be a torch.Tensor, got {type(action).__name__}")
         if not action.is_floating_point():
             raise TypeError(f"'action' must be a floating-point tensor, got dtype {action.dtype}")
-        expected = self.action_spec.shape
+        expected = self._action_shape
         if action.shape != expected:
             raise ValueError(
                 f"'action' has shape {tuple(action.shape)}, expected {tuple(expected)} "
                 f"(batch {self.num_envs}, chunk {self.action_chunk}, action dim {self._act_dim})"
             )
-        if not torch.isfinite(action).all():
+        # A NaN or inf makes the sum non-finite; a non-finite sum of finite
+        # entries (overflow) is told apart by the exact test.
+        if not math.isfinite(action.sum().item()) and not bool(torch.isfinite(action).all()):
             raise ValueError("'action' contains NaN or inf")
-        action = action.to(device=self._ms_device, dtype=torch.float32)
-        return action if self.action_chunk > 1 else action.unsqueeze(1)
+        if action.dtype is not torch.float32 or action.device != self._ms_device:
+            action = action.to(device=self._ms_device, dtype=torch.float32)
+        return action
 
     # ------------------------------------------------------------ EnvBase API
     def _set_seed(self, seed: int | None) -> None:
@@ -378,45 +396,96 @@ class ManiSkillWrapper(EnvBase):
         return self._to_td(data)
 
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
-        base, B, H = self._base, self.num_envs, self.action_chunk
+        base, H = self._base, self.action_chunk
         actions = self._check_action(tensordict.get("action"))
+        # ``actions``: [B, A] for H = 1, [B, H, A] otherwise
         if self.relative_actions:
             start_q = base.agent.robot.get_qpos()[:, self._arm_joints]
             actions = actions.clone()
-            actions[..., self._arm_slice] += start_q.unsqueeze(1)
-        reward = torch.zeros(B, device=self._ms_device)
-        terminated = torch.zeros(B, dtype=torch.bool, device=self._ms_device)
-        truncated = torch.zeros(B, dtype=torch.bool, device=self._ms_device)
-        active = torch.ones(B, dtype=torch.bool, device=self._ms_device)
-        held = None
-        info = None
-        for h in range(H):
+            actions[..., self._arm_slice] += start_q if H == 1 else start_q.unsqueeze(1)
+        # Sub-step 0: every env of the batch is active, nothing to mask.
+        first = actions if H == 1 else actions[:, 0]
+        held, info, reward, success, terminated, truncated, done = self._control_step(first)
+        self._success |= success
+        for h in range(1, H):
+            if bool(done.all()):
+                break  # every episode of the batch ended inside the chunk
+            active = ~done
             a = actions[:, h]
-            if held is not None and not active.all():
+            if self.num_envs > 1 and bool(done.any()):
                 # Finished envs of a batched sim hold their last action.
                 a = torch.where(active.unsqueeze(-1), a, held)
-            a = base._step_action(a.clamp(self._abs_low, self._abs_high))
-            held = a
-            base._elapsed_steps += 1
-            self.control_steps += 1
-            info = base.get_info()
-            r = base.get_reward(obs=None, action=a, info=info)
-            reward += torch.where(active, r.to(reward.dtype), 0.0)
-            success = info.get("success", torch.zeros_like(active))
-            fail = info.get("fail", torch.zeros_like(active))
+            held, info, r, success, term, trunc, _ = self._control_step(a)
+            reward = reward + torch.where(active, r, 0.0)
             self._success |= success & active
-            terminated |= (success | fail) & active
-            if self.max_episode_steps is not None:
-                truncated |= (base.elapsed_steps >= self.max_episode_steps) & active & ~terminated
-            active = active & ~(terminated | truncated)
-            if not active.any():
-                break
+            terminated = terminated | (term & active)
+            truncated = truncated | (trunc & active & ~terminated)
+            done = terminated | truncated
         data = self._observe(info)
         data["reward"] = reward.unsqueeze(-1)
         data["terminated"] = terminated.unsqueeze(-1)
         data["truncated"] = truncated.unsqueeze(-1)
-        data["done"] = (terminated | truncated).unsqueeze(-1)
+        data["done"] = done.unsqueeze(-1)
         return self._to_td(data)
+
+    def _control_step(self, action: torch.Tensor):
+        """One ManiSkill control step: ``(action, info, reward, success, terminated, truncated, done)``.
+
+        ``success`` is this step's (not latched); ``truncated`` excludes ``terminated``.
+        """
+        base = self._base
+        action = base._step_action(action.clamp(self._abs_low, self._abs_high))
+        base._elapsed_steps += 1
+        self.control_steps += 1
+        info = base.get_info()
+        reward = base.get_reward(obs=None, action=action, info=info).to(torch.float32)
+        success, fail = info.get("success"), info.get("fail")
+        # (fresh tensors: they end up in the output, which its users may modify)
+        if success is None:
+            success = self._false
+            terminated = torch.zeros_like(self._false) if fail is None else fail.clone()
+        else:
+            terminated = success.clone() if fail is None else success | fail
+        if self.max_episode_steps is None:
+            done, truncated = terminated.clone(), torch.zeros_like(terminated)
+        else:
+            done = terminated | (base.elapsed_steps >= self.max_episode_steps)
+            truncated = done ^ terminated  # done and not terminated
+        return action, info, reward, success, terminated, truncated, done
+
+    def _step_proc_data(self, next_tensordict_out):
+        # ``_step`` writes the reward and every done key with their spec shapes
+        # and dtypes, which is what EnvBase's version reshapes / completes, so it
+        # is only needed for its optional type checks.
+        if self.run_type_checks:
+            return super()._step_proc_data(next_tensordict_out)
+        return next_tensordict_out
+
+    def rand_action(self, tensordict: TensorDictBase | None = None):
+        """A uniform random action in the action spec's bounds (``EnvBase.rand_action``).
+
+        Samples as ``Bounded.rand`` does (same distribution, same draws from the
+        global torch generator), without its per-call spec overhead.
+        """
+        spec = self.input_spec["full_action_spec"]
+        cache = self._rand_cache
+        # a locked spec is replaced, never changed in place: its identity keys the cache
+        if cache is None or cache[0] is not spec or not self.is_spec_locked:
+            leaf = spec.get("action", None) if len(spec.keys()) == 1 else None
+            if not isinstance(leaf, Bounded) or not leaf.dtype.is_floating_point:
+                return super().rand_action(tensordict)
+            low, high = leaf.space.low, leaf.space.high
+            cache = (spec, low, high, high - low, leaf.shape, leaf.dtype, leaf.device)
+            self._rand_cache = cache
+        _, low, high, span, shape, dtype, device = cache
+        action = torch.rand(shape, dtype=dtype, device=device).mul_(span).add_(low)
+        action = torch.clamp(action, low, high)
+        if tensordict is None:
+            return TensorDict._new_unsafe(
+                {"action": action}, batch_size=self.batch_size, device=self.device
+            )
+        tensordict.set("action", action)
+        return tensordict
 
     def close(self, *, raise_if_closed: bool = True):
         env = getattr(self, "_env", None)
