@@ -4,12 +4,20 @@ For each (obs_mode, action_chunk): a raw ManiSkill gym loop, ``ManiSkillEnv.roll
 and ``make_collector`` with 1 and 2 workers (forkserver). Prints control steps/s,
 the ratio to raw, and sensor renders per macro-step (rgb).
 
+The raw loop and the rollouts are timed in ``--rounds`` interleaved rounds (raw,
+then each chunk size, then raw again, ...) on envs built and warmed up once, so a
+load change on a shared machine hits both sides of a ratio alike. The ratio
+printed is the median of the per-round ratios (each rollout round against the
+raw round next to it); steps/s are medians over rounds. Collectors start worker
+processes, so each is timed once and compared with the median raw rate.
+
     .venv/bin/python benchmarks/env_throughput.py --task PickCube-v1
 """
 
 from __future__ import annotations
 
 import argparse
+import statistics
 import time
 
 import gymnasium as gym
@@ -26,58 +34,76 @@ EPISODE_STEPS = 48
 WARMUP_STEPS = 16
 
 
-def raw_loop(task: str, obs_mode: str, steps: int, image_size: int) -> float:
-    """Control steps/s of a plain ManiSkill gym loop (one render per control step in rgb)."""
-    kwargs = dict(obs_mode=obs_mode, control_mode=CONTROL_MODE, max_episode_steps=EPISODE_STEPS)
-    if obs_mode == "rgb":
-        kwargs.update(
-            render_backend="cpu", sensor_configs=dict(width=image_size, height=image_size)
+class RawLoop:
+    """A plain ManiSkill gym loop (one render per control step in rgb)."""
+
+    def __init__(self, task: str, obs_mode: str, image_size: int):
+        kwargs = dict(obs_mode=obs_mode, control_mode=CONTROL_MODE, max_episode_steps=EPISODE_STEPS)
+        if obs_mode == "rgb":
+            kwargs.update(
+                render_backend="cpu", sensor_configs=dict(width=image_size, height=image_size)
+            )
+        else:
+            kwargs.update(render_backend="none")
+        self.env = gym.make(task, **kwargs)
+        space = self.env.unwrapped.single_action_space
+        self.low, self.high = torch.as_tensor(space.low), torch.as_tensor(space.high)
+        self.gen = torch.Generator().manual_seed(0)
+        self.env.reset(seed=0)
+        self._run(WARMUP_STEPS)  # same untimed warm-up as the other runners
+
+    def _run(self, steps: int) -> None:
+        env, low, high, gen = self.env, self.low, self.high, self.gen
+        for i in range(steps):
+            action = low + (high - low) * torch.rand(1, low.numel(), generator=gen)
+            _, _, terminated, truncated, _ = env.step(action)
+            # reset before the next step (as the rollout does: none after its last step)
+            if bool((terminated | truncated).any()) and i + 1 < steps:
+                env.reset()
+
+    def rate(self, steps: int) -> float:
+        """Control steps/s over ``steps`` steps from a fresh episode."""
+        self.env.reset(seed=0)
+        start = time.perf_counter()
+        self._run(steps)
+        return steps / (time.perf_counter() - start)
+
+    def close(self) -> None:
+        self.env.close()
+
+
+class EnvRollout:
+    """``ManiSkillEnv.rollout`` (random actions from the env's action spec)."""
+
+    def __init__(self, task: str, obs_mode: str, chunk: int, image_size: int):
+        self.obs_mode, self.chunk = obs_mode, chunk
+        self.env = ManiSkillEnv(
+            task,
+            obs_mode=obs_mode,
+            image_size=image_size,
+            action_chunk=chunk,
+            control_mode=CONTROL_MODE,
+            max_episode_steps=EPISODE_STEPS,
         )
-    else:
-        kwargs.update(render_backend="none")
-    env = gym.make(task, **kwargs)
-    space = env.unwrapped.single_action_space
-    low, high = torch.as_tensor(space.low), torch.as_tensor(space.high)
-    gen = torch.Generator().manual_seed(0)
-    env.reset(seed=0)
-    for _ in range(WARMUP_STEPS):  # same untimed warm-up as the other runners
-        env.step(low + (high - low) * torch.rand(1, low.numel(), generator=gen))
-    env.reset(seed=0)
-    start = time.perf_counter()
-    for _ in range(steps):
-        action = low + (high - low) * torch.rand(1, low.numel(), generator=gen)
-        _, _, terminated, truncated, _ = env.step(action)
-        if bool((terminated | truncated).any()):
-            env.reset()
-    rate = steps / (time.perf_counter() - start)
-    env.close()
-    return rate
+        self.env.set_seed(0)
+        # Untimed warm-up: the first TorchRL steps pay one-off costs (spec and key caches).
+        self.env.rollout(max(1, WARMUP_STEPS // chunk), break_when_any_done=False)
 
+    def rate(self, steps: int) -> tuple[float, float]:
+        """(control steps/s, renders per macro-step) over ``steps`` control steps."""
+        env = self.env
+        td = env.reset()
+        macro = max(1, steps // self.chunk)
+        env.render_count = env.control_steps = 0
+        start = time.perf_counter()
+        out = env.rollout(macro, break_when_any_done=False, auto_reset=False, tensordict=td)
+        seconds = time.perf_counter() - start
+        resets = int(out["next", "done"][:, :-1].sum())  # auto-resets inside the rollout
+        renders = (env.render_count - resets) / macro if self.obs_mode == "rgb" else 0.0
+        return env.control_steps / seconds, renders
 
-def env_rollout(task: str, obs_mode: str, chunk: int, steps: int, image_size: int):
-    """(control steps/s, renders per macro-step) of ``ManiSkillEnv.rollout``."""
-    env = ManiSkillEnv(
-        task,
-        obs_mode=obs_mode,
-        image_size=image_size,
-        action_chunk=chunk,
-        control_mode=CONTROL_MODE,
-        max_episode_steps=EPISODE_STEPS,
-    )
-    env.set_seed(0)
-    # Untimed warm-up: the first TorchRL steps pay one-off costs (spec and key caches).
-    env.rollout(max(1, WARMUP_STEPS // chunk), break_when_any_done=False)
-    td = env.reset()
-    macro = max(1, steps // chunk)
-    env.render_count = env.control_steps = 0
-    start = time.perf_counter()
-    out = env.rollout(macro, break_when_any_done=False, auto_reset=False, tensordict=td)
-    seconds = time.perf_counter() - start
-    resets = int(out["next", "done"][:, :-1].sum())  # auto-resets inside the rollout
-    renders = (env.render_count - resets) / macro if obs_mode == "rgb" else 0.0
-    rate = env.control_steps / seconds
-    env.close()
-    return rate, renders
+    def close(self) -> None:
+        self.env.close()
 
 
 def collector_rate(task: str, obs_mode: str, chunk: int, steps: int, image_size: int, workers: int):
@@ -106,37 +132,79 @@ def collector_rate(task: str, obs_mode: str, chunk: int, steps: int, image_size:
     return frames * chunk / seconds
 
 
+def interleaved(task: str, obs_mode: str, chunks, steps: int, image_size: int, rounds: int):
+    """Median raw rate, and per chunk (median rate, median ratio, renders, ratios)."""
+    raw = RawLoop(task, obs_mode, image_size)
+    envs = {chunk: EnvRollout(task, obs_mode, chunk, image_size) for chunk in chunks}
+    raw_rates, rates = [], {c: [] for c in chunks}
+    ratios, renders = {c: [] for c in chunks}, {c: [] for c in chunks}
+    for _ in range(rounds):
+        before = raw.rate(steps)
+        results = {chunk: env.rate(steps) for chunk, env in envs.items()}
+        after = raw.rate(steps)
+        raw_rates += [before, after]
+        for chunk, (rate, rend) in results.items():
+            rates[chunk].append(rate)
+            renders[chunk].append(rend)
+            # each rollout round against the mean of the raw rounds around it
+            ratios[chunk].append(rate / ((before + after) / 2))
+    raw.close()
+    for env in envs.values():
+        env.close()
+    out = {
+        c: (statistics.median(rates[c]), statistics.median(ratios[c]), max(renders[c]), ratios[c])
+        for c in chunks
+    }
+    return statistics.median(raw_rates), out
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--task", default="PickCube-v1")
-    parser.add_argument("--state-steps", type=int, default=800, help="control steps per state run")
-    parser.add_argument("--rgb-steps", type=int, default=96, help="control steps per rgb run")
+    parser.add_argument(
+        "--state-steps", type=int, default=240, help="control steps per state round"
+    )
+    parser.add_argument("--rgb-steps", type=int, default=48, help="control steps per rgb round")
+    parser.add_argument("--rounds", type=int, default=7, help="interleaved raw/rollout rounds")
     parser.add_argument("--image-size", type=int, default=64)
     parser.add_argument("--chunks", type=int, nargs="+", default=[1, 8])
     parser.add_argument("--workers", type=int, nargs="+", default=[1, 2])
     args = parser.parse_args()
     torch.set_num_threads(1)
 
-    rows = []
+    rows, spread = [], []
     for obs_mode, steps in (("state", args.state_steps), ("rgb", args.rgb_steps)):
-        raw = raw_loop(args.task, obs_mode, steps, args.image_size)
+        raw, results = interleaved(
+            args.task, obs_mode, args.chunks, steps, args.image_size, args.rounds
+        )
         rows.append(
-            (obs_mode, 1, "raw ManiSkill gym loop", raw, raw, "1" if obs_mode == "rgb" else "-")
+            (obs_mode, 1, "raw ManiSkill gym loop", raw, 1.0, "1" if obs_mode == "rgb" else "-")
         )
         for chunk in args.chunks:
-            rate, renders = env_rollout(args.task, obs_mode, chunk, steps, args.image_size)
+            rate, ratio, renders, all_ratios = results[chunk]
             shown = f"{renders:.2f}" if obs_mode == "rgb" else "-"
-            rows.append((obs_mode, chunk, "ManiSkillEnv.rollout", rate, raw, shown))
+            rows.append((obs_mode, chunk, "ManiSkillEnv.rollout", rate, ratio, shown))
+            spread.append((obs_mode, chunk, all_ratios))
             for workers in args.workers:
-                rate = collector_rate(args.task, obs_mode, chunk, steps, args.image_size, workers)
-                rows.append((obs_mode, chunk, f"collector, {workers} worker(s)", rate, raw, shown))
+                rate = collector_rate(
+                    args.task, obs_mode, chunk, 2 * steps, args.image_size, workers
+                )
+                name = f"collector, {workers} worker(s)"
+                rows.append((obs_mode, chunk, name, rate, rate / raw, shown))
             print(f"... {obs_mode} chunk {chunk} done", flush=True)
 
-    print(f"\n{args.task}, {torch.get_num_threads()} torch thread(s); rates in control steps/s")
+    print(
+        f"\n{args.task}, {torch.get_num_threads()} torch thread(s); rates in control steps/s "
+        f"(medians of {args.rounds} interleaved rounds; rollout x raw = median per-round ratio, "
+        "collector x raw = its rate / median raw rate)"
+    )
     print("| obs | chunk | runner | steps/s | x raw | renders / macro-step |")
     print("|---|---|---|---|---|---|")
-    for obs_mode, chunk, name, rate, raw, renders in rows:
-        print(f"| {obs_mode} | {chunk} | {name} | {rate:.0f} | {rate / raw:.2f} | {renders} |")
+    for obs_mode, chunk, name, rate, ratio, renders in rows:
+        print(f"| {obs_mode} | {chunk} | {name} | {rate:.0f} | {ratio:.2f} | {renders} |")
+    print("\nper-round rollout / raw ratios:")
+    for obs_mode, chunk, all_ratios in spread:
+        print(f"  {obs_mode} chunk {chunk}: " + " ".join(f"{r:.2f}" for r in all_ratios))
 
 
 if __name__ == "__main__":

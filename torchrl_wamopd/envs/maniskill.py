@@ -289,7 +289,7 @@ class ManiSkillWrapper(EnvBase):
     # The per-step path below is written for a ~2 ms ManiSkill CPU step: every
     # torch op or TensorDict construction costs microseconds, so the work that
     # can be done once lives in ``__init__`` / ``_reset``.
-    def _observe(self, info: dict, obs=None) -> TensorDictBase:
+    def _observe(self, info: dict, obs=None) -> dict:
         # ``obs``: what ManiSkill already computed (its reset renders once).
         base, B, device = self._base, self.batch_size, self._ms_device
         if obs is None:
