@@ -12,8 +12,6 @@ it is destroyed; an input it ignores leaves the error where it was.
 
 from __future__ import annotations
 
-from collections.abc import Callable
-
 import torch
 from tensordict import TensorDictBase
 
@@ -22,28 +20,15 @@ from torchrl_wamopd.modules.world_action_model import WorldActionModel
 __all__ = ["ABLATIONS", "input_reliance"]
 
 
-def _shuffle(key) -> Callable[[TensorDictBase, torch.Tensor], None]:
-    def apply(td: TensorDictBase, perm: torch.Tensor) -> None:
-        td.set(key, td.get(key)[perm])
-
-    return apply
-
-
-def _zero(key) -> Callable[[TensorDictBase, torch.Tensor], None]:
-    def apply(td: TensorDictBase, perm: torch.Tensor) -> None:
-        td.set(key, torch.zeros_like(td.get(key)))
-
-    return apply
-
-
-ABLATIONS: dict[str, Callable[[TensorDictBase, torch.Tensor], None] | None] = {
-    "none": None,
-    "shuffle_frames": _shuffle(("history", "latents")),
-    "zero_past_actions": _zero(("history", "actions")),
-    "shuffle_proprio": _shuffle("proprio"),
-    "zero_plan": None,  # handled in input_reliance: act on a zero plan
+ABLATIONS: dict[str, tuple[str, str | None]] = {
+    "none": ("none", None),
+    "shuffle_frames": ("shuffle", "hist_latents"),
+    "zero_past_actions": ("zero", "hist_actions"),
+    "shuffle_proprio": ("shuffle", "proprio"),
+    "zero_plan": ("zero", "video_plan"),
 }
-"""Input ablations of :func:`input_reliance` (name -> in-place edit of the contexts)."""
+"""Input ablations of :func:`input_reliance`: name -> (operation, :class:`WAMKeys` field).
+``"video_plan"`` is edited after planning, before acting; the others before planning."""
 
 
 @torch.no_grad()
@@ -98,15 +83,21 @@ def input_reliance(
     target = model.normalize_action(ctx.get(target_key).float())
     inputs = [k for k in model.in_keys if k not in shapes]
     out = {}
-    for name, edit in ABLATIONS.items():
+    for name, (op, field) in ABLATIONS.items():
         td = ctx.select(*inputs).clone()
-        if edit is not None:
-            edit(td, perm)
-        for key, eps in noise.items():
-            td.set(key, eps.clone())
+        key = None if field is None else getattr(model.keys, field)
+
+        def ablate(td=td, op=op, key=key):
+            value = td.get(key)
+            td.set(key, value[perm] if op == "shuffle" else torch.zeros_like(value))
+
+        if key is not None and field != "video_plan":
+            ablate()
+        for noise_key, eps in noise.items():
+            td.set(noise_key, eps.clone())
         model.plan_video(td)
-        if name == "zero_plan":
-            td.set(model.keys.video_plan, torch.zeros_like(td.get(model.keys.video_plan)))
+        if field == "video_plan":
+            ablate()
         model.act(td)
         err = (model.normalize_action(td.get(model.keys.action_chunk)) - target) ** 2
         out[name] = round(float(err.mean()), 6)
