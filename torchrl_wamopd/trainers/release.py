@@ -448,7 +448,8 @@ def release(
     # retrained -- but only for the very same config.
     previous = json.loads(cfg_path.read_text()) if cfg_path.exists() else None
     resume = previous is not None
-    cfg_path.write_text(json.dumps(cfg.to_dict(), indent=2))
+    now = cfg.to_dict()
+    cfg_path.write_text(json.dumps(now, indent=2))
     curves_path = out_dir / "work" / "curves.json"
     curves = json.loads(curves_path.read_text()) if resume and curves_path.exists() else {}
     timings = json.loads((out_dir / "work" / "timings.json").read_text()) if resume and (
@@ -458,7 +459,7 @@ def release(
     def done(name: str, weights: str) -> bool:
         # a stage is reused when it and every earlier stage ran with the same fields
         fields_ = [f for st in _STAGES[: _STAGES.index(name) + 1] for f in _STAGE_FIELDS[st]]
-        same = previous is not None and all(previous.get(f) == cfg.to_dict()[f] for f in fields_)
+        same = previous is not None and all(previous.get(f) == now[f] for f in fields_)
         if same and (out_dir / name / weights).exists():
             reused.add(name)
             return True
@@ -505,9 +506,7 @@ def release(
     t = time.time()
     screen_path = out_dir / "work" / "screening.json"
     screen_fields = ("screening_seeds", "screening_banks", "max_macro_steps")
-    same_screen = previous is not None and all(
-        previous.get(f) == cfg.to_dict()[f] for f in screen_fields
-    )
+    same_screen = previous is not None and all(previous.get(f) == now[f] for f in screen_fields)
     if screen_path.exists() and not (reused == set(_STAGES) and same_screen):
         screen_path.unlink()  # other models or seeds: screen afresh
     result = screen_models({"teacher": teacher, "student": student}, codec, cfg.task,
@@ -526,7 +525,7 @@ def release(
         "schema": CARD_SCHEMA,
         "task": cfg.task,
         "command": command or " ".join(shlex.quote(a) for a in sys.argv),
-        "release_config": cfg.to_dict(),
+        "release_config": now,
         "model_config": asdict(teacher.config),
         "codec_config": asdict(codec.config),
         "teacher_sampler": teacher.sampler_config(),
