@@ -175,7 +175,17 @@ def test_task_cond_registry():
     push.close()
     pick = ManiSkillEnv(TASK, obs_mode="state")
     td = pick.reset(seed=0)
-    assert torch.equal(td["task_cond"], pick.unwrapped.goal_site.pose.p)
+    base = pick.unwrapped
+    assert torch.equal(td["task_cond"], base.goal_site.pose.p)
+    for seed in (0, 7):  # the goal is read once per reset and cached: it must follow re-seeds
+        td = pick.reset(seed=seed)
+        d0 = torch.linalg.norm(base.cube.pose.p - base.goal_site.pose.p, dim=-1)
+        for _ in range(3):
+            td = pick.rand_step(td)["next"]
+            assert torch.equal(td["task_cond"], base.goal_site.pose.p)
+            d = torch.linalg.norm(base.cube.pose.p - base.goal_site.pose.p, dim=-1)
+            want = (1 - d / d0).clamp(0, 1)
+            torch.testing.assert_close(td["info", "progress"].squeeze(-1), want)
     pick.close()
     other = ManiSkillEnv("PokeCube-v1", obs_mode="state")  # not in the registry
     td = other.reset(seed=0)

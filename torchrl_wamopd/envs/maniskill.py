@@ -204,6 +204,7 @@ class ManiSkillWrapper(EnvBase):
         self._seed_rng = np.random.default_rng()
         self._success = torch.zeros(self.num_envs, dtype=torch.bool, device=ms_device)
         self._d0 = torch.ones(self.num_envs, device=ms_device)
+        self._cond = torch.zeros(self.num_envs, TASK_COND_DIM, device=ms_device)
         self._scene_seed = torch.zeros(self.num_envs, dtype=torch.int64, device=ms_device)
         self._false = torch.zeros(self.num_envs, dtype=torch.bool, device=ms_device)
         self._obs_key = "pixels" if obs_mode == "rgb" else "observation"
@@ -298,14 +299,12 @@ class ManiSkillWrapper(EnvBase):
                 self.render_count += 1
         robot = base.agent.robot
         spec = self._task_spec
-        if spec.task_cond is not None:
-            task_cond = spec.task_cond(base)
-            if task_cond.dtype is not torch.float32:
-                task_cond = task_cond.to(torch.float32)
+        if spec.task_cond is None or spec.cond_per_episode:
+            task_cond = self._cond.clone()  # zeros, or read at reset
         else:
-            task_cond = torch.zeros(self.num_envs, TASK_COND_DIM, device=device)
+            task_cond = self._read_cond()
         if spec.distance is not None:
-            prog = (1.0 - spec.distance(base) / self._d0).clamp_(0.0, 1.0)
+            prog = (1.0 - spec.distance(base, task_cond) / self._d0).clamp_(0.0, 1.0)
         else:
             prog = torch.full((self.num_envs,), float("nan"), device=device)
         # clone: the latch is updated in place, and stored transitions must keep their value
@@ -323,6 +322,10 @@ class ManiSkillWrapper(EnvBase):
             "info": info_td,
             "scene_seed": self._scene_seed.clone(),
         }
+
+    def _read_cond(self) -> torch.Tensor:
+        cond = self._task_spec.task_cond(self._base)
+        return cond if cond.dtype is torch.float32 else cond.to(torch.float32)
 
     def _to_td(self, data: dict) -> TensorDictBase:
         # Every entry is built above on the ManiSkill device with batch size [B]
@@ -386,8 +389,11 @@ class ManiSkillWrapper(EnvBase):
             obs, info = base.reset(seed=new.tolist(), options={"env_idx": idx})
         self._scene_seed = new
         self._success[idx] = False
-        if self._task_spec.distance is not None:
-            self._d0[idx] = self._task_spec.distance(base)[idx].clamp_min(1e-6)
+        spec = self._task_spec
+        if spec.task_cond is not None:
+            self._cond[idx] = self._read_cond()[idx]
+        if spec.distance is not None:
+            self._d0[idx] = spec.distance(base, self._cond)[idx].clamp_min(1e-6)
         if self.obs_mode == "rgb":
             self.render_count += 1  # base.reset rendered once
         data = self._observe(info, obs)

@@ -14,6 +14,7 @@ their progress is NaN.
 | StackCube-v1 | zeros (both cubes are visible) | cube A to its stacked pose on cube B (3-D) | ``solveStackCube`` |
 | PullCube-v1 | zeros (the goal region is visible) | cube-to-goal distance (x-y) | ``solvePullCube`` |
 | LiftPegUpright-v1 | zeros (upright is the only goal) | peg tilt ``1 - |cos|`` from vertical plus its height error | ``solveLiftPegUpright`` |
+| PlaceSphere-v1 | zeros (the bin is visible) | sphere to its resting pose in the bin (3-D) | ``solvePlaceSphere`` |
 """
 
 from __future__ import annotations
@@ -34,8 +35,12 @@ class TaskSpec:
     Attributes:
         task_cond: maps the unwrapped ManiSkill env to a ``[B, 3]`` tensor of
             hidden task information, or ``None`` for zeros.
-        distance: maps the unwrapped env to a ``[B]`` object-to-goal distance;
-            progress is ``clamp(1 - d / d_reset, 0, 1)``. ``None``: progress is NaN.
+        distance: maps ``(unwrapped env, task_cond [B, 3])`` to a ``[B]``
+            object-to-goal distance; progress is ``clamp(1 - d / d_reset, 0, 1)``.
+            ``None``: progress is NaN.
+        cond_per_episode: ``task_cond`` is fixed for an episode (set when the
+            scene resets), so the env reads it once per reset instead of every
+            step.
         planner: name of the solver in ``mani_skill.examples.motionplanning.panda.solutions``
             (``None``: no demonstrations).
         description: what ``task_cond`` and progress mean, in words.
@@ -45,27 +50,28 @@ class TaskSpec:
     distance: Callable[[object], torch.Tensor] | None = None
     planner: str | None = None
     description: str = ""
+    cond_per_episode: bool = False
 
 
 def _pick_goal(env) -> torch.Tensor:
     return env.goal_site.pose.p
 
 
-def _pick_distance(env) -> torch.Tensor:
-    return torch.linalg.norm(env.cube.pose.p - env.goal_site.pose.p, dim=-1)
+def _pick_distance(env, goal: torch.Tensor) -> torch.Tensor:
+    return torch.linalg.norm(env.cube.pose.p - goal, dim=-1)  # task_cond is the goal
 
 
-def _push_distance(env) -> torch.Tensor:
+def _push_distance(env, _cond=None) -> torch.Tensor:
     return torch.linalg.norm(env.obj.pose.p[..., :2] - env.goal_region.pose.p[..., :2], dim=-1)
 
 
-def _stack_distance(env) -> torch.Tensor:
+def _stack_distance(env, _cond=None) -> torch.Tensor:
     target = env.cubeB.pose.p.clone()
     target[..., 2] = target[..., 2] + 2 * env.cube_half_size[..., 2]
     return torch.linalg.norm(env.cubeA.pose.p - target, dim=-1)
 
 
-def _peg_upright_distance(env) -> torch.Tensor:
+def _peg_upright_distance(env, _cond=None) -> torch.Tensor:
     # tilt of the peg's long (x) axis from vertical, 0 when upright, plus the
     # height error of its centre above the table (ManiSkill's success terms).
     qw, qx, qy, qz = env.peg.pose.q.unbind(-1)
@@ -74,10 +80,18 @@ def _peg_upright_distance(env) -> torch.Tensor:
     return (1 - axis_z.abs()) + height
 
 
+def _place_sphere_distance(env, _cond=None) -> torch.Tensor:
+    # ManiSkill's success pose: the sphere resting on the bin's bottom block.
+    target = env.bin.pose.p.clone()
+    target[..., 2] = target[..., 2] + env.radius + env.block_half_size[0]
+    return torch.linalg.norm(env.obj.pose.p - target, dim=-1)
+
+
 TASKS: dict[str, TaskSpec] = {
     "PickCube-v1": TaskSpec(
         task_cond=_pick_goal,
         distance=_pick_distance,
+        cond_per_episode=True,  # the goal is drawn at reset
         planner="solvePickCube",
         description="task_cond = goal position (hidden marker); progress = cube-to-goal",
     ),
@@ -101,6 +115,11 @@ TASKS: dict[str, TaskSpec] = {
         planner="solveLiftPegUpright",
         description="task_cond = zeros; progress = peg tilt from vertical + height error",
     ),
+    "PlaceSphere-v1": TaskSpec(
+        distance=_place_sphere_distance,
+        planner="solvePlaceSphere",
+        description="task_cond = zeros (bin visible); progress = sphere to its pose in the bin",
+    ),
 }
 """Registry of first-class tasks. Add an entry to give a new task conditioning,
 progress and demonstrations.
@@ -108,7 +127,8 @@ progress and demonstrations.
 Examples:
     >>> from torchrl_wamopd.envs.tasks import TASKS
     >>> sorted(TASKS)
-    ['LiftPegUpright-v1', 'PickCube-v1', 'PullCube-v1', 'PushCube-v1', 'StackCube-v1']
+    ['LiftPegUpright-v1', 'PickCube-v1', 'PlaceSphere-v1', 'PullCube-v1', 'PushCube-v1',
+     'StackCube-v1']
     >>> TASKS["PickCube-v1"].planner
     'solvePickCube'
 """
