@@ -119,3 +119,36 @@ def test_cli_help_for_every_subcommand(capsys):
 def test_missing_release_names_the_folder(tmp_path):
     with pytest.raises(FileNotFoundError, match="card.json"):
         load_released(path=tmp_path / "nothing")
+
+
+def test_teacher_proprio_noise_is_fresh_per_minibatch_and_leaves_the_data():
+    import torch
+    from tensordict import TensorDict
+
+    from torchrl_wamopd.trainers.release import _train_loop
+
+    data = TensorDict({"proprio": torch.zeros(64, 3)}, batch_size=[64])
+    weight = torch.nn.Parameter(torch.zeros(()))
+    seen = []
+
+    def loss_fn(batch):
+        seen.append(batch["proprio"].clone())
+        return {"loss_x": (weight - 1) ** 2}
+
+    std = torch.tensor([0.0, 1.0, 4.0])
+    _train_loop(loss_fn, [weight], data, steps=50, batch_size=32, lr=1e-3, seed=0, desc="t",
+                progress=False, proprio_noise=std)  # fmt: skip
+    noise = torch.stack(seen)  # [50, 32, 3]
+    assert torch.equal(data["proprio"], torch.zeros(64, 3))  # the stored contexts are untouched
+    torch.testing.assert_close(noise.std(dim=(0, 1)), std, atol=0.1, rtol=0.05)
+    assert not torch.equal(noise[0], noise[1])  # fresh draws every step
+    seen.clear()
+    _train_loop(loss_fn, [weight], data, steps=2, batch_size=32, lr=1e-3, seed=0, desc="t",
+                progress=False)  # fmt: skip
+    assert all(torch.equal(p, torch.zeros(32, 3)) for p in seen)  # off by default
+
+
+def test_release_config_without_newer_fields_loads_with_defaults():
+    old = ReleaseConfig().to_dict()
+    del old["proprio_noise"]  # a card written before the field existed
+    assert ReleaseConfig.from_dict(old).proprio_noise == 0.0

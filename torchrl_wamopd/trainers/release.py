@@ -91,6 +91,9 @@ class ReleaseConfig(JsonConfig):
     history_actions: bool = False  # see WAMConfig.history_actions (copycat)
     # teacher (flow matching)
     pixel_shift: int = 4
+    # Gaussian noise on the teacher's training proprio, in units of each dim's std
+    # (0: off). Against a proprio shortcut: joint velocities foretell the next chunk.
+    proprio_noise: float = 0.0
     augment_copies: int = 4
     teacher_steps: int = 10000
     teacher_batch_size: int = 32
@@ -204,8 +207,12 @@ def _stats(x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
 
 # ---------------------------------------------------------------------- training
 def _train_loop(loss_fn, params, data: TensorDictBase, *, steps, batch_size, lr, seed, desc,
-                progress, after_step=None) -> list[float]:  # fmt: skip
-    """AdamW + cosine decay over random minibatches of ``data``; returns per-step losses."""
+                progress, after_step=None, proprio_noise=None) -> list[float]:  # fmt: skip
+    """AdamW + cosine decay over random minibatches of ``data``; returns per-step losses.
+
+    ``proprio_noise``: a ``[P]`` std; each minibatch's ``"proprio"`` gets fresh
+    Gaussian noise of that std (drawn from the loop's seeded generator).
+    """
     from tqdm.auto import tqdm
 
     opt = torch.optim.AdamW(params, lr=lr, weight_decay=1e-4)
@@ -217,7 +224,12 @@ def _train_loop(loss_fn, params, data: TensorDictBase, *, steps, batch_size, lr,
     bar = tqdm(range(steps), desc=desc, disable=not progress)
     for _ in bar:
         idx = torch.randint(0, data.shape[0], (batch_size,), generator=gen)
-        out = loss_fn(data[idx])
+        batch = data[idx]
+        if proprio_noise is not None:
+            proprio = batch["proprio"]
+            noise = torch.randn(proprio.shape, generator=gen, dtype=proprio.dtype)
+            batch.set("proprio", proprio + noise * proprio_noise)
+        out = loss_fn(batch)
         total = sum(v for k, v in out.items() if k.startswith("loss_"))
         opt.zero_grad(set_to_none=True)
         total.backward()
@@ -242,9 +254,13 @@ def fit_teacher(
     video_steps: int = 10,
     action_steps: int = 10,
     seed: int = 0,
+    proprio_noise: float = 0.0,
     progress: bool = True,
 ) -> tuple[WorldActionModel, list[float]]:
     """Train a teacher WAM by flow matching (teacher forcing) on demo contexts.
+
+    ``proprio_noise`` > 0 adds fresh Gaussian noise of that many (per-dimension)
+    standard deviations to every minibatch's proprio.
 
     Returns the teacher (``sampler="euler"``) and its per-step loss curve.
     """
@@ -259,8 +275,10 @@ def fit_teacher(
     )
     loss = WAMFlowMatchingLoss(teacher, generator=torch.Generator().manual_seed(seed + 1))
     params = [p for p in teacher.parameters() if p.requires_grad]
+    noise = pstd * proprio_noise if proprio_noise > 0 else None
     curve = _train_loop(loss, params, contexts, steps=steps, batch_size=batch_size, lr=lr,
-                        seed=seed + 2, desc="teacher (flow matching)", progress=progress)  # fmt: skip
+                        seed=seed + 2, desc="teacher (flow matching)", progress=progress,
+                        proprio_noise=noise)  # fmt: skip
     teacher.eval()
     for p in teacher.parameters():
         p.requires_grad_(False)
@@ -403,7 +421,7 @@ def train_teacher(config: ReleaseConfig, contexts: TensorDictBase, *, progress: 
     return fit_teacher(contexts, mcfg, steps=config.teacher_steps, batch_size=config.teacher_batch_size,
                        lr=config.teacher_lr, video_steps=config.teacher_video_steps,
                        action_steps=config.teacher_action_steps, seed=config.seed,
-                       progress=progress)  # fmt: skip
+                       proprio_noise=config.proprio_noise, progress=progress)  # fmt: skip
 
 
 def train_student(config: ReleaseConfig, teacher: WorldActionModel, contexts: TensorDictBase, *,
@@ -419,7 +437,7 @@ _STAGE_FIELDS = {
     "codec": ("task", "num_demos", "demo_seed", "action_chunk", "image_size", "latent_channels",
               "latent_size", "codec_hidden", "codec_epochs", "codec_foreground_weight", "seed"),
     "teacher": ("history", "num_blocks", "width", "num_heads", "patch_size", "history_actions",
-                "pixel_shift", "augment_copies", "teacher_steps", "teacher_batch_size",
+                "pixel_shift", "proprio_noise", "augment_copies", "teacher_steps", "teacher_batch_size",
                 "teacher_lr", "teacher_video_steps", "teacher_action_steps"),
     "student": ("student_steps", "student_batch_size", "student_lr"),
 }  # fmt: skip
