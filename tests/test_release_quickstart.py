@@ -146,9 +146,18 @@ def test_teacher_proprio_noise_is_fresh_per_minibatch_and_leaves_the_data():
     _train_loop(loss_fn, [weight], data, steps=2, batch_size=32, lr=1e-3, seed=0, desc="t",
                 progress=False)  # fmt: skip
     assert all(torch.equal(p, torch.zeros(32, 3)) for p in seen)  # off by default
+    seen.clear()
+    fill = torch.tensor([7.0, 8.0, 9.0])
+    _train_loop(loss_fn, [weight], data, steps=40, batch_size=32, lr=1e-3, seed=0, desc="t",
+                progress=False, proprio_dropout=(0.25, fill))  # fmt: skip
+    dropped = torch.stack(seen).eq(fill).all(-1)  # [40, 32]: whole contexts replaced
+    assert torch.stack(seen)[~dropped].eq(0).all()
+    assert abs(dropped.float().mean().item() - 0.25) < 0.05
+    assert torch.equal(data["proprio"], torch.zeros(64, 3))
 
 
 def test_release_config_without_newer_fields_loads_with_defaults():
     old = ReleaseConfig().to_dict()
-    del old["proprio_noise"]  # a card written before the field existed
-    assert ReleaseConfig.from_dict(old).proprio_noise == 0.0
+    del old["proprio_noise"], old["proprio_dropout"]  # a card written before the fields existed
+    cfg = ReleaseConfig.from_dict(old)
+    assert cfg.proprio_noise == 0.0 and cfg.proprio_dropout == 0.0

@@ -94,6 +94,9 @@ class ReleaseConfig(JsonConfig):
     # Gaussian noise on the teacher's training proprio, in units of each dim's std
     # (0: off). Against a proprio shortcut: joint velocities foretell the next chunk.
     proprio_noise: float = 0.0
+    # Probability that a training context's proprio is replaced by the data mean
+    # (modality dropout: the teacher must then find the object in its frames).
+    proprio_dropout: float = 0.0
     augment_copies: int = 4
     teacher_steps: int = 10000
     teacher_batch_size: int = 32
@@ -207,11 +210,14 @@ def _stats(x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
 
 # ---------------------------------------------------------------------- training
 def _train_loop(loss_fn, params, data: TensorDictBase, *, steps, batch_size, lr, seed, desc,
-                progress, after_step=None, proprio_noise=None) -> list[float]:  # fmt: skip
+                progress, after_step=None, proprio_noise=None,
+                proprio_dropout=None) -> list[float]:  # fmt: skip
     """AdamW + cosine decay over random minibatches of ``data``; returns per-step losses.
 
     ``proprio_noise``: a ``[P]`` std; each minibatch's ``"proprio"`` gets fresh
-    Gaussian noise of that std (drawn from the loop's seeded generator).
+    Gaussian noise of that std. ``proprio_dropout``: ``(p, [P] fill)``; each
+    context's proprio is replaced by ``fill`` with probability ``p``. Both draw
+    from the loop's seeded generator.
     """
     from tqdm.auto import tqdm
 
@@ -229,6 +235,12 @@ def _train_loop(loss_fn, params, data: TensorDictBase, *, steps, batch_size, lr,
             proprio = batch["proprio"]
             noise = torch.randn(proprio.shape, generator=gen, dtype=proprio.dtype)
             batch.set("proprio", proprio + noise * proprio_noise)
+        if proprio_dropout is not None:
+            prob, fill = proprio_dropout
+            drop = torch.rand(batch.shape[0], 1, generator=gen) < prob
+            batch.set(
+                "proprio", torch.where(drop, fill.to(batch["proprio"].dtype), batch["proprio"])
+            )
         out = loss_fn(batch)
         total = sum(v for k, v in out.items() if k.startswith("loss_"))
         opt.zero_grad(set_to_none=True)
@@ -255,12 +267,14 @@ def fit_teacher(
     action_steps: int = 10,
     seed: int = 0,
     proprio_noise: float = 0.0,
+    proprio_dropout: float = 0.0,
     progress: bool = True,
 ) -> tuple[WorldActionModel, list[float]]:
     """Train a teacher WAM by flow matching (teacher forcing) on demo contexts.
 
     ``proprio_noise`` > 0 adds fresh Gaussian noise of that many (per-dimension)
-    standard deviations to every minibatch's proprio.
+    standard deviations to every minibatch's proprio; ``proprio_dropout`` > 0
+    replaces a context's proprio by the data mean with that probability.
 
     Returns the teacher (``sampler="euler"``) and its per-step loss curve.
     """
@@ -278,7 +292,8 @@ def fit_teacher(
     noise = pstd * proprio_noise if proprio_noise > 0 else None
     curve = _train_loop(loss, params, contexts, steps=steps, batch_size=batch_size, lr=lr,
                         seed=seed + 2, desc="teacher (flow matching)", progress=progress,
-                        proprio_noise=noise)  # fmt: skip
+                        proprio_noise=noise,
+                        proprio_dropout=(proprio_dropout, pmean) if proprio_dropout > 0 else None)  # fmt: skip
     teacher.eval()
     for p in teacher.parameters():
         p.requires_grad_(False)
@@ -421,7 +436,8 @@ def train_teacher(config: ReleaseConfig, contexts: TensorDictBase, *, progress: 
     return fit_teacher(contexts, mcfg, steps=config.teacher_steps, batch_size=config.teacher_batch_size,
                        lr=config.teacher_lr, video_steps=config.teacher_video_steps,
                        action_steps=config.teacher_action_steps, seed=config.seed,
-                       proprio_noise=config.proprio_noise, progress=progress)  # fmt: skip
+                       proprio_noise=config.proprio_noise,
+                       proprio_dropout=config.proprio_dropout, progress=progress)  # fmt: skip
 
 
 def train_student(config: ReleaseConfig, teacher: WorldActionModel, contexts: TensorDictBase, *,
@@ -437,7 +453,7 @@ _STAGE_FIELDS = {
     "codec": ("task", "num_demos", "demo_seed", "action_chunk", "image_size", "latent_channels",
               "latent_size", "codec_hidden", "codec_epochs", "codec_foreground_weight", "seed"),
     "teacher": ("history", "num_blocks", "width", "num_heads", "patch_size", "history_actions",
-                "pixel_shift", "proprio_noise", "augment_copies", "teacher_steps", "teacher_batch_size",
+                "pixel_shift", "proprio_noise", "proprio_dropout", "augment_copies", "teacher_steps", "teacher_batch_size",
                 "teacher_lr", "teacher_video_steps", "teacher_action_steps"),
     "student": ("student_steps", "student_batch_size", "student_lr"),
 }  # fmt: skip
