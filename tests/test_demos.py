@@ -89,11 +89,14 @@ def test_demos_reload_in_new_process(pick_demos):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("task", ["PushCube-v1", "StackCube-v1"])
+@pytest.mark.parametrize("task", ["PushCube-v1", "StackCube-v1", "PlaceSphere-v1"])
 def test_other_tasks_demos(task, tmp_path):
     rb = generate_demos(task, 1, out_dir=tmp_path / "d", image_size=16, progress=False)
     data = rb[:]
     assert data["next", "info", "success"][-1].item()
+    progress = data["next", "info", "progress"].reshape(-1)
+    # the registry's progress: the object ends much nearer its goal than it started
+    assert progress[-1].item() > 0.4 and progress[0].item() < 0.2
     meta = json.loads((tmp_path / "d" / "demos.json").read_text())
     assert meta["task"] == task and meta["replay_successes"] == 1
 

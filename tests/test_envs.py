@@ -177,7 +177,7 @@ def test_task_cond_registry():
     td = pick.reset(seed=0)
     base = pick.unwrapped
     assert torch.equal(td["task_cond"], base.goal_site.pose.p)
-    for seed in (0, 7):  # the goal is read once per reset and cached: it must follow re-seeds
+    for seed in (0, 7):  # task_cond and progress must follow re-seeds
         td = pick.reset(seed=seed)
         d0 = torch.linalg.norm(base.cube.pose.p - base.goal_site.pose.p, dim=-1)
         for _ in range(3):

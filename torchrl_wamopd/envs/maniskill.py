@@ -204,7 +204,7 @@ class ManiSkillWrapper(EnvBase):
         self._seed_rng = np.random.default_rng()
         self._success = torch.zeros(self.num_envs, dtype=torch.bool, device=ms_device)
         self._d0 = torch.ones(self.num_envs, device=ms_device)
-        self._cond = torch.zeros(self.num_envs, TASK_COND_DIM, device=ms_device)
+        self._zero_cond = torch.zeros(self.num_envs, TASK_COND_DIM, device=ms_device)
         self._scene_seed = torch.zeros(self.num_envs, dtype=torch.int64, device=ms_device)
         self._false = torch.zeros(self.num_envs, dtype=torch.bool, device=ms_device)
         self._obs_key = "pixels" if obs_mode == "rgb" else "observation"
@@ -299,10 +299,8 @@ class ManiSkillWrapper(EnvBase):
                 self.render_count += 1
         robot = base.agent.robot
         spec = self._task_spec
-        if spec.task_cond is None or spec.cond_per_episode:
-            task_cond = self._cond.clone()  # zeros, or read at reset
-        else:
-            task_cond = self._read_cond()
+        # read every step: a goal moved inside an episode must show at once
+        task_cond = self._zero_cond.clone() if spec.task_cond is None else self._read_cond()
         if spec.distance is not None:
             prog = (1.0 - spec.distance(base, task_cond) / self._d0).clamp_(0.0, 1.0)
         else:
@@ -390,10 +388,9 @@ class ManiSkillWrapper(EnvBase):
         self._scene_seed = new
         self._success[idx] = False
         spec = self._task_spec
-        if spec.task_cond is not None:
-            self._cond[idx] = self._read_cond()[idx]
         if spec.distance is not None:
-            self._d0[idx] = spec.distance(base, self._cond)[idx].clamp_min(1e-6)
+            cond = self._zero_cond if spec.task_cond is None else self._read_cond()
+            self._d0[idx] = spec.distance(base, cond)[idx].clamp_min(1e-6)
         if self.obs_mode == "rgb":
             self.render_count += 1  # base.reset rendered once
         data = self._observe(info, obs)

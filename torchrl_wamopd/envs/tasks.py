@@ -36,11 +36,9 @@ class TaskSpec:
         task_cond: maps the unwrapped ManiSkill env to a ``[B, 3]`` tensor of
             hidden task information, or ``None`` for zeros.
         distance: maps ``(unwrapped env, task_cond [B, 3])`` to a ``[B]``
-            object-to-goal distance; progress is ``clamp(1 - d / d_reset, 0, 1)``.
+            object-to-goal distance (``task_cond`` is this step's, so a goal it
+            holds is not read twice); progress is ``clamp(1 - d / d_reset, 0, 1)``.
             ``None``: progress is NaN.
-        cond_per_episode: ``task_cond`` is fixed for an episode (set when the
-            scene resets), so the env reads it once per reset instead of every
-            step.
         planner: name of the solver in ``mani_skill.examples.motionplanning.panda.solutions``
             (``None``: no demonstrations).
         description: what ``task_cond`` and progress mean, in words.
@@ -50,7 +48,6 @@ class TaskSpec:
     distance: Callable[[object], torch.Tensor] | None = None
     planner: str | None = None
     description: str = ""
-    cond_per_episode: bool = False
 
 
 def _pick_goal(env) -> torch.Tensor:
@@ -91,7 +88,6 @@ TASKS: dict[str, TaskSpec] = {
     "PickCube-v1": TaskSpec(
         task_cond=_pick_goal,
         distance=_pick_distance,
-        cond_per_episode=True,  # the goal is drawn at reset
         planner="solvePickCube",
         description="task_cond = goal position (hidden marker); progress = cube-to-goal",
     ),
