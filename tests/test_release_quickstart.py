@@ -161,3 +161,10 @@ def test_release_config_without_newer_fields_loads_with_defaults():
     del old["proprio_noise"], old["proprio_dropout"]  # a card written before the fields existed
     cfg = ReleaseConfig.from_dict(old)
     assert cfg.proprio_noise == 0.0 and cfg.proprio_dropout == 0.0
+
+
+def test_release_config_rejects_bad_proprio_augmentation():
+    with pytest.raises(ValueError, match="proprio_dropout=1.5"):
+        ReleaseConfig(proprio_dropout=1.5)
+    with pytest.raises(ValueError, match="proprio_noise=-0.1"):
+        ReleaseConfig(proprio_noise=-0.1)

@@ -114,6 +114,12 @@ class ReleaseConfig(JsonConfig):
     seed: int = 0
 
     def __post_init__(self):
+        if not 0.0 <= self.proprio_dropout <= 1.0:
+            raise ValueError(
+                f"ReleaseConfig.proprio_dropout={self.proprio_dropout} is not in [0, 1]"
+            )
+        if self.proprio_noise < 0:
+            raise ValueError(f"ReleaseConfig.proprio_noise={self.proprio_noise} is negative")
         self.screening_seeds = tuple(int(s) for s in self.screening_seeds)
         self.screening_banks = tuple(int(b) for b in self.screening_banks)
 
