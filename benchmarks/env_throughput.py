@@ -24,7 +24,6 @@ import gymnasium as gym
 import mani_skill.envs  # noqa: F401  (registers the tasks)
 import torch
 
-from torchrl_wamopd.envs import ManiSkillEnv
 from torchrl_wamopd.envs.collectors import make_collector, make_env_fn
 
 CONTROL_MODE = "pd_joint_delta_pos"
@@ -32,6 +31,18 @@ CONTROL_MODE = "pd_joint_delta_pos"
 EPISODE_STEPS = 48
 # Control steps run before timing starts, by every runner alike.
 WARMUP_STEPS = 16
+
+
+def bench_env_fn(task: str, obs_mode: str, chunk: int, image_size: int):
+    """The ``ManiSkillEnv`` factory every wrapped runner uses (same settings as raw)."""
+    return make_env_fn(
+        task,
+        obs_mode=obs_mode,
+        image_size=image_size,
+        action_chunk=chunk,
+        control_mode=CONTROL_MODE,
+        max_episode_steps=EPISODE_STEPS,
+    )
 
 
 class RawLoop:
@@ -77,14 +88,7 @@ class EnvRollout:
 
     def __init__(self, task: str, obs_mode: str, chunk: int, image_size: int):
         self.obs_mode, self.chunk = obs_mode, chunk
-        self.env = ManiSkillEnv(
-            task,
-            obs_mode=obs_mode,
-            image_size=image_size,
-            action_chunk=chunk,
-            control_mode=CONTROL_MODE,
-            max_episode_steps=EPISODE_STEPS,
-        )
+        self.env = bench_env_fn(task, obs_mode, chunk, image_size)()
         self.env.set_seed(0)
         # Untimed warm-up: the first TorchRL steps pay one-off costs (spec and key caches).
         self.env.rollout(max(1, WARMUP_STEPS // chunk), break_when_any_done=False)
@@ -108,14 +112,7 @@ class EnvRollout:
 
 def collector_rate(task: str, obs_mode: str, chunk: int, steps: int, image_size: int, workers: int):
     """Control steps/s of ``make_collector`` (steady state: first batch excluded)."""
-    env_fn = make_env_fn(
-        task,
-        obs_mode=obs_mode,
-        image_size=image_size,
-        action_chunk=chunk,
-        control_mode=CONTROL_MODE,
-        max_episode_steps=EPISODE_STEPS,
-    )
+    env_fn = bench_env_fn(task, obs_mode, chunk, image_size)
     macro = max(workers * 4, steps // chunk)
     per_batch = max(workers, macro // 4 // workers * workers)
     collector = make_collector(

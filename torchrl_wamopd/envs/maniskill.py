@@ -299,8 +299,7 @@ class ManiSkillWrapper(EnvBase):
                 self.render_count += 1
         robot = base.agent.robot
         spec = self._task_spec
-        # read every step: a goal moved inside an episode must show at once
-        task_cond = self._zero_cond.clone() if spec.task_cond is None else self._read_cond()
+        task_cond = self._read_cond()
         if spec.distance is not None:
             prog = (1.0 - spec.distance(base, task_cond) / self._d0).clamp_(0.0, 1.0)
         else:
@@ -322,7 +321,11 @@ class ManiSkillWrapper(EnvBase):
         }
 
     def _read_cond(self) -> torch.Tensor:
-        cond = self._task_spec.task_cond(self._base)
+        # read every step: a goal moved inside an episode must show at once
+        read = self._task_spec.task_cond
+        if read is None:
+            return self._zero_cond.clone()
+        cond = read(self._base)
         return cond if cond.dtype is torch.float32 else cond.to(torch.float32)
 
     def _to_td(self, data: dict) -> TensorDictBase:
@@ -389,8 +392,7 @@ class ManiSkillWrapper(EnvBase):
         self._success[idx] = False
         spec = self._task_spec
         if spec.distance is not None:
-            cond = self._zero_cond if spec.task_cond is None else self._read_cond()
-            self._d0[idx] = spec.distance(base, cond)[idx].clamp_min(1e-6)
+            self._d0[idx] = spec.distance(base, self._read_cond())[idx].clamp_min(1e-6)
         if self.obs_mode == "rgb":
             self.render_count += 1  # base.reset rendered once
         data = self._observe(info, obs)
