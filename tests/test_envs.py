@@ -186,6 +186,10 @@ def test_task_cond_registry():
             d = torch.linalg.norm(base.cube.pose.p - base.goal_site.pose.p, dim=-1)
             want = (1 - d / d0).clamp(0, 1)
             torch.testing.assert_close(td["info", "progress"].squeeze(-1), want)
+    from torchrl_wamopd.envs.tasks import actor_position
+
+    for name, actor in base.scene.actors.items():  # the fast read is the pose, exactly
+        assert torch.equal(actor_position(actor), actor.pose.p), name
     pick.close()
     other = ManiSkillEnv("PokeCube-v1", obs_mode="state")  # not in the registry
     td = other.reset(seed=0)

@@ -158,9 +158,11 @@ def test_teacher_proprio_noise_is_fresh_per_minibatch_and_leaves_the_data():
 
 def test_release_config_without_newer_fields_loads_with_defaults():
     old = ReleaseConfig().to_dict()
-    del old["proprio_noise"], old["proprio_dropout"]  # a card written before the fields existed
+    # a card written before the fields existed
+    del old["proprio_noise"], old["proprio_dropout"], old["first_chunk_weight"]
     cfg = ReleaseConfig.from_dict(old)
     assert cfg.proprio_noise == 0.0 and cfg.proprio_dropout == 0.0
+    assert cfg.first_chunk_weight == 1.0
 
 
 def test_release_config_rejects_bad_proprio_augmentation():
@@ -168,3 +170,46 @@ def test_release_config_rejects_bad_proprio_augmentation():
         ReleaseConfig(proprio_dropout=1.5)
     with pytest.raises(ValueError, match="proprio_noise=-0.1"):
         ReleaseConfig(proprio_noise=-0.1)
+    with pytest.raises(ValueError, match="first_chunk_weight=0"):
+        ReleaseConfig(first_chunk_weight=0)
+
+
+def test_first_chunk_weight_oversamples_macro_step_zero(monkeypatch):
+    import importlib
+
+    import torch
+    from tensordict import TensorDict
+
+    from torchrl_wamopd.models import WAMConfig
+
+    rel = importlib.import_module("torchrl_wamopd.trainers.release")
+    n = 40  # 4 episodes of 10 macro-steps: a tenth of the contexts are first chunks
+    contexts = TensorDict({
+        ("history", "latents"): torch.zeros(n, 2, 2, 2, 2), ("history", "actions"): torch.zeros(n, 2, 1, 2),
+        ("history", "mask"): torch.ones(n, 2, dtype=torch.bool), "proprio": torch.randn(n, 3),
+        "task_cond": torch.zeros(n, 3), ("target", "video_plan"): torch.zeros(n, 1, 2, 2, 2),
+        ("target", "action_chunk"): torch.randn(n, 1, 2), "macro_step": torch.arange(n) % 10,
+    }, batch_size=[n])  # fmt: skip
+    cfg = WAMConfig(num_blocks=1, width=8, num_heads=2, patch_size=1, history=2, chunk=1,
+                    action_dim=2, latent_channels=2, latent_size=2, proprio_dim=3)  # fmt: skip
+    seen = []
+    real_loop = rel._train_loop
+
+    def spy(loss_fn, params, data, **kw):
+        def counted(batch):
+            seen.append(batch["macro_step"].clone())
+            return loss_fn(batch)
+
+        return real_loop(counted, params, data, **kw)
+
+    monkeypatch.setattr(rel, "_train_loop", spy)
+    for weight in (1.0, 9.0):
+        rel.fit_teacher(contexts, cfg, steps=30, batch_size=32, first_chunk_weight=weight,
+                        progress=False)  # fmt: skip
+        first = torch.cat(seen).eq(0).float().mean().item()
+        # uniform: 1/10 first chunks; weight 9: 9 / (9 + 9) = 1/2
+        assert abs(first - (0.1 if weight == 1.0 else 0.5)) < 0.08, (weight, first)
+        seen.clear()
+    with pytest.raises(KeyError, match="macro_step"):
+        rel.fit_teacher(contexts.exclude("macro_step"), cfg, steps=1, first_chunk_weight=2.0,
+                        progress=False)  # fmt: skip

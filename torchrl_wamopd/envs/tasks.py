@@ -22,6 +22,7 @@ from __future__ import annotations
 from collections.abc import Callable
 from dataclasses import dataclass
 
+import numpy as np
 import torch
 
 TASK_COND_DIM = 3
@@ -50,22 +51,45 @@ class TaskSpec:
     description: str = ""
 
 
+def actor_position(actor) -> torch.Tensor:
+    """``[B, 3]`` world position of a ManiSkill actor, equal to ``actor.pose.p``.
+
+    On the CPU sim this reads the SAPIEN entities' poses directly, which skips the
+    full :class:`~mani_skill.utils.structs.Pose` (and its quaternion) that
+    ``actor.pose`` builds: about 3 us instead of 18 us per read, and these are
+    read on every env step.
+
+    Examples:
+        >>> import gymnasium as gym, mani_skill.envs
+        >>> env = gym.make("PushCube-v1", render_backend="none"); _ = env.reset(seed=0)
+        >>> cube = env.unwrapped.obj
+        >>> bool((actor_position(cube) == cube.pose.p).all())
+        True
+        >>> env.close()
+    """
+    if actor.scene.gpu_sim_enabled:
+        return actor.pose.p.clone()  # (a fresh tensor on both paths: callers may edit it)
+    p = np.stack([obj.pose.p for obj in actor._objs]).astype(np.float32, copy=False)
+    return torch.from_numpy(p).to(actor.device)
+
+
 def _pick_goal(env) -> torch.Tensor:
-    return env.goal_site.pose.p
+    return actor_position(env.goal_site)
 
 
 def _pick_distance(env, goal: torch.Tensor) -> torch.Tensor:
-    return torch.linalg.norm(env.cube.pose.p - goal, dim=-1)  # task_cond is the goal
+    return torch.linalg.norm(actor_position(env.cube) - goal, dim=-1)  # task_cond is the goal
 
 
 def _push_distance(env, _cond=None) -> torch.Tensor:
-    return torch.linalg.norm(env.obj.pose.p[..., :2] - env.goal_region.pose.p[..., :2], dim=-1)
+    delta = actor_position(env.obj) - actor_position(env.goal_region)
+    return torch.linalg.norm(delta[..., :2], dim=-1)
 
 
 def _stack_distance(env, _cond=None) -> torch.Tensor:
-    target = env.cubeB.pose.p.clone()
+    target = actor_position(env.cubeB)
     target[..., 2] = target[..., 2] + 2 * env.cube_half_size[..., 2]
-    return torch.linalg.norm(env.cubeA.pose.p - target, dim=-1)
+    return torch.linalg.norm(actor_position(env.cubeA) - target, dim=-1)
 
 
 def _peg_upright_distance(env, _cond=None) -> torch.Tensor:
@@ -79,9 +103,9 @@ def _peg_upright_distance(env, _cond=None) -> torch.Tensor:
 
 def _place_sphere_distance(env, _cond=None) -> torch.Tensor:
     # ManiSkill's success pose: the sphere resting on the bin's bottom block.
-    target = env.bin.pose.p.clone()
+    target = actor_position(env.bin)
     target[..., 2] = target[..., 2] + env.radius + env.block_half_size[0]
-    return torch.linalg.norm(env.obj.pose.p - target, dim=-1)
+    return torch.linalg.norm(actor_position(env.obj) - target, dim=-1)
 
 
 TASKS: dict[str, TaskSpec] = {

@@ -97,6 +97,9 @@ class ReleaseConfig(JsonConfig):
     # Probability that a training context's proprio is replaced by the data mean
     # (modality dropout: the teacher must then find the object in its frames).
     proprio_dropout: float = 0.0
+    # Sampling weight of first-macro-step contexts relative to the others (1: uniform).
+    # The first chunk is the only one whose direction the frames alone must supply.
+    first_chunk_weight: float = 1.0
     augment_copies: int = 4
     teacher_steps: int = 10000
     teacher_batch_size: int = 32
@@ -120,6 +123,10 @@ class ReleaseConfig(JsonConfig):
             )
         if self.proprio_noise < 0:
             raise ValueError(f"ReleaseConfig.proprio_noise={self.proprio_noise} is negative")
+        if not self.first_chunk_weight > 0:
+            raise ValueError(
+                f"ReleaseConfig.first_chunk_weight={self.first_chunk_weight} is not positive"
+            )
         self.screening_seeds = tuple(int(s) for s in self.screening_seeds)
         self.screening_banks = tuple(int(b) for b in self.screening_banks)
 
@@ -217,13 +224,14 @@ def _stats(x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
 # ---------------------------------------------------------------------- training
 def _train_loop(loss_fn, params, data: TensorDictBase, *, steps, batch_size, lr, seed, desc,
                 progress, after_step=None, proprio_noise=None,
-                proprio_dropout=None) -> list[float]:  # fmt: skip
+                proprio_dropout=None, sample_weight=None) -> list[float]:  # fmt: skip
     """AdamW + cosine decay over random minibatches of ``data``; returns per-step losses.
 
     ``proprio_noise``: a ``[P]`` std; each minibatch's ``"proprio"`` gets fresh
     Gaussian noise of that std. ``proprio_dropout``: ``(p, [P] fill)``; each
-    context's proprio is replaced by ``fill`` with probability ``p``. Both draw
-    from the loop's seeded generator.
+    context's proprio is replaced by ``fill`` with probability ``p``.
+    ``sample_weight``: ``[N]`` relative probabilities of drawing each entry of
+    ``data`` (``None``: uniform). All draw from the loop's seeded generator.
     """
     from tqdm.auto import tqdm
 
@@ -235,7 +243,10 @@ def _train_loop(loss_fn, params, data: TensorDictBase, *, steps, batch_size, lr,
     losses = []
     bar = tqdm(range(steps), desc=desc, disable=not progress)
     for _ in bar:
-        idx = torch.randint(0, data.shape[0], (batch_size,), generator=gen)
+        if sample_weight is None:
+            idx = torch.randint(0, data.shape[0], (batch_size,), generator=gen)
+        else:
+            idx = torch.multinomial(sample_weight, batch_size, replacement=True, generator=gen)
         batch = data[idx]
         if proprio_noise is not None:
             proprio = batch["proprio"]
@@ -274,13 +285,16 @@ def fit_teacher(
     seed: int = 0,
     proprio_noise: float = 0.0,
     proprio_dropout: float = 0.0,
+    first_chunk_weight: float = 1.0,
     progress: bool = True,
 ) -> tuple[WorldActionModel, list[float]]:
     """Train a teacher WAM by flow matching (teacher forcing) on demo contexts.
 
     ``proprio_noise`` > 0 adds fresh Gaussian noise of that many (per-dimension)
     standard deviations to every minibatch's proprio; ``proprio_dropout`` > 0
-    replaces a context's proprio by the data mean with that probability.
+    replaces a context's proprio by the data mean with that probability;
+    ``first_chunk_weight`` != 1 draws contexts at ``"macro_step"`` 0 that many times
+    as often as the others.
 
     Returns the teacher (``sampler="euler"``) and its per-step loss curve.
     """
@@ -296,10 +310,17 @@ def fit_teacher(
     loss = WAMFlowMatchingLoss(teacher, generator=torch.Generator().manual_seed(seed + 1))
     params = [p for p in teacher.parameters() if p.requires_grad]
     noise = pstd * proprio_noise if proprio_noise > 0 else None
+    weight = None
+    if first_chunk_weight != 1.0:
+        if "macro_step" not in contexts.keys():
+            raise KeyError("first_chunk_weight needs a 'macro_step' entry in the contexts")
+        first = contexts["macro_step"].reshape(-1) == 0
+        weight = torch.where(first, float(first_chunk_weight), 1.0)
     curve = _train_loop(loss, params, contexts, steps=steps, batch_size=batch_size, lr=lr,
                         seed=seed + 2, desc="teacher (flow matching)", progress=progress,
                         proprio_noise=noise,
-                        proprio_dropout=(proprio_dropout, pmean) if proprio_dropout > 0 else None)  # fmt: skip
+                        proprio_dropout=(proprio_dropout, pmean) if proprio_dropout > 0 else None,
+                        sample_weight=weight)  # fmt: skip
     teacher.eval()
     for p in teacher.parameters():
         p.requires_grad_(False)
@@ -443,7 +464,8 @@ def train_teacher(config: ReleaseConfig, contexts: TensorDictBase, *, progress: 
                        lr=config.teacher_lr, video_steps=config.teacher_video_steps,
                        action_steps=config.teacher_action_steps, seed=config.seed,
                        proprio_noise=config.proprio_noise,
-                       proprio_dropout=config.proprio_dropout, progress=progress)  # fmt: skip
+                       proprio_dropout=config.proprio_dropout,
+                       first_chunk_weight=config.first_chunk_weight, progress=progress)  # fmt: skip
 
 
 def train_student(config: ReleaseConfig, teacher: WorldActionModel, contexts: TensorDictBase, *,
@@ -459,7 +481,7 @@ _STAGE_FIELDS = {
     "codec": ("task", "num_demos", "demo_seed", "action_chunk", "image_size", "latent_channels",
               "latent_size", "codec_hidden", "codec_epochs", "codec_foreground_weight", "seed"),
     "teacher": ("history", "num_blocks", "width", "num_heads", "patch_size", "history_actions",
-                "pixel_shift", "proprio_noise", "proprio_dropout", "augment_copies", "teacher_steps", "teacher_batch_size",
+                "pixel_shift", "proprio_noise", "proprio_dropout", "first_chunk_weight", "augment_copies", "teacher_steps", "teacher_batch_size",
                 "teacher_lr", "teacher_video_steps", "teacher_action_steps"),
     "student": ("student_steps", "student_batch_size", "student_lr"),
 }  # fmt: skip
