@@ -106,6 +106,24 @@ class EnvRollout:
         renders = (env.render_count - resets) / macro if self.obs_mode == "rgb" else 0.0
         return env.control_steps / seconds, renders
 
+    def bare_rate(self, steps: int) -> float:
+        """Control steps/s of a plain loop over ``ManiSkillEnv._step`` (no TorchRL layer).
+
+        Same work inside the wrapper as :meth:`rate`, without ``EnvBase.step``,
+        ``step_mdp``, the policy call and the stacking of the roll-out: the gap
+        between the two is the TorchRL layer's cost.
+        """
+        env = self.env
+        td = env.reset()
+        macro = max(1, steps // self.chunk)
+        env.control_steps = 0
+        start = time.perf_counter()
+        for _ in range(macro):
+            td = env._step(env.rand_action(td))
+            if bool(td["done"].any()):
+                td = env.reset()
+        return env.control_steps / (time.perf_counter() - start)
+
     def close(self) -> None:
         self.env.close()
 
@@ -135,9 +153,12 @@ def interleaved(task: str, obs_mode: str, chunks, steps: int, image_size: int, r
     envs = {chunk: EnvRollout(task, obs_mode, chunk, image_size) for chunk in chunks}
     raw_rates, rates = [], {c: [] for c in chunks}
     ratios, renders = {c: [] for c in chunks}, {c: [] for c in chunks}
+    bare = [] if obs_mode == "state" and 1 in chunks else None
     for _ in range(rounds):
         before = raw.rate(steps)
         results = {chunk: env.rate(steps) for chunk, env in envs.items()}
+        if bare is not None:
+            bare_rate = envs[1].bare_rate(steps)
         after = raw.rate(steps)
         raw_rates += [before, after]
         for chunk, (rate, rend) in results.items():
@@ -145,6 +166,8 @@ def interleaved(task: str, obs_mode: str, chunks, steps: int, image_size: int, r
             renders[chunk].append(rend)
             # each rollout round against the mean of the raw rounds around it
             ratios[chunk].append(rate / ((before + after) / 2))
+        if bare is not None:
+            bare.append((bare_rate, bare_rate / ((before + after) / 2)))
     raw.close()
     for env in envs.values():
         env.close()
@@ -152,6 +175,13 @@ def interleaved(task: str, obs_mode: str, chunks, steps: int, image_size: int, r
         c: (statistics.median(rates[c]), statistics.median(ratios[c]), max(renders[c]), ratios[c])
         for c in chunks
     }
+    if bare is not None:
+        out["bare"] = (
+            statistics.median(r for r, _ in bare),
+            statistics.median(q for _, q in bare),
+            0.0,
+            [q for _, q in bare],
+        )
     return statistics.median(raw_rates), out
 
 
@@ -189,6 +219,10 @@ def main() -> None:
                 name = f"collector, {workers} worker(s)"
                 rows.append((obs_mode, chunk, name, rate, rate / raw, shown))
             print(f"... {obs_mode} chunk {chunk} done", flush=True)
+        if "bare" in results:
+            rate, ratio, _, all_ratios = results["bare"]
+            rows.append((obs_mode, 1, "ManiSkillEnv._step loop (no TorchRL layer)", rate, ratio, "-"))
+            spread.append((obs_mode, "1, _step loop", all_ratios))
 
     print(
         f"\n{args.task}, {torch.get_num_threads()} torch thread(s); rates in control steps/s "
