@@ -46,9 +46,14 @@ def bench_env_fn(task: str, obs_mode: str, chunk: int, image_size: int):
 
 
 class RawLoop:
-    """A plain ManiSkill gym loop (one render per control step in rgb)."""
+    """A plain ManiSkill gym loop (one render per control step in rgb).
 
-    def __init__(self, task: str, obs_mode: str, image_size: int):
+    ``seeded=True`` passes a fresh seed to every reset, as ``ManiSkillEnv`` does so
+    that each episode can be replayed from its ``"scene_seed"`` (ManiSkill re-seeds
+    its generators then, which costs about 1 ms per reset).
+    """
+
+    def __init__(self, task: str, obs_mode: str, image_size: int, *, seeded: bool = False):
         kwargs = dict(obs_mode=obs_mode, control_mode=CONTROL_MODE, max_episode_steps=EPISODE_STEPS)
         if obs_mode == "rgb":
             kwargs.update(
@@ -60,6 +65,7 @@ class RawLoop:
         space = self.env.unwrapped.single_action_space
         self.low, self.high = torch.as_tensor(space.low), torch.as_tensor(space.high)
         self.gen = torch.Generator().manual_seed(0)
+        self.seeded, self.next_seed = seeded, 1
         self.env.reset(seed=0)
         self._run(WARMUP_STEPS)  # same untimed warm-up as the other runners
 
@@ -70,7 +76,11 @@ class RawLoop:
             _, _, terminated, truncated, _ = env.step(action)
             # reset before the next step (as the rollout does: none after its last step)
             if bool((terminated | truncated).any()) and i + 1 < steps:
-                env.reset()
+                if self.seeded:
+                    env.reset(seed=self.next_seed)
+                    self.next_seed += 1
+                else:
+                    env.reset()
 
     def rate(self, steps: int) -> float:
         """Control steps/s over ``steps`` steps from a fresh episode."""
@@ -154,11 +164,14 @@ def interleaved(task: str, obs_mode: str, chunks, steps: int, image_size: int, r
     raw_rates, rates = [], {c: [] for c in chunks}
     ratios, renders = {c: [] for c in chunks}, {c: [] for c in chunks}
     bare = [] if obs_mode == "state" and 1 in chunks else None
+    seeded_raw = RawLoop(task, obs_mode, image_size, seeded=True) if bare is not None else None
+    seeded = []
     for _ in range(rounds):
         before = raw.rate(steps)
         results = {chunk: env.rate(steps) for chunk, env in envs.items()}
         if bare is not None:
             bare_rate = envs[1].bare_rate(steps)
+            seeded_rate = seeded_raw.rate(steps)
         after = raw.rate(steps)
         raw_rates += [before, after]
         for chunk, (rate, rend) in results.items():
@@ -168,7 +181,10 @@ def interleaved(task: str, obs_mode: str, chunks, steps: int, image_size: int, r
             ratios[chunk].append(rate / ((before + after) / 2))
         if bare is not None:
             bare.append((bare_rate, bare_rate / ((before + after) / 2)))
+            seeded.append((seeded_rate, seeded_rate / ((before + after) / 2)))
     raw.close()
+    if seeded_raw is not None:
+        seeded_raw.close()
     for env in envs.values():
         env.close()
     out = {
@@ -176,12 +192,13 @@ def interleaved(task: str, obs_mode: str, chunks, steps: int, image_size: int, r
         for c in chunks
     }
     if bare is not None:
-        out["bare"] = (
-            statistics.median(r for r, _ in bare),
-            statistics.median(q for _, q in bare),
-            0.0,
-            [q for _, q in bare],
-        )
+        for name, runs in (("bare", bare), ("seeded", seeded)):
+            out[name] = (
+                statistics.median(r for r, _ in runs),
+                statistics.median(q for _, q in runs),
+                0.0,
+                [q for _, q in runs],
+            )
     return statistics.median(raw_rates), out
 
 
@@ -219,10 +236,14 @@ def main() -> None:
                 name = f"collector, {workers} worker(s)"
                 rows.append((obs_mode, chunk, name, rate, rate / raw, shown))
             print(f"... {obs_mode} chunk {chunk} done", flush=True)
-        if "bare" in results:
-            rate, ratio, _, all_ratios = results["bare"]
-            rows.append((obs_mode, 1, "ManiSkillEnv._step loop (no TorchRL layer)", rate, ratio, "-"))
-            spread.append((obs_mode, "1, _step loop", all_ratios))
+        for name, label in (
+            ("seeded", "raw gym loop, seeded resets"),
+            ("bare", "ManiSkillEnv._step loop (no TorchRL layer)"),
+        ):
+            if name in results:
+                rate, ratio, _, all_ratios = results[name]
+                rows.append((obs_mode, 1, label, rate, ratio, "-"))
+                spread.append((obs_mode, f"1, {label}", all_ratios))
 
     print(
         f"\n{args.task}, {torch.get_num_threads()} torch thread(s); rates in control steps/s "
