@@ -23,7 +23,9 @@ import time
 import gymnasium as gym
 import mani_skill.envs  # noqa: F401  (registers the tasks)
 import torch
+from torchrl.envs import EnvBase
 
+from torchrl_wamopd.envs import ManiSkillEnv
 from torchrl_wamopd.envs.collectors import make_collector, make_env_fn
 
 CONTROL_MODE = "pd_joint_delta_pos"
@@ -138,6 +140,50 @@ class EnvRollout:
         self.env.close()
 
 
+class NullEnv(EnvBase):
+    """A simulator-free env with a ``ManiSkillEnv``'s specs and its ``rand_action``.
+
+    Its ``_step`` returns a copy of a stored output, so its roll-out costs only
+    TorchRL's layer (``EnvBase.step``, ``step_mdp``, the policy call, the stacking)
+    for the same keys: the floor under any TorchRL wrapper of this task.
+    """
+
+    rand_action = ManiSkillEnv.rand_action
+
+    def __init__(self, like: ManiSkillEnv):
+        super().__init__(batch_size=like.batch_size)
+        self.observation_spec = like.observation_spec.clone()
+        self.action_spec = like.action_spec.clone()
+        self.reward_spec = like.reward_spec.clone()
+        self.done_spec = like.done_spec.clone()
+        self._rand_cache = None
+        self._out = like.full_observation_spec.zero()
+        self._out.update(like.full_done_spec.zero())
+        self._out.update(like.full_reward_spec.zero())
+
+    def _reset(self, tensordict=None, **kwargs):
+        return self._out.exclude("reward").clone()
+
+    def _step(self, tensordict):
+        return self._out.clone()
+
+    def _set_seed(self, seed):
+        pass
+
+
+def null_step_seconds(like: ManiSkillEnv, macro: int, rounds: int = 5) -> float:
+    """Median seconds per macro-step of a :class:`NullEnv` roll-out."""
+    env = NullEnv(like)
+    env.rollout(8, break_when_any_done=False)  # warm-up
+    times = []
+    for _ in range(rounds):
+        td = env.reset()
+        start = time.perf_counter()
+        env.rollout(macro, break_when_any_done=False, auto_reset=False, tensordict=td)
+        times.append((time.perf_counter() - start) / macro)
+    return statistics.median(times)
+
+
 def collector_rate(task: str, obs_mode: str, chunk: int, steps: int, image_size: int, workers: int):
     """Control steps/s of ``make_collector`` (steady state: first batch excluded)."""
     env_fn = bench_env_fn(task, obs_mode, chunk, image_size)
@@ -185,13 +231,12 @@ def interleaved(task: str, obs_mode: str, chunks, steps: int, image_size: int, r
     raw.close()
     if seeded_raw is not None:
         seeded_raw.close()
-    for env in envs.values():
-        env.close()
     out = {
         c: (statistics.median(rates[c]), statistics.median(ratios[c]), max(renders[c]), ratios[c])
         for c in chunks
     }
     if bare is not None:
+        out["null_s"] = null_step_seconds(envs[1].env, steps)
         for name, runs in (("bare", bare), ("seeded", seeded)):
             out[name] = (
                 statistics.median(r for r, _ in runs),
@@ -199,6 +244,8 @@ def interleaved(task: str, obs_mode: str, chunks, steps: int, image_size: int, r
                 0.0,
                 [q for _, q in runs],
             )
+    for env in envs.values():
+        env.close()
     return statistics.median(raw_rates), out
 
 
@@ -216,7 +263,7 @@ def main() -> None:
     args = parser.parse_args()
     torch.set_num_threads(1)
 
-    rows, spread = [], []
+    rows, spread, floors = [], [], []
     for obs_mode, steps in (("state", args.state_steps), ("rgb", args.rgb_steps)):
         raw, results = interleaved(
             args.task, obs_mode, args.chunks, steps, args.image_size, args.rounds
@@ -244,6 +291,9 @@ def main() -> None:
                 rate, ratio, _, all_ratios = results[name]
                 rows.append((obs_mode, 1, label, rate, ratio, "-"))
                 spread.append((obs_mode, f"1, {label}", all_ratios))
+        if "null_s" in results:
+            floor = (1 / raw) / (1 / raw + results["null_s"])
+            floors.append((obs_mode, results["null_s"], raw, floor))
 
     print(
         f"\n{args.task}, {torch.get_num_threads()} torch thread(s); rates in control steps/s "
@@ -254,6 +304,12 @@ def main() -> None:
     print("|---|---|---|---|---|---|")
     for obs_mode, chunk, name, rate, ratio, renders in rows:
         print(f"| {obs_mode} | {chunk} | {name} | {rate:.0f} | {ratio:.2f} | {renders} |")
+    for obs_mode, null_s, raw, floor in floors:
+        print(
+            f"\nTorchRL layer alone ({obs_mode}, chunk 1; NullEnv with the same specs): "
+            f"{null_s * 1e6:.0f} us per step against {1e6 / raw:.0f} us per raw step, "
+            f"so no EnvBase wrapper of this task can exceed {floor:.2f}x raw"
+        )
     print("\nper-round rollout / raw ratios:")
     for obs_mode, chunk, all_ratios in spread:
         print(f"  {obs_mode} chunk {chunk}: " + " ".join(f"{r:.2f}" for r in all_ratios))
