@@ -141,14 +141,15 @@ class EnvRollout:
 
 
 class NullEnv(EnvBase):
-    """A simulator-free env with a ``ManiSkillEnv``'s specs and its ``rand_action``.
+    """A simulator-free env with a ``ManiSkillEnv``'s specs, ``rand_action`` and ``_step_proc_data``.
 
-    Its ``_step`` returns a copy of a stored output, so its roll-out costs only
-    TorchRL's layer (``EnvBase.step``, ``step_mdp``, the policy call, the stacking)
-    for the same keys: the floor under any TorchRL wrapper of this task.
+    Its ``_step`` returns a shallow copy of a stored output, so its roll-out costs
+    only TorchRL's layer (``EnvBase.step``, ``step_mdp``, the policy call, the
+    stacking) for the same keys: the floor under any TorchRL wrapper of this task.
     """
 
     rand_action = ManiSkillEnv.rand_action
+    _step_proc_data = ManiSkillEnv._step_proc_data
 
     def __init__(self, like: ManiSkillEnv):
         super().__init__(batch_size=like.batch_size)
@@ -162,10 +163,10 @@ class NullEnv(EnvBase):
         self._out.update(like.full_reward_spec.zero())
 
     def _reset(self, tensordict=None, **kwargs):
-        return self._out.exclude("reward").clone()
+        return self._out.exclude("reward")
 
     def _step(self, tensordict):
-        return self._out.clone()
+        return self._out.copy()
 
     def _set_seed(self, seed):
         pass
