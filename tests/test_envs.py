@@ -250,6 +250,24 @@ def test_step_outputs_are_fresh_tensors(state_env):
         assert torch.equal(first[key], snapshot[key]), key
 
 
+@pytest.mark.parametrize("task", [TASK, "PushCube-v1"])
+def test_state_proprio_is_the_robot_state_and_its_own_tensor(task):
+    """State-mode proprio is copied from the flat state; it must stay qpos + qvel."""
+    env = ManiSkillEnv(task, obs_mode="state", control_mode="pd_joint_delta_pos")
+    robot = env.unwrapped.agent.robot
+    td = env.reset(seed=3)
+    for _ in range(4):
+        expected = torch.cat([robot.get_qpos(), robot.get_qvel()], dim=-1)
+        assert torch.equal(td["proprio"], expected)
+        assert (
+            td["proprio"].untyped_storage().data_ptr()
+            != td["observation"].untyped_storage().data_ptr()
+        )
+        td = env.rand_step(td)["next"]
+    assert env._proprio_in_state == 18  # the fast path is the one in use
+    env.close()
+
+
 def test_bad_construction():
     with pytest.raises(KeyError, match="unknown ManiSkill task 'PickCub-v1'"):
         ManiSkillEnv("PickCub-v1")

@@ -204,6 +204,9 @@ class ManiSkillWrapper(EnvBase):
         self._seed_rng = np.random.default_rng()
         self._success = torch.zeros(self.num_envs, dtype=torch.bool, device=ms_device)
         self._d0 = torch.ones(self.num_envs, device=ms_device)
+        self._one = torch.ones(self.num_envs, device=ms_device)
+        # width of the proprio at the head of the flat state obs (None: read the robot)
+        self._proprio_in_state = None
         self._zero_cond = torch.zeros(self.num_envs, TASK_COND_DIM, device=ms_device)
         self._scene_seed = torch.zeros(self.num_envs, dtype=torch.int64, device=ms_device)
         self._false = torch.zeros(self.num_envs, dtype=torch.bool, device=ms_device)
@@ -290,18 +293,19 @@ class ManiSkillWrapper(EnvBase):
     # The per-step path below is written for a ~2 ms ManiSkill CPU step: every
     # torch op or TensorDict construction costs microseconds, so the work that
     # can be done once lives in ``__init__`` / ``_reset``.
-    def _observe(self, info: dict, obs=None) -> dict:
+    def _observe(self, info: dict, obs=None, *, check_proprio: bool = False) -> dict:
         # ``obs``: what ManiSkill already computed (its reset renders once).
         base, B, device = self._base, self.batch_size, self._ms_device
         if obs is None:
             obs = base.get_obs(info)
             if self.obs_mode == "rgb":
                 self.render_count += 1
-        robot = base.agent.robot
         spec = self._task_spec
         task_cond = self._read_cond()
         if spec.distance is not None:
-            prog = (1.0 - spec.distance(base, task_cond) / self._d0).clamp_(0.0, 1.0)
+            # 1 - d / d0, clamped to [0, 1]
+            prog = torch.addcdiv(self._one, spec.distance(base, task_cond), self._d0, value=-1.0)
+            prog = prog.clamp_(0.0, 1.0)
         else:
             prog = torch.full((self.num_envs,), float("nan"), device=device)
         # clone: the latch is updated in place, and stored transitions must keep their value
@@ -312,9 +316,24 @@ class ManiSkillWrapper(EnvBase):
         )
         if self.obs_mode == "rgb":
             obs = obs["sensor_data"][self.camera]["rgb"]
+            proprio = None
+        elif check_proprio:
+            proprio = None
+        else:
+            # ManiSkill's flat state starts with the agent's qpos and qvel: a copy of
+            # that slice is the proprio (checked against the robot at every reset).
+            width = self._proprio_in_state
+            proprio = None if width is None else obs[:, :width].clone()
+        if proprio is None:
+            robot = base.agent.robot
+            proprio = torch.cat([robot.get_qpos(), robot.get_qvel()], dim=-1)
+            if check_proprio:
+                width = proprio.shape[-1]
+                same = obs.shape[-1] >= width and torch.equal(obs[:, :width], proprio)
+                self._proprio_in_state = width if same else None
         return {
             self._obs_key: obs,
-            "proprio": torch.cat([robot.get_qpos(), robot.get_qvel()], dim=-1),
+            "proprio": proprio,
             "task_cond": task_cond,
             "info": info_td,
             "scene_seed": self._scene_seed.clone(),
@@ -395,7 +414,7 @@ class ManiSkillWrapper(EnvBase):
             self._d0[idx] = spec.distance(base, self._read_cond())[idx].clamp_min(1e-6)
         if self.obs_mode == "rgb":
             self.render_count += 1  # base.reset rendered once
-        data = self._observe(info, obs)
+        data = self._observe(info, obs, check_proprio=self.obs_mode == "state")
         false = torch.zeros(B, 1, dtype=torch.bool, device=self._ms_device)
         data.update(done=false, terminated=false.clone(), truncated=false.clone())
         return self._to_td(data)
@@ -443,7 +462,9 @@ class ManiSkillWrapper(EnvBase):
         base._elapsed_steps += 1
         self.control_steps += 1
         info = base.get_info()
-        reward = base.get_reward(obs=None, action=action, info=info).to(torch.float32)
+        reward = base.get_reward(obs=None, action=action, info=info)
+        if reward.dtype is not torch.float32:
+            reward = reward.to(torch.float32)
         success, fail = info.get("success"), info.get("fail")
         # (fresh tensors: they end up in the output, which its users may modify)
         if success is None:
