@@ -1,8 +1,10 @@
 """Motion-planner demonstrations: generated, replayed into env format, reloaded."""
 
 import json
+import pickle
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 import torch
@@ -129,3 +131,39 @@ def test_load_errors(tmp_path):
         load_demos(bad)
     with pytest.raises(ValueError, match="no motion planner registered for task 'PokeCube-v1'"):
         generate_demos("PokeCube-v1", 1, out_dir=tmp_path / "x")  # not in the task registry
+
+
+class _Boom:
+    """Unpickling this writes a marker file: proof that a pickle was executed."""
+
+    def __init__(self, marker):
+        self.marker = marker
+
+    def __reduce__(self):
+        return (Path.write_text, (Path(self.marker), "pickle executed"))
+
+
+def test_load_demos_reads_no_pickle(tmp_path):
+    from tensordict import TensorDict
+    from torchrl.data import LazyMemmapStorage, TensorDictReplayBuffer
+
+    out = tmp_path / "d"
+    data = TensorDict(
+        {"pixels": torch.arange(3 * 12, dtype=torch.uint8).view(3, 2, 2, 3),
+         "episode": torch.tensor([0, 0, 1])},
+        batch_size=[3],
+    )  # fmt: skip
+    rb = TensorDictReplayBuffer(storage=LazyMemmapStorage(3, scratch_dir=out / "storage"))
+    rb.extend(data)
+    rb.dumps(out)
+    (out / "demos.json").write_text(json.dumps({"num_transitions": 3}))
+    marker = tmp_path / "marker"
+    with open(out / "prefetch.pkl", "wb") as f:  # a hostile folder: TorchRL's loads runs this
+        pickle.dump(_Boom(str(marker)), f)
+    loaded = load_demos(out)
+    assert not marker.exists()
+    assert len(loaded) == 3
+    assert torch.equal(loaded[:]["pixels"], data["pixels"])
+    (out / "demos.json").write_text(json.dumps({"num_transitions": 4}))
+    with pytest.raises(ValueError, match="3,\\) stored transitions, demos.json says 4"):
+        load_demos(out)

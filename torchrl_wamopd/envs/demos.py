@@ -36,7 +36,8 @@ from pathlib import Path
 import gymnasium as gym
 import numpy as np
 import torch
-from torchrl.data import LazyMemmapStorage, TensorDictReplayBuffer
+from tensordict import TensorDict
+from torchrl.data import LazyMemmapStorage, TensorDictReplayBuffer, TensorStorage
 from torchrl.envs.utils import step_mdp
 
 from torchrl_wamopd.envs.maniskill import ManiSkillEnv, check_task_assets
@@ -321,11 +322,16 @@ def read_demo_metadata(path: str | Path) -> dict:
 def load_demos(path: str | Path) -> TensorDictReplayBuffer:
     """Reload demonstrations written by :func:`generate_demos` (any process).
 
+    Only the memory-mapped tensors and their JSON metadata are read, never a
+    pickle: TorchRL's ``ReplayBuffer.loads`` would unpickle the folder's
+    ``prefetch.pkl``, so a demonstrations folder from someone else could run code.
+
     Args:
         path: the ``out_dir`` given to :func:`generate_demos`.
 
     Returns:
-        A :class:`~torchrl.data.TensorDictReplayBuffer` over ``LazyMemmapStorage``.
+        A :class:`~torchrl.data.TensorDictReplayBuffer` over a
+        :class:`~torchrl.data.TensorStorage` of the memory-mapped transitions.
 
     Raises:
         ValueError: ``path`` is missing or its files are corrupt.
@@ -337,14 +343,14 @@ def load_demos(path: str | Path) -> TensorDictReplayBuffer:
         ValueError: no demonstrations at /nonexistent/demos (missing /nonexistent/demos/demos.json)
     """
     meta = read_demo_metadata(path)
-    rb = TensorDictReplayBuffer(storage=LazyMemmapStorage(meta["num_transitions"]))
+    n = meta.get("num_transitions")
     try:
-        rb.loads(Path(path))
-    except Exception as err:  # noqa: BLE001  (torchrl raises many types on bad files)
+        data = TensorDict.load_memmap(Path(path) / "storage", allow_pickle=False)
+    except Exception as err:  # noqa: BLE001  (tensordict raises many types on bad files)
         raise ValueError(f"corrupt demonstration buffer at {path}: {err}") from err
-    if len(rb) != meta["num_transitions"]:
+    if not isinstance(n, int) or data.batch_dims != 1 or data.shape[0] < n:
         raise ValueError(
-            f"corrupt demonstration buffer at {path}: {len(rb)} transitions, "
-            f"{_META} says {meta['num_transitions']}"
+            f"corrupt demonstration buffer at {path}: {tuple(data.shape)} stored transitions, "
+            f"{_META} says {n}"
         )
-    return rb
+    return TensorDictReplayBuffer(storage=TensorStorage(data[:n]))
