@@ -316,15 +316,13 @@ class ManiSkillWrapper(EnvBase):
         )
         if self.obs_mode == "rgb":
             obs = obs["sensor_data"][self.camera]["rgb"]
-            proprio = None
-        elif check_proprio:
-            proprio = None
+        # ManiSkill's flat state starts with the agent's qpos and qvel: a copy of that
+        # slice is the proprio (checked against the robot at every state-mode reset;
+        # the width stays None in rgb mode and when the check fails).
+        width = None if check_proprio else self._proprio_in_state
+        if width is not None:
+            proprio = obs[:, :width].clone()
         else:
-            # ManiSkill's flat state starts with the agent's qpos and qvel: a copy of
-            # that slice is the proprio (checked against the robot at every reset).
-            width = self._proprio_in_state
-            proprio = None if width is None else obs[:, :width].clone()
-        if proprio is None:
             robot = base.agent.robot
             proprio = torch.cat([robot.get_qpos(), robot.get_qvel()], dim=-1)
             if check_proprio:

@@ -56,8 +56,8 @@ def actor_position(actor) -> torch.Tensor:
 
     On the CPU sim this reads the SAPIEN entities' poses directly, which skips the
     full :class:`~mani_skill.utils.structs.Pose` (and its quaternion) that
-    ``actor.pose`` builds: about 3 us instead of 18 us per read, and these are
-    read on every env step.
+    ``actor.pose`` builds: about 5 us instead of 17 us per read (measured on this
+    project's 2-core CPU), and these are read on every env step.
 
     Examples:
         >>> import gymnasium as gym, mani_skill.envs
