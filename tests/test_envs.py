@@ -331,3 +331,54 @@ def test_gpu_batched_partial_reset():
     assert torch.equal(reset["observation"][[0, 2]], td["observation"][[0, 2]])
     assert torch.equal(reset["observation"][[1, 3]], before[[1, 3]])
     env.close()
+
+
+@pytest.mark.parametrize("chunk, limit", [(1, 3), (4, 7)])
+def test_scalar_path_equals_batched_path(chunk, limit):
+    """One CPU env takes the scalar per-step path; it must give the batched path's outputs.
+
+    Same seed and actions through both, over a truncation (inside a chunk for
+    chunk 4), a success put in place mid-episode (latched until the episode ends)
+    and the reset after it: every entry equal, dtypes and shapes included.
+    """
+    outs = []
+    for scalar in (True, False):
+        env = ManiSkillEnv(
+            TASK,
+            obs_mode="state",
+            action_chunk=chunk,
+            relative_actions=True,
+            max_episode_steps=limit,
+        )
+        assert env._scalar_path  # one env on the CPU sim
+        env._scalar_path = scalar
+        assert env._fast_flatten is False
+        td = env.reset(seed=11)
+        assert env._fast_flatten  # checked equal to ManiSkill's flattening at the reset
+        gen = torch.Generator().manual_seed(0)
+        steps = []
+        for i in range(8):
+            action = (torch.rand(env.action_spec.shape, generator=gen) - 0.5) * 0.1
+            if i == 3:  # goal at the cube, the arm held: success from here on
+                base = env.unwrapped
+                base.goal_site.set_pose(base.cube.pose)
+                action.zero_()
+            out = env.step(td.set("action", action))
+            steps.append(out["next"].clone())
+            td = out["next"]
+            if td["done"].item():
+                td = env.reset(seed=12 + i)
+                steps.append(td.clone())
+        outs.append(steps)
+        env.close()
+    scalar_steps, batched_steps = outs
+    assert len(scalar_steps) == len(batched_steps)
+    steps = [s for s in scalar_steps if "reward" in s.keys()]
+    assert any(s["truncated"].item() for s in steps)  # the runs hit the step limit
+    assert any(s["terminated"].item() for s in steps)  # and a success
+    for a, b in zip(scalar_steps, batched_steps):
+        assert set(a.keys(True, True)) == set(b.keys(True, True))
+        for key in a.keys(True, True):
+            x, y = a[key], b[key]
+            assert x.dtype == y.dtype and x.shape == y.shape, key
+            assert torch.equal(x, y) or (torch.isnan(x).all() and torch.isnan(y).all()), key

@@ -100,6 +100,42 @@ def _auto_backends(obs_mode: str, num_envs: int, sim_backend: str, render_backen
     return sim_backend, render_backend
 
 
+class _Tally:
+    """A wrapper's counters and, for the scalar path, its episode's latch, step count and d0."""
+
+    __slots__ = ("render_count", "control_steps", "latched", "elapsed", "d0")
+
+    def __init__(self):
+        self.render_count = self.control_steps = self.elapsed = 0
+        self.latched = False
+        self.d0 = np.float32(1.0)
+
+
+def _flat_leaves(state: dict, leaves: list) -> bool:
+    for value in state.values():
+        if isinstance(value, dict):
+            if not _flat_leaves(value, leaves):
+                return False
+        elif isinstance(value, torch.Tensor):
+            leaves.append(value[:, None] if value.ndim == 1 else value)
+        else:
+            return False  # numpy or Python values: left to ManiSkill's flattening
+    return True
+
+
+def _flat_state(state: dict) -> torch.Tensor | None:
+    """ManiSkill's state dict as one ``[B, D]`` tensor (``None``: not all torch leaves).
+
+    Same leaves, order and type promotion as ``mani_skill.utils.common.flatten_state_dict``
+    (1-D leaves become columns), in one ``torch.cat``; the env checks the two
+    are equal at every state-mode reset before it relies on this.
+    """
+    leaves: list = []
+    if not _flat_leaves(state, leaves) or not leaves:
+        return None
+    return torch.cat(leaves, dim=1)
+
+
 class ManiSkillWrapper(EnvBase):
     """Wraps an already built ManiSkill3 env as a TorchRL env with action chunks.
 
@@ -180,10 +216,9 @@ class ManiSkillWrapper(EnvBase):
         self.num_envs = base.num_envs
         self._ms_device = ms_device
         self._task_spec = get_task_spec(task)
-        self.render_count = 0
-        """Sensor renders done by this env (resets included)."""
-        self.control_steps = 0
-        """Control steps executed by this env (sub-steps of chunks)."""
+        # counters and scalar episode state, outside ``nn.Module.__setattr__``
+        # (EnvBase is a Module: each attribute write on it costs a few checks)
+        self._tally = _Tally()
 
         if obs_mode == "rgb":
             sensors = list(base.scene.sensors)
@@ -202,11 +237,16 @@ class ManiSkillWrapper(EnvBase):
             self._arm_joints = controller.controllers["arm"].active_joint_indices.to(ms_device)
 
         self._seed_rng = np.random.default_rng()
+        # One env on the CPU sim: the per-step bookkeeping (latch, done flags,
+        # reward sum, progress) runs on Python scalars, see ``_step_single``.
+        self._scalar_path = self.num_envs == 1 and not base.gpu_sim_enabled
         self._success = torch.zeros(self.num_envs, dtype=torch.bool, device=ms_device)
         self._d0 = torch.ones(self.num_envs, device=ms_device)
         self._one = torch.ones(self.num_envs, device=ms_device)
         # width of the proprio at the head of the flat state obs (None: read the robot)
         self._proprio_in_state = None
+        # state mode: whether ``_flat_state`` was checked equal to ManiSkill's flattening
+        self._fast_flatten = False
         self._zero_cond = torch.zeros(self.num_envs, TASK_COND_DIM, device=ms_device)
         self._scene_seed = torch.zeros(self.num_envs, dtype=torch.int64, device=ms_device)
         self._false = torch.zeros(self.num_envs, dtype=torch.bool, device=ms_device)
@@ -275,6 +315,24 @@ class ManiSkillWrapper(EnvBase):
         )
 
     @property
+    def render_count(self) -> int:
+        """Sensor renders done by this env (resets included); settable, e.g. to 0."""
+        return self._tally.render_count
+
+    @render_count.setter
+    def render_count(self, value: int) -> None:
+        self._tally.render_count = value
+
+    @property
+    def control_steps(self) -> int:
+        """Control steps executed by this env (sub-steps of chunks); settable, e.g. to 0."""
+        return self._tally.control_steps
+
+    @control_steps.setter
+    def control_steps(self, value: int) -> None:
+        self._tally.control_steps = value
+
+    @property
     def proprio_dim(self) -> int:
         """Width P of ``"proprio"`` (robot qpos and qvel)."""
         return self._proprio_dim
@@ -293,49 +351,71 @@ class ManiSkillWrapper(EnvBase):
     # The per-step path below is written for a ~2 ms ManiSkill CPU step: every
     # torch op or TensorDict construction costs microseconds, so the work that
     # can be done once lives in ``__init__`` / ``_reset``.
-    def _observe(self, info: dict, obs=None, *, check_proprio: bool = False) -> dict:
-        # ``obs``: what ManiSkill already computed (its reset renders once).
-        base, B, device = self._base, self.batch_size, self._ms_device
+    def _observation(self, info: dict, obs=None, *, verify: bool = False) -> dict:
+        """The observation entries: obs key, ``"proprio"``, ``"task_cond"``, ``"scene_seed"``.
+
+        ``obs``: what ManiSkill already computed (its reset renders once).
+        ``verify`` (state-mode resets): check the two shortcuts below against
+        ManiSkill and the robot, and keep using each only while it holds.
+        """
+        base = self._base
         if obs is None:
-            obs = base.get_obs(info)
             if self.obs_mode == "rgb":
-                self.render_count += 1
-        spec = self._task_spec
-        task_cond = self._read_cond()
-        if spec.distance is not None:
-            # 1 - d / d0, clamped to [0, 1]
-            prog = torch.addcdiv(self._one, spec.distance(base, task_cond), self._d0, value=-1.0)
-            prog = prog.clamp_(0.0, 1.0)
-        else:
-            prog = torch.full((self.num_envs,), float("nan"), device=device)
-        # clone: the latch is updated in place, and stored transitions must keep their value
-        info_td = TensorDict._new_unsafe(
-            {"success": self._success.unsqueeze(-1).clone(), "progress": prog.unsqueeze(-1)},
-            batch_size=B,
-            device=device,
-        )
+                obs = base.get_obs(info)
+                self._tally.render_count += 1
+            else:
+                obs = _flat_state(base._get_obs_state_dict(info)) if self._fast_flatten else None
+                if obs is None:
+                    obs = base.get_obs(info)
         if self.obs_mode == "rgb":
             obs = obs["sensor_data"][self.camera]["rgb"]
+        elif verify:
+            # ManiSkill flattens its state dict in two nested ``hstack`` passes;
+            # one ``cat`` over the same leaves gives the same tensor for less.
+            raw = base._get_obs_state_dict(info)
+            fast = _flat_state(raw)
+            self._fast_flatten = (
+                fast is not None and fast.dtype == obs.dtype and torch.equal(fast, obs)
+            )
         # ManiSkill's flat state starts with the agent's qpos and qvel: a copy of that
         # slice is the proprio (checked against the robot at every state-mode reset;
         # the width stays None in rgb mode and when the check fails).
-        width = None if check_proprio else self._proprio_in_state
+        width = None if verify else self._proprio_in_state
         if width is not None:
             proprio = obs[:, :width].clone()
         else:
             robot = base.agent.robot
             proprio = torch.cat([robot.get_qpos(), robot.get_qvel()], dim=-1)
-            if check_proprio:
+            if verify:
                 width = proprio.shape[-1]
                 same = obs.shape[-1] >= width and torch.equal(obs[:, :width], proprio)
                 self._proprio_in_state = width if same else None
         return {
             self._obs_key: obs,
             "proprio": proprio,
-            "task_cond": task_cond,
-            "info": info_td,
+            "task_cond": self._read_cond(),
             "scene_seed": self._scene_seed.clone(),
         }
+
+    def _observe(self, info: dict, obs=None, *, verify: bool = False) -> dict:
+        # the batched path: observation entries plus a tensor ("info") sub-dict
+        data = self._observation(info, obs, verify=verify)
+        distance = self._task_spec.distance
+        if distance is not None:
+            # 1 - d / d0, clamped to [0, 1]
+            prog = torch.addcdiv(
+                self._one, distance(self._base, data["task_cond"]), self._d0, value=-1.0
+            )
+            prog = prog.clamp_(0.0, 1.0)
+        else:
+            prog = torch.full((self.num_envs,), float("nan"), device=self._ms_device)
+        # clone: the latch is updated in place, and stored transitions must keep their value
+        data["info"] = TensorDict._new_unsafe(
+            {"success": self._success.unsqueeze(-1).clone(), "progress": prog.unsqueeze(-1)},
+            batch_size=self.batch_size,
+            device=self._ms_device,
+        )
+        return data
 
     def _read_cond(self) -> torch.Tensor:
         # read every step: a goal moved inside an episode must show at once
@@ -348,7 +428,9 @@ class ManiSkillWrapper(EnvBase):
     def _to_td(self, data: dict) -> TensorDictBase:
         # Every entry is built above on the ManiSkill device with batch size [B]
         # and the spec's shape, so the unchecked constructor is safe here.
-        td = TensorDict._new_unsafe(data, batch_size=self.batch_size, device=self._ms_device)
+        td = TensorDict._new_unsafe(
+            data, batch_size=self.batch_size, device=self._ms_device, nested=False
+        )
         device = self.device  # (``env.to(device)`` may change it)
         if device != self._ms_device:
             td = td.to(device)
@@ -410,9 +492,14 @@ class ManiSkillWrapper(EnvBase):
         spec = self._task_spec
         if spec.distance is not None:
             self._d0[idx] = spec.distance(base, self._read_cond())[idx].clamp_min(1e-6)
+        if self._scalar_path:
+            tally = self._tally
+            tally.latched = False
+            tally.elapsed = int(base.elapsed_steps.reshape(-1)[0])
+            tally.d0 = np.float32(self._d0[0].item())
         if self.obs_mode == "rgb":
-            self.render_count += 1  # base.reset rendered once
-        data = self._observe(info, obs, check_proprio=self.obs_mode == "state")
+            self._tally.render_count += 1  # base.reset rendered once
+        data = self._observe(info, obs, verify=self.obs_mode == "state")
         false = torch.zeros(B, 1, dtype=torch.bool, device=self._ms_device)
         data.update(done=false, terminated=false.clone(), truncated=false.clone())
         return self._to_td(data)
@@ -425,10 +512,12 @@ class ManiSkillWrapper(EnvBase):
             start_q = base.agent.robot.get_qpos()[:, self._arm_joints]
             actions = actions.clone()
             actions[..., self._arm_slice] += start_q if H == 1 else start_q.unsqueeze(1)
+        if self._scalar_path:
+            return self._step_single(actions)
         # Sub-step 0: every env of the batch is active, nothing to mask.
         first = actions if H == 1 else actions[:, 0]
         held, info, reward, success, terminated, truncated, done = self._control_step(first)
-        self._success |= success
+        self._success.bitwise_or_(success)  # (in place: no Module attribute write)
         for h in range(1, H):
             if bool(done.all()):
                 break  # every episode of the batch ended inside the chunk
@@ -439,7 +528,7 @@ class ManiSkillWrapper(EnvBase):
                 a = torch.where(active.unsqueeze(-1), a, held)
             held, info, r, success, term, trunc, _ = self._control_step(a)
             reward = reward + torch.where(active, r, 0.0)
-            self._success |= success & active
+            self._success.bitwise_or_(success & active)
             terminated = terminated | (term & active)
             truncated = truncated | (trunc & active & ~terminated)
             done = terminated | truncated
@@ -450,6 +539,60 @@ class ManiSkillWrapper(EnvBase):
         data["done"] = done.unsqueeze(-1)
         return self._to_td(data)
 
+    def _step_single(self, actions: torch.Tensor) -> TensorDictBase:
+        """``_step`` for one env on the CPU sim, with the same outputs bit for bit.
+
+        The batched path spends about ten small tensor ops per control step on
+        masks, latches and done flags. With one env these are Python scalars, and
+        the output's flags and floats are each built by one tensor call (views
+        into it, fresh every step), which is what brings a single-step state
+        roll-out close to a raw ManiSkill loop (``benchmarks/env_throughput.py``).
+        """
+        base, H, limit, tally = self._base, self.action_chunk, self.max_episode_steps, self._tally
+        reward = np.float32(0.0)
+        latched, terminated, truncated = tally.latched, False, False
+        for h in range(H):
+            a = actions if H == 1 else actions[:, h]
+            action = base._step_action(a.clamp(self._abs_low, self._abs_high))
+            base._elapsed_steps += 1
+            tally.elapsed += 1
+            tally.control_steps += 1
+            info = base.get_info()
+            # float32 sums, as the batched path adds float32 tensors
+            reward += np.float32(base.get_reward(obs=None, action=action, info=info).item())
+            success, fail = info.get("success"), info.get("fail")
+            success = success is not None and bool(success)
+            latched = latched or success
+            terminated = success or (fail is not None and bool(fail))
+            if terminated:
+                break  # the episode ended inside the chunk: the rest is not executed
+            if limit is not None and tally.elapsed >= limit:
+                truncated = True
+                break
+        tally.latched = latched
+        data = self._observation(info)
+        distance = self._task_spec.distance
+        if distance is not None:
+            d = np.float32(distance(base, data["task_cond"]).item())
+            # 1 - d / d0 in float32, clamped to [0, 1] (NaN stays NaN, as in clamp_)
+            prog = np.float32(1.0) - d / tally.d0
+            prog = prog if prog != prog else min(max(prog, np.float32(0.0)), np.float32(1.0))
+        else:
+            prog = float("nan")
+        done = terminated or truncated
+        # numpy builds these small arrays faster than ``torch.tensor`` parses lists
+        flags = torch.from_numpy(np.array([done, terminated, truncated, latched]).reshape(4, 1, 1))
+        data["done"], data["terminated"], data["truncated"], success_t = flags.unbind(0)
+        floats = torch.from_numpy(np.array([reward, prog], dtype=np.float32).reshape(2, 1, 1))
+        data["reward"], progress_t = floats.unbind(0)
+        data["info"] = TensorDict._new_unsafe(
+            {"success": success_t, "progress": progress_t},
+            batch_size=self.batch_size,
+            device=self._ms_device,
+            nested=False,
+        )
+        return self._to_td(data)
+
     def _control_step(self, action: torch.Tensor):
         """One ManiSkill control step: ``(action, info, reward, success, terminated, truncated, done)``.
 
@@ -458,7 +601,7 @@ class ManiSkillWrapper(EnvBase):
         base = self._base
         action = base._step_action(action.clamp(self._abs_low, self._abs_high))
         base._elapsed_steps += 1
-        self.control_steps += 1
+        self._tally.control_steps += 1
         info = base.get_info()
         reward = base.get_reward(obs=None, action=action, info=info)
         if reward.dtype is not torch.float32:

@@ -69,8 +69,8 @@ def actor_position(actor) -> torch.Tensor:
     """
     if actor.scene.gpu_sim_enabled:
         return actor.pose.p.clone()  # (a fresh tensor on both paths: callers may edit it)
-    p = np.stack([obj.pose.p for obj in actor._objs]).astype(np.float32, copy=False)
-    return torch.from_numpy(p).to(actor.device)
+    # (the CPU sim's tensors live on the CPU: no device move)
+    return torch.from_numpy(np.array([obj.pose.p for obj in actor._objs], dtype=np.float32))
 
 
 def _pick_goal(env) -> torch.Tensor:
