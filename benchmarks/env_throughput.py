@@ -4,9 +4,10 @@ For each (obs_mode, action_chunk): a raw ManiSkill gym loop, ``ManiSkillEnv.roll
 and ``make_collector`` with 1 and 2 workers (forkserver). Prints control steps/s,
 the ratio to raw, and sensor renders per macro-step (rgb).
 
-The raw loop and the rollouts are timed in ``--rounds`` interleaved rounds (raw,
-then each chunk size, then raw again, ...) on envs built and warmed up once, so a
-load change on a shared machine hits both sides of a ratio alike. The ratio
+The raw loop and the rollouts are timed in ``--rounds`` (state) / ``--rgb-rounds``
+short interleaved rounds (raw, then each chunk size, then raw again, ...) on envs
+built and warmed up once, so a load change on a shared machine hits both sides of
+a ratio alike. The ratio
 printed is the median of the per-round ratios (each rollout round against the
 raw round next to it); steps/s are medians over rounds. Collectors start worker
 processes, so each is timed once and compared with the median raw rate.
@@ -253,11 +254,12 @@ def interleaved(task: str, obs_mode: str, chunks, steps: int, image_size: int, r
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--task", default="PickCube-v1")
-    parser.add_argument(
-        "--state-steps", type=int, default=240, help="control steps per state round"
-    )
+    # Short rounds, many of them: on a shared machine the speed drifts over
+    # seconds, so a ratio of two runners is only fair when they alternate often.
+    parser.add_argument("--state-steps", type=int, default=96, help="control steps per state round")
     parser.add_argument("--rgb-steps", type=int, default=48, help="control steps per rgb round")
-    parser.add_argument("--rounds", type=int, default=7, help="interleaved raw/rollout rounds")
+    parser.add_argument("--rounds", type=int, default=25, help="interleaved state rounds")
+    parser.add_argument("--rgb-rounds", type=int, default=7, help="interleaved rgb rounds")
     parser.add_argument("--image-size", type=int, default=64)
     parser.add_argument("--chunks", type=int, nargs="+", default=[1, 8])
     parser.add_argument("--workers", type=int, nargs="+", default=[1, 2])
@@ -265,10 +267,11 @@ def main() -> None:
     torch.set_num_threads(1)
 
     rows, spread, floors = [], [], []
-    for obs_mode, steps in (("state", args.state_steps), ("rgb", args.rgb_steps)):
-        raw, results = interleaved(
-            args.task, obs_mode, args.chunks, steps, args.image_size, args.rounds
-        )
+    for obs_mode, steps, rounds in (
+        ("state", args.state_steps, args.rounds),
+        ("rgb", args.rgb_steps, args.rgb_rounds),
+    ):
+        raw, results = interleaved(args.task, obs_mode, args.chunks, steps, args.image_size, rounds)
         rows.append(
             (obs_mode, 1, "raw ManiSkill gym loop", raw, 1.0, "1" if obs_mode == "rgb" else "-")
         )
@@ -278,9 +281,9 @@ def main() -> None:
             rows.append((obs_mode, chunk, "ManiSkillEnv.rollout", rate, ratio, shown))
             spread.append((obs_mode, chunk, all_ratios))
             for workers in args.workers:
-                rate = collector_rate(
-                    args.task, obs_mode, chunk, 2 * steps, args.image_size, workers
-                )
+                # (as many control steps as the rounds of 240 / 48 this script used to time)
+                total = 5 * steps if obs_mode == "state" else 2 * steps
+                rate = collector_rate(args.task, obs_mode, chunk, total, args.image_size, workers)
                 name = f"collector, {workers} worker(s)"
                 rows.append((obs_mode, chunk, name, rate, rate / raw, shown))
             print(f"... {obs_mode} chunk {chunk} done", flush=True)
@@ -298,7 +301,8 @@ def main() -> None:
 
     print(
         f"\n{args.task}, {torch.get_num_threads()} torch thread(s); rates in control steps/s "
-        f"(medians of {args.rounds} interleaved rounds; rollout x raw = median per-round ratio, "
+        f"(medians of {args.rounds} interleaved state / {args.rgb_rounds} rgb rounds; "
+        "rollout x raw = median per-round ratio, "
         "collector x raw = its rate / median raw rate)"
     )
     print("| obs | chunk | runner | steps/s | x raw | renders / macro-step |")

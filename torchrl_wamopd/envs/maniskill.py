@@ -356,7 +356,8 @@ class ManiSkillWrapper(EnvBase):
 
         ``obs``: what ManiSkill already computed (its reset renders once).
         ``verify`` (state-mode resets): check the two shortcuts below against
-        ManiSkill and the robot, and keep using each only while it holds.
+        ManiSkill (the flattening, until it has held once) and the robot (the
+        proprio, at every reset), and use each only where it holds.
         """
         base = self._base
         if obs is None:
@@ -369,9 +370,10 @@ class ManiSkillWrapper(EnvBase):
                     obs = base.get_obs(info)
         if self.obs_mode == "rgb":
             obs = obs["sensor_data"][self.camera]["rgb"]
-        elif verify:
+        elif verify and not self._fast_flatten:
             # ManiSkill flattens its state dict in two nested ``hstack`` passes;
             # one ``cat`` over the same leaves gives the same tensor for less.
+            # (Checked at the first reset: a task's state dict keeps its layout.)
             raw = base._get_obs_state_dict(info)
             fast = _flat_state(raw)
             self._fast_flatten = (
@@ -646,7 +648,7 @@ class ManiSkillWrapper(EnvBase):
             self._rand_cache = cache
         _, low, high, span, shape, dtype, device = cache
         action = torch.rand(shape, dtype=dtype, device=device).mul_(span).add_(low)
-        action = torch.clamp(action, low, high)
+        action.clamp_(low, high)
         if tensordict is None:
             return TensorDict._new_unsafe(
                 {"action": action}, batch_size=self.batch_size, device=self.device
