@@ -18,8 +18,15 @@ H = 8
 @pytest.fixture(scope="module")
 def pick_demos(tmp_path_factory):
     out = tmp_path_factory.mktemp("demos") / "pick"
+    # (a narrower camera than PickCube's own: demos record it and replay with it)
     rb = generate_demos(
-        "PickCube-v1", 2, out_dir=out, action_chunk=H, image_size=32, progress=False
+        "PickCube-v1",
+        2,
+        out_dir=out,
+        action_chunk=H,
+        image_size=32,
+        camera_fov=1.0,
+        progress=False,
     )
     return out, rb
 
@@ -48,17 +55,19 @@ def test_pickcube_demos_format(pick_demos):
         assert sel["next", "done"][-1].item() and not sel["next", "done"][:-1].any()
         assert sel["scene_seed"].unique().numel() == 1
     assert meta["scene_seeds"] == [0, 1]
+    assert meta["camera_fov"] == 1.0
 
 
 @pytest.mark.slow
 def test_pickcube_demos_replay_in_env(pick_demos):
     """Stored actions replay to success through a fresh env with the stored seed."""
-    _, rb = pick_demos
+    out, rb = pick_demos
     episode = rb[:][rb[:]["episode"] == 1]
     env = ManiSkillEnv(
         "PickCube-v1",
         obs_mode="rgb",
         image_size=32,
+        camera_fov=read_demo_metadata(out)["camera_fov"],
         action_chunk=H,
         relative_actions=True,
         max_episode_steps=400,

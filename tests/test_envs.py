@@ -1,5 +1,6 @@
 """ManiSkillEnv on the real simulator (CPU sim, lavapipe rendering), small sizes."""
 
+import math
 import subprocess
 import sys
 import textwrap
@@ -382,3 +383,27 @@ def test_scalar_path_equals_batched_path(chunk, limit):
             x, y = a[key], b[key]
             assert x.dtype == y.dtype and x.shape == y.shape, key
             assert torch.equal(x, y) or (torch.isnan(x).all() and torch.isnan(y).all()), key
+
+
+def test_camera_fov_narrows_the_view():
+    """``camera_fov`` sets the sensors' field of view: same pose, the cube covers more pixels."""
+    red = {}
+    for fov in (None, 1.0):
+        env = ManiSkillEnv(TASK, obs_mode="rgb", image_size=32, camera_fov=fov)
+        cfg = env.unwrapped.scene.sensors[env.camera].config
+        assert cfg.fov == pytest.approx(math.pi / 2 if fov is None else fov)
+        assert env.camera_fov == fov
+        pixels = env.reset(seed=0)["pixels"][0].int()
+        # the red cube: red channel high, green and blue low
+        red[fov] = int(
+            ((pixels[..., 0] > 120) & (pixels[..., 1] < 60) & (pixels[..., 2] < 60)).sum()
+        )
+        env.close()
+    assert red[1.0] >= 2 * red[None] > 0
+    for bad in (0.0, -1.0, math.pi, 4.0):
+        with pytest.raises(ValueError, match="camera_fov must be in"):
+            ManiSkillEnv(TASK, obs_mode="rgb", camera_fov=bad)
+    with pytest.raises(ValueError, match="camera_fov is for obs_mode='rgb'"):
+        ManiSkillEnv(TASK, obs_mode="state", camera_fov=1.0)
+    with pytest.raises(ValueError, match="not both"):
+        ManiSkillEnv(TASK, obs_mode="rgb", camera_fov=1.0, sensor_configs=dict(width=32))

@@ -49,11 +49,13 @@ def test_codec_roundtrip_shapes_and_fit_lowers_loss():
 
 
 def test_codec_checkpoint_roundtrip_and_errors(tmp_path):
-    codec = FrameAutoencoder(image_size=16, latent_channels=2, latent_size=4, hidden=4)
+    codec = FrameAutoencoder(image_size=16, latent_channels=2, latent_size=4, hidden=4,
+                             camera_fov=1.0)  # fmt: skip
     codec.latent_mean.fill_(0.3)
     codec.save_pretrained(tmp_path / "c")
     again = FrameAutoencoder.from_pretrained(tmp_path / "c")
     assert torch.equal(again.latent_mean, codec.latent_mean)
+    assert again.config == codec.config and again.config.camera_fov == 1.0
     x = torch.randint(0, 256, (2, 16, 16, 3), dtype=torch.uint8)
     assert torch.allclose(again.encode(x), codec.encode(x))
     (tmp_path / "c" / "codec.safetensors").write_bytes(b"garbage")

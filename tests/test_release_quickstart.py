@@ -6,6 +6,7 @@ from dataclasses import asdict
 import pytest
 
 from torchrl_wamopd.cli import main
+from torchrl_wamopd.models import CodecConfig
 from torchrl_wamopd.trainers.release import RELEASED_ROOT, ReleaseConfig, load_released, release
 from torchrl_wamopd.workflows import quickstart
 
@@ -98,8 +99,11 @@ def test_packaged_release_loads_and_matches_its_card(task):
     student, teacher, codec, card = load_released(task)
     assert card["task"] == task
     assert asdict(teacher.config) == card["model_config"] == asdict(student.config)
-    assert asdict(codec.config) == card["codec_config"]
+    # a card older than a codec field has no entry for it: the field's default applies
+    assert asdict(codec.config) == {**asdict(CodecConfig()), **card["codec_config"]}
+    assert set(card["codec_config"]) <= set(asdict(codec.config))
     rc = ReleaseConfig.from_dict(card["release_config"])
+    assert rc.camera_fov == codec.config.camera_fov
     assert rc.task == task
     assert rc.history_actions == teacher.config.history_actions
     s = card["screening"]

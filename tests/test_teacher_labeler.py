@@ -170,3 +170,22 @@ def test_as_env_transform_labels_reset_and_step_observations():
         assert ("teacher", "video_plan") in env.observation_spec.keys(True)
     finally:
         env.close()
+
+
+def test_make_wam_env_renders_with_the_codec_camera():
+    """The env built for a codec renders with the camera the codec was fitted on."""
+    from torchrl_wamopd.models import FrameAutoencoder
+    from torchrl_wamopd.transforms import make_wam_env
+
+    cfg = WAMConfig(num_blocks=1, width=32, num_heads=2, history=2, chunk=4, action_dim=8,
+                    latent_channels=8, latent_size=8, proprio_dim=18, patch_size=4)  # fmt: skip
+    codec = FrameAutoencoder(hidden=4, camera_fov=1.0).freeze()
+    env = make_wam_env("PushCube-v1", codec=codec, config=cfg, max_macro_steps=2)
+    try:
+        base = env.base_env
+        assert base.camera_fov == 1.0
+        assert base.unwrapped.scene.sensors[base.camera].config.fov == pytest.approx(1.0)
+    finally:
+        env.close()
+    with pytest.raises(ValueError, match="codec was fitted on frames with camera_fov=1.0"):
+        make_wam_env("PushCube-v1", codec=codec, config=cfg, camera_fov=0.8)

@@ -174,6 +174,7 @@ def generate_demos(
     out_dir: str | Path,
     action_chunk: int = 8,
     image_size: int = 64,
+    camera_fov: float | None = None,
     seed: int = 0,
     progress: bool = True,
     max_steps: int = 400,
@@ -192,6 +193,8 @@ def generate_demos(
         out_dir: folder of the replay buffer (created; must not hold demos already).
         action_chunk: control actions per macro-step, ``H``.
         image_size: rendered frame size.
+        camera_fov: camera field of view in radians (``None``: the task's), see
+            :class:`~torchrl_wamopd.envs.ManiSkillEnv`.
         seed: first scene seed.
         progress: show a tqdm progress bar.
         max_steps: control-step limit for planning and replay (the tasks' own
@@ -246,6 +249,7 @@ def generate_demos(
                         task,
                         obs_mode="rgb",
                         image_size=image_size,
+                        camera_fov=camera_fov,
                         action_chunk=action_chunk,
                         control_mode="pd_joint_pos",
                         relative_actions=True,
@@ -287,6 +291,7 @@ def generate_demos(
         num_transitions=int(data.shape[0]),
         action_chunk=action_chunk,
         image_size=image_size,
+        camera_fov=camera_fov,
         control_mode="pd_joint_pos",
         relative_actions=True,
         max_steps=max_steps,

@@ -692,6 +692,10 @@ class ManiSkillEnv(ManiSkillWrapper):
         render_backend (str): ``"auto"`` (none for state, ``"gpu"`` with CUDA, else ``"cpu"``).
         device: TorchRL device (default: the ManiSkill device).
         camera (str, optional): sensor for ``"pixels"`` (default: the task's first).
+        camera_fov (float, optional): ``"rgb"`` mode: vertical field of view of the
+            cameras in radians (default: the task's; PickCube's is pi/2). A narrower
+            view from the same pose puts more pixels on the workspace: at 64 px and
+            fov 1.0 PickCube's 4 cm cube spans about 4 px instead of 2.
         seed (int, optional): seeds the generator that draws scene seeds
             when a reset does not name one (same as :meth:`set_seed`).
         **maniskill_kwargs: passed on to ``gym.make``.
@@ -729,6 +733,7 @@ class ManiSkillEnv(ManiSkillWrapper):
         render_backend: str = "auto",
         device=None,
         camera: str | None = None,
+        camera_fov: float | None = None,
         seed: int | None = None,
         **maniskill_kwargs,
     ):
@@ -753,8 +758,18 @@ class ManiSkillEnv(ManiSkillWrapper):
             render_backend=render_backend,
             **maniskill_kwargs,
         )
+        if camera_fov is not None:
+            if obs_mode != "rgb":
+                raise ValueError(f"camera_fov is for obs_mode='rgb', got obs_mode={obs_mode!r}")
+            if not 0.0 < float(camera_fov) < math.pi:
+                raise ValueError(f"camera_fov must be in (0, pi) radians, got {camera_fov!r}")
+            if "sensor_configs" in maniskill_kwargs:
+                raise ValueError("pass camera_fov or sensor_configs, not both")
         if obs_mode == "rgb":
-            kwargs.setdefault("sensor_configs", dict(width=image_size, height=image_size))
+            sensors = dict(width=image_size, height=image_size)
+            if camera_fov is not None:
+                sensors["fov"] = float(camera_fov)
+            kwargs.setdefault("sensor_configs", sensors)
         if control_mode is not None:
             kwargs["control_mode"] = control_mode
         try:
@@ -767,6 +782,7 @@ class ManiSkillEnv(ManiSkillWrapper):
                     ) from err
             raise
         self.image_size = image_size
+        self.camera_fov = None if camera_fov is None else float(camera_fov)
         super().__init__(
             env,
             action_chunk=action_chunk,

@@ -32,12 +32,16 @@ class CodecConfig:
         latent_size: h = w, side of the latent; ``image_size / latent_size`` must be a
             power of two (one stride-2 convolution per halving).
         hidden: channels of the first convolution (doubled after each halving, capped at 4x).
+        camera_fov: the field of view (radians) of the camera whose frames the codec
+            was fitted on (``None``: the task's own); envs built for the codec
+            (:func:`~torchrl_wamopd.transforms.make_wam_env`) render with it.
     """
 
     image_size: int = 64
     latent_channels: int = 8
     latent_size: int = 8
     hidden: int = 32
+    camera_fov: float | None = None
 
     def __post_init__(self):
         ratio = self.image_size // max(self.latent_size, 1)

@@ -18,13 +18,14 @@ student distilled from it) at a scale a 2-core CPU can run:
 from __future__ import annotations
 
 import copy
+import dataclasses
 import json
 import math
 import platform
 import shlex
 import sys
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 
 import torch
@@ -76,6 +77,7 @@ class ReleaseConfig(JsonConfig):
     demo_seed: int = 0
     action_chunk: int = 8
     image_size: int = 64
+    camera_fov: float | None = None  # None: the task's camera; see ManiSkillEnv(camera_fov)
     # codec
     latent_channels: int = 8
     latent_size: int = 8
@@ -123,6 +125,10 @@ class ReleaseConfig(JsonConfig):
             )
         if self.proprio_noise < 0:
             raise ValueError(f"ReleaseConfig.proprio_noise={self.proprio_noise} is negative")
+        if self.camera_fov is not None and not 0.0 < float(self.camera_fov) < math.pi:
+            raise ValueError(
+                f"ReleaseConfig.camera_fov={self.camera_fov} is not in (0, pi) radians"
+            )
         if not self.first_chunk_weight > 0:
             raise ValueError(
                 f"ReleaseConfig.first_chunk_weight={self.first_chunk_weight} is not positive"
@@ -134,6 +140,7 @@ class ReleaseConfig(JsonConfig):
         """The frame codec's config."""
         return CodecConfig(
             image_size=self.image_size,
+            camera_fov=self.camera_fov,
             latent_channels=self.latent_channels,
             latent_size=self.latent_size,
             hidden=self.codec_hidden,
@@ -416,6 +423,7 @@ def load_demo_data(config: ReleaseConfig, demos_dir: str | Path, *, progress: bo
             ("task", cfg.task),
             ("action_chunk", cfg.action_chunk),
             ("image_size", cfg.image_size),
+            ("camera_fov", cfg.camera_fov),
         ):
             if meta.get(k) != want:
                 raise ValueError(
@@ -428,7 +436,8 @@ def load_demo_data(config: ReleaseConfig, demos_dir: str | Path, *, progress: bo
         rb = load_demos(demos_dir)
     else:
         rb = generate_demos(cfg.task, cfg.num_demos, out_dir=demos_dir, action_chunk=cfg.action_chunk,
-                            image_size=cfg.image_size, seed=cfg.demo_seed, progress=progress)  # fmt: skip
+                            image_size=cfg.image_size, camera_fov=cfg.camera_fov, seed=cfg.demo_seed,
+                            progress=progress)  # fmt: skip
         meta = read_demo_metadata(demos_dir)
     demos = rb[:]
     keep = torch.unique(demos["episode"])[: cfg.num_demos]
@@ -478,7 +487,7 @@ def train_student(config: ReleaseConfig, teacher: WorldActionModel, contexts: Te
 
 _STAGES = ("codec", "teacher", "student")
 _STAGE_FIELDS = {
-    "codec": ("task", "num_demos", "demo_seed", "action_chunk", "image_size", "latent_channels",
+    "codec": ("task", "num_demos", "demo_seed", "action_chunk", "image_size", "camera_fov", "latent_channels",
               "latent_size", "codec_hidden", "codec_epochs", "codec_foreground_weight", "seed"),
     "teacher": ("history", "num_blocks", "width", "num_heads", "patch_size", "history_actions",
                 "pixel_shift", "proprio_noise", "proprio_dropout", "first_chunk_weight", "augment_copies", "teacher_steps", "teacher_batch_size",
@@ -486,6 +495,14 @@ _STAGE_FIELDS = {
     "student": ("student_steps", "student_batch_size", "student_lr"),
 }  # fmt: skip
 """Config fields each release stage depends on (a rerun retrains from the first changed)."""
+
+
+def _with_defaults(config_cls, values: dict) -> dict:
+    """``values`` completed with ``config_cls``'s defaults for the fields it lacks."""
+    defaults = {
+        f.name: f.default for f in fields(config_cls) if f.default is not dataclasses.MISSING
+    }
+    return {**defaults, **values}
 
 
 def release(
@@ -727,14 +744,13 @@ def load_released(
     codec = FrameAutoencoder.from_pretrained(path / "codec")
     teacher = WorldActionModel.from_pretrained(path / "teacher")
     student = WorldActionModel.from_pretrained(path / "student")
-    if (
-        asdict(teacher.config) != card["model_config"]
-        or asdict(student.config) != card["model_config"]
-    ):
+    # (a card written before a config field existed holds no entry for it: its default)
+    model_config = _with_defaults(type(teacher.config), card["model_config"])
+    if asdict(teacher.config) != model_config or asdict(student.config) != model_config:
         raise ValueError(
             f"{card_path}: model_config does not match the stored teacher/student configs"
         )
-    if asdict(codec.config) != card["codec_config"]:
+    if asdict(codec.config) != _with_defaults(type(codec.config), card["codec_config"]):
         raise ValueError(f"{card_path}: codec_config does not match {path / 'codec'}")
     for m in (teacher, student, codec):
         m.eval()

@@ -54,7 +54,8 @@ def make_wam_env(
         config: the WAM's config (history K, chunk H, action dim, latent shape).
         max_macro_steps: episode length in macro-steps (control steps = this x H);
             ``None`` keeps the task's limit.
-        image_size: camera resolution (must match the codec).
+        image_size: camera resolution (must match the codec). The camera's field of
+            view is the codec's ``config.camera_fov``.
         seed: seeds the generator of scene seeds for resets that name none.
         **env_kwargs: passed on to :class:`~torchrl_wamopd.envs.ManiSkillEnv`.
 
@@ -78,6 +79,13 @@ def make_wam_env(
             f"codec latent shape {tuple(codec.config.latent_shape)} != model latent shape "
             f"{tuple(config.latent_shape)}"
         )
+    fov = getattr(codec.config, "camera_fov", None)
+    if env_kwargs.get("camera_fov", fov) != fov:
+        raise ValueError(
+            f"camera_fov={env_kwargs['camera_fov']!r}, but the codec was fitted on frames "
+            f"with camera_fov={fov!r}"
+        )
+    env_kwargs["camera_fov"] = fov
     max_steps = None if max_macro_steps is None else int(max_macro_steps) * config.chunk
     env_kwargs.setdefault("relative_actions", True)
     base = ManiSkillEnv(
