@@ -334,8 +334,10 @@ def test_gpu_batched_partial_reset():
     env.close()
 
 
-@pytest.mark.parametrize("chunk, limit", [(1, 3), (4, 7)])
-def test_scalar_path_equals_batched_path(chunk, limit):
+@pytest.mark.parametrize(
+    "obs_mode, chunk, limit", [("state", 1, 3), ("state", 4, 7), ("rgb", 4, 7)]
+)
+def test_scalar_path_equals_batched_path(obs_mode, chunk, limit):
     """One CPU env takes the scalar per-step path; it must give the batched path's outputs.
 
     Same seed and actions through both, over a truncation (inside a chunk for
@@ -346,7 +348,8 @@ def test_scalar_path_equals_batched_path(chunk, limit):
     for scalar in (True, False):
         env = ManiSkillEnv(
             TASK,
-            obs_mode="state",
+            obs_mode=obs_mode,
+            image_size=32,
             action_chunk=chunk,
             relative_actions=True,
             max_episode_steps=limit,
@@ -355,7 +358,8 @@ def test_scalar_path_equals_batched_path(chunk, limit):
         env._scalar_path = scalar
         assert env._fast_flatten is False
         td = env.reset(seed=11)
-        assert env._fast_flatten  # checked equal to ManiSkill's flattening at the reset
+        # state mode: checked equal to ManiSkill's flattening at the reset
+        assert env._fast_flatten is (obs_mode == "state")
         gen = torch.Generator().manual_seed(0)
         steps = []
         for i in range(8):
