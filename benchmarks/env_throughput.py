@@ -308,7 +308,7 @@ def main() -> None:
     print("| obs | chunk | runner | steps/s | x raw | renders / macro-step |")
     print("|---|---|---|---|---|---|")
     for obs_mode, chunk, name, rate, ratio, renders in rows:
-        print(f"| {obs_mode} | {chunk} | {name} | {rate:.0f} | {ratio:.2f} | {renders} |")
+        print(f"| {obs_mode} | {chunk} | {name} | {rate:.0f} | {ratio:.3f} | {renders} |")
     for obs_mode, null_s, raw, floor in floors:
         print(
             f"\nTorchRL layer alone ({obs_mode}, chunk 1; NullEnv with the same specs): "
@@ -317,7 +317,7 @@ def main() -> None:
         )
     print("\nper-round rollout / raw ratios:")
     for obs_mode, chunk, all_ratios in spread:
-        print(f"  {obs_mode} chunk {chunk}: " + " ".join(f"{r:.2f}" for r in all_ratios))
+        print(f"  {obs_mode} chunk {chunk}: " + " ".join(f"{r:.3f}" for r in all_ratios))
 
 
 if __name__ == "__main__":

@@ -6,6 +6,7 @@ import sys
 import textwrap
 
 import gymnasium as gym
+import numpy as np
 import pytest
 import torch
 from tensordict import TensorDict
@@ -342,7 +343,8 @@ def test_scalar_path_equals_batched_path(obs_mode, chunk, limit):
 
     Same seed and actions through both, over a truncation (inside a chunk for
     chunk 4), a success put in place mid-episode (latched until the episode ends)
-    and the reset after it: every entry equal, dtypes and shapes included.
+    and the reset after it: every entry equal, dtypes and shapes included (the
+    progress to 1e-6: one env computes it on numpy arrays, see ``tasks.NUMPY_READ``).
     """
     outs = []
     for scalar in (True, False):
@@ -354,7 +356,7 @@ def test_scalar_path_equals_batched_path(obs_mode, chunk, limit):
             relative_actions=True,
             max_episode_steps=limit,
         )
-        assert env._scalar_path  # one env on the CPU sim
+        assert env._scalar_path and env._numpy_task  # one env on the CPU sim
         env._scalar_path = scalar
         assert env._fast_flatten is False
         td = env.reset(seed=11)
@@ -386,7 +388,10 @@ def test_scalar_path_equals_batched_path(obs_mode, chunk, limit):
         for key in a.keys(True, True):
             x, y = a[key], b[key]
             assert x.dtype == y.dtype and x.shape == y.shape, key
-            assert torch.equal(x, y) or (torch.isnan(x).all() and torch.isnan(y).all()), key
+            if key == ("info", "progress"):  # numpy vs torch float32 sums: last bit
+                torch.testing.assert_close(x, y, rtol=0.0, atol=1e-6, equal_nan=True)
+            else:
+                assert torch.equal(x, y), key
 
 
 def test_camera_fov_narrows_the_view():
@@ -411,3 +416,35 @@ def test_camera_fov_narrows_the_view():
         ManiSkillEnv(TASK, obs_mode="state", camera_fov=1.0)
     with pytest.raises(ValueError, match="not both"):
         ManiSkillEnv(TASK, obs_mode="rgb", camera_fov=1.0, sensor_configs=dict(width=32))
+
+
+def test_task_functions_agree_on_torch_and_numpy_reads():
+    """Every registered task's task_cond / distance: same values from both pose readers."""
+    from torchrl_wamopd.envs.tasks import NUMPY_READ, TASKS, TORCH_READ
+
+    for task, spec in TASKS.items():
+        assert spec.any_array, task
+        env = ManiSkillEnv(task, obs_mode="state")
+        base = env.unwrapped
+        for seed in (0, 3):
+            env.reset(seed=seed)
+            env.rand_step(env.reset(seed=seed))  # (moved once: not the initial pose)
+            for actor in base.scene.actors.values():
+                assert np.array_equal(
+                    NUMPY_READ.position(actor), TORCH_READ.position(actor).numpy()
+                )
+                assert np.array_equal(
+                    NUMPY_READ.quaternion(actor), TORCH_READ.quaternion(actor).numpy()
+                )
+            if spec.task_cond is not None:
+                cond_t = spec.task_cond(base)
+                cond_n = spec.task_cond(base, read=NUMPY_READ)
+                assert isinstance(cond_n, np.ndarray) and np.array_equal(cond_n, cond_t.numpy())
+            else:
+                cond_t, cond_n = torch.zeros(1, 3), np.zeros((1, 3), np.float32)
+            d_t = spec.distance(base, cond_t)
+            d_n = spec.distance(base, cond_n, read=NUMPY_READ)
+            assert isinstance(d_t, torch.Tensor) and d_t.shape == (1,), task
+            assert isinstance(d_n, np.ndarray) and d_n.shape == (1,), task
+            np.testing.assert_allclose(d_n, d_t.numpy(), rtol=1e-6, atol=1e-7, err_msg=task)
+        env.close()

@@ -19,7 +19,7 @@ from tensordict import TensorDict, TensorDictBase
 from torchrl.data import Bounded, Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase
 
-from torchrl_wamopd.envs.tasks import TASK_COND_DIM, get_task_spec
+from torchrl_wamopd.envs.tasks import NUMPY_READ, TASK_COND_DIM, get_task_spec
 
 __all__ = ["ManiSkillEnv", "ManiSkillWrapper", "check_task_assets", "SUPPORTED_OBS_MODES"]
 
@@ -216,6 +216,10 @@ class ManiSkillWrapper(EnvBase):
         self.num_envs = base.num_envs
         self._ms_device = ms_device
         self._task_spec = get_task_spec(task)
+        # one CPU env: task_cond and progress are read as numpy arrays (see tasks.NUMPY_READ)
+        self._numpy_task = (
+            base.num_envs == 1 and not base.gpu_sim_enabled and self._task_spec.any_array
+        )
         # counters and scalar episode state, outside ``nn.Module.__setattr__``
         # (EnvBase is a Module: each attribute write on it costs a few checks)
         self._tally = _Tally()
@@ -424,6 +428,8 @@ class ManiSkillWrapper(EnvBase):
         read = self._task_spec.task_cond
         if read is None:
             return self._zero_cond.clone()
+        if self._numpy_task:
+            return torch.from_numpy(read(self._base, read=NUMPY_READ))
         cond = read(self._base)
         return cond if cond.dtype is torch.float32 else cond.to(torch.float32)
 
@@ -575,7 +581,10 @@ class ManiSkillWrapper(EnvBase):
         data = self._observation(info)
         distance = self._task_spec.distance
         if distance is not None:
-            d = np.float32(distance(base, data["task_cond"]).item())
+            if self._numpy_task:  # (a numpy view of the fresh task_cond tensor)
+                d = np.float32(distance(base, data["task_cond"].numpy(), read=NUMPY_READ)[0])
+            else:
+                d = np.float32(distance(base, data["task_cond"]).item())
             # 1 - d / d0 in float32, clamped to [0, 1] (NaN stays NaN, as in clamp_)
             prog = np.float32(1.0) - d / tally.d0
             prog = prog if prog != prog else min(max(prog, np.float32(0.0)), np.float32(1.0))

@@ -43,12 +43,16 @@ class TaskSpec:
         planner: name of the solver in ``mani_skill.examples.motionplanning.panda.solutions``
             (``None``: no demonstrations).
         description: what ``task_cond`` and progress mean, in words.
+        any_array: both functions take a ``read=`` keyword (:data:`TORCH_READ` by
+            default, :data:`NUMPY_READ` on one CPU env) and work on what it returns.
+            Leave ``False`` for functions written for torch only.
     """
 
     task_cond: Callable[[object], torch.Tensor] | None = None
     distance: Callable[[object], torch.Tensor] | None = None
     planner: str | None = None
     description: str = ""
+    any_array: bool = False
 
 
 def actor_position(actor) -> torch.Tensor:
@@ -73,39 +77,79 @@ def actor_position(actor) -> torch.Tensor:
     return torch.from_numpy(np.array([obj.pose.p for obj in actor._objs], dtype=np.float32))
 
 
-def _pick_goal(env) -> torch.Tensor:
-    return actor_position(env.goal_site)
+class _TorchRead:
+    """Pose reads as ``[B, 3]`` / ``[B, 4]`` torch tensors (any sim)."""
+
+    position = staticmethod(actor_position)
+
+    @staticmethod
+    def quaternion(actor):
+        return actor.pose.q
 
 
-def _pick_distance(env, goal: torch.Tensor) -> torch.Tensor:
-    return torch.linalg.norm(actor_position(env.cube) - goal, dim=-1)  # task_cond is the goal
+class _NumpyRead:
+    """Pose reads as ``[B, 3]`` / ``[B, 4]`` float32 numpy arrays (CPU sim only).
+
+    With one env the per-step ``task_cond`` and distance are a handful of tiny
+    array ops; numpy runs those for less than torch's dispatcher costs.
+    """
+
+    @staticmethod
+    def position(actor):
+        return np.array([obj.pose.p for obj in actor._objs], dtype=np.float32)
+
+    @staticmethod
+    def quaternion(actor):  # (w, x, y, z), as ManiSkill's ``Pose.q``
+        return np.array([obj.pose.q for obj in actor._objs], dtype=np.float32)
 
 
-def _push_distance(env, _cond=None) -> torch.Tensor:
-    delta = actor_position(env.obj) - actor_position(env.goal_region)
-    return torch.linalg.norm(delta[..., :2], dim=-1)
+TORCH_READ = _TorchRead()
+"""Reads task state as torch tensors: the default of every registered task function."""
+NUMPY_READ = _NumpyRead()
+"""Reads task state as numpy arrays (CPU sim): what one CPU env's per-step path uses."""
 
 
-def _stack_distance(env, _cond=None) -> torch.Tensor:
-    target = actor_position(env.cubeB)
-    target[..., 2] = target[..., 2] + 2 * env.cube_half_size[..., 2]
-    return torch.linalg.norm(actor_position(env.cubeA) - target, dim=-1)
+def _norm(x):
+    # works on torch tensors and numpy arrays alike
+    return (x * x).sum(-1) ** 0.5
 
 
-def _peg_upright_distance(env, _cond=None) -> torch.Tensor:
+# The task functions below use only operators, indexing and ``.sum`` on what
+# ``read`` returns, so the same code runs on torch tensors and on numpy arrays.
+def _pick_goal(env, read=TORCH_READ):
+    return read.position(env.goal_site)
+
+
+def _pick_distance(env, goal, read=TORCH_READ):
+    return _norm(read.position(env.cube) - goal)  # task_cond is the goal
+
+
+def _push_distance(env, _cond=None, read=TORCH_READ):
+    delta = read.position(env.obj) - read.position(env.goal_region)
+    return _norm(delta[..., :2])
+
+
+def _stack_distance(env, _cond=None, read=TORCH_READ):
+    target = read.position(env.cubeB)
+    target[..., 2] = target[..., 2] + 2 * float(env.cube_half_size[..., 2])
+    return _norm(read.position(env.cubeA) - target)
+
+
+def _peg_upright_distance(env, _cond=None, read=TORCH_READ):
     # tilt of the peg's long (x) axis from vertical, 0 when upright, plus the
     # height error of its centre above the table (ManiSkill's success terms).
-    qw, qx, qy, qz = env.peg.pose.q.unbind(-1)
+    q = read.quaternion(env.peg)
+    qw, qx, qy, qz = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
     axis_z = 2 * (qx * qz - qw * qy)  # z-component of R @ (1, 0, 0)
-    height = torch.abs(env.peg.pose.p[..., 2] - env.peg_half_length)
-    return (1 - axis_z.abs()) + height
+    height = abs(read.position(env.peg)[..., 2] - float(env.peg_half_length))
+    return (1 - abs(axis_z)) + height
 
 
-def _place_sphere_distance(env, _cond=None) -> torch.Tensor:
+def _place_sphere_distance(env, _cond=None, read=TORCH_READ):
     # ManiSkill's success pose: the sphere resting on the bin's bottom block.
-    target = actor_position(env.bin)
-    target[..., 2] = target[..., 2] + env.radius + env.block_half_size[0]
-    return torch.linalg.norm(actor_position(env.obj) - target, dim=-1)
+    target = read.position(env.bin)
+    target[..., 2] = target[..., 2] + float(env.radius) + float(env.block_half_size[0])
+    return _norm(read.position(env.obj) - target)
 
 
 TASKS: dict[str, TaskSpec] = {
@@ -113,31 +157,37 @@ TASKS: dict[str, TaskSpec] = {
         task_cond=_pick_goal,
         distance=_pick_distance,
         planner="solvePickCube",
+        any_array=True,
         description="task_cond = goal position (hidden marker); progress = cube-to-goal",
     ),
     "PushCube-v1": TaskSpec(
         distance=_push_distance,
         planner="solvePushCube",
+        any_array=True,
         description="task_cond = zeros (goal visible); progress = cube-to-goal in x-y",
     ),
     "StackCube-v1": TaskSpec(
         distance=_stack_distance,
         planner="solveStackCube",
+        any_array=True,
         description="task_cond = zeros; progress = cube A to its pose on top of cube B",
     ),
     "PullCube-v1": TaskSpec(
         distance=_push_distance,
         planner="solvePullCube",
+        any_array=True,
         description="task_cond = zeros (goal visible); progress = cube-to-goal in x-y",
     ),
     "LiftPegUpright-v1": TaskSpec(
         distance=_peg_upright_distance,
         planner="solveLiftPegUpright",
+        any_array=True,
         description="task_cond = zeros; progress = peg tilt from vertical + height error",
     ),
     "PlaceSphere-v1": TaskSpec(
         distance=_place_sphere_distance,
         planner="solvePlaceSphere",
+        any_array=True,
         description="task_cond = zeros (bin visible); progress = sphere to its pose in the bin",
     ),
 }
