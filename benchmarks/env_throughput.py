@@ -36,7 +36,7 @@ EPISODE_STEPS = 48
 WARMUP_STEPS = 16
 
 
-def bench_env_fn(task: str, obs_mode: str, chunk: int, image_size: int):
+def bench_env_fn(task: str, obs_mode: str, chunk: int, image_size: int, task_info: bool = True):
     """The ``ManiSkillEnv`` factory every wrapped runner uses (same settings as raw)."""
     return make_env_fn(
         task,
@@ -45,6 +45,7 @@ def bench_env_fn(task: str, obs_mode: str, chunk: int, image_size: int):
         action_chunk=chunk,
         control_mode=CONTROL_MODE,
         max_episode_steps=EPISODE_STEPS,
+        task_info=task_info,
     )
 
 
@@ -99,9 +100,9 @@ class RawLoop:
 class EnvRollout:
     """``ManiSkillEnv.rollout`` (random actions from the env's action spec)."""
 
-    def __init__(self, task: str, obs_mode: str, chunk: int, image_size: int):
+    def __init__(self, task: str, obs_mode: str, chunk: int, image_size: int, task_info=True):
         self.obs_mode, self.chunk = obs_mode, chunk
-        self.env = bench_env_fn(task, obs_mode, chunk, image_size)()
+        self.env = bench_env_fn(task, obs_mode, chunk, image_size, task_info)()
         self.env.set_seed(0)
         # Untimed warm-up: the first TorchRL steps pay one-off costs (spec and key caches).
         self.env.rollout(max(1, WARMUP_STEPS // chunk), break_when_any_done=False)
@@ -214,12 +215,16 @@ def interleaved(task: str, obs_mode: str, chunks, steps: int, image_size: int, r
     bare = [] if obs_mode == "state" and 1 in chunks else None
     seeded_raw = RawLoop(task, obs_mode, image_size, seeded=True) if bare is not None else None
     seeded = []
+    # the issue's keys only: no task_cond / progress (what a raw loop computes too)
+    plain = EnvRollout(task, obs_mode, 1, image_size, task_info=False) if bare is not None else None
+    plain_runs = []
     for _ in range(rounds):
         before = raw.rate(steps)
         results = {chunk: env.rate(steps) for chunk, env in envs.items()}
         if bare is not None:
             bare_rate = envs[1].bare_rate(steps)
             seeded_rate = seeded_raw.rate(steps)
+            plain_rate = plain.rate(steps)[0]
         after = raw.rate(steps)
         raw_rates += [before, after]
         for chunk, (rate, rend) in results.items():
@@ -230,16 +235,18 @@ def interleaved(task: str, obs_mode: str, chunks, steps: int, image_size: int, r
         if bare is not None:
             bare.append((bare_rate, bare_rate / ((before + after) / 2)))
             seeded.append((seeded_rate, seeded_rate / ((before + after) / 2)))
+            plain_runs.append((plain_rate, plain_rate / ((before + after) / 2)))
     raw.close()
     if seeded_raw is not None:
         seeded_raw.close()
+        plain.close()
     out = {
         c: (statistics.median(rates[c]), statistics.median(ratios[c]), max(renders[c]), ratios[c])
         for c in chunks
     }
     if bare is not None:
         out["null_s"] = null_step_seconds(envs[1].env, steps)
-        for name, runs in (("bare", bare), ("seeded", seeded)):
+        for name, runs in (("bare", bare), ("seeded", seeded), ("plain", plain_runs)):
             out[name] = (
                 statistics.median(r for r, _ in runs),
                 statistics.median(q for _, q in runs),
@@ -290,6 +297,7 @@ def main() -> None:
         for name, label in (
             ("seeded", "raw gym loop, seeded resets"),
             ("bare", "ManiSkillEnv._step loop (no TorchRL layer)"),
+            ("plain", "ManiSkillEnv.rollout, task_info=False (the issue's keys only)"),
         ):
             if name in results:
                 rate, ratio, _, all_ratios = results[name]

@@ -52,6 +52,19 @@ def test_check_env_specs_state(chunk):
     env.close()
 
 
+@pytest.mark.parametrize("obs_mode, chunk", [("state", 1), ("rgb", 8)])
+def test_task_info_false_drops_task_cond_and_progress(obs_mode, chunk):
+    env = ManiSkillEnv(TASK, obs_mode=obs_mode, image_size=32, action_chunk=chunk, task_info=False)
+    check_env_specs(env, seed=0)
+    td = env.rand_step(env.reset(seed=0))
+    for out in (td, td["next"]):
+        assert "task_cond" not in out.keys() and ("info", "progress") not in out.keys(True)
+        assert out["info", "success"].shape == (1, 1)
+    assert td["next", "reward"].shape == (1, 1) and td["next", "reward"].dtype == torch.float32
+    assert "task_cond" not in env.observation_spec.keys()
+    env.close()
+
+
 @pytest.mark.parametrize("chunk", [1, 8])
 def test_check_env_specs_rgb(rgb_base, chunk):
     env = ManiSkillWrapper(rgb_base, action_chunk=chunk, relative_actions=True)
@@ -336,9 +349,10 @@ def test_gpu_batched_partial_reset():
 
 
 @pytest.mark.parametrize(
-    "obs_mode, chunk, limit", [("state", 1, 3), ("state", 4, 7), ("rgb", 4, 7)]
+    "obs_mode, chunk, limit, task_info",
+    [("state", 1, 3, True), ("state", 4, 7, True), ("rgb", 4, 7, True), ("state", 1, 3, False)],
 )
-def test_scalar_path_equals_batched_path(obs_mode, chunk, limit):
+def test_scalar_path_equals_batched_path(obs_mode, chunk, limit, task_info):
     """One CPU env takes the scalar per-step path; it must give the batched path's outputs.
 
     Same seed and actions through both, over a truncation (inside a chunk for
@@ -355,6 +369,7 @@ def test_scalar_path_equals_batched_path(obs_mode, chunk, limit):
             action_chunk=chunk,
             relative_actions=True,
             max_episode_steps=limit,
+            task_info=task_info,
         )
         assert env._scalar_path and env._numpy_task  # one env on the CPU sim
         env._scalar_path = scalar

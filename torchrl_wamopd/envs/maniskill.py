@@ -159,6 +159,10 @@ class ManiSkillWrapper(EnvBase):
         camera (str, optional): sensor whose rgb is ``"pixels"`` (default: first).
         task (str, optional): task id for the task registry (default: env's spec id).
         device: TorchRL device (default: the ManiSkill device).
+        task_info (bool): output ``"task_cond"`` and ``("info", "progress")``
+            (default). ``False`` leaves both out of the specs and the outputs,
+            for users who need neither (e.g. state-based RL); it saves their
+            per-step reads (about 2 pp of a single-step CPU state roll-out).
 
     Examples:
         >>> import gymnasium as gym
@@ -181,6 +185,7 @@ class ManiSkillWrapper(EnvBase):
         camera: str | None = None,
         task: str | None = None,
         device=None,
+        task_info: bool = True,
     ):
         base = env.unwrapped
         if task is None:
@@ -215,6 +220,7 @@ class ManiSkillWrapper(EnvBase):
         self.max_episode_steps = max_episode_steps
         self.num_envs = base.num_envs
         self._ms_device = ms_device
+        self.task_info = bool(task_info)
         self._task_spec = get_task_spec(task)
         # one CPU env: task_cond and progress are read as numpy arrays (see tasks.NUMPY_READ)
         self._numpy_task = (
@@ -282,19 +288,17 @@ class ManiSkillWrapper(EnvBase):
         )
         qpos = base.agent.robot.get_qpos()
         self._proprio_dim = P = 2 * qpos.shape[-1]
+        info = {"success": Categorical(2, shape=(B, 1), dtype=torch.bool, device=self.device)}
         obs = {
             "proprio": Unbounded(shape=(B, P), dtype=torch.float32, device=self.device),
-            "task_cond": Unbounded(
-                shape=(B, TASK_COND_DIM), dtype=torch.float32, device=self.device
-            ),
             "scene_seed": Unbounded(shape=(B,), dtype=torch.int64, device=self.device),
-            "info": Composite(
-                success=Categorical(2, shape=(B, 1), dtype=torch.bool, device=self.device),
-                progress=Unbounded(shape=(B, 1), dtype=torch.float32, device=self.device),
-                shape=(B,),
-                device=self.device,
-            ),
         }
+        if self.task_info:
+            obs["task_cond"] = Unbounded(
+                shape=(B, TASK_COND_DIM), dtype=torch.float32, device=self.device
+            )
+            info["progress"] = Unbounded(shape=(B, 1), dtype=torch.float32, device=self.device)
+        obs["info"] = Composite(info, shape=(B,), device=self.device)
         if self.obs_mode == "state":
             D = int(np.prod(base.single_observation_space.shape))
             obs["observation"] = Unbounded(shape=(B, D), dtype=torch.float32, device=self.device)
@@ -396,16 +400,20 @@ class ManiSkillWrapper(EnvBase):
                 width = proprio.shape[-1]
                 same = obs.shape[-1] >= width and torch.equal(obs[:, :width], proprio)
                 self._proprio_in_state = width if same else None
-        return {
-            self._obs_key: obs,
-            "proprio": proprio,
-            "task_cond": self._read_cond(),
-            "scene_seed": self._scene_seed.clone(),
-        }
+        data = {self._obs_key: obs, "proprio": proprio, "scene_seed": self._scene_seed.clone()}
+        if self.task_info:
+            data["task_cond"] = self._read_cond()
+        return data
 
     def _observe(self, info: dict, obs=None, *, verify: bool = False) -> dict:
         # the batched path: observation entries plus a tensor ("info") sub-dict
         data = self._observation(info, obs, verify=verify)
+        success = self._success.unsqueeze(-1).clone()
+        if not self.task_info:
+            data["info"] = TensorDict._new_unsafe(
+                {"success": success}, batch_size=self.batch_size, device=self._ms_device
+            )
+            return data
         distance = self._task_spec.distance
         if distance is not None:
             # 1 - d / d0, clamped to [0, 1]
@@ -417,7 +425,7 @@ class ManiSkillWrapper(EnvBase):
             prog = torch.full((self.num_envs,), float("nan"), device=self._ms_device)
         # clone: the latch is updated in place, and stored transitions must keep their value
         data["info"] = TensorDict._new_unsafe(
-            {"success": self._success.unsqueeze(-1).clone(), "progress": prog.unsqueeze(-1)},
+            {"success": success, "progress": prog.unsqueeze(-1)},
             batch_size=self.batch_size,
             device=self._ms_device,
         )
@@ -498,7 +506,7 @@ class ManiSkillWrapper(EnvBase):
         self._scene_seed = new
         self._success[idx] = False
         spec = self._task_spec
-        if spec.distance is not None:
+        if spec.distance is not None and self.task_info:
             self._d0[idx] = spec.distance(base, self._read_cond())[idx].clamp_min(1e-6)
         if self._scalar_path:
             tally = self._tally
@@ -579,7 +587,7 @@ class ManiSkillWrapper(EnvBase):
                 break
         tally.latched = latched
         data = self._observation(info)
-        distance = self._task_spec.distance
+        distance = self._task_spec.distance if self.task_info else None
         if distance is not None:
             if self._numpy_task:  # (a numpy view of the fresh task_cond tensor)
                 d = np.float32(distance(base, data["task_cond"].numpy(), read=NUMPY_READ)[0])
@@ -594,13 +602,15 @@ class ManiSkillWrapper(EnvBase):
         # numpy builds these small arrays faster than ``torch.tensor`` parses lists
         flags = torch.from_numpy(np.array([done, terminated, truncated, latched]).reshape(4, 1, 1))
         data["done"], data["terminated"], data["truncated"], success_t = flags.unbind(0)
-        floats = torch.from_numpy(np.array([reward, prog], dtype=np.float32).reshape(2, 1, 1))
-        data["reward"], progress_t = floats.unbind(0)
+        if self.task_info:
+            floats = torch.from_numpy(np.array([reward, prog], dtype=np.float32).reshape(2, 1, 1))
+            data["reward"], progress_t = floats.unbind(0)
+            info_data = {"success": success_t, "progress": progress_t}
+        else:
+            data["reward"] = torch.from_numpy(np.array([[reward]], dtype=np.float32))
+            info_data = {"success": success_t}
         data["info"] = TensorDict._new_unsafe(
-            {"success": success_t, "progress": progress_t},
-            batch_size=self.batch_size,
-            device=self._ms_device,
-            nested=False,
+            info_data, batch_size=self.batch_size, device=self._ms_device, nested=False
         )
         return self._to_td(data)
 
@@ -707,6 +717,8 @@ class ManiSkillEnv(ManiSkillWrapper):
             fov 1.0 PickCube's 4 cm cube spans about 4 px instead of 2.
         seed (int, optional): seeds the generator that draws scene seeds
             when a reset does not name one (same as :meth:`set_seed`).
+        task_info (bool): see :class:`ManiSkillWrapper` (``False``: no
+            ``"task_cond"`` and no ``("info", "progress")``).
         **maniskill_kwargs: passed on to ``gym.make``.
 
     Raises:
@@ -744,6 +756,7 @@ class ManiSkillEnv(ManiSkillWrapper):
         camera: str | None = None,
         camera_fov: float | None = None,
         seed: int | None = None,
+        task_info: bool = True,
         **maniskill_kwargs,
     ):
         import gymnasium as gym
@@ -800,6 +813,7 @@ class ManiSkillEnv(ManiSkillWrapper):
             camera=camera,
             task=task,
             device=device,
+            task_info=task_info,
         )
         if seed is not None:
             self.set_seed(seed)
