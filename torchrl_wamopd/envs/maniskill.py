@@ -128,7 +128,7 @@ def _flat_state(state: dict) -> torch.Tensor | None:
 
     Same leaves, order and type promotion as ``mani_skill.utils.common.flatten_state_dict``
     (1-D leaves become columns), in one ``torch.cat``; the env checks the two
-    are equal at every state-mode reset before it relies on this.
+    are equal at its first state-mode reset before it relies on this.
     """
     leaves: list = []
     if not _flat_leaves(state, leaves) or not leaves:
@@ -222,10 +222,11 @@ class ManiSkillWrapper(EnvBase):
         self._ms_device = ms_device
         self.task_info = bool(task_info)
         self._task_spec = get_task_spec(task)
-        # one CPU env: task_cond and progress are read as numpy arrays (see tasks.NUMPY_READ)
-        self._numpy_task = (
-            base.num_envs == 1 and not base.gpu_sim_enabled and self._task_spec.any_array
-        )
+        # One env on the CPU sim: the per-step bookkeeping (latch, done flags,
+        # reward sum, progress) runs on Python scalars, see ``_step_single``, and
+        # task_cond / progress are read as numpy arrays (see ``tasks.NUMPY_READ``).
+        self._scalar_path = self.num_envs == 1 and not base.gpu_sim_enabled
+        self._numpy_task = self._scalar_path and self._task_spec.any_array
         # counters and scalar episode state, outside ``nn.Module.__setattr__``
         # (EnvBase is a Module: each attribute write on it costs a few checks)
         self._tally = _Tally()
@@ -247,9 +248,6 @@ class ManiSkillWrapper(EnvBase):
             self._arm_joints = controller.controllers["arm"].active_joint_indices.to(ms_device)
 
         self._seed_rng = np.random.default_rng()
-        # One env on the CPU sim: the per-step bookkeeping (latch, done flags,
-        # reward sum, progress) runs on Python scalars, see ``_step_single``.
-        self._scalar_path = self.num_envs == 1 and not base.gpu_sim_enabled
         self._success = torch.zeros(self.num_envs, dtype=torch.bool, device=ms_device)
         self._d0 = torch.ones(self.num_envs, device=ms_device)
         self._one = torch.ones(self.num_envs, device=ms_device)
@@ -408,26 +406,21 @@ class ManiSkillWrapper(EnvBase):
     def _observe(self, info: dict, obs=None, *, verify: bool = False) -> dict:
         # the batched path: observation entries plus a tensor ("info") sub-dict
         data = self._observation(info, obs, verify=verify)
-        success = self._success.unsqueeze(-1).clone()
-        if not self.task_info:
-            data["info"] = TensorDict._new_unsafe(
-                {"success": success}, batch_size=self.batch_size, device=self._ms_device
-            )
-            return data
-        distance = self._task_spec.distance
-        if distance is not None:
-            # 1 - d / d0, clamped to [0, 1]
-            prog = torch.addcdiv(
-                self._one, distance(self._base, data["task_cond"]), self._d0, value=-1.0
-            )
-            prog = prog.clamp_(0.0, 1.0)
-        else:
-            prog = torch.full((self.num_envs,), float("nan"), device=self._ms_device)
         # clone: the latch is updated in place, and stored transitions must keep their value
+        info_data = {"success": self._success.unsqueeze(-1).clone()}
+        if self.task_info:
+            distance = self._task_spec.distance
+            if distance is not None:
+                # 1 - d / d0, clamped to [0, 1]
+                prog = torch.addcdiv(
+                    self._one, distance(self._base, data["task_cond"]), self._d0, value=-1.0
+                )
+                prog = prog.clamp_(0.0, 1.0)
+            else:
+                prog = torch.full((self.num_envs,), float("nan"), device=self._ms_device)
+            info_data["progress"] = prog.unsqueeze(-1)
         data["info"] = TensorDict._new_unsafe(
-            {"success": success, "progress": prog.unsqueeze(-1)},
-            batch_size=self.batch_size,
-            device=self._ms_device,
+            info_data, batch_size=self.batch_size, device=self._ms_device
         )
         return data
 
@@ -568,14 +561,10 @@ class ManiSkillWrapper(EnvBase):
         reward = np.float32(0.0)
         latched, terminated, truncated = tally.latched, False, False
         for h in range(H):
-            a = actions if H == 1 else actions[:, h]
-            action = base._step_action(a.clamp(self._abs_low, self._abs_high))
-            base._elapsed_steps += 1
+            _, info, r = self._sim_step(actions if H == 1 else actions[:, h])
             tally.elapsed += 1
-            tally.control_steps += 1
-            info = base.get_info()
             # float32 sums, as the batched path adds float32 tensors
-            reward += np.float32(base.get_reward(obs=None, action=action, info=info).item())
+            reward += np.float32(r.item())
             success, fail = info.get("success"), info.get("fail")
             success = success is not None and bool(success)
             latched = latched or success
@@ -614,17 +603,22 @@ class ManiSkillWrapper(EnvBase):
         )
         return self._to_td(data)
 
+    def _sim_step(self, action: torch.Tensor):
+        """ManiSkill's own control step, less its observation: ``(action, info, reward)``."""
+        base = self._base
+        action = base._step_action(action.clamp(self._abs_low, self._abs_high))
+        base._elapsed_steps += 1
+        self._tally.control_steps += 1
+        info = base.get_info()
+        return action, info, base.get_reward(obs=None, action=action, info=info)
+
     def _control_step(self, action: torch.Tensor):
         """One ManiSkill control step: ``(action, info, reward, success, terminated, truncated, done)``.
 
         ``success`` is this step's (not latched); ``truncated`` excludes ``terminated``.
         """
         base = self._base
-        action = base._step_action(action.clamp(self._abs_low, self._abs_high))
-        base._elapsed_steps += 1
-        self._tally.control_steps += 1
-        info = base.get_info()
-        reward = base.get_reward(obs=None, action=action, info=info)
+        action, info, reward = self._sim_step(action)
         if reward.dtype is not torch.float32:
             reward = reward.to(torch.float32)
         success, fail = info.get("success"), info.get("fail")

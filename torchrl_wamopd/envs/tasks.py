@@ -74,7 +74,7 @@ def actor_position(actor) -> torch.Tensor:
     if actor.scene.gpu_sim_enabled:
         return actor.pose.p.clone()  # (a fresh tensor on both paths: callers may edit it)
     # (the CPU sim's tensors live on the CPU: no device move)
-    return torch.from_numpy(np.array([obj.pose.p for obj in actor._objs], dtype=np.float32))
+    return torch.from_numpy(NUMPY_READ.position(actor))
 
 
 class _TorchRead:
