@@ -112,6 +112,26 @@ def test_other_tasks_demos(task, tmp_path):
     assert meta["task"] == task and meta["replay_successes"] == 1
 
 
+@pytest.mark.parametrize(
+    "task, max_steps",
+    [("DrawTriangle-v1", 400), pytest.param("DrawSVG-v1", 600, marks=pytest.mark.slow)],
+)
+def test_drawing_tasks_demos(task, max_steps, tmp_path):
+    """The stick planner (broken in ManiSkill 3.0.1) plans; progress = outline drawn."""
+    rb = generate_demos(
+        task, 1, out_dir=tmp_path / "d", image_size=16, progress=False, max_steps=max_steps
+    )
+    data = rb[:]
+    # panda_stick: 7 arm joints and no gripper
+    assert data["action"].shape[-2:] == (H, 7) and data["proprio"].shape[-1] == 14
+    assert data["next", "info", "success"][-1].item()
+    progress = data["next", "info", "progress"].reshape(-1)
+    assert progress[0].item() < 0.2 and progress[-1].item() == 1.0
+    assert bool((progress[1:] >= progress[:-1]).all())  # covered points stay covered
+    meta = json.loads((tmp_path / "d" / "demos.json").read_text())
+    assert meta["planner_failures"] == 0 and meta["max_steps"] == max_steps
+
+
 def test_failed_plans_are_counted_not_stored(tmp_path):
     # A 30-step limit is shorter than every plan: both seeds fail, nothing is stored.
     with pytest.raises(ValueError, match=r"only 0/1 successful demos in 2 scene seeds \(2 planner"):

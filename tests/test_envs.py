@@ -463,3 +463,13 @@ def test_task_functions_agree_on_torch_and_numpy_reads():
             assert isinstance(d_n, np.ndarray) and d_n.shape == (1,), task
             np.testing.assert_allclose(d_n, d_t.numpy(), rtol=1e-6, atol=1e-7, err_msg=task)
         env.close()
+
+
+def test_drawing_task_step_limit_is_a_clear_error():
+    # ManiSkill's DrawTriangle keeps one paint dot per step in a 300-slot buffer:
+    # a longer episode would fail with an IndexError deep inside the task.
+    with pytest.raises(ValueError, match=r"DrawTriangle-v1 runs at most 300 control steps"):
+        ManiSkillEnv("DrawTriangle-v1", obs_mode="state", max_episode_steps=301)
+    env = ManiSkillEnv("DrawTriangle-v1", obs_mode="state")  # the task's own limit
+    assert env.max_episode_steps == 300 and env.action_spec.shape[-1] == 7
+    env.close()

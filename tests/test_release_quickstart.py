@@ -164,9 +164,23 @@ def test_release_config_without_newer_fields_loads_with_defaults():
     old = ReleaseConfig().to_dict()
     # a card written before the fields existed
     del old["proprio_noise"], old["proprio_dropout"], old["first_chunk_weight"]
+    del old["demo_max_steps"]
     cfg = ReleaseConfig.from_dict(old)
     assert cfg.proprio_noise == 0.0 and cfg.proprio_dropout == 0.0
-    assert cfg.first_chunk_weight == 1.0
+    assert cfg.first_chunk_weight == 1.0 and cfg.demo_max_steps == 400
+
+
+def test_demos_of_other_settings_are_refused_not_reused(tmp_path):
+    from torchrl_wamopd.trainers.release import load_demo_data
+
+    meta = dict(task="DrawSVG-v1", num_episodes=150, action_chunk=8, image_size=64,
+                camera_fov=None, max_steps=400)  # fmt: skip
+    (tmp_path / "demos.json").write_text(json.dumps(meta))
+    cfg = ReleaseConfig(task="DrawSVG-v1", demo_max_steps=600)
+    with pytest.raises(ValueError, match=r"have max_steps=400, config wants 600"):
+        load_demo_data(cfg, tmp_path)
+    with pytest.raises(ValueError, match=r"have task='DrawSVG-v1', config wants 'PushCube-v1'"):
+        load_demo_data(ReleaseConfig(), tmp_path)
 
 
 def test_release_config_rejects_bad_proprio_augmentation():
@@ -176,6 +190,8 @@ def test_release_config_rejects_bad_proprio_augmentation():
         ReleaseConfig(proprio_noise=-0.1)
     with pytest.raises(ValueError, match="first_chunk_weight=0"):
         ReleaseConfig(first_chunk_weight=0)
+    with pytest.raises(ValueError, match="demo_max_steps=0"):
+        ReleaseConfig(demo_max_steps=0)
 
 
 def test_first_chunk_weight_oversamples_macro_step_zero(monkeypatch):

@@ -67,12 +67,46 @@ class _RecordActions(gym.Wrapper):
         return self.env.step(action)
 
 
+def _repair_stick_planner() -> None:
+    """Make ManiSkill's stick planner (the drawing tasks) constructible, once.
+
+    In ManiSkill 3.0.1 ``PandaStickMotionPlanningSolver.__init__`` passes its
+    ``visualize_target_grasp_pose`` argument on to ``BaseMotionPlanningSolver``, whose
+    ``__init__`` has no such parameter, so every stick plan fails with a ``TypeError``.
+    When the base class still lacks it, the stick solver gets an ``__init__`` that
+    passes the same arguments less that one (a stick has nothing to grasp).
+    """
+    import inspect
+
+    from mani_skill.examples.motionplanning.base_motionplanner.motionplanner import (
+        BaseMotionPlanningSolver,
+    )
+    from mani_skill.examples.motionplanning.panda import motionplanner_stick
+
+    solver = motionplanner_stick.PandaStickMotionPlanningSolver
+    base_params = inspect.signature(BaseMotionPlanningSolver.__init__).parameters
+    if "visualize_target_grasp_pose" in base_params or getattr(solver, "_wamopd_repaired", False):
+        return
+
+    def __init__(self, env, debug=False, vis=True, base_pose=None,
+                 visualize_target_grasp_pose=True, print_env_info=True,
+                 joint_vel_limits=0.9, joint_acc_limits=0.9):  # fmt: skip
+        BaseMotionPlanningSolver.__init__(
+            self, env, debug, vis, base_pose, print_env_info, joint_vel_limits, joint_acc_limits
+        )
+
+    solver.__init__ = __init__
+    solver._wamopd_repaired = True
+
+
 def _solver(task: str):
     spec = get_task_spec(task)
     if spec.planner is None:
         raise ValueError(f"no motion planner registered for task {task!r}; have {DEMO_TASKS}")
     from mani_skill.examples.motionplanning.panda import solutions
 
+    if spec.planner in ("solveDrawTriangle", "solveDrawSVG"):
+        _repair_stick_planner()
     return getattr(solutions, spec.planner)
 
 
@@ -167,6 +201,11 @@ def replay_demo(env: ManiSkillEnv, targets: torch.Tensor, scene_seed: int):
     return traj, success
 
 
+def _replay_limit(task: str, max_steps: int) -> int:
+    limit = get_task_spec(task).max_control_steps
+    return max_steps if limit is None else min(max_steps, limit)
+
+
 def generate_demos(
     task: str,
     num_episodes: int,
@@ -198,7 +237,8 @@ def generate_demos(
         seed: first scene seed.
         progress: show a tqdm progress bar.
         max_steps: control-step limit for planning and replay (the tasks' own
-            50-step limit is too short for planner demos).
+            50-step limit is too short for planner demos); a task that cannot run
+            that long (``TaskSpec.max_control_steps``) replays up to its own limit.
         max_attempts: scene seeds to try at most (default ``3 * num_episodes + 10``).
 
     Returns:
@@ -253,7 +293,8 @@ def generate_demos(
                         action_chunk=action_chunk,
                         control_mode="pd_joint_pos",
                         relative_actions=True,
-                        max_episode_steps=max_steps,
+                        # (a longer plan failed in the planner env already)
+                        max_episode_steps=_replay_limit(task, max_steps),
                     )
                 traj, ok = replay_demo(env, targets, scene_seed)
                 replay_s += time.perf_counter() - t

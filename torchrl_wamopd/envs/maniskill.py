@@ -198,6 +198,12 @@ class ManiSkillWrapper(EnvBase):
                 max_episode_steps = getattr(_registered_envs().get(task), "max_episode_steps", None)
         if not isinstance(action_chunk, int) or action_chunk < 1:
             raise ValueError(f"action_chunk must be a positive int, got {action_chunk!r}")
+        limit = get_task_spec(task).max_control_steps
+        if limit is not None and (max_episode_steps is None or max_episode_steps > limit):
+            raise ValueError(
+                f"{task} runs at most {limit} control steps (ManiSkill keeps one paint dot "
+                f"per step in a fixed buffer), got max_episode_steps={max_episode_steps}"
+            )
         obs_mode = base.obs_mode
         if obs_mode not in SUPPORTED_OBS_MODES:
             raise ValueError(

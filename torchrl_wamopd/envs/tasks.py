@@ -15,6 +15,14 @@ their progress is NaN.
 | PullCube-v1 | zeros (the goal region is visible) | cube-to-goal distance (x-y) | ``solvePullCube`` |
 | LiftPegUpright-v1 | zeros (upright is the only goal) | peg tilt ``1 - |cos|`` from vertical plus its height error | ``solveLiftPegUpright`` |
 | PlaceSphere-v1 | zeros (the bin is visible) | sphere to its resting pose in the bin (3-D) | ``solvePlaceSphere`` |
+| DrawTriangle-v1 | the vertex the drawing starts at (the outline is visible, but its three-fold symmetry hides which vertex the demos start from) | uncovered fraction of the goal outline's 153 points | ``solveDrawTriangle`` |
+| DrawSVG-v1 | zeros (the goal outline is visible) | uncovered fraction of the goal outline's points | ``solveDrawSVG`` |
+
+The drawing tasks use ManiSkill's ``panda_stick`` robot (7 arm joints, no gripper: the
+stick is its end effector), so nothing is grasped. They keep one paint dot per
+control step in fixed-size buffers, so an episode may not exceed 300 (DrawTriangle)
+or 500 (DrawSVG, whose outline needs ``svgpathtools``) control steps
+(``TaskSpec.max_control_steps``).
 """
 
 from __future__ import annotations
@@ -46,6 +54,9 @@ class TaskSpec:
         any_array: both functions take a ``read=`` keyword (:data:`TORCH_READ` by
             default, :data:`NUMPY_READ` on one CPU env) and work on what it returns.
             Leave ``False`` for functions written for torch only.
+        max_control_steps: the longest episode the ManiSkill task itself can run
+            (``None``: no limit); :class:`~torchrl_wamopd.envs.ManiSkillEnv` refuses a
+            longer ``max_episode_steps``.
     """
 
     task_cond: Callable[[object], torch.Tensor] | None = None
@@ -53,6 +64,7 @@ class TaskSpec:
     planner: str | None = None
     description: str = ""
     any_array: bool = False
+    max_control_steps: int | None = None
 
 
 def actor_position(actor) -> torch.Tensor:
@@ -86,6 +98,11 @@ class _TorchRead:
     def quaternion(actor):
         return actor.pose.q
 
+    @staticmethod
+    def tensor(t):
+        """A task's own torch state tensor, as is."""
+        return t
+
 
 class _NumpyRead:
     """Pose reads as ``[B, 3]`` / ``[B, 4]`` float32 numpy arrays (CPU sim only).
@@ -101,6 +118,11 @@ class _NumpyRead:
     @staticmethod
     def quaternion(actor):  # (w, x, y, z), as ManiSkill's ``Pose.q``
         return np.array([obj.pose.q for obj in actor._objs], dtype=np.float32)
+
+    @staticmethod
+    def tensor(t):
+        """A task's own (CPU) torch state tensor as a numpy array."""
+        return t.numpy()
 
 
 TORCH_READ = _TorchRead()
@@ -152,6 +174,19 @@ def _place_sphere_distance(env, _cond=None, read=TORCH_READ):
     return _norm(read.position(env.obj) - target)
 
 
+def _draw_start(env, read=TORCH_READ):
+    # The planner draws vertex 0 -> 1 -> 2 -> 0; the outline looks the same turned by
+    # 120 degrees, so the frames alone cannot tell which vertex comes first.
+    return read.tensor(env.vertices[:, 0].float())
+
+
+def _draw_uncovered(env, _cond=None, read=TORCH_READ):
+    # ManiSkill's drawing tasks mark each point of the goal outline once a paint dot
+    # lands near it (DrawTriangle: 153 points, 2.5 cm; DrawSVG: 10 cm); success is
+    # all of them. This is 1 - the covered fraction.
+    return 1 - read.tensor(env.ref_dist.float()).mean(-1)
+
+
 TASKS: dict[str, TaskSpec] = {
     "PickCube-v1": TaskSpec(
         task_cond=_pick_goal,
@@ -190,6 +225,21 @@ TASKS: dict[str, TaskSpec] = {
         any_array=True,
         description="task_cond = zeros (bin visible); progress = sphere to its pose in the bin",
     ),
+    "DrawTriangle-v1": TaskSpec(
+        task_cond=_draw_start,
+        distance=_draw_uncovered,
+        planner="solveDrawTriangle",
+        any_array=True,
+        max_control_steps=300,
+        description="task_cond = first vertex of the drawing; progress = fraction of the outline drawn",
+    ),
+    "DrawSVG-v1": TaskSpec(
+        distance=_draw_uncovered,
+        planner="solveDrawSVG",
+        any_array=True,
+        max_control_steps=500,
+        description="task_cond = zeros (goal outline visible); progress = fraction of the outline drawn",
+    ),
 }
 """Registry of first-class tasks. Add an entry to give a new task conditioning,
 progress and demonstrations.
@@ -197,8 +247,8 @@ progress and demonstrations.
 Examples:
     >>> from torchrl_wamopd.envs.tasks import TASKS
     >>> sorted(TASKS)
-    ['LiftPegUpright-v1', 'PickCube-v1', 'PlaceSphere-v1', 'PullCube-v1', 'PushCube-v1',
-     'StackCube-v1']
+    ['DrawSVG-v1', 'DrawTriangle-v1', 'LiftPegUpright-v1', 'PickCube-v1', 'PlaceSphere-v1',
+     'PullCube-v1', 'PushCube-v1', 'StackCube-v1']
     >>> TASKS["PickCube-v1"].planner
     'solvePickCube'
 """

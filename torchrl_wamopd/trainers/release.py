@@ -75,6 +75,9 @@ class ReleaseConfig(JsonConfig):
     task: str = "PushCube-v1"
     num_demos: int = 150
     demo_seed: int = 0
+    # control-step limit of a motion-planner demo (longer plans count as failures);
+    # DrawSVG-v1's plans run 460-500 steps
+    demo_max_steps: int = 400
     action_chunk: int = 8
     image_size: int = 64
     camera_fov: float | None = None  # None: the task's camera; see ManiSkillEnv(camera_fov)
@@ -129,6 +132,8 @@ class ReleaseConfig(JsonConfig):
             raise ValueError(
                 f"ReleaseConfig.camera_fov={self.camera_fov} is not in (0, pi) radians"
             )
+        if self.demo_max_steps < 1:
+            raise ValueError(f"ReleaseConfig.demo_max_steps={self.demo_max_steps} is not positive")
         if not self.first_chunk_weight > 0:
             raise ValueError(
                 f"ReleaseConfig.first_chunk_weight={self.first_chunk_weight} is not positive"
@@ -424,6 +429,7 @@ def load_demo_data(config: ReleaseConfig, demos_dir: str | Path, *, progress: bo
             ("action_chunk", cfg.action_chunk),
             ("image_size", cfg.image_size),
             ("camera_fov", cfg.camera_fov),
+            ("max_steps", cfg.demo_max_steps),
         ):
             if meta.get(k) != want:
                 raise ValueError(
@@ -437,7 +443,7 @@ def load_demo_data(config: ReleaseConfig, demos_dir: str | Path, *, progress: bo
     else:
         rb = generate_demos(cfg.task, cfg.num_demos, out_dir=demos_dir, action_chunk=cfg.action_chunk,
                             image_size=cfg.image_size, camera_fov=cfg.camera_fov, seed=cfg.demo_seed,
-                            progress=progress)  # fmt: skip
+                            max_steps=cfg.demo_max_steps, progress=progress)  # fmt: skip
         meta = read_demo_metadata(demos_dir)
     demos = rb[:]
     keep = torch.unique(demos["episode"])[: cfg.num_demos]
@@ -487,7 +493,7 @@ def train_student(config: ReleaseConfig, teacher: WorldActionModel, contexts: Te
 
 _STAGES = ("codec", "teacher", "student")
 _STAGE_FIELDS = {
-    "codec": ("task", "num_demos", "demo_seed", "action_chunk", "image_size", "camera_fov", "latent_channels",
+    "codec": ("task", "num_demos", "demo_seed", "demo_max_steps", "action_chunk", "image_size", "camera_fov", "latent_channels",
               "latent_size", "codec_hidden", "codec_epochs", "codec_foreground_weight", "seed"),
     "teacher": ("history", "num_blocks", "width", "num_heads", "patch_size", "history_actions",
                 "pixel_shift", "proprio_noise", "proprio_dropout", "first_chunk_weight", "augment_copies", "teacher_steps", "teacher_batch_size",
