@@ -174,3 +174,14 @@ def test_resume_refuses_a_different_config(models, tmp_path):
     t.train(max_iterations=1)
     with pytest.raises(ValueError, match="config differs"):
         _trainer(models, tmp_path / "r", resume=True, lr=5e-4)
+
+
+def test_interaction_every_n_steps_need_not_divide_an_epoch(models, tmp_path):
+    # 3 steps per epoch, the cosine every 2: epoch 2 computes it at its second step
+    # (step 3), which used to crash the Trainer's per-epoch loss averaging.
+    trainer = _trainer(models, tmp_path / "run", grad_interaction_every=2)
+    trainer.train()
+    assert trainer.stepper.steps == 6
+    logs = _scalars(tmp_path / "run")
+    assert len(logs["train/grad_cosine_video_action"]) == 3  # steps 0, 2, 4
+    assert len(logs["train/loss_video"]) == 6

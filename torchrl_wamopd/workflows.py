@@ -33,6 +33,7 @@ __all__ = [
     "gap_recovery",
     "load_adapted",
     "opd_from_release",
+    "opd_trajectories",
     "quickstart",
     "release_horizon",
 ]
@@ -172,6 +173,31 @@ def evaluate_models(
         )
 
 
+def opd_trajectories(horizon: int, *, contexts: int | None = None) -> dict:
+    """OPD trajectories (and contexts) for episodes of ``horizon`` macro-steps.
+
+    The paper's package is 8 trajectories x 20 macro-steps = 160 contexts. For another
+    horizon it becomes ``round(160 / horizon)`` whole trajectories; a given
+    ``contexts`` is kept and shared by the fewest trajectories of at most ``horizon``
+    macro-steps each.
+
+    Examples:
+        >>> opd_trajectories(20), opd_trajectories(32), opd_trajectories(62)
+        ({'num_trajectories': 8, 'contexts': 160}, {'num_trajectories': 5, 'contexts': 160}, {'num_trajectories': 3, 'contexts': 186})
+        >>> opd_trajectories(62, contexts=124), opd_trajectories(62, contexts=160)
+        ({'num_trajectories': 2, 'contexts': 124}, {'num_trajectories': 3, 'contexts': 160})
+        >>> opd_trajectories(62, contexts=200)  # (4 x 50, not 3 x 66 > 62)
+        {'num_trajectories': 4, 'contexts': 200}
+    """
+    if contexts is not None:
+        return {
+            "num_trajectories": max(1, -(-int(contexts) // int(horizon))),  # ceil
+            "contexts": int(contexts),
+        }
+    n = max(1, round(OPDConfig().contexts / int(horizon)))
+    return {"num_trajectories": n, "contexts": n * int(horizon)}
+
+
 def quickstart(
     task: str = "PushCube-v1",
     *,
@@ -188,8 +214,10 @@ def quickstart(
 
     ``max_macro_steps`` (``None``: the release's horizon, :func:`release_horizon`) is the
     evaluation episode length; OPD trajectories have the same length, so when it is
-    not 20 the paper's 160 contexts come from ``160 // max_macro_steps`` trajectories
-    (unless ``opd_overrides`` sets ``num_trajectories``).
+    not 20 the paper's 8 x 20 = 160 contexts become ``round(160 / max_macro_steps)``
+    whole trajectories (DrawSVG-v1's 62 macro-steps: 3 trajectories, 186 contexts),
+    unless ``opd_overrides`` sets ``num_trajectories`` (see :func:`opd_trajectories`
+    for a given ``contexts``).
 
     Returns a summary with per-policy success, paired statistics and gap recovery.
     """
@@ -201,8 +229,7 @@ def quickstart(
         max_macro_steps = release_horizon(card)
     overrides = dict(opd_overrides or {})
     if "num_trajectories" not in overrides:
-        contexts = int(overrides.get("contexts", OPDConfig().contexts))
-        overrides["num_trajectories"] = max(1, contexts // int(max_macro_steps))
+        overrides.update(opd_trajectories(max_macro_steps, contexts=overrides.get("contexts")))
     models: dict[str, WorldActionModel] = {"teacher": teacher, "released": student}
     opd_summaries = {}
     for mode in modes:

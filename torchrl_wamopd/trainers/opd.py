@@ -137,11 +137,14 @@ class OPDOptimizationStepper(OptimizationStepper):
         out = losses.detach().clone()
         out.set("loss_total", total.detach())
         out.set("grad_norm", torch.as_tensor(float(gn)))
-        for k, v in metrics.items():
-            out.set(k, v)
         log = getattr(trainer, "_log_scalars", None)
         if log is not None:
-            log({f"train/{k}": float(v) for k, v in out.items() if v.numel() == 1}, step=self.steps)
+            scalars = {f"train/{k}": float(v) for k, v in out.items() if v.numel() == 1}
+            log(
+                {**scalars, **{f"train/{k}": float(v) for k, v in metrics.items()}}, step=self.steps
+            )
+        # (the every-N metrics are logged, not returned: the Trainer averages the returned
+        # entries over an epoch's steps and needs the same keys at every step)
         return out
 
     def state_dict(self) -> dict[str, Any]:
