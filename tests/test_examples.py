@@ -66,3 +66,20 @@ def test_labelling_throughput_smallest(capsys):
                                                       rel_tol=1e-2)  # fmt: skip
     assert re.search(r"teacher share of label \+ OPD epoch: \d+\.\d%", printed), printed
     assert 0 < res["teacher_share"] < 1 and math.isnan(res["collect_s"])
+
+
+def test_bc_ceiling_trains_and_evaluates_on_real_demos(tmp_path, capsys):
+    from torchrl_wamopd.envs import generate_demos
+
+    generate_demos("PickCube-v1", 1, out_dir=tmp_path / "d", image_size=16, progress=False)
+    spec = importlib.util.spec_from_file_location(
+        "bc_ceiling", ROOT / "benchmarks" / "bc_ceiling.py"
+    )
+    bench = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(bench)
+    res = bench.main(["--demos", str(tmp_path / "d"), "--iters", "3", "--batch-size", "4",
+                      "--seeds", "2", "--max-macro-steps", "2"])  # fmt: skip
+    printed = capsys.readouterr().out
+    assert res["episodes"] == 2 and res["demos"] == 1
+    assert f"PickCube-v1: success {res['successes']}/2, grasped {res['grasped']}/2" in printed
+    assert printed.count("'seed': 9000") == 2  # one row per screening seed
