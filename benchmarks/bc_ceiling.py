@@ -28,6 +28,7 @@ import time
 import torch
 from torch import nn
 from torchrl.envs.utils import step_mdp
+from tqdm.auto import tqdm
 
 from torchrl_wamopd.envs import ManiSkillEnv, load_demos, read_demo_metadata
 
@@ -102,8 +103,6 @@ def main(argv=None) -> dict:
     net = PixelBC(low.shape[-1], act.shape[1], act.shape[2], size)
     opt = torch.optim.Adam(net.parameters(), lr=args.lr)
     n, t0 = data.shape[0], time.time()
-    from tqdm.auto import tqdm
-
     bar = tqdm(range(args.iters), desc=f"pixel BC {task}")
     for _ in bar:
         idx = torch.randint(0, n, (args.batch_size,), generator=gen)

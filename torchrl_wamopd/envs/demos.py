@@ -105,8 +105,7 @@ def _solver(task: str):
         raise ValueError(f"no motion planner registered for task {task!r}; have {DEMO_TASKS}")
     from mani_skill.examples.motionplanning.panda import solutions
 
-    if spec.planner in ("solveDrawTriangle", "solveDrawSVG"):
-        _repair_stick_planner()
+    _repair_stick_planner()  # (a no-op once done, or where ManiSkill has no such bug)
     return getattr(solutions, spec.planner)
 
 

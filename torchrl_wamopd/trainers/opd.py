@@ -139,10 +139,8 @@ class OPDOptimizationStepper(OptimizationStepper):
         out.set("grad_norm", torch.as_tensor(float(gn)))
         log = getattr(trainer, "_log_scalars", None)
         if log is not None:
-            scalars = {f"train/{k}": float(v) for k, v in out.items() if v.numel() == 1}
-            log(
-                {**scalars, **{f"train/{k}": float(v) for k, v in metrics.items()}}, step=self.steps
-            )
+            scalars = {k: v for k, v in out.items() if v.numel() == 1} | metrics
+            log({f"train/{k}": float(v) for k, v in scalars.items()}, step=self.steps)
         # (the every-N metrics are logged, not returned: the Trainer averages the returned
         # entries over an epoch's steps and needs the same keys at every step)
         return out
