@@ -455,6 +455,7 @@ def test_task_functions_agree_on_torch_and_numpy_reads():
                 cond_t = spec.task_cond(base)
                 cond_n = spec.task_cond(base, read=NUMPY_READ)
                 assert isinstance(cond_n, np.ndarray) and np.array_equal(cond_n, cond_t.numpy())
+                assert cond_t.shape == (1, spec.task_cond_dim), task
             else:
                 cond_t, cond_n = torch.zeros(1, 3), np.zeros((1, 3), np.float32)
             d_t = spec.distance(base, cond_t)
@@ -463,6 +464,26 @@ def test_task_functions_agree_on_torch_and_numpy_reads():
             assert isinstance(d_n, np.ndarray) and d_n.shape == (1,), task
             np.testing.assert_allclose(d_n, d_t.numpy(), rtol=1e-6, atol=1e-7, err_msg=task)
         env.close()
+
+
+def test_draw_triangle_task_cond_is_its_corners_in_drawing_order():
+    # G = 6: the goal triangle's corners (x, y), vertex 0 first, as the planner draws.
+    env = ManiSkillEnv("DrawTriangle-v1", obs_mode="state")
+    assert env.observation_spec["task_cond"].shape == (1, 6)
+    conds = []
+    for seed in (0, 1):
+        td = env.reset(seed=seed)
+        corners = env.unwrapped.vertices[0, :, :2].float().reshape(1, 6)
+        assert torch.equal(td["task_cond"], corners)
+        conds.append(td["task_cond"])
+        td = env.rand_step(td)
+        assert torch.equal(td["next", "task_cond"], corners)  # fixed within an episode
+    assert not torch.equal(*conds)  # a new triangle per scene
+    # and one side of the equilateral goal is about as long as the others
+    c = conds[0].reshape(3, 2)
+    sides = (c - c.roll(1, 0)).norm(dim=-1)
+    assert float(sides.max() - sides.min()) < 1e-4
+    env.close()
 
 
 def test_drawing_task_step_limit_is_a_clear_error():

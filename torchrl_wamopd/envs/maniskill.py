@@ -19,7 +19,7 @@ from tensordict import TensorDict, TensorDictBase
 from torchrl.data import Bounded, Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase
 
-from torchrl_wamopd.envs.tasks import NUMPY_READ, TASK_COND_DIM, get_task_spec
+from torchrl_wamopd.envs.tasks import NUMPY_READ, get_task_spec
 
 __all__ = ["ManiSkillEnv", "ManiSkillWrapper", "check_task_assets", "SUPPORTED_OBS_MODES"]
 
@@ -261,7 +261,7 @@ class ManiSkillWrapper(EnvBase):
         self._proprio_in_state = None
         # state mode: whether ``_flat_state`` was checked equal to ManiSkill's flattening
         self._fast_flatten = False
-        self._zero_cond = torch.zeros(self.num_envs, TASK_COND_DIM, device=ms_device)
+        self._zero_cond = torch.zeros(self.num_envs, self._task_spec.task_cond_dim, device=ms_device)
         self._scene_seed = torch.zeros(self.num_envs, dtype=torch.int64, device=ms_device)
         self._false = torch.zeros(self.num_envs, dtype=torch.bool, device=ms_device)
         self._obs_key = "pixels" if obs_mode == "rgb" else "observation"
@@ -299,7 +299,7 @@ class ManiSkillWrapper(EnvBase):
         }
         if self.task_info:
             obs["task_cond"] = Unbounded(
-                shape=(B, TASK_COND_DIM), dtype=torch.float32, device=self.device
+                shape=(B, self._task_spec.task_cond_dim), dtype=torch.float32, device=self.device
             )
             info["progress"] = Unbounded(shape=(B, 1), dtype=torch.float32, device=self.device)
         obs["info"] = Composite(info, shape=(B,), device=self.device)

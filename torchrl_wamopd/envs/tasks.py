@@ -7,7 +7,7 @@ solution generates its demonstrations. Unregistered tasks still run in
 :class:`~torchrl_wamopd.envs.ManiSkillEnv`: their ``"task_cond"`` is zeros and
 their progress is NaN.
 
-| task | task_cond (G = 3) | progress: fractional reduction of | planner |
+| task | task_cond (G = 3 unless noted) | progress: fractional reduction of | planner |
 |---|---|---|---|
 | PickCube-v1 | goal position (the goal marker is hidden from the camera) | cube-to-goal distance (3-D) | ``solvePickCube`` |
 | PushCube-v1 | zeros (the goal region is visible) | cube-to-goal distance (x-y) | ``solvePushCube`` |
@@ -15,7 +15,7 @@ their progress is NaN.
 | PullCube-v1 | zeros (the goal region is visible) | cube-to-goal distance (x-y) | ``solvePullCube`` |
 | LiftPegUpright-v1 | zeros (upright is the only goal) | peg tilt ``1 - |cos|`` from vertical plus its height error | ``solveLiftPegUpright`` |
 | PlaceSphere-v1 | zeros (the bin is visible) | sphere to its resting pose in the bin (3-D) | ``solvePlaceSphere`` |
-| DrawTriangle-v1 | the vertex the drawing starts at (the outline is visible, but its three-fold symmetry hides which vertex the demos start from) | uncovered fraction of the goal outline's 153 points | ``solveDrawTriangle`` |
+| DrawTriangle-v1 | G = 6: the goal triangle's three corners (x, y) in drawing order (the outline is visible, but its three-fold symmetry hides which corner the demos start from, and one corner alone leaves the turn open) | uncovered fraction of the goal outline's 153 points | ``solveDrawTriangle`` |
 | DrawSVG-v1 | zeros (the goal outline is visible) | uncovered fraction of the goal outline's points | ``solveDrawSVG`` |
 
 The drawing tasks use ManiSkill's ``panda_stick`` robot (7 arm joints, no gripper: the
@@ -34,7 +34,7 @@ import numpy as np
 import torch
 
 TASK_COND_DIM = 3
-"""Width G of ``"task_cond"`` for every task (zeros where nothing is hidden)."""
+"""Default width G of ``"task_cond"`` (zeros where nothing is hidden); ``TaskSpec.task_cond_dim``."""
 
 
 @dataclass(frozen=True)
@@ -42,9 +42,9 @@ class TaskSpec:
     """What the env exposes for one task.
 
     Attributes:
-        task_cond: maps the unwrapped ManiSkill env to a ``[B, 3]`` tensor of
-            hidden task information, or ``None`` for zeros.
-        distance: maps ``(unwrapped env, task_cond [B, 3])`` to a ``[B]``
+        task_cond: maps the unwrapped ManiSkill env to a ``[B, G]`` tensor of
+            hidden task information (``G = task_cond_dim``), or ``None`` for zeros.
+        distance: maps ``(unwrapped env, task_cond [B, G])`` to a ``[B]``
             object-to-goal distance (``task_cond`` is this step's, so a goal it
             holds is not read twice); progress is ``clamp(1 - d / d_reset, 0, 1)``.
             ``None``: progress is NaN.
@@ -54,6 +54,7 @@ class TaskSpec:
         any_array: both functions take a ``read=`` keyword (:data:`TORCH_READ` by
             default, :data:`NUMPY_READ` on one CPU env) and work on what it returns.
             Leave ``False`` for functions written for torch only.
+        task_cond_dim: width G of ``"task_cond"`` (default :data:`TASK_COND_DIM`).
         max_control_steps: the longest episode the ManiSkill task itself can run
             (``None``: no limit); :class:`~torchrl_wamopd.envs.ManiSkillEnv` refuses a
             longer ``max_episode_steps``.
@@ -65,6 +66,7 @@ class TaskSpec:
     description: str = ""
     any_array: bool = False
     max_control_steps: int | None = None
+    task_cond_dim: int = TASK_COND_DIM
 
 
 def actor_position(actor) -> torch.Tensor:
@@ -174,10 +176,13 @@ def _place_sphere_distance(env, _cond=None, read=TORCH_READ):
     return _norm(read.position(env.obj) - target)
 
 
-def _draw_start(env, read=TORCH_READ):
-    # The planner draws vertex 0 -> 1 -> 2 -> 0; the outline looks the same turned by
-    # 120 degrees, so the frames alone cannot tell which vertex comes first.
-    return read.tensor(env.vertices[:, 0].float())
+def _draw_corners(env, read=TORCH_READ):
+    # The planner draws vertex 0 -> 1 -> 2 -> 0. The outline looks the same turned by
+    # 120 degrees, so the frames cannot tell which vertex comes first, and a start
+    # vertex alone leaves the turn open (teachers given only vertex 0 ignored their
+    # frames and traced an average triangle). So the goal is the three corners (x, y)
+    # in drawing order, like PickCube's hidden goal position; z is the canvas height.
+    return read.tensor(env.vertices[:, :, :2].float()).reshape(-1, 6)
 
 
 def _draw_uncovered(env, _cond=None, read=TORCH_READ):
@@ -226,12 +231,13 @@ TASKS: dict[str, TaskSpec] = {
         description="task_cond = zeros (bin visible); progress = sphere to its pose in the bin",
     ),
     "DrawTriangle-v1": TaskSpec(
-        task_cond=_draw_start,
+        task_cond=_draw_corners,
+        task_cond_dim=6,
         distance=_draw_uncovered,
         planner="solveDrawTriangle",
         any_array=True,
         max_control_steps=300,
-        description="task_cond = first vertex of the drawing; progress = fraction of the outline drawn",
+        description="task_cond = the goal triangle's corners (x, y) in drawing order; progress = fraction of the outline drawn",
     ),
     "DrawSVG-v1": TaskSpec(
         distance=_draw_uncovered,
