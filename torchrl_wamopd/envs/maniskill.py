@@ -261,7 +261,9 @@ class ManiSkillWrapper(EnvBase):
         self._proprio_in_state = None
         # state mode: whether ``_flat_state`` was checked equal to ManiSkill's flattening
         self._fast_flatten = False
-        self._zero_cond = torch.zeros(self.num_envs, self._task_spec.task_cond_dim, device=ms_device)
+        self._zero_cond = torch.zeros(
+            self.num_envs, self._task_spec.task_cond_dim, device=ms_device
+        )
         self._scene_seed = torch.zeros(self.num_envs, dtype=torch.int64, device=ms_device)
         self._false = torch.zeros(self.num_envs, dtype=torch.bool, device=ms_device)
         self._obs_key = "pixels" if obs_mode == "rgb" else "observation"
