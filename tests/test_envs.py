@@ -457,7 +457,8 @@ def test_task_functions_agree_on_torch_and_numpy_reads():
                 assert isinstance(cond_n, np.ndarray) and np.array_equal(cond_n, cond_t.numpy())
                 assert cond_t.shape == (1, spec.task_cond_dim), task
             else:
-                cond_t, cond_n = torch.zeros(1, 3), np.zeros((1, 3), np.float32)
+                G = spec.task_cond_dim
+                cond_t, cond_n = torch.zeros(1, G), np.zeros((1, G), np.float32)
             d_t = spec.distance(base, cond_t)
             d_n = spec.distance(base, cond_n, read=NUMPY_READ)
             assert isinstance(d_t, torch.Tensor) and d_t.shape == (1,), task

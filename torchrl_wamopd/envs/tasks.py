@@ -182,7 +182,8 @@ def _draw_corners(env, read=TORCH_READ):
     # vertex alone leaves the turn open (teachers given only vertex 0 ignored their
     # frames and traced an average triangle). So the goal is the three corners (x, y)
     # in drawing order, like PickCube's hidden goal position; z is the canvas height.
-    return read.tensor(env.vertices[:, :, :2].float()).reshape(-1, 6)
+    corners = read.tensor(env.vertices[:, :, :2].float())
+    return corners.reshape(corners.shape[0], -1)
 
 
 def _draw_uncovered(env, _cond=None, read=TORCH_READ):
