@@ -7,6 +7,7 @@ Examples:
 """
 
 from torchrl_wamopd.evaluation.paired import PairedResult, paired_evaluate, policy_fingerprint
+from torchrl_wamopd.evaluation.plan_quality import PlanRecorder, plan_quality, plan_reliance
 from torchrl_wamopd.evaluation.plan_strips import PlanStripRecorder, to_uint8_frames
 from torchrl_wamopd.evaluation.plots import plot_plan_strip, plot_success_bars
 from torchrl_wamopd.evaluation.reliance import ABLATIONS, input_reliance
@@ -23,6 +24,7 @@ from torchrl_wamopd.evaluation.statistics import (
 __all__ = [
     "ABLATIONS",
     "PairedResult",
+    "PlanRecorder",
     "PlanStripRecorder",
     "binomial_cdf",
     "binomial_two_sided_p",
@@ -33,6 +35,8 @@ __all__ = [
     "mcnemar_exact",
     "paired_bootstrap_ci",
     "paired_evaluate",
+    "plan_quality",
+    "plan_reliance",
     "plot_plan_strip",
     "plot_success_bars",
     "policy_fingerprint",

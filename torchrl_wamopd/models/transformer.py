@@ -59,6 +59,12 @@ class WAMConfig:
             masks those tokens out, so the next chunk must be read from the frames
             and proprio: with past actions visible, a behaviour-cloned WAM learns to
             continue them ("copycat") and ignores the image.
+        plan_residual: the video branch is a world model in *residual* space: its
+            flow runs on the normalised change from the latest history latent, and
+            its head predicts that change's clean value (x0-prediction) rather than
+            a velocity, so a head that outputs zero plans "the latest frame again"
+            (the copy baseline) and every improvement is a prediction of motion.
+            ``False`` is the original velocity head on absolute latents.
 
     Examples:
         >>> WAMConfig(num_blocks=1, width=32, num_heads=2).latent_shape
@@ -79,6 +85,7 @@ class WAMConfig:
     patch_size: int = 2
     mlp_ratio: float = 4.0
     history_actions: bool = True
+    plan_residual: bool = False
 
     def __post_init__(self):
         if self.width % self.num_heads:
@@ -233,6 +240,10 @@ class WorldActionTransformer(nn.Module):
         self.action_head = nn.Sequential(
             nn.LayerNorm(d, elementwise_affine=False, eps=1e-6), nn.Linear(d, c.action_dim)
         )
+        if c.plan_residual:
+            # start as the copy-latest-frame world model; training adds the motion
+            nn.init.zeros_(self.video_head[1].weight)
+            nn.init.zeros_(self.video_head[1].bias)
 
     # -- token helpers ------------------------------------------------------------------
     def _patchify(self, z: torch.Tensor) -> torch.Tensor:
@@ -319,7 +330,7 @@ class WorldActionTransformer(nn.Module):
         return x
 
     # -- public API -----------------------------------------------------------------------
-    def video_velocity(
+    def video_head_output(
         self,
         *,
         hist_latents: torch.Tensor,
@@ -330,16 +341,9 @@ class WorldActionTransformer(nn.Module):
         x_video: torch.Tensor,
         sigma: torch.Tensor,
     ) -> torch.Tensor:
-        """Video velocity ``v_vid(x_sigma, sigma, h)`` ``[B, F, C, h, w]`` (paper eq. cfm).
+        """Raw video head output ``[B, F, C, h, w]``: a velocity, or (``plan_residual``) x0.
 
-        Args:
-            hist_latents: ``[B, K, C, h, w]`` normalised history latents.
-            hist_actions: ``[B, K, H, A]`` normalised executed chunks.
-            hist_mask: ``[B, K]`` bool validity.
-            proprio: ``[B, P]`` normalised proprioception.
-            task_cond: ``[B, G]`` task conditioning.
-            x_video: ``[B, F, C, h, w]`` noisy plan at level ``sigma``.
-            sigma: ``[B]`` noise levels in ``[0, 1]``.
+        Arguments as in :meth:`video_velocity`.
         """
         c = self.config
         b = x_video.shape[0]
@@ -358,6 +362,35 @@ class WorldActionTransformer(nn.Module):
         x = self._run(tokens, slots, valid, groups, mods)
         out = self.video_head(x[:, -nplan:]).view(b, c.plan_frames, c.patches_per_frame, -1)
         return self._unpatchify(out)
+
+    def video_velocity(self, *, x_video: torch.Tensor, sigma: torch.Tensor, **context):
+        """Video velocity ``v_vid(x_sigma, sigma, h)`` ``[B, F, C, h, w]`` (paper eq. cfm).
+
+        With ``plan_residual`` the head predicts the clean endpoint ``x0`` and the
+        velocity is derived, ``v = (x_sigma - x0) / sigma`` (sigma floored at 1e-4).
+
+        Args:
+            hist_latents: ``[B, K, C, h, w]`` normalised history latents.
+            hist_actions: ``[B, K, H, A]`` normalised executed chunks.
+            hist_mask: ``[B, K]`` bool validity.
+            proprio: ``[B, P]`` normalised proprioception.
+            task_cond: ``[B, G]`` task conditioning.
+            x_video: ``[B, F, C, h, w]`` noisy plan at level ``sigma`` (in residual
+                space when ``plan_residual``).
+            sigma: ``[B]`` noise levels in ``[0, 1]``.
+        """
+        out = self.video_head_output(x_video=x_video, sigma=sigma, **context)
+        if not self.config.plan_residual:
+            return out
+        s = sigma.reshape(-1, *([1] * (x_video.ndim - 1))).clamp_min(1e-4)
+        return (x_video - out) / s
+
+    def video_clean(self, *, x_video: torch.Tensor, sigma: torch.Tensor, **context):
+        """Clean-endpoint estimate ``x0 = x_sigma - sigma v`` (the head itself when residual)."""
+        out = self.video_head_output(x_video=x_video, sigma=sigma, **context)
+        if self.config.plan_residual:
+            return out
+        return x_video - sigma.reshape(-1, *([1] * (x_video.ndim - 1))) * out
 
     def action_velocity(
         self,

@@ -142,6 +142,9 @@ class WorldActionModel(TensorDictModuleBase):
         self.register_buffer("action_std", torch.ones(c.action_dim))
         self.register_buffer("proprio_mean", torch.zeros(max(c.proprio_dim, 0)))
         self.register_buffer("proprio_std", torch.ones(max(c.proprio_dim, 0)))
+        if c.plan_residual:
+            # per-channel std of (next latent - latest latent): the residual flow's unit
+            self.register_buffer("plan_delta_std", torch.ones(c.latent_channels))
         k = self.keys
         self.in_keys = [k.hist_latents, k.hist_actions, k.hist_mask, k.proprio]
         if c.task_cond_dim > 0:
@@ -181,14 +184,22 @@ class WorldActionModel(TensorDictModuleBase):
         action_std: torch.Tensor | None = None,
         proprio_mean: torch.Tensor | None = None,
         proprio_std: torch.Tensor | None = None,
+        plan_delta_std: torch.Tensor | None = None,
         min_std: float = 1e-3,
     ) -> WorldActionModel:
-        """Set the action / proprio statistics (env units); stds are floored at ``min_std``."""
+        """Set the action / proprio statistics (env units); stds are floored at ``min_std``.
+
+        ``plan_delta_std`` ``[C]`` (residual plans only): per-channel std of the change
+        from the latest history latent to the next one, the unit of the residual flow.
+        """
+        if plan_delta_std is not None and not self.config.plan_residual:
+            raise ValueError("plan_delta_std needs a WAMConfig with plan_residual=True")
         for name, value in (
             ("action_mean", action_mean),
             ("action_std", action_std),
             ("proprio_mean", proprio_mean),
             ("proprio_std", proprio_std),
+            ("plan_delta_std", plan_delta_std),
         ):
             if value is None:
                 continue
@@ -264,6 +275,29 @@ class WorldActionModel(TensorDictModuleBase):
         sigma = torch.as_tensor(sigma, dtype=torch.float32, device=device)
         return sigma.expand(n) if sigma.ndim == 0 else sigma.reshape(n)
 
+    def _plan_frame(self, ctx: dict) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(latest history latent [N, 1, C, h, w], delta std [1, 1, C, 1, 1])``."""
+        anchor = ctx["hist_latents"][:, -1:]
+        return anchor, self.plan_delta_std.view(1, 1, -1, 1, 1)
+
+    def to_flow(self, td, plan: torch.Tensor) -> torch.Tensor:
+        """Latent-space plan ``[N, F, C, h, w]`` -> the space the video flow runs in.
+
+        Residual models: ``(plan - latest latent) / plan_delta_std``; otherwise identity.
+        ``td`` is the context (a td or a :meth:`context` dict).
+        """
+        if not self.config.plan_residual:
+            return plan
+        anchor, std = self._plan_frame(self.context(td))
+        return (plan - anchor) / std
+
+    def from_flow(self, td, x: torch.Tensor) -> torch.Tensor:
+        """Inverse of :meth:`to_flow`: flow-space ``x`` -> latent-space plan."""
+        if not self.config.plan_residual:
+            return x
+        anchor, std = self._plan_frame(self.context(td))
+        return anchor + std * x
+
     def video_velocity(self, td, x_video: torch.Tensor, sigma) -> torch.Tensor:
         """``v_vid(x_sigma, sigma, h)`` ``[N, F, C, h, w]`` (paper eq. cfm); ``td`` or a context dict."""
         ctx = self.context(td)
@@ -288,9 +322,15 @@ class WorldActionModel(TensorDictModuleBase):
     def video_endpoint(self, td, x_video: torch.Tensor, sigma) -> torch.Tensor:
         """Clean-endpoint estimate ``f_vid(x_sigma, sigma)`` under this model's parameterisation.
 
-        consistency: Karras ``c_skip x - c_out v``; euler: ``x - sigma v``.
+        consistency: Karras ``c_skip x - c_out v``; euler: ``x - sigma v``. Residual
+        models (``plan_residual``) predict the endpoint directly, for both samplers
+        (``x`` itself at sigma = 0, the boundary condition). In flow space.
         """
         s = self._sigma(sigma, x_video.shape[0], x_video.device)
+        if self.config.plan_residual:
+            ctx = self.context(td)
+            x0 = self.network.video_clean(**ctx, x_video=x_video, sigma=s)
+            return torch.where((s > 0).view(-1, 1, 1, 1, 1), x0, x_video)
         v = self.video_velocity(td, x_video, s)
         s = s.view(-1, 1, 1, 1, 1)
         if self.sampler == "consistency":
@@ -310,7 +350,7 @@ class WorldActionModel(TensorDictModuleBase):
     def sample_video(
         self, td, noise: torch.Tensor, *, num_steps: int | None = None
     ) -> torch.Tensor:
-        """Video plan ``z`` ``[N, F, C, h, w]`` from ``noise`` (model space)."""
+        """Video plan ``z`` ``[N, F, C, h, w]`` (latent space) from flow-space ``noise``."""
         ctx = self.context(td)
         steps = num_steps if num_steps is not None else self.video_steps
         n = noise.shape[0]
@@ -320,12 +360,12 @@ class WorldActionModel(TensorDictModuleBase):
             for i in range(steps):
                 z = self.video_endpoint(ctx, x, sig[i].expand(n))
                 x = (1 - sig[i + 1]) * z + sig[i + 1] * noise
-            return z
+            return self.from_flow(ctx, z)
         sig = shifted_sigmas(steps, self.video_shift, device=noise.device)
         x = noise
         for i in range(steps):
             x = x + (sig[i + 1] - sig[i]) * self.video_velocity(ctx, x, sig[i].expand(n))
-        return x
+        return self.from_flow(ctx, x)
 
     def sample_action(
         self, td, plan: torch.Tensor, noise: torch.Tensor, *, num_steps: int | None = None

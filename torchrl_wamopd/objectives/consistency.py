@@ -132,7 +132,12 @@ class WAMConsistencyLoss(LossModule):
             raise ValueError(f"the student needs sampler='consistency', got {student.sampler!r}")
         if penalty not in PENALTIES:
             raise ValueError(f"penalty must be one of {PENALTIES}, got {penalty!r}")
-        for buf in ("action_mean", "action_std", "proprio_mean", "proprio_std"):
+        if student.config.plan_residual != teacher.config.plan_residual:
+            raise ValueError("student and teacher differ in WAMConfig.plan_residual")
+        bufs = ["action_mean", "action_std", "proprio_mean", "proprio_std"]
+        if student.config.plan_residual:
+            bufs.append("plan_delta_std")
+        for buf in bufs:
             if not torch.allclose(getattr(student, buf), getattr(teacher, buf)):
                 raise ValueError(
                     f"student and teacher differ in {buf}; copy the teacher's statistics"
@@ -189,9 +194,11 @@ class WAMConsistencyLoss(LossModule):
         s_v, s_v1 = grid_v[n_v], grid_v[n_v + 1]
         s_a, s_a1 = grid_a[n_a], grid_a[n_a + 1]
         bv = (b, *([1] * (x0_v.ndim - 1)))
-        x_v = (1 - s_v.view(bv)) * x0_v + s_v.view(bv) * e_v
-        x_a = (1 - s_a.view(b, 1, 1)) * x0_a + s_a.view(b, 1, 1) * e_a
         view = model_view(teacher, td, k, name)
+        # the video flow's own space (residual models: change from the latest latent)
+        r0 = teacher.to_flow(teacher.context(view), x0_v)
+        x_v = (1 - s_v.view(bv)) * r0 + s_v.view(bv) * e_v
+        x_a = (1 - s_a.view(b, 1, 1)) * x0_a + s_a.view(b, 1, 1) * e_a
         with torch.no_grad():
             t_ctx = teacher.context(view)
             x_v1 = x_v + (s_v1 - s_v).view(bv) * teacher.video_velocity(t_ctx, x_v, s_v)

@@ -30,6 +30,18 @@ class WAMFlowMatchingLoss(LossModule):
     ground-truth next latent (teacher forcing). Actions are compared in the model's
     normalised space.
 
+    Residual world models (``WAMConfig.plan_residual``) run the video flow on the
+    normalised change from the latest history latent (:meth:`WorldActionModel.to_flow`)
+    and regress their clean prediction directly: the video term is then
+    ``||x0_hat(x_sigma, sigma) - x0||^2`` (the velocity error weighted by sigma^2, which
+    stays finite as sigma -> 0).
+
+    Plan mixing (``plan_mix`` = p > 0): each context's action branch is conditioned,
+    with probability p, on the model's own detached plan estimate ``x0_hat`` from the
+    same video forward pass instead of the real next latent, so that the action decoder
+    reads the plan (inverse dynamics from the real future) and tolerates generated plans
+    (the plans it will be given at deployment). No extra forward pass.
+
     Randomness: ``(sigma, eps)`` are read from ``("fm", "sigma_video")`` ``[B]``,
     ``("fm", "noise_video")``, ``("fm", "sigma_action")``, ``("fm", "noise_action")`` when
     present, else drawn from ``generator``.
@@ -41,6 +53,8 @@ class WAMFlowMatchingLoss(LossModule):
         video_coeff: weight of ``loss_video_fm``.
         action_coeff: weight of ``loss_action_fm``.
         video_shift / action_shift: sigma shifts (default: the model's sampler shifts).
+        plan_mix: probability of conditioning the action on the model's own detached
+            plan estimate rather than the real next latent (0: pure teacher forcing).
         reduction: ``"mean"`` | ``"sum"`` | ``"none"``.
         generator: draws sigma and eps when not given.
 
@@ -69,6 +83,7 @@ class WAMFlowMatchingLoss(LossModule):
             target_video: ground-truth next latent ``[B, F, C, h, w]``.
             target_action: ground-truth executed chunk ``[B, H, A]`` (env units).
             sigma_video, noise_video, sigma_action, noise_action: optional explicit randomness.
+            plan_draw: optional ``[B]`` uniforms deciding plan mixing (``< plan_mix``: own plan).
             collector_mask: optional ``[B]`` padding mask (True = real).
             action_mask: optional ``[H]`` / ``[B, H]`` mask of real actions.
         """
@@ -84,6 +99,7 @@ class WAMFlowMatchingLoss(LossModule):
         noise_video: NestedKey = ("fm", "noise_video")
         sigma_action: NestedKey = ("fm", "sigma_action")
         noise_action: NestedKey = ("fm", "noise_action")
+        plan_draw: NestedKey = ("fm", "plan_draw")
         collector_mask: NestedKey = ("collector", "mask")
         action_mask: NestedKey = "action_mask"
 
@@ -102,12 +118,19 @@ class WAMFlowMatchingLoss(LossModule):
         action_coeff: float = 1.0,
         video_shift: float | None = None,
         action_shift: float | None = None,
+        plan_mix: float = 0.0,
         reduction: str = "mean",
         generator: torch.Generator | None = None,
     ):
         super().__init__()
         if not isinstance(model, WorldActionModel):
             raise TypeError(f"model must be a WorldActionModel, got {type(model)}")
+        if not 0.0 <= float(plan_mix) <= 1.0:
+            raise ValueError(f"plan_mix must be in [0, 1], got {plan_mix}")
+        for name, value in (("video_coeff", video_coeff), ("action_coeff", action_coeff)):
+            if not float(value) >= 0.0:
+                raise ValueError(f"{name} must be >= 0, got {value}")
+        self.plan_mix = float(plan_mix)
         self.convert_to_functional(model, "model_network")
         self.register_buffer("video_coeff", torch.tensor(float(video_coeff)))
         self.register_buffer("action_coeff", torch.tensor(float(action_coeff)))
@@ -156,12 +179,26 @@ class WAMFlowMatchingLoss(LossModule):
             s_v = self._sigma(td, k.sigma_video, b, self.video_shift, dev)
             e_v = self._draw(td, k.noise_video, x0_v.shape, dev)
             sv = s_v.view(b, *([1] * (x0_v.ndim - 1)))
-            v_vid = model.video_velocity(ctx, (1 - sv) * x0_v + sv * e_v, s_v)
-            err_v = (v_vid - (e_v - x0_v)) ** 2
+            r0 = model.to_flow(ctx, x0_v)
+            x_v = (1 - sv) * r0 + sv * e_v
+            if model.config.plan_residual:
+                x0_hat = model.network.video_clean(**ctx, x_video=x_v, sigma=s_v)
+                err_v = (x0_hat - r0) ** 2
+            else:
+                v_vid = model.video_velocity(ctx, x_v, s_v)
+                err_v = (v_vid - (e_v - r0)) ** 2
+                x0_hat = x_v - sv * v_vid
+            plan = x0_v
+            if self.plan_mix > 0:
+                draw = td.get(k.plan_draw, None)
+                if draw is None:
+                    draw = torch.rand(b, generator=self.generator)
+                own = (draw.reshape(b).to(dev) < self.plan_mix).view(sv.shape)
+                plan = torch.where(own, model.from_flow(ctx, x0_hat.detach()), x0_v)
             s_a = self._sigma(td, k.sigma_action, b, self.action_shift, dev)
             e_a = self._draw(td, k.noise_action, x0_a.shape, dev)
             sa = s_a.view(b, 1, 1)
-            v_act = model.action_velocity(ctx, x0_v, (1 - sa) * x0_a + sa * e_a, s_a)
+            v_act = model.action_velocity(ctx, plan, (1 - sa) * x0_a + sa * e_a, s_a)
             err_a = (v_act - (e_a - x0_a)) ** 2
         vid = masked_reduce(err_v, w.view(b, *([1] * (x0_v.ndim - 1))), self.reduction)
         act = masked_reduce(err_a, aw, self.reduction)

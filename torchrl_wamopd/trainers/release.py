@@ -94,8 +94,17 @@ class ReleaseConfig(JsonConfig):
     num_heads: int = 4
     patch_size: int = 4
     history_actions: bool = False  # see WAMConfig.history_actions (copycat)
+    # video branch as a residual world model (see WAMConfig.plan_residual)
+    plan_residual: bool = True
     # teacher (flow matching)
     pixel_shift: int = 4
+    # "episode": one random shift per episode and augmented copy, shared by every frame
+    # of it (current, history and next frame move together, so the next-frame target
+    # is a prediction, not noise); "frame": each frame shifted independently (before 0.2)
+    shift_mode: str = "episode"
+    # probability that a teacher training context's action branch reads the model's own
+    # detached plan estimate instead of the real next latent (WAMFlowMatchingLoss.plan_mix)
+    plan_mix: float = 0.5
     # Gaussian noise on the teacher's training proprio, in units of each dim's std
     # (0: off). Against a proprio shortcut: joint velocities foretell the next chunk.
     proprio_noise: float = 0.0
@@ -132,6 +141,12 @@ class ReleaseConfig(JsonConfig):
             raise ValueError(
                 f"ReleaseConfig.camera_fov={self.camera_fov} is not in (0, pi) radians"
             )
+        if self.shift_mode not in ("episode", "frame"):
+            raise ValueError(
+                f"ReleaseConfig.shift_mode={self.shift_mode!r} is not 'episode' or 'frame'"
+            )
+        if not 0.0 <= self.plan_mix <= 1.0:
+            raise ValueError(f"ReleaseConfig.plan_mix={self.plan_mix} is not in [0, 1]")
         if self.demo_max_steps < 1:
             raise ValueError(f"ReleaseConfig.demo_max_steps={self.demo_max_steps} is not positive")
         if not self.first_chunk_weight > 0:
@@ -168,19 +183,34 @@ class ReleaseConfig(JsonConfig):
             proprio_dim=proprio_dim,
             task_cond_dim=task_cond_dim,
             history_actions=self.history_actions,
+            plan_residual=self.plan_residual,
         )
 
 
 # ---------------------------------------------------------------------- data
-def _random_shift(frames: torch.Tensor, max_shift: int, gen: torch.Generator) -> torch.Tensor:
-    """DrQ-style random shift of uint8 ``[N, S, S, 3]`` frames (replicate padding)."""
+def _random_shift(
+    frames: torch.Tensor,
+    max_shift: int,
+    gen: torch.Generator | None = None,
+    *,
+    offsets: tuple[torch.Tensor, torch.Tensor] | None = None,
+) -> torch.Tensor:
+    """DrQ-style random shift of uint8 ``[N, S, S, 3]`` frames (replicate padding).
+
+    ``offsets``: per-frame ``(dx, dy)`` in ``[0, 2 * max_shift]`` (drawn from ``gen``
+    when absent), so that several frames can share one shift.
+    """
     if max_shift <= 0:
         return frames
     n, s = frames.shape[0], frames.shape[1]
     x = frames.permute(0, 3, 1, 2).float()
     x = torch.nn.functional.pad(x, (max_shift,) * 4, mode="replicate")
-    dx = torch.randint(0, 2 * max_shift + 1, (n,), generator=gen)
-    dy = torch.randint(0, 2 * max_shift + 1, (n,), generator=gen)
+    if offsets is None:
+        offsets = (
+            torch.randint(0, 2 * max_shift + 1, (n,), generator=gen),
+            torch.randint(0, 2 * max_shift + 1, (n,), generator=gen),
+        )
+    dx, dy = offsets
     out = torch.stack([x[i, :, dy[i] : dy[i] + s, dx[i] : dx[i] + s] for i in range(n)])
     return out.permute(0, 2, 3, 1).round().clamp(0, 255).to(torch.uint8)
 
@@ -194,11 +224,15 @@ def augmented_contexts(
     copies: int = 1,
     max_shift: int = 0,
     seed: int = 0,
+    shift_mode: str = "episode",
 ) -> TensorDict:
     """Training contexts (history + targets) from demo macro-steps, with shift augmentation.
 
-    Copy 0 is un-augmented; copies ``1..copies-1`` shift every frame (current and next)
-    independently by up to ``max_shift`` px before encoding.
+    Copy 0 is un-augmented; copies ``1..copies-1`` shift frames by up to ``max_shift``
+    px before encoding: with ``shift_mode="episode"`` one shift per episode and copy,
+    shared by all its frames (a context's history, current and next frame move
+    together, as a camera offset would); with ``"frame"`` every frame independently
+    (which turns the next-frame target into noise; kept to reproduce old releases).
 
     Examples:
         >>> demos = TensorDict({"pixels": torch.zeros(3, 16, 16, 3, dtype=torch.uint8),
@@ -217,10 +251,19 @@ def augmented_contexts(
     for c in range(copies):
         shift = 0 if c == 0 else max_shift
         data = demos.select(*keep).clone()
-        data.set("latent", codec.encode(_random_shift(demos["pixels"], shift, gen)))
-        data.set(
-            ("next", "latent"), codec.encode(_random_shift(demos["next", "pixels"], shift, gen))
-        )
+        if shift_mode == "episode" and shift > 0:
+            episodes, inverse = torch.unique(demos["episode"].reshape(-1), return_inverse=True)
+            d = torch.randint(0, 2 * shift + 1, (2, episodes.numel()), generator=gen)
+            offsets = (d[0][inverse], d[1][inverse])
+            cur = _random_shift(demos["pixels"], shift, offsets=offsets)
+            nxt = _random_shift(demos["next", "pixels"], shift, offsets=offsets)
+        elif shift_mode in ("episode", "frame"):
+            cur = _random_shift(demos["pixels"], shift, gen)
+            nxt = _random_shift(demos["next", "pixels"], shift, gen)
+        else:
+            raise ValueError(f"shift_mode must be 'episode' or 'frame', got {shift_mode!r}")
+        data.set("latent", codec.encode(cur))
+        data.set(("next", "latent"), codec.encode(nxt))
         ctx = build_history_contexts(data, history=history)
         if "action_mask" in data.keys():
             ctx.set("action_mask", data["action_mask"])
@@ -298,6 +341,7 @@ def fit_teacher(
     proprio_noise: float = 0.0,
     proprio_dropout: float = 0.0,
     first_chunk_weight: float = 1.0,
+    plan_mix: float = 0.0,
     progress: bool = True,
 ) -> tuple[WorldActionModel, list[float]]:
     """Train a teacher WAM by flow matching (teacher forcing) on demo contexts.
@@ -306,7 +350,8 @@ def fit_teacher(
     standard deviations to every minibatch's proprio; ``proprio_dropout`` > 0
     replaces a context's proprio by the data mean with that probability;
     ``first_chunk_weight`` != 1 draws contexts at ``"macro_step"`` 0 that many times
-    as often as the others.
+    as often as the others; ``plan_mix`` is :class:`WAMFlowMatchingLoss`'s. A residual
+    ``model_config`` gets its ``plan_delta_std`` from the contexts.
 
     Returns the teacher (``sampler="euler"``) and its per-step loss curve.
     """
@@ -316,10 +361,17 @@ def fit_teacher(
     )
     mean, std = _stats(contexts["target", "action_chunk"])
     pmean, pstd = _stats(contexts["proprio"])
+    delta_std = None
+    if model_config.plan_residual:
+        delta = contexts["target", "video_plan"] - contexts["history", "latents"][:, -1:]
+        delta_std = delta.transpose(0, 2).reshape(delta.shape[2], -1).std(1)
     teacher.set_normalization(
-        action_mean=mean, action_std=std, proprio_mean=pmean, proprio_std=pstd
+        action_mean=mean, action_std=std, proprio_mean=pmean, proprio_std=pstd,
+        plan_delta_std=delta_std,
+    )  # fmt: skip
+    loss = WAMFlowMatchingLoss(
+        teacher, plan_mix=plan_mix, generator=torch.Generator().manual_seed(seed + 1)
     )
-    loss = WAMFlowMatchingLoss(teacher, generator=torch.Generator().manual_seed(seed + 1))
     params = [p for p in teacher.parameters() if p.requires_grad]
     noise = pstd * proprio_noise if proprio_noise > 0 else None
     weight = None
@@ -467,7 +519,8 @@ def demo_contexts(
 ) -> TensorDict:
     """Augmented training contexts of the release (see :func:`augmented_contexts`)."""
     return augmented_contexts(demos, codec, history=config.history, copies=config.augment_copies,
-                              max_shift=config.pixel_shift, seed=config.seed)  # fmt: skip
+                              max_shift=config.pixel_shift, seed=config.seed,
+                              shift_mode=config.shift_mode)  # fmt: skip
 
 
 def train_teacher(config: ReleaseConfig, contexts: TensorDictBase, *, progress: bool = True):
@@ -480,7 +533,8 @@ def train_teacher(config: ReleaseConfig, contexts: TensorDictBase, *, progress: 
                        action_steps=config.teacher_action_steps, seed=config.seed,
                        proprio_noise=config.proprio_noise,
                        proprio_dropout=config.proprio_dropout,
-                       first_chunk_weight=config.first_chunk_weight, progress=progress)  # fmt: skip
+                       first_chunk_weight=config.first_chunk_weight,
+                       plan_mix=config.plan_mix, progress=progress)  # fmt: skip
 
 
 def train_student(config: ReleaseConfig, teacher: WorldActionModel, contexts: TensorDictBase, *,
@@ -496,7 +550,7 @@ _STAGE_FIELDS = {
     "codec": ("task", "num_demos", "demo_seed", "demo_max_steps", "action_chunk", "image_size", "camera_fov", "latent_channels",
               "latent_size", "codec_hidden", "codec_epochs", "codec_foreground_weight", "seed"),
     "teacher": ("history", "num_blocks", "width", "num_heads", "patch_size", "history_actions",
-                "pixel_shift", "proprio_noise", "proprio_dropout", "first_chunk_weight", "augment_copies", "teacher_steps", "teacher_batch_size",
+                "plan_residual", "shift_mode", "plan_mix", "pixel_shift", "proprio_noise", "proprio_dropout", "first_chunk_weight", "augment_copies", "teacher_steps", "teacher_batch_size",
                 "teacher_lr", "teacher_video_steps", "teacher_action_steps"),
     "student": ("student_steps", "student_batch_size", "student_lr"),
 }  # fmt: skip
