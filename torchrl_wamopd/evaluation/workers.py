@@ -33,6 +33,7 @@ __all__ = ["BACKENDS", "EvaluationWorkerError", "run_units_process", "run_units_
 BACKENDS = ("serial", "process", "ray")
 _START_METHODS = ("forkserver", "spawn")
 _POLL_S = 0.2
+_PRELOAD = ("torch", "tensordict", "torchrl", "torchrl_wamopd.evaluation.runner")
 
 Unit = tuple[str, int, Any]
 
@@ -160,6 +161,11 @@ def run_units_process(
         return
     payload = _dumps(runner_kwargs, "the policies, env factories and hooks")
     ctx = mp.get_context(start_method)
+    if start_method == "forkserver":
+        # Workers fork from a server that has imported the torch stack once (~7 s per
+        # worker here); SAPIEN is imported after the fork, in each worker. A no-op when
+        # this process's fork server is already running.
+        ctx.set_forkserver_preload(list(_PRELOAD))
     n = min(int(num_workers), len(units))
     outbox = ctx.Queue()
     inboxes = [ctx.Queue() for _ in range(n)]

@@ -1,0 +1,158 @@
+"""Parallel paired evaluation: process workers give the serial per-unit outcomes."""
+
+import json
+import os
+
+import pytest
+import torch
+from tensordict.nn import TensorDictModule
+
+from torchrl_wamopd.envs import ManiSkillEnv
+from torchrl_wamopd.evaluation import PairedResult, paired_evaluate
+from torchrl_wamopd.evaluation.workers import EvaluationWorkerError
+
+CHUNK = 4
+SEEDS = [0, 1, 2]
+BANKS = [0, 1]
+OBS_DIM, ACT_DIM = 35, 8  # PushCube-v1 state / pd_joint_pos (checked below)
+
+
+def _env_fn():
+    return ManiSkillEnv("PushCube-v1", obs_mode="state", action_chunk=CHUNK)
+
+
+class _Linear(torch.nn.Module):
+    """Deterministic tanh(W obs) chunk policy; ``die_on_call`` kills its process."""
+
+    def __init__(self, seed: int, die_on_call: int | None = None):
+        super().__init__()
+        g = torch.Generator().manual_seed(seed)
+        self.weight = torch.nn.Parameter(0.3 * torch.randn(CHUNK * ACT_DIM, OBS_DIM, generator=g))
+        self.die_on_call = die_on_call
+        self.calls = 0
+
+    def forward(self, obs):
+        self.calls += 1
+        if self.die_on_call is not None and self.calls >= self.die_on_call:
+            os._exit(7)  # a crash without a Python exception, as a simulator segfault
+        return torch.tanh(obs @ self.weight.T).reshape(*obs.shape[:-1], CHUNK, ACT_DIM)
+
+
+class _NoiseEcho(torch.nn.Module):
+    """A WAMPolicy-like policy: its action is the locked action noise it was fed."""
+
+    noise_shapes = {("noise", "video"): (2, 3), ("noise", "action"): (CHUNK, ACT_DIM)}
+
+    def forward(self, td):
+        td.set("action", 0.2 * td.get(("noise", "action")).clamp(-1, 1))
+        return td
+
+
+def _policies(**kw):
+    return {
+        "released": TensorDictModule(_Linear(0), ["observation"], ["action"]),
+        "adapted": TensorDictModule(_Linear(1, **kw), ["observation"], ["action"]),
+        "noisy": _NoiseEcho(),
+    }
+
+
+def _strip(units):
+    return [
+        {
+            **{k: u[k] for k in ("task", "seed", "bank")},
+            "outcomes": {
+                p: {k: v for k, v in o.items() if k != "wall_s"} for p, o in u["outcomes"].items()
+            },
+        }
+        for u in units
+    ]
+
+
+def _run(policies, **kw):
+    return paired_evaluate(
+        policies,
+        _env_fn,
+        task="PushCube-v1",
+        seeds=SEEDS,
+        noise_banks=BANKS,
+        max_macro_steps=3,
+        progress_bar=False,
+        **kw,
+    )
+
+
+@pytest.fixture(scope="module")
+def serial():
+    env = _env_fn()
+    assert env.observation_spec["observation"].shape[-1] == OBS_DIM
+    assert env.action_spec.shape[-1] == ACT_DIM
+    env.close()
+    return _run(_policies())
+
+
+def test_process_backend_equals_serial(serial):
+    par = _run(_policies(), backend="process", num_workers=2)
+    assert _strip(par.units) == _strip(serial.units)  # same order, hashes, outcomes
+    assert [(u["seed"], u["bank"]) for u in par.units] == [(s, b) for s in SEEDS for b in BANKS]
+    for u in par.units:
+        for o in u["outcomes"].values():
+            assert o["success_once"] == o["success"]
+            assert isinstance(o["success_at_end"], bool)
+    assert par.summary() == serial.summary()
+
+
+def test_bad_backend_and_workers():
+    pols = _policies()
+    with pytest.raises(ValueError, match=r"backend must be one of .*'threads'"):
+        _run(pols, backend="threads")
+    with pytest.raises(ValueError, match="num_workers"):
+        _run(pols, backend="process", num_workers=0)
+    with pytest.raises(ValueError, match="backend='serial'.*num_workers=2"):
+        _run(pols, num_workers=2)
+    with pytest.raises(ValueError, match="on_step"):
+        _run(pols, backend="process", num_workers=2, on_step=lambda **kw: None)
+    with pytest.raises(ValueError, match="fork"):
+        _run(pols, backend="process", num_workers=2, start_method="fork")
+
+
+def test_ray_backend_missing_is_named():
+    pytest.importorskip("cloudpickle")
+    try:
+        import ray  # noqa: F401
+    except ImportError:
+        with pytest.raises(ImportError, match=r"backend='ray' needs Ray.*pip install"):
+            _run(_policies(), backend="ray", num_workers=2)
+    else:
+        pytest.skip("ray is installed; the serial == ray test lives with the ray tests")
+
+
+@pytest.mark.slow
+def test_worker_exception_is_reraised_with_its_unit():
+    pol = _policies()["released"]
+    with pytest.raises(ValueError, match=r"initial states differ") as info:
+        _run(
+            {"a": pol, "b": pol},
+            backend="process",
+            num_workers=2,
+            seed_fn=lambda name, seed: seed + 100 if name == "b" else seed,
+        )
+    notes = "\n".join(getattr(info.value, "__notes__", []))
+    assert "evaluation worker" in notes and "seed=" in notes
+
+
+@pytest.mark.slow
+def test_killed_worker_is_named_and_resume_loses_nothing(serial, tmp_path):
+    out = tmp_path / "paired.json"
+    # Each worker's copy of "adapted" dies on its 5th call: in its second unit
+    # (3 calls per episode), after its first unit was reported.
+    with pytest.raises(EvaluationWorkerError, match=r"worker \d \(pid \d+.*exit code 7.*seed="):
+        _run(_policies(die_on_call=5), backend="process", num_workers=2, out_path=out)
+    saved = json.loads(out.read_text())["units"]
+    assert 1 <= len(saved) < len(SEEDS) * len(BANKS)
+    resumed = _run(_policies(), backend="process", num_workers=2, out_path=out)
+    assert _strip(resumed.units) == _strip(serial.units)
+    # the finished units were reused as they were (their wall times included), not re-run
+    by_key = {(u["seed"], u["bank"]): u for u in resumed.units}
+    for u in saved:
+        assert by_key[(u["seed"], u["bank"])] == u
+    assert PairedResult.from_json(out).units == resumed.units
