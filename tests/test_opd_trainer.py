@@ -77,9 +77,35 @@ def _scalars(out):
     return vals
 
 
-pytestmark = pytest.mark.slow
+def test_one_step_end_to_end(models, tmp_path):
+    """Fast lane: collect 2 macro-steps, label them, one optimiser step, checkpoint."""
+    codec, teacher, student = models
+    trainer = _trainer(
+        models, tmp_path / "run", num_trajectories=1, contexts=2, epochs=1, batch_size=2
+    )
+    base_before = {
+        k: v.clone() for k, v in trainer.student.state_dict().items() if "lora_" not in k
+    }
+    lora_before = {k: v.clone() for k, v in lora_state_dict(trainer.student).items()}
+    summary = trainer.train()
+    assert trainer.stepper.steps == 1
+    assert [h["iteration"] for h in summary["history"]] == [1]
+    assert summary["history"][0]["env_steps"] == 2 * CFG.chunk
+    assert len(trainer.replay_buffer) == 2
+    stored = trainer.replay_buffer.storage[:2]
+    assert stored["teacher", "action_chunk"].shape == (2, CFG.chunk, CFG.action_dim)
+    assert torch.isfinite(stored["teacher", "action_chunk"]).all()
+    after = trainer.student.state_dict()
+    assert all(torch.equal(after[k], v) for k, v in base_before.items())
+    assert any(
+        not torch.equal(v, lora_before[k]) for k, v in lora_state_dict(trainer.student).items()
+    )
+    logs = _scalars(tmp_path / "run")
+    assert len(logs["train/loss_action"]) == 1 and math.isfinite(logs["train/loss_action"][0])
+    assert (tmp_path / "run" / "checkpoints" / "iter_001" / "state.json").exists()
 
 
+@pytest.mark.slow
 def test_fixed_package_trains_only_lora_and_logs(models, tmp_path):
     codec, teacher, student = models
     teacher_before = copy.deepcopy(teacher.state_dict())
@@ -94,7 +120,10 @@ def test_fixed_package_trains_only_lora_and_logs(models, tmp_path):
     # 2 epochs x ceil(6 / 2) steps
     assert trainer.stepper.steps == 6
     assert [h["iteration"] for h in summary["history"]] == [1, 2]
-    assert summary["selected"]["success"] in (0.0, 1.0)
+    # one screening unit per iteration: each success is 0 or 1, and the selected entry
+    # is the best of the history by the predeclared key
+    assert all(h["success"] in (0.0, 1.0) for h in summary["history"])
+    assert summary["selected"] == max(summary["history"], key=OPDTrainer.selection_key)
     assert math.isfinite(summary["selected"]["calibration_loss"])
     # only LoRA weights moved; the teacher never did
     after = trainer.student.state_dict()
@@ -117,19 +146,19 @@ def test_fixed_package_trains_only_lora_and_logs(models, tmp_path):
         "train/grad_cosine_video_action",
     ):
         assert len(logs[name]) == 6 and all(math.isfinite(v) for v in logs[name]), name
-    assert logs["screen/success"] == [0.0, 0.0] or len(logs["screen/success"]) == 2
+    assert logs["screen/success"] == [h["success"] for h in summary["history"]]
     assert logs["collect/contexts"] == [6.0]
     run = tmp_path / "run"
     assert (run / "selected" / "adapters.safetensors").exists()
-    assert json.loads((run / "selected" / "selection.json").read_text())["selected"][
-        "iteration"
-    ] in (1, 2)
+    selection = json.loads((run / "selected" / "selection.json").read_text())
+    assert selection["selected"]["iteration"] == summary["selected"]["iteration"]
     for i in (1, 2):
         d = run / "checkpoints" / f"iter_{i:03d}"
         for f in ("adapters.safetensors", "optimizer.pt", "rng.pt", "state.json"):
             assert (d / f).exists(), d / f
 
 
+@pytest.mark.slow
 def test_iterative_rounds_with_linear_beta(models, tmp_path):
     trainer = _trainer(
         models,
@@ -154,6 +183,7 @@ def test_iterative_rounds_with_linear_beta(models, tmp_path):
     assert logs["collect/beta"] == [1.0, 0.0]
 
 
+@pytest.mark.slow
 def test_resume_gives_identical_adapters(models, tmp_path):
     full = _trainer(models, tmp_path / "full")
     full.train()
@@ -164,11 +194,12 @@ def test_resume_gives_identical_adapters(models, tmp_path):
     assert resumed.iteration == 1 and len(resumed.replay_buffer) == 6
     resumed.train()
     a, b = lora_state_dict(full.student), lora_state_dict(resumed.student)
-    assert a.keys() == b.keys()
+    assert a and a.keys() == b.keys()
     for k in a:
         assert torch.equal(a[k], b[k]), k
 
 
+@pytest.mark.slow
 def test_resume_refuses_a_different_config(models, tmp_path):
     t = _trainer(models, tmp_path / "r")
     t.train(max_iterations=1)
@@ -176,6 +207,7 @@ def test_resume_refuses_a_different_config(models, tmp_path):
         _trainer(models, tmp_path / "r", resume=True, lr=5e-4)
 
 
+@pytest.mark.slow
 def test_interaction_every_n_steps_need_not_divide_an_epoch(models, tmp_path):
     # 3 steps per epoch, the cosine every 2: epoch 2 computes it at its second step
     # (step 3), which used to crash the Trainer's per-epoch loss averaging.

@@ -1,0 +1,40 @@
+"""The README's "Using the pieces" snippet runs as written."""
+
+import re
+from pathlib import Path
+
+README = Path(__file__).resolve().parent.parent / "README.md"
+
+
+def _snippet(section: str) -> str:
+    text = README.read_text()
+    start = text.index(f"## {section}\n")
+    block = re.search(r"```python\n(.*?)```", text[start:], re.S)
+    assert block is not None, f"no python block under '## {section}'"
+    end = text.find("\n## ", start + 1)
+    assert end == -1 or start + block.start() < end, f"the python block is not in '## {section}'"
+    return block.group(1)
+
+
+def test_using_the_pieces_snippet_runs():
+    from torchrl_wamopd.modules import has_lora
+    from torchrl_wamopd.objectives import OPDLoss
+
+    ns: dict = {}
+    exec(compile(_snippet("Using the pieces"), str(README), "exec"), ns)
+    try:
+        assert ns["card"]["task"] == "PushCube-v1"
+        student = ns["student"]
+        assert has_lora(student)
+        trainable = [n for n, p in student.named_parameters() if p.requires_grad]
+        assert trainable and all("lora_" in n for n in trainable), trainable
+        assert isinstance(ns["loss"], OPDLoss)
+        assert ns["collector"].frames_per_batch == 160
+        env = ns["env_fn"]()
+        try:
+            td = env.reset()
+            assert td["pixels"].shape[-3:] == (64, 64, 3)
+        finally:
+            env.close()
+    finally:
+        ns["collector"].shutdown()
