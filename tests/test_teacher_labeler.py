@@ -1,5 +1,7 @@
 """TeacherLabeler: labels are the frozen teacher's outputs for the stored contexts and noise."""
 
+import re
+
 import pytest
 import torch
 from tensordict import TensorDict
@@ -189,3 +191,69 @@ def test_make_wam_env_renders_with_the_codec_camera():
         env.close()
     with pytest.raises(ValueError, match="codec was fitted on frames with camera_fov=1.0"):
         make_wam_env("PushCube-v1", codec=codec, config=cfg, camera_fov=0.8)
+
+
+def test_shared_noise_uses_exactly_the_stored_student_noise(teacher):
+    td = _contexts(5)  # WAMPolicy wrote ("noise", "video") / ("noise", "action")
+    lab = TeacherLabeler(teacher, noise="shared", batch_size=2)
+    out = lab(td.clone())
+    plans, chunks = [], []
+    for i in range(5):
+        one = td[i : i + 1].select(*teacher.in_keys).clone()
+        with torch.no_grad():
+            teacher.plan_video(one, noise=td["noise", "video"][i : i + 1])
+            teacher.act(one, noise=td["noise", "action"][i : i + 1])
+        plans.append(one["video_plan"])
+        chunks.append(one["action_chunk"])
+    torch.testing.assert_close(out["teacher", "video_plan"], torch.cat(plans), rtol=1e-5, atol=1e-5)
+    torch.testing.assert_close(
+        out["teacher", "action_chunk"], torch.cat(chunks), rtol=1e-5, atol=1e-5
+    )
+    # the student's noise is left as it was, and independent noise gives other labels
+    torch.testing.assert_close(out["noise", "action"], td["noise", "action"])
+    indep = TeacherLabeler(teacher)(td.clone())
+    assert not torch.allclose(indep["teacher", "action_chunk"], out["teacher", "action_chunk"])
+    # new noise for the same contexts changes the shared label (the noise is really read)
+    other = td.clone()
+    other["noise", "action"] = torch.randn_like(other["noise", "action"])
+    again = lab(other)
+    assert not torch.allclose(again["teacher", "action_chunk"], out["teacher", "action_chunk"])
+    torch.testing.assert_close(again["teacher", "video_plan"], out["teacher", "video_plan"])
+
+
+def test_shared_noise_needs_the_stored_noise(teacher):
+    td = _contexts(2).exclude(("noise", "action"))
+    with pytest.raises(KeyError, match=r"noise.*action.*reads the noise the student consumed"):
+        TeacherLabeler(teacher, noise="shared")(td)
+
+
+def test_constructor_arguments_are_validated(teacher):
+    with pytest.raises(ValueError, match="noise must be one of"):
+        TeacherLabeler(teacher, noise="paired")
+    with pytest.raises(ValueError, match="noise_bank would be unused"):
+        TeacherLabeler(teacher, noise="shared", noise_bank=LockedNoiseBank("t", 0))
+    with pytest.raises(TypeError, match="noise_bank must have a noise"):
+        TeacherLabeler(teacher, noise_bank=object())
+    with pytest.raises(ValueError, match="batch_size"):
+        TeacherLabeler(teacher, batch_size=0)
+    with pytest.raises(ValueError, match="video_steps"):
+        TeacherLabeler(teacher, video_steps=0)
+    with pytest.raises(TypeError, match="WorldActionModel"):
+        TeacherLabeler(torch.nn.Linear(2, 2))
+
+
+@pytest.mark.parametrize(
+    "key, bad, expected",
+    [
+        (("history", "latents"), torch.zeros(3, 2, 2, 4, 5), (3, 2, 2, 4, 4)),
+        (("history", "actions"), torch.zeros(3, 2, 3), (3, 2, 2, 3)),
+        ("proprio", torch.zeros(3, 5), (3, 4)),
+        (("noise", "action"), torch.zeros(3, 2, 4), (3, 2, 3)),
+    ],
+)
+def test_wrong_shapes_name_key_expected_and_got(teacher, key, bad, expected):
+    td = _contexts(3)
+    td.set(key, bad)
+    want = f"{re.escape(repr(key))} must have shape .* = {re.escape(str(expected))} .* got {re.escape(str(tuple(bad.shape)))}"
+    with pytest.raises(ValueError, match=want):
+        TeacherLabeler(teacher, noise="shared")(td)

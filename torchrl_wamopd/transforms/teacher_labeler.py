@@ -10,11 +10,20 @@ the frozen teacher under ``no_grad`` and writes the coherent pair
   from ``"video_plan"`` (mode ``"exact_condition"``, removing the paper's stated
   limitation that the teacher action is not queried at the student plan).
 
-The teacher's noise comes from a :class:`~torchrl_wamopd.modules.LockedNoiseBank`
-(roles ``"teacher_video"`` / ``"teacher_action"``), so labels are reproducible in any
-process. Each context's noise key is ``(scene seed, macro-step index)`` when the
-context carries them (``seed_key`` / ``index_key``), else a SHA-256 digest of the
-context itself, so identical contexts always get identical labels.
+The teacher's noise is chosen by ``noise=``:
+
+* ``"independent"`` (default): drawn from a
+  :class:`~torchrl_wamopd.modules.LockedNoiseBank` (roles ``"teacher_video"`` /
+  ``"teacher_action"``), so labels are reproducible in any process. Each context's
+  noise key is ``(scene seed, macro-step index)`` when the context carries them
+  (``seed_key`` / ``index_key``), else a SHA-256 digest of the context itself, so
+  identical contexts always get identical labels. The teacher's draw is independent
+  of the student's, so part of the label's difference from the student's output is
+  noise the student can never match.
+* ``"shared"``: the teacher's solve starts from exactly the noise the student
+  consumed, the stored ``("noise", "video")`` / ``("noise", "action")`` entries that
+  :class:`~torchrl_wamopd.modules.WAMPolicy` writes (issue 20, "label noise
+  pairing"); the paper's own code can share it.
 
 It is a TorchRL :class:`~torchrl.envs.transforms.Transform`, usable
 
@@ -41,6 +50,7 @@ from torchrl_wamopd.modules import LockedNoiseBank, WorldActionModel
 __all__ = ["TeacherLabeler"]
 
 _MODES = ("coherent", "exact_condition")
+_NOISE = ("independent", "shared")
 
 
 class TeacherLabeler(Transform):
@@ -53,13 +63,17 @@ class TeacherLabeler(Transform):
     Keyword Args:
         mode: ``"coherent"`` (``a_T`` under ``z_T``; the paper) or ``"exact_condition"``
             (``a_T`` under the student's ``"video_plan"``).
-        noise_bank: where the teacher's noise comes from; default
-            ``LockedNoiseBank("teacher", 0)``.
+        noise: ``"independent"`` (the teacher's own locked draw) or ``"shared"`` (the
+            student's consumed noise, read from ``video_noise_key`` / ``action_noise_key``).
+        noise_bank: where the teacher's noise comes from with ``noise="independent"``;
+            default ``LockedNoiseBank("teacher", 0)``. Not used with ``"shared"``.
         batch_size: contexts labelled per teacher call (internal batching).
         video_steps / action_steps: teacher sampler steps (``None``: the teacher's own).
         seed_key / index_key: entries that identify a context for its noise key.
         video_label_key / action_label_key: where the labels are written.
         student_plan_key: the student's plan, read in ``"exact_condition"`` mode.
+        video_noise_key / action_noise_key: the student's consumed noise, read with
+            ``noise="shared"``.
         overwrite: relabel contexts that already carry labels (default ``False``: labels
             are computed once, e.g. when a checkpointed buffer is re-extended).
 
@@ -80,6 +94,10 @@ class TeacherLabeler(Transform):
         (torch.Size([3, 1, 2, 4, 4]), torch.Size([3, 2, 3]))
         >>> torch.equal(labeler(td.clone())["teacher", "action_chunk"], out["teacher", "action_chunk"])
         True
+        >>> td["noise", "video"], td["noise", "action"] = torch.randn(3, 1, 2, 4, 4), torch.randn(3, 2, 3)
+        >>> shared = TeacherLabeler(teacher, noise="shared")(td.exclude("teacher"))
+        >>> bool((shared["teacher", "action_chunk"] != out["teacher", "action_chunk"]).any())
+        True
     """
 
     def __init__(
@@ -87,6 +105,7 @@ class TeacherLabeler(Transform):
         teacher: WorldActionModel,
         *,
         mode: Literal["coherent", "exact_condition"] = "coherent",
+        noise: Literal["independent", "shared"] = "independent",
         noise_bank: LockedNoiseBank | None = None,
         batch_size: int = 64,
         video_steps: int | None = None,
@@ -96,29 +115,94 @@ class TeacherLabeler(Transform):
         video_label_key: NestedKey = ("teacher", "video_plan"),
         action_label_key: NestedKey = ("teacher", "action_chunk"),
         student_plan_key: NestedKey = "video_plan",
+        video_noise_key: NestedKey = ("noise", "video"),
+        action_noise_key: NestedKey = ("noise", "action"),
         overwrite: bool = False,
     ):
         if not isinstance(teacher, WorldActionModel):
             raise TypeError(f"teacher must be a WorldActionModel, got {type(teacher)}")
         if mode not in _MODES:
             raise ValueError(f"mode must be one of {_MODES}, got {mode!r}")
-        if batch_size < 1:
-            raise ValueError(f"batch_size must be >= 1, got {batch_size}")
+        if noise not in _NOISE:
+            raise ValueError(f"noise must be one of {_NOISE}, got {noise!r}")
+        if noise == "shared" and noise_bank is not None:
+            raise ValueError(
+                "noise='shared' reuses the student's stored noise; a noise_bank would be unused"
+            )
+        if noise_bank is not None and not callable(getattr(noise_bank, "noise", None)):
+            raise TypeError(
+                f"noise_bank must have a noise(seed=, role=, chunk_index=, shape=) method "
+                f"(a LockedNoiseBank), got {type(noise_bank).__name__}"
+            )
+        if isinstance(batch_size, bool) or not isinstance(batch_size, int) or batch_size < 1:
+            raise ValueError(f"batch_size must be an int >= 1, got {batch_size!r}")
+        for name, steps in (("video_steps", video_steps), ("action_steps", action_steps)):
+            if steps is not None and (not isinstance(steps, int) or steps < 1):
+                raise ValueError(f"{name} must be None or an int >= 1, got {steps!r}")
         in_keys = list(teacher.in_keys)
         if mode == "exact_condition":
             in_keys.append(student_plan_key)
+        if noise == "shared":
+            in_keys += [video_noise_key, action_noise_key]
         super().__init__(in_keys=in_keys, out_keys=[video_label_key, action_label_key])
         self.teacher = teacher.eval()
         for p in self.teacher.parameters():
             p.requires_grad_(False)
         self.mode = mode
+        self.noise = noise
         self.noise_bank = noise_bank if noise_bank is not None else LockedNoiseBank("teacher", 0)
         self.batch_size = int(batch_size)
         self.video_steps, self.action_steps = video_steps, action_steps
         self.seed_key, self.index_key = seed_key, index_key
         self.video_label_key, self.action_label_key = video_label_key, action_label_key
         self.student_plan_key = student_plan_key
+        self.video_noise_key, self.action_noise_key = video_noise_key, action_noise_key
         self.overwrite = bool(overwrite)
+
+    # -- input layout --------------------------------------------------------------------
+    def expected_shapes(self) -> dict[NestedKey, tuple[int, ...]]:
+        """Per-context shape (without batch) of every key this labeller reads."""
+        c, k = self.teacher.config, self.teacher.keys
+        shapes = {
+            k.hist_latents: (c.history, *c.latent_shape),
+            k.hist_actions: (c.history, c.chunk, c.action_dim),
+            k.hist_mask: (c.history,),
+        }
+        if c.proprio_dim > 0:
+            shapes[k.proprio] = (c.proprio_dim,)
+        if c.task_cond_dim > 0:
+            shapes[k.task_cond] = (c.task_cond_dim,)
+        if self.mode == "exact_condition":
+            shapes[self.student_plan_key] = (c.plan_frames, *c.latent_shape)
+        if self.noise == "shared":
+            noise = self.teacher.noise_shapes
+            shapes[self.video_noise_key] = noise[k.noise_video]
+            shapes[self.action_noise_key] = noise[k.noise_action]
+        return {key: tuple(v) for key, v in shapes.items() if key in self.in_keys}
+
+    def check_input(self, tensordict: TensorDictBase) -> None:
+        """Raise ``KeyError`` / ``ValueError`` naming the key when the input's layout is wrong."""
+        have = tensordict.keys(True)
+        missing = [k for k in self.in_keys if k not in have]
+        if missing:
+            hint = (
+                " (noise='shared' reads the noise the student consumed)"
+                if any(k in (self.video_noise_key, self.action_noise_key) for k in missing)
+                else ""
+            )
+            raise KeyError(
+                f"TeacherLabeler needs the keys {missing} (mode={self.mode!r}, "
+                f"noise={self.noise!r}){hint}; the input has "
+                f"{sorted(map(str, tensordict.keys(True, True)))}"
+            )
+        lead = tuple(tensordict.batch_size)
+        for key, tail in self.expected_shapes().items():
+            got = tuple(tensordict.get(key).shape)
+            if got != lead + tail:
+                raise ValueError(
+                    f"TeacherLabeler: {key!r} must have shape [*batch, "
+                    f"{', '.join(map(str, tail))}] = {lead + tail} for batch {lead}, got {got}"
+                )
 
     # -- noise ---------------------------------------------------------------------------
     def _context_ids(self, flat: TensorDictBase) -> list[tuple[int, int]]:
@@ -165,12 +249,7 @@ class TeacherLabeler(Transform):
         keys = tensordict.keys(True)
         if not self.overwrite and self.video_label_key in keys and self.action_label_key in keys:
             return tensordict
-        missing = [k for k in self.in_keys if k not in tensordict.keys(True)]
-        if missing:
-            raise KeyError(
-                f"TeacherLabeler needs the keys {missing} (mode={self.mode!r}); "
-                f"the input has {sorted(map(str, tensordict.keys(True, True)))}"
-            )
+        self.check_input(tensordict)
         lead = tensordict.batch_size
         flat = tensordict.reshape(-1) if len(lead) != 1 else tensordict
         if len(lead) == 0:
@@ -180,7 +259,12 @@ class TeacherLabeler(Transform):
         for start in range(0, n, self.batch_size):
             part = flat[start : start + self.batch_size]
             ctx = part.select(*self.teacher.in_keys, strict=True).clone(False)
-            eps_v, eps_a = self.teacher_noise(part)
+            if self.noise == "shared":
+                dev = self.teacher.action_mean.device
+                eps_v = part.get(self.video_noise_key).to(dev)
+                eps_a = part.get(self.action_noise_key).to(dev)
+            else:
+                eps_v, eps_a = self.teacher_noise(part)
             self.teacher.plan_video(ctx, num_steps=self.video_steps, noise=eps_v)
             plans.append(ctx.get(self.teacher.keys.video_plan))  # z_T, before any swap
             if self.mode == "exact_condition":
@@ -224,6 +308,6 @@ class TeacherLabeler(Transform):
 
     def __repr__(self) -> str:
         return (
-            f"{type(self).__name__}(mode={self.mode!r}, batch_size={self.batch_size}, "
-            f"noise_bank={self.noise_bank!r})"
+            f"{type(self).__name__}(mode={self.mode!r}, noise={self.noise!r}, "
+            f"batch_size={self.batch_size}, noise_bank={self.noise_bank!r})"
         )
