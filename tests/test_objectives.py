@@ -135,7 +135,20 @@ def test_opd_gradients_reach_only_lora_and_interaction():
     loss = OPDLoss(model)
     out = loss(data())
     cos = gradient_interaction(out, lora_parameters(model))
-    assert -1 <= cos.item() <= 1
+    # the same cosine computed here from the two losses' gradients
+    params = [q[1] if isinstance(q, tuple) else q for q in lora_parameters(model)]
+
+    def flat(key):
+        grads = torch.autograd.grad(out[key], params, retain_graph=True, allow_unused=True)
+        return torch.cat(
+            [
+                (g if g is not None else torch.zeros_like(q)).reshape(-1)
+                for g, q in zip(grads, params)
+            ]
+        )
+
+    expected = torch.nn.functional.cosine_similarity(flat("loss_video"), flat("loss_action"), dim=0)
+    assert torch.isclose(cos, expected, atol=1e-5), (cos, expected)
     sum(v for k, v in out.items() if k.startswith("loss_")).backward()
     for n, p in model.named_parameters():
         if "lora_" in n:
