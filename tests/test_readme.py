@@ -38,3 +38,26 @@ def test_using_the_pieces_snippet_runs():
             env.close()
     finally:
         ns["collector"].shutdown()
+
+
+def test_experiment_configs_are_complete():
+    """Every release attempt's config.json names every ReleaseConfig field and loads."""
+    import dataclasses
+    import json
+
+    from torchrl_wamopd.trainers import ReleaseConfig
+
+    fields = {f.name for f in dataclasses.fields(ReleaseConfig)}
+    configs = sorted((README.parent / "experiments").glob("*/*/config.json"))
+    assert len(configs) >= 27
+    for path in configs:
+        data = json.loads(path.read_text())
+        assert set(data) == fields, (
+            f"{path}: fields missing {sorted(fields - set(data))}, unknown "
+            f"{sorted(set(data) - fields)}; write each new field's as-run value into every "
+            "experiments/*/*/config.json (see experiments/README.md)"
+        )
+        card = json.loads((path.parent / "card.json").read_text())
+        # the card is the authority: every field it records has that value here
+        cfg = ReleaseConfig.from_dict(data).to_dict()
+        assert {k: cfg[k] for k in card["release_config"]} == card["release_config"], path
