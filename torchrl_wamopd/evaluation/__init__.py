@@ -6,12 +6,14 @@ Examples:
     0.5
 """
 
+from torchrl_wamopd.evaluation.disagreement import OnPolicyDisagreement, on_policy_disagreement
 from torchrl_wamopd.evaluation.paired import PairedResult, paired_evaluate, policy_fingerprint
 from torchrl_wamopd.evaluation.plan_quality import PlanRecorder, plan_quality, plan_reliance
 from torchrl_wamopd.evaluation.plan_strips import PlanStripRecorder, to_uint8_frames
 from torchrl_wamopd.evaluation.plots import plot_plan_strip, plot_success_bars
 from torchrl_wamopd.evaluation.reliance import ABLATIONS, input_reliance
 from torchrl_wamopd.evaluation.report import evaluate_and_report, write_report
+from torchrl_wamopd.evaluation.selection import Candidate, SelectionRule, select_checkpoint
 from torchrl_wamopd.evaluation.statistics import (
     binomial_cdf,
     binomial_two_sided_p,
@@ -23,9 +25,12 @@ from torchrl_wamopd.evaluation.statistics import (
 
 __all__ = [
     "ABLATIONS",
+    "Candidate",
+    "OnPolicyDisagreement",
     "PairedResult",
     "PlanRecorder",
     "PlanStripRecorder",
+    "SelectionRule",
     "binomial_cdf",
     "binomial_two_sided_p",
     "clopper_pearson",
@@ -33,6 +38,7 @@ __all__ = [
     "evaluate_and_report",
     "input_reliance",
     "mcnemar_exact",
+    "on_policy_disagreement",
     "paired_bootstrap_ci",
     "paired_evaluate",
     "plan_quality",
@@ -40,6 +46,7 @@ __all__ = [
     "plot_plan_strip",
     "plot_success_bars",
     "policy_fingerprint",
+    "select_checkpoint",
     "to_uint8_frames",
     "write_report",
 ]
