@@ -11,7 +11,11 @@ Sub-commands (each has ``--help``; each writes its config, logs and results to `
 * ``compare``: OPD vs PPO (post-training and from scratch) at matched env-step budgets;
 * ``smoke``: a ManiSkill roll-out with random actions (checks the simulator).
 
-Options given on the command line override those of ``--config FILE.json``.
+A command's config is resolved as: the flags' defaults, then ``--config FILE.json``
+(the whole config, where a command has one), then the flags given on the command line.
+``--print-config`` prints the resolved config as JSON and exits; nothing is written.
+Everything is validated before anything is written, and an output folder written with
+another config is refused unless ``--overwrite`` is given.
 
 Examples:
     >>> from torchrl_wamopd.cli import build_parser
@@ -24,42 +28,95 @@ Examples:
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 import sys
 import time
 from pathlib import Path
 
+from torchrl_wamopd.utils.checks import check_int, check_seed, check_seeds
+from torchrl_wamopd.utils.cliargs import explicit_dests, layered_config
+from torchrl_wamopd.utils.io import atomic_write_json, read_json
 
 # ---------------------------------------------------------------------- helpers
+#: ``args`` entries that are not part of a command's config (run control, plumbing).
+_NOT_CONFIG = ("command", "func", "resolve", "config", "out", "resume", "overwrite",
+               "print_config", "no_progress", "argv")  # fmt: skip
+
+
 def _write_config(out: Path, args: argparse.Namespace, **extra) -> None:
-    out.mkdir(parents=True, exist_ok=True)
-    data = {k: v for k, v in vars(args).items() if k != "func"}
+    """``command.json`` (atomically): the flags, the resolved config and ``argv``."""
+    data = {k: v for k, v in vars(args).items() if k not in ("func", "resolve")}
+    data = {k: v for k, v in data.items() if not k.startswith("_")}
     data.update(extra)
     data["argv"] = sys.argv
-    (out / "command.json").write_text(json.dumps(data, indent=2, default=str))
+    resolved = getattr(args, "_resolved", None)
+    if resolved is not None:
+        data["resolved_config"] = resolved
+    atomic_write_json(out / "command.json", data, default=str)
 
 
 def _dataclass_from(cls, args: argparse.Namespace, names: dict[str, str]):
-    """Build ``cls`` from ``--config`` JSON, overridden by the flags the user set."""
-    data = {}
-    if getattr(args, "config", None):
-        path = Path(args.config)
-        if not path.is_file():
-            raise FileNotFoundError(f"--config {path}: no such file")
-        try:
-            data = json.loads(path.read_text())
-        except json.JSONDecodeError as err:
-            raise ValueError(f"--config {path} is not valid JSON: {err}") from err
-        known = {f.name for f in dataclasses.fields(cls)}
-        unknown = sorted(set(data) - known)
-        if unknown:
-            raise KeyError(f"--config {path}: unknown {cls.__name__} fields {unknown}")
-    for flag, field in names.items():
-        value = getattr(args, flag, None)
-        if value is not None:
-            data[field] = value
-    return cls(**data)
+    """Build ``cls`` from flag defaults < ``--config`` JSON < the flags the user passed."""
+    return layered_config(cls, args, names)
+
+
+def _as_json(obj):
+    """``obj`` as JSON would give it back (tuples become lists)."""
+    return json.loads(json.dumps(obj, default=str))
+
+
+def _flags_config(args: argparse.Namespace) -> dict:
+    """The config of a command without a config class: its flags, less run control."""
+    return {k: v for k, v in vars(args).items() if k not in _NOT_CONFIG and not k.startswith("_")}
+
+
+def _stored_config(out: Path, args: argparse.Namespace) -> tuple[Path, dict] | None:
+    """The resolved config an earlier run left in ``out`` (``None``: none, or unknown)."""
+    if args.command in ("opd", "ppo", "ppo-student") and (out / "config.json").is_file():
+        path = out / "config.json"
+        return path, read_json(path, what="run config")
+    path = out / "command.json"
+    if not path.is_file():
+        return None
+    data = read_json(path, what="command record")
+    if not isinstance(data, dict):
+        return None
+    if data.get("command") not in (None, args.command):
+        return path, {"command": data.get("command")}
+    for key in ("resolved_config", "release_config", "opd_config"):
+        if key in data:
+            return path, data[key]
+    return None  # an older record without its config: cannot tell
+
+
+def _guard_out(args: argparse.Namespace, resolved: dict) -> None:
+    """Refuse an output folder written with another config (unless ``--overwrite``)."""
+    if args.command not in _GUARDED or getattr(args, "out", None) is None:
+        return
+    if getattr(args, "resume", False):
+        if getattr(args, "overwrite", False):
+            raise ValueError(
+                "--resume continues the run in --out, --overwrite replaces it: pick one"
+            )
+        return  # the trainers refuse to resume with another config themselves
+    stored = _stored_config(Path(args.out), args)
+    if stored is None or getattr(args, "overwrite", False):
+        return
+    path, old = stored
+    new = _as_json(resolved)
+    if old == new:
+        return
+    if isinstance(old, dict) and set(old) <= {"command"}:
+        detail = f"it holds a {old.get('command')!r} run"
+    elif isinstance(old, dict):
+        diff = sorted(k for k in set(old) | set(new) if old.get(k) != new.get(k))
+        detail = "; ".join(f"{k}: {old.get(k)!r} -> {new.get(k)!r}" for k in diff[:8])
+    else:
+        detail = f"unreadable record {old!r}"
+    raise ValueError(
+        f"--out {args.out} was written by another config ({path.name}: {detail}); "
+        "pass --overwrite to replace it, or choose another --out"
+    )
 
 
 def _print(obj) -> None:
@@ -353,15 +410,129 @@ def _cmd_compare(args) -> int:
     from torchrl_wamopd.compare import compare_config_from_args, print_summary, run_comparison
 
     out = Path(args.out)
-    _write_config(out, args)
     record = run_comparison(
         compare_config_from_args(args),
         out_dir=out,
         progress=not args.no_progress,
         command="wamopd " + " ".join(sys.argv[1:]),
     )
+    _write_config(out, args)  # after the run: compare.json refuses another config first
     print_summary(record, out)
     return 0
+
+
+# ---------------------------------------------------------------------- resolved configs
+#: Commands whose ``--out`` is refused when another config wrote it (``release`` reuses
+#: the stages of an earlier config by design; ``compare`` checks its own record).
+_GUARDED = ("train-codec", "train-teacher", "distill-student", "opd", "eval", "quickstart",
+            "ppo", "ppo-student")  # fmt: skip
+
+
+def _check_banks(banks, name: str = "--banks") -> None:
+    if not banks:
+        raise ValueError(f"{name} needs at least one noise bank, got {banks!r}")
+    for b in banks:
+        check_int(b, f"{name} entry", low=0)
+    if len(set(banks)) != len(banks):
+        raise ValueError(f"{name} has repeated banks: {banks}")
+
+
+def _check_max_macro_steps(value) -> None:
+    if value is not None:
+        check_int(value, "--max-macro-steps", low=1)
+
+
+def _resolve_smoke(args) -> dict:
+    check_int(args.steps, "--steps", low=1)
+    check_seed(args.seed, "--seed")
+    check_int(args.image_size, "--image-size", low=8)
+    return _flags_config(args)
+
+
+def _resolve_release(args) -> dict:
+    return _release_config(args).to_dict()
+
+
+def _resolve_opd(args) -> dict:
+    from torchrl_wamopd.trainers import OPDConfig
+
+    return _dataclass_from(OPDConfig, args, _OPD_FLAGS).to_dict()
+
+
+def _resolve_eval(args) -> dict:
+    from torchrl_wamopd.utils.checks import HELD_OUT_SEEDS
+
+    check_int(args.seeds, "--seeds", low=1)
+    check_int(args.first_seed, "--first-seed", low=0)
+    base = HELD_OUT_SEEDS.start + args.first_seed
+    check_seeds(range(base, base + args.seeds), "eval seeds", split=HELD_OUT_SEEDS)
+    _check_banks(args.banks)
+    _check_max_macro_steps(args.max_macro_steps)
+    for spec in args.adapters or []:
+        name, _, path = spec.partition("=")
+        if not name or not path:
+            raise ValueError(f"--adapters expects NAME=PATH, got {spec!r}")
+        if name in ("teacher", "released"):
+            raise ValueError(f"--adapters name {name!r} is taken by a reference model")
+        if not Path(path).is_file():
+            raise FileNotFoundError(f"--adapters {name}={path}: no such file")
+    return _flags_config(args)
+
+
+def _resolve_quickstart(args) -> dict:
+    check_int(args.seeds, "--seeds", low=1)
+    _check_banks(args.banks)
+    _check_max_macro_steps(args.max_macro_steps)
+    for flag in ("contexts", "trajectories", "epochs"):
+        if getattr(args, flag) is not None:
+            check_int(getattr(args, flag), f"--{flag}", low=1)
+    return _flags_config(args)
+
+
+def _resolve_ppo(args) -> dict:
+    from torchrl_wamopd.baselines import config_from_args
+
+    return config_from_args(args).to_dict()
+
+
+def _resolve_ppo_student(args) -> dict:
+    from torchrl_wamopd.baselines import student_config_from_args
+
+    return student_config_from_args(args).to_dict()
+
+
+def _resolve_compare(args) -> dict:
+    from torchrl_wamopd.compare import compare_config_from_args
+
+    return compare_config_from_args(args).to_dict()
+
+
+_RESOLVERS = {
+    "smoke": _resolve_smoke,
+    "demos": _resolve_release,
+    "train-codec": _resolve_release,
+    "train-teacher": _resolve_release,
+    "distill-student": _resolve_release,
+    "release": _resolve_release,
+    "opd": _resolve_opd,
+    "eval": _resolve_eval,
+    "quickstart": _resolve_quickstart,
+    "compare": _resolve_compare,
+    "ppo": _resolve_ppo,
+    "ppo-student": _resolve_ppo_student,
+}
+
+
+def resolve_config(args: argparse.Namespace) -> dict:
+    """The validated config of the parsed command ``args``, as JSON-able data.
+
+    Examples:
+        >>> args = build_parser().parse_args(["opd", "--out", "/tmp/o", "--epochs", "2"])
+        >>> cfg = resolve_config(args)
+        >>> cfg["task"], cfg["mode"], cfg["epochs"]
+        ('PushCube-v1', 'fixed_package', 2)
+    """
+    return _as_json(_RESOLVERS[args.command](args))
 
 
 # ---------------------------------------------------------------------- parser
@@ -458,12 +629,37 @@ def build_parser() -> argparse.ArgumentParser:
         p = sub.add_parser("ppo-student", help="PPO post-training of a released student")
         add_student_ppo_arguments(p)
         p.set_defaults(func=_cmd_ppo_student)
+    for name, p in sub.choices.items():
+        p.add_argument(
+            "--print-config",
+            dest="print_config",
+            action="store_true",
+            help="print the resolved config as JSON and exit (writes nothing)",
+        )
+        if name in _GUARDED:
+            p.add_argument(
+                "--overwrite",
+                action="store_true",
+                help="write into an --out folder that another config wrote",
+            )
     return parser
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Entry point of the ``wamopd`` console script."""
-    args = build_parser().parse_args(argv)
+    """Entry point of the ``wamopd`` console script.
+
+    Resolves and validates the command's config, then (unless ``--print-config``)
+    checks the output folder and runs the command.
+    """
+    parser = build_parser()
+    argv = sys.argv[1:] if argv is None else list(argv)
+    args = parser.parse_args(argv)
+    args._explicit = explicit_dests(parser, argv)
+    args._resolved = resolve_config(args)  # raises before anything is written
+    if args.print_config:
+        _print(args._resolved)
+        return 0
+    _guard_out(args, args._resolved)
     return int(args.func(args) or 0)
 
 

@@ -76,6 +76,8 @@ from torchrl.objectives.value import GAE
 from torchrl.record.loggers import get_logger
 from torchrl.weight_update import SharedMemWeightSyncScheme
 
+from torchrl_wamopd.utils.checks import check_bool, check_float, check_int, check_seed
+
 __all__ = [
     "PPOConfig",
     "SnapshotKeys",
@@ -179,9 +181,24 @@ class PPOConfig:
     def __post_init__(self) -> None:
         if self.reward not in ("dense", "sparse"):
             raise ValueError(f"PPOConfig.reward must be 'dense' or 'sparse', got {self.reward!r}")
-        for name in ("total_frames", "frames_per_batch", "num_workers", "update_epochs"):
-            if getattr(self, name) < 1:
-                raise ValueError(f"PPOConfig.{name} must be >= 1, got {getattr(self, name)}")
+        if not isinstance(self.task, str) or not self.task:
+            raise TypeError(f"PPOConfig.task must be a non-empty task id, got {self.task!r}")
+        if not isinstance(self.control_mode, str) or not self.control_mode:
+            raise TypeError(f"PPOConfig.control_mode must be a str, got {self.control_mode!r}")
+        for name in ("total_frames", "frames_per_batch", "num_workers", "update_epochs",
+                     "num_minibatches", "eval_episodes", "checkpoint_every"):  # fmt: skip
+            check_int(getattr(self, name), f"PPOConfig.{name}", low=1)
+        check_int(self.eval_every, "PPOConfig.eval_every", low=0)
+        for name in ("max_episode_steps", "num_threads"):
+            if getattr(self, name) is not None:
+                check_int(getattr(self, name), f"PPOConfig.{name}", low=1)
+        _check_ppo_floats(self)
+        self.seed = check_seed(self.seed, "PPOConfig.seed")
+        if not isinstance(self.hidden, (list, tuple)) or not self.hidden:
+            raise TypeError(f"PPOConfig.hidden must be a list of widths, got {self.hidden!r}")
+        for h in self.hidden:
+            check_int(h, "PPOConfig.hidden entry", low=1)
+        check_bool(self.anneal_lr, "PPOConfig.anneal_lr")
         if not 1 <= self.num_minibatches <= self.frames_per_batch:
             raise ValueError(
                 f"PPOConfig.num_minibatches must be in [1, frames_per_batch={self.frames_per_batch}],"
@@ -257,6 +274,25 @@ class SnapshotKeys(Transform):
 
 
 @contextlib.contextmanager
+def _check_ppo_floats(cfg) -> None:
+    """The float fields shared by :class:`PPOConfig` and ``StudentPPOConfig``."""
+    n = type(cfg).__name__
+    check_float(cfg.gamma, f"{n}.gamma", low=0.0, high=1.0)
+    check_float(cfg.gae_lambda, f"{n}.gae_lambda", low=0.0, high=1.0)
+    check_float(cfg.clip_epsilon, f"{n}.clip_epsilon", low=0.0, low_open=True)
+    check_float(cfg.lr, f"{n}.lr", low=0.0, low_open=True)
+    check_float(cfg.vf_coeff, f"{n}.vf_coeff", low=0.0)
+    check_float(cfg.max_grad_norm, f"{n}.max_grad_norm", low=0.0, low_open=True)
+    if cfg.target_kl is not None:
+        check_float(cfg.target_kl, f"{n}.target_kl", low=0.0, low_open=True)
+    check_float(cfg.reward_scale, f"{n}.reward_scale", low=0.0, low_open=True)
+    check_float(cfg.init_log_std, f"{n}.init_log_std")
+    if hasattr(cfg, "entropy_coeff"):
+        check_float(cfg.entropy_coeff, f"{n}.entropy_coeff", low=0.0)
+    if not isinstance(cfg.logger, str) or not cfg.logger:
+        raise TypeError(f"{n}.logger must be a logger name, got {cfg.logger!r}")
+
+
 def _num_threads(n: int | None):
     """Sets torch's intra-op thread count for the block, then restores it."""
     previous = torch.get_num_threads()
@@ -806,6 +842,9 @@ def add_ppo_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParse
     """
     d = PPOConfig()
     parser.add_argument("--task", default=d.task, help="ManiSkill task id")
+    parser.add_argument(
+        "--config", default=None, help="PPOConfig JSON (flags given on the command line win)"
+    )
     parser.add_argument("--frames", type=int, default=d.total_frames, help="env steps to train")
     parser.add_argument("--frames-per-batch", type=int, default=d.frames_per_batch)
     parser.add_argument("--workers", type=int, default=d.num_workers, help="CPU env processes")
@@ -826,25 +865,35 @@ def add_ppo_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParse
     return parser
 
 
+#: ``wamopd ppo`` flag ``dest`` -> :class:`PPOConfig` field.
+PPO_FLAGS = {
+    "task": "task",
+    "frames": "total_frames",
+    "frames_per_batch": "frames_per_batch",
+    "workers": "num_workers",
+    "reward": "reward",
+    "max_episode_steps": "max_episode_steps",
+    "lr": "lr",
+    "gamma": "gamma",
+    "gae_lambda": "gae_lambda",
+    "update_epochs": "update_epochs",
+    "num_minibatches": "num_minibatches",
+    "eval_every": "eval_every",
+    "eval_episodes": "eval_episodes",
+    "seed": "seed",
+    "logger": "logger",
+}
+
+
 def config_from_args(args: argparse.Namespace) -> PPOConfig:
-    """The :class:`PPOConfig` described by parsed :func:`add_ppo_arguments` flags."""
-    return PPOConfig(
-        task=args.task,
-        total_frames=args.frames,
-        frames_per_batch=args.frames_per_batch,
-        num_workers=args.workers,
-        reward=args.reward,
-        max_episode_steps=args.max_episode_steps,
-        lr=args.lr,
-        gamma=args.gamma,
-        gae_lambda=args.gae_lambda,
-        update_epochs=args.update_epochs,
-        num_minibatches=args.num_minibatches,
-        eval_every=args.eval_every,
-        eval_episodes=args.eval_episodes,
-        seed=args.seed,
-        logger=args.logger,
-    )
+    """The :class:`PPOConfig` of parsed :func:`add_ppo_arguments` flags.
+
+    With ``--config FILE.json`` the file sets every field the flags given on the
+    command line do not.
+    """
+    from torchrl_wamopd.utils.cliargs import layered_config
+
+    return layered_config(PPOConfig, args, PPO_FLAGS)
 
 
 def run_from_args(args: argparse.Namespace) -> int:

@@ -82,10 +82,12 @@ from torchrl_wamopd.baselines.ppo import (
     REWARD_MODES,
     SUCCESS_KEY,
     SnapshotKeys,
+    _check_ppo_floats,
     _episode_stats,
     _num_threads,
     ppo_update,
 )
+from torchrl_wamopd.utils.checks import check_bool, check_float, check_int, check_seed
 
 __all__ = [
     "ChunkGaussianScale",
@@ -178,9 +180,27 @@ class StudentPPOConfig:
             raise ValueError(
                 f"StudentPPOConfig.reward must be 'dense' or 'sparse', got {self.reward!r}"
             )
-        for name in ("total_frames", "frames_per_batch", "update_epochs", "lora_rank"):
-            if getattr(self, name) < 1:
-                raise ValueError(f"StudentPPOConfig.{name} must be >= 1, got {getattr(self, name)}")
+        if not isinstance(self.task, str) or not self.task:
+            raise TypeError(f"StudentPPOConfig.task must be a non-empty task id, got {self.task!r}")
+        for name in ("total_frames", "frames_per_batch", "update_epochs", "lora_rank",
+                     "num_minibatches", "eval_episodes", "checkpoint_every"):  # fmt: skip
+            check_int(getattr(self, name), f"StudentPPOConfig.{name}", low=1)
+        check_int(self.eval_every, "StudentPPOConfig.eval_every", low=0)
+        for name in ("max_macro_steps", "num_threads"):
+            if getattr(self, name) is not None:
+                check_int(getattr(self, name), f"StudentPPOConfig.{name}", low=1)
+        _check_ppo_floats(self)
+        check_float(self.critic_lr, "StudentPPOConfig.critic_lr", low=0.0, low_open=True)
+        if self.lora_alpha is not None:
+            check_float(self.lora_alpha, "StudentPPOConfig.lora_alpha", low=0.0, low_open=True)
+        self.seed = check_seed(self.seed, "StudentPPOConfig.seed")
+        check_bool(self.eval_at_start, "StudentPPOConfig.eval_at_start")
+        if not isinstance(self.critic_hidden, (list, tuple)) or not self.critic_hidden:
+            raise TypeError(
+                f"StudentPPOConfig.critic_hidden must be a list of widths, got {self.critic_hidden!r}"
+            )
+        for h in self.critic_hidden:
+            check_int(h, "StudentPPOConfig.critic_hidden entry", low=1)
         if not 1 <= self.num_minibatches <= self.frames_per_batch:
             raise ValueError(
                 "StudentPPOConfig.num_minibatches must be in [1, frames_per_batch="
@@ -645,6 +665,9 @@ def add_student_ppo_arguments(parser: argparse.ArgumentParser) -> argparse.Argum
     d = StudentPPOConfig()
     parser.add_argument("--task", default=d.task, help="ManiSkill task id")
     parser.add_argument(
+        "--config", default=None, help="StudentPPOConfig JSON (flags given on the command line win)"
+    )
+    parser.add_argument(
         "--release", default=None, help="release folder (default: the task's packaged release)"
     )
     parser.add_argument("--frames", type=int, default=d.total_frames, help="macro-steps to train")
@@ -663,21 +686,31 @@ def add_student_ppo_arguments(parser: argparse.ArgumentParser) -> argparse.Argum
     return parser
 
 
+#: ``wamopd ppo-student`` flag ``dest`` -> :class:`StudentPPOConfig` field.
+STUDENT_PPO_FLAGS = {
+    "task": "task",
+    "frames": "total_frames",
+    "frames_per_batch": "frames_per_batch",
+    "reward": "reward",
+    "max_macro_steps": "max_macro_steps",
+    "lr": "lr",
+    "lora_rank": "lora_rank",
+    "eval_every": "eval_every",
+    "eval_episodes": "eval_episodes",
+    "seed": "seed",
+    "logger": "logger",
+}
+
+
 def student_config_from_args(args: argparse.Namespace) -> StudentPPOConfig:
-    """The :class:`StudentPPOConfig` described by :func:`add_student_ppo_arguments` flags."""
-    return StudentPPOConfig(
-        task=args.task,
-        total_frames=args.frames,
-        frames_per_batch=args.frames_per_batch,
-        reward=args.reward,
-        max_macro_steps=args.max_macro_steps,
-        lr=args.lr,
-        lora_rank=args.lora_rank,
-        eval_every=args.eval_every,
-        eval_episodes=args.eval_episodes,
-        seed=args.seed,
-        logger=args.logger,
-    )
+    """The :class:`StudentPPOConfig` of :func:`add_student_ppo_arguments` flags.
+
+    With ``--config FILE.json`` the file sets every field the flags given on the
+    command line do not.
+    """
+    from torchrl_wamopd.utils.cliargs import layered_config
+
+    return layered_config(StudentPPOConfig, args, STUDENT_PPO_FLAGS)
 
 
 def run_student_from_args(args: argparse.Namespace) -> int:

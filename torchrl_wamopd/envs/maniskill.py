@@ -20,11 +20,18 @@ from torchrl.data import Bounded, Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase
 
 from torchrl_wamopd.envs.tasks import NUMPY_READ, get_task_spec
+from torchrl_wamopd.utils.checks import SEED_HIGH, check_bool, check_int, check_seed
 
 __all__ = ["ManiSkillEnv", "ManiSkillWrapper", "check_task_assets", "SUPPORTED_OBS_MODES"]
 
 SUPPORTED_OBS_MODES = ("state", "rgb")
 _SEED_HIGH = 2**31 - 1
+
+
+def _check_seed_tensor(seeds: torch.Tensor, name: str) -> None:
+    bad = (seeds < 0) | (seeds >= SEED_HIGH)
+    if bool(bad.any()):
+        raise ValueError(f"{name} must be in [0, 2**32), got {seeds[bad].tolist()}")
 
 
 def _registered_envs() -> dict:
@@ -474,6 +481,8 @@ class ManiSkillWrapper(EnvBase):
 
     # ------------------------------------------------------------ EnvBase API
     def _set_seed(self, seed: int | None) -> None:
+        if seed is not None:
+            seed = check_seed(seed, f"{type(self).__name__} seed")
         self._seed_rng = np.random.default_rng(seed)
 
     def _reset(self, tensordict: TensorDictBase | None = None, *, seed=None, **kwargs):
@@ -487,13 +496,19 @@ class ManiSkillWrapper(EnvBase):
         # Scene seeds: explicit ones (kwarg > "scene_seed" entry) or drawn from the
         # env's own generator, so every episode can be replayed from its seed.
         if seed is not None:
+            if isinstance(seed, (bool, float, str)):
+                raise TypeError(f"reset seed must be an int or a list of ints, got {seed!r}")
+            for s in [seed] if isinstance(seed, int) else []:
+                check_seed(s, "reset seed")  # before torch's int64 cast can overflow
             seeds = torch.as_tensor(seed, dtype=torch.int64).reshape(-1)
             if seeds.numel() == 1:
                 seeds = seeds + torch.arange(B)  # env i of a batch gets seed + i
             if seeds.numel() != B:
                 raise ValueError(f"reset seed has {seeds.numel()} entries, expected 1 or {B}")
+            _check_seed_tensor(seeds, "reset seed")
         elif tensordict is not None and "scene_seed" in tensordict.keys():
             seeds = tensordict.get("scene_seed").reshape(B).to(torch.int64)
+            _check_seed_tensor(seeds, "'scene_seed'")
         else:
             seeds = torch.as_tensor(
                 self._seed_rng.integers(0, _SEED_HIGH, size=B), dtype=torch.int64
@@ -763,12 +778,29 @@ class ManiSkillEnv(ManiSkillWrapper):
     ):
         import gymnasium as gym
 
+        if not isinstance(task, str) or not task:
+            raise TypeError(f"ManiSkillEnv task must be a task id (str), got {task!r}")
         if obs_mode not in SUPPORTED_OBS_MODES:
             raise ValueError(
                 f"unsupported obs_mode {obs_mode!r}; ManiSkillEnv supports {SUPPORTED_OBS_MODES}"
             )
-        if not isinstance(num_envs, int) or num_envs < 1:
+        if isinstance(num_envs, bool) or not isinstance(num_envs, int) or num_envs < 1:
             raise ValueError(f"num_envs must be a positive int, got {num_envs!r}")
+        # checked before gym.make, which takes seconds and fails deep inside ManiSkill
+        image_size = check_int(image_size, "ManiSkillEnv image_size", low=1)
+        check_int(action_chunk, "ManiSkillEnv action_chunk", low=1)
+        if max_episode_steps is not None:
+            check_int(max_episode_steps, "ManiSkillEnv max_episode_steps", low=1)
+        check_bool(relative_actions, "ManiSkillEnv relative_actions")
+        check_bool(task_info, "ManiSkillEnv task_info")
+        for name, value in (("control_mode", control_mode), ("camera", camera)):
+            if value is not None and (not isinstance(value, str) or not value):
+                raise TypeError(f"ManiSkillEnv {name} must be a str or None, got {value!r}")
+        for name, value in (("sim_backend", sim_backend), ("render_backend", render_backend)):
+            if not isinstance(value, str):
+                raise TypeError(f"ManiSkillEnv {name} must be a str, got {value!r}")
+        if seed is not None:
+            seed = check_seed(seed, "ManiSkillEnv seed")
         check_task_assets(task, robot_uids=maniskill_kwargs.get("robot_uids"))
         if relative_actions and control_mode is None:
             control_mode = "pd_joint_pos"

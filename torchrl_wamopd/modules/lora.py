@@ -8,6 +8,7 @@ stay frozen. Adapters save / load alone as safetensors.
 
 from __future__ import annotations
 
+import os
 from collections.abc import Iterable
 from pathlib import Path
 
@@ -15,11 +16,16 @@ import torch
 from torch import nn
 
 from torchrl_wamopd.models.transformer import WorldActionTransformer
+from torchrl_wamopd.utils.checks import check_float, check_int
+
+#: ``format`` entry of an adapter file's safetensors metadata.
+_FORMAT = "torchrl_wamopd.joint_lora"
 
 __all__ = [
     "apply_joint_lora",
     "has_lora",
     "load_lora_adapters",
+    "lora_hparams",
     "lora_parameters",
     "lora_state_dict",
     "merge_lora",
@@ -79,11 +85,29 @@ def apply_joint_lora(
     net = _network(model)
     if has_lora(net):
         raise ValueError("the model already carries LoRA adapters; merge_lora first")
+    rank = check_int(rank, "apply_joint_lora rank", low=1)
+    if alpha is not None:
+        alpha = check_float(alpha, "apply_joint_lora alpha", low=0.0, low_open=True)
+    dropout = check_float(dropout, "apply_joint_lora dropout", low=0.0, high=1.0, high_open=True)
+    if not isinstance(adapter_name, str) or not adapter_name:
+        raise TypeError(
+            f"apply_joint_lora adapter_name must be a non-empty str, got {adapter_name!r}"
+        )
     n = len(net.blocks)
-    idx = list(range(n)) if blocks == "all" else sorted({int(i) for i in blocks})
+    if isinstance(blocks, str) and blocks != "all":
+        raise ValueError(f"blocks must be 'all' or indices in [0, {n}), got {blocks!r}")
+    if blocks == "all":
+        idx = list(range(n))
+    else:
+        if not isinstance(blocks, Iterable):
+            raise TypeError(f"blocks must be 'all' or indices in [0, {n}), got {blocks!r}")
+        idx = sorted({check_int(i, "apply_joint_lora blocks entry") for i in blocks})
     bad = [i for i in idx if not 0 <= i < n]
     if bad or not idx:
         raise ValueError(f"blocks must be 'all' or indices in [0, {n}), got {blocks!r}")
+    width = net.config.width
+    if rank > width:
+        raise ValueError(f"apply_joint_lora rank must be <= the model width {width}, got {rank}")
     targets = [f"blocks.{i}.{t}" for i in idx for t in _TARGETS]
     config = LoraConfig(
         r=rank,
@@ -120,43 +144,98 @@ def lora_state_dict(model: nn.Module) -> dict[str, torch.Tensor]:
     return {n: p.detach().contiguous().clone() for n, p in lora_parameters(model)}
 
 
+def lora_hparams(model: nn.Module) -> dict[str, float | int]:
+    """``{"rank": r, "alpha": alpha}`` of the model's JointLoRA adapters.
+
+    Raises:
+        ValueError: no adapters, or adapters of different rank / alpha.
+
+    Examples:
+        >>> from torchrl_wamopd.models import WAMConfig
+        >>> net = WorldActionTransformer(WAMConfig(num_blocks=1, width=32, num_heads=2))
+        >>> lora_hparams(apply_joint_lora(net, rank=2, alpha=4.0))
+        {'rank': 2, 'alpha': 4.0}
+    """
+    from peft.tuners.lora import LoraLayer
+
+    seen = set()
+    for m in model.modules():
+        if isinstance(m, LoraLayer):
+            for name, r in m.r.items():
+                seen.add((int(r), float(m.lora_alpha[name])))
+    if not seen:
+        raise ValueError("the model has no LoRA adapters")
+    if len(seen) > 1:
+        raise ValueError(f"the model's adapters differ in (rank, alpha): {sorted(seen)}")
+    rank, alpha = seen.pop()
+    return {"rank": rank, "alpha": alpha}
+
+
 def save_lora_adapters(model: nn.Module, path: str | Path) -> Path:
-    """Write the adapter weights alone to a safetensors file ``path``."""
+    """Write the adapter weights alone to a safetensors file ``path`` (atomically).
+
+    The file's metadata carries the adapters' rank and alpha, checked by
+    :func:`load_lora_adapters`.
+    """
     from safetensors.torch import save_file
 
     state = lora_state_dict(model)
     if not state:
         raise ValueError("the model has no LoRA adapters to save")
+    meta = {k: str(v) for k, v in lora_hparams(model).items()}
+    meta["format"] = _FORMAT
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    save_file(state, str(path))
+    tmp = path.with_name(f".{path.name}.tmp")
+    save_file(state, str(tmp), metadata=meta)
+    os.replace(tmp, path)
     return path
 
 
 def load_lora_adapters(model: nn.Module, path: str | Path) -> nn.Module:
     """Load adapters written by :func:`save_lora_adapters` into a JointLoRA'd ``model``.
 
-    Every adapter of ``model`` must be in the file and vice versa; errors name the key
-    and the file.
+    All or nothing: the file's rank and alpha (when it records them), its keys and
+    every tensor's shape and values are checked before any adapter is copied. Every
+    adapter of ``model`` must be in the file and vice versa; errors name the key and
+    the file.
     """
+    from safetensors import safe_open
+
     from torchrl_wamopd.models._checkpoint import load_tensors
 
     path = Path(path)
-    state = load_tensors(path)
     own = dict(lora_parameters(model))
     if not own:
         raise ValueError(f"apply_joint_lora to the model before loading adapters from {path}")
+    state = load_tensors(path)
+    with safe_open(str(path), framework="pt") as f:
+        meta = f.metadata() or {}
+    if "rank" in meta or "alpha" in meta:
+        mine = lora_hparams(model)
+        try:
+            theirs = {"rank": int(meta["rank"]), "alpha": float(meta["alpha"])}
+        except (KeyError, ValueError) as err:
+            raise ValueError(f"{path}: unreadable adapter metadata {meta}") from err
+        if theirs != mine:
+            raise ValueError(
+                f"{path}: adapters of rank {theirs['rank']} / alpha {theirs['alpha']}, the model "
+                f"has rank {mine['rank']} / alpha {mine['alpha']}"
+            )
     missing = sorted(set(own) - set(state))
     unexpected = sorted(set(state) - set(own))
     if missing or unexpected:
         raise KeyError(f"{path}: missing adapter keys {missing[:3]}, unexpected {unexpected[:3]}")
+    for name, value in state.items():
+        if own[name].shape != value.shape:
+            raise ValueError(
+                f"{path}: adapter {name!r} has shape {tuple(value.shape)}, expected "
+                f"{tuple(own[name].shape)} (rank mismatch?)"
+            )
+        if not value.is_floating_point() or not torch.isfinite(value).all():
+            raise ValueError(f"{path}: adapter {name!r} holds non-finite or non-float values")
     with torch.no_grad():
         for name, value in state.items():
-            if own[name].shape != value.shape:
-                raise ValueError(
-                    f"{path}: adapter {name!r} has shape {tuple(value.shape)}, expected "
-                    f"{tuple(own[name].shape)} (rank mismatch?)"
-                )
             own[name].copy_(value)
     return model
 

@@ -3,13 +3,22 @@
 from __future__ import annotations
 
 import hashlib
+import numbers
 from collections.abc import Mapping, Sequence
 
 import torch
 from tensordict import TensorDict
 from tensordict.utils import NestedKey
 
+from torchrl_wamopd.utils.checks import check_int
+
 __all__ = ["LockedNoiseBank"]
+
+
+def _check_shape(shape) -> tuple[int, ...]:
+    if isinstance(shape, (str, bytes)) or not isinstance(shape, Sequence):
+        raise TypeError(f"LockedNoiseBank shape must be a sequence of ints, got {shape!r}")
+    return tuple(check_int(s, f"LockedNoiseBank shape {tuple(shape)} entry", low=1) for s in shape)
 
 
 class LockedNoiseBank:
@@ -31,10 +40,24 @@ class LockedNoiseBank:
         True
         >>> torch.equal(a, bank.noise(seed=3, role="action", chunk_index=1, shape=(8, 8)))
         False
+        >>> bank.noise(seed=-1, role="action", chunk_index=0, shape=(8, 8))
+        Traceback (most recent call last):
+        ...
+        ValueError: LockedNoiseBank seed must be >= 0, got -1
     """
 
     def __init__(self, task: str, bank_id: int | str = 0):
-        self.task = str(task)
+        if not isinstance(task, str) or not task:
+            raise TypeError(f"LockedNoiseBank task must be a non-empty str, got {task!r}")
+        if isinstance(bank_id, bool) or not isinstance(bank_id, (numbers.Integral, str)):
+            raise TypeError(
+                f"LockedNoiseBank bank_id must be an int >= 0 or a name, got {bank_id!r}"
+            )
+        if isinstance(bank_id, str) and not bank_id:
+            raise ValueError("LockedNoiseBank bank_id must not be an empty name")
+        if isinstance(bank_id, numbers.Integral):
+            bank_id = check_int(bank_id, "LockedNoiseBank bank_id", low=0)
+        self.task = task
         self.bank_id = bank_id
 
     def __repr__(self) -> str:
@@ -42,6 +65,13 @@ class LockedNoiseBank:
 
     def key_seed(self, *, seed: int, role: str, chunk_index: int, shape: Sequence[int]) -> int:
         """The 63-bit generator seed of one noise tensor."""
+        # seeds and chunk indices are hash inputs, not generator seeds: any int >= 0 works
+        # (the labeller keys a context by a 56-bit hash with chunk_index -1)
+        seed = check_int(seed, "LockedNoiseBank seed", low=0)
+        if not isinstance(role, str) or not role:
+            raise TypeError(f"LockedNoiseBank role must be a non-empty str, got {role!r}")
+        chunk_index = check_int(chunk_index, "LockedNoiseBank chunk_index", low=-1)
+        shape = _check_shape(shape)
         text = "|".join(
             [self.task, str(self.bank_id), str(int(seed)), str(role), str(int(chunk_index)),
              "x".join(str(int(s)) for s in shape)]
@@ -60,6 +90,8 @@ class LockedNoiseBank:
         device: torch.device | str | None = None,
     ) -> torch.Tensor:
         """Standard normal tensor of ``shape`` for this key (drawn on CPU, then moved)."""
+        if not isinstance(dtype, torch.dtype) or not dtype.is_floating_point:
+            raise TypeError(f"LockedNoiseBank dtype must be a floating torch.dtype, got {dtype!r}")
         gen = torch.Generator().manual_seed(
             self.key_seed(seed=seed, role=role, chunk_index=chunk_index, shape=shape)
         )
@@ -86,6 +118,12 @@ class LockedNoiseBank:
             >>> td["noise", "action"].shape
             torch.Size([2, 2, 3])
         """
+        if isinstance(seeds, (str, bytes)) or not isinstance(seeds, Sequence) or not seeds:
+            raise ValueError(
+                f"LockedNoiseBank.batch seeds must be a non-empty sequence, got {seeds!r}"
+            )
+        if not isinstance(shapes, Mapping):
+            raise TypeError(f"LockedNoiseBank.batch shapes must map keys to shapes, got {shapes!r}")
         out = TensorDict({}, batch_size=[len(seeds)], device=device)
         for key, shape in shapes.items():
             role = key[-1] if isinstance(key, tuple) else key

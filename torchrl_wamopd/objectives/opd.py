@@ -18,8 +18,28 @@ from torchrl_wamopd.objectives._common import (
     penalty,
     sample_weight,
 )
+from torchrl_wamopd.utils.checks import check_bool, check_choice, check_float
 
 __all__ = ["OPDLoss", "gradient_interaction"]
+
+_REDUCTIONS = ("mean", "sum", "none")
+
+
+def _check_layout(value: torch.Tensor, key: NestedKey, *allowed: tuple[int, ...]) -> None:
+    """Refuse a tensor whose shape is none of ``allowed`` (the error names key and shapes)."""
+    if tuple(value.shape) not in [tuple(a) for a in allowed]:
+        want = " or ".join(str(list(a)) for a in allowed)
+        raise ValueError(f"OPDLoss: {key!r} has shape {list(value.shape)}, expected {want}")
+
+
+def _check_label(value: torch.Tensor, key: NestedKey, shape: tuple[int, ...]) -> torch.Tensor:
+    """A teacher label as float, checked by layout and for NaN / inf."""
+    _check_layout(value, key, shape)
+    value = value.float()
+    if not torch.isfinite(value).all():
+        bad = int((~torch.isfinite(value)).flatten(1).any(1).sum())
+        raise ValueError(f"OPDLoss: {key!r} holds NaN or inf in {bad} of {shape[0]} contexts")
+    return value
 
 
 class OPDLoss(LossModule):
@@ -71,6 +91,10 @@ class OPDLoss(LossModule):
         >>> out = loss(td)
         >>> sorted(k for k in out.keys() if k.startswith("loss_"))
         ['loss_action', 'loss_flow', 'loss_video']
+        >>> loss(td.set(("teacher", "action_chunk"), torch.randn(4, 3, 2)))
+        Traceback (most recent call last):
+        ...
+        ValueError: OPDLoss: ('teacher', 'action_chunk') has shape [4, 3, 2], expected [4, 2, 3]
     """
 
     @dataclass
@@ -124,10 +148,16 @@ class OPDLoss(LossModule):
         super().__init__()
         if not isinstance(student, WorldActionModel):
             raise TypeError(f"student must be a WorldActionModel, got {type(student)}")
-        if penalty not in PENALTIES:
-            raise ValueError(f"penalty must be one of {PENALTIES}, got {penalty!r}")
-        if delta <= 0:
-            raise ValueError(f"delta must be > 0, got {delta}")
+        # a negative coefficient turns the term into gradient ascent: refused
+        video_coeff = check_float(video_coeff, "OPDLoss video_coeff", low=0.0)
+        action_coeff = check_float(action_coeff, "OPDLoss action_coeff", low=0.0)
+        flow_coeff = check_float(flow_coeff, "OPDLoss flow_coeff", low=0.0)
+        check_choice(penalty, "OPDLoss penalty", PENALTIES)
+        delta = check_float(delta, "OPDLoss delta", low=0.0, low_open=True)
+        check_bool(action_only, "OPDLoss action_only")
+        check_choice(reduction, "OPDLoss reduction", _REDUCTIONS)
+        if generator is not None and not isinstance(generator, torch.Generator):
+            raise TypeError(f"OPDLoss generator must be a torch.Generator, got {generator!r}")
         self.convert_to_functional(student, "student_network")
         self.register_buffer("video_coeff", torch.tensor(float(video_coeff)))
         self.register_buffer("action_coeff", torch.tensor(float(action_coeff)))
@@ -148,24 +178,35 @@ class OPDLoss(LossModule):
     def _noise(self, td, key, shape, device):
         value = td.get(key, None)
         if value is not None:
-            return value.reshape(shape).to(device)
+            _check_layout(value, key, shape)
+            return value.to(device)
         return torch.randn(shape, generator=self.generator).to(device)
 
     def forward(self, tensordict: TensorDictBase) -> TensorDict:
         k, student, name = self.tensor_keys, self.student_network, type(self).__name__
+        if tensordict.ndim == 0:
+            raise ValueError(f"{name} needs a batch of contexts, got batch_size=[]")
         td = tensordict.reshape(-1) if tensordict.ndim != 1 else tensordict
-        z_t = get_key(td, k.teacher_video, name).float()
-        a_t_env = get_key(td, k.teacher_action, name).float()
-        b, dev = z_t.shape[0], z_t.device
+        b = td.shape[0]
         shapes = student.noise_shapes
-        eps_v = self._noise(td, k.noise_video, (b, *shapes[student.keys.noise_video]), dev)
-        eps_a = self._noise(td, k.noise_action, (b, *shapes[student.keys.noise_action]), dev)
-        eps_f = self._noise(td, k.noise_flow, (b, *shapes[student.keys.noise_action]), dev)
+        video_shape = (b, *shapes[student.keys.noise_video])
+        action_shape = (b, *shapes[student.keys.noise_action])
+        # labels are checked by layout (a [B, A, H] chunk must not broadcast as [B, H, A])
+        z_t = _check_label(get_key(td, k.teacher_video, name), k.teacher_video, video_shape)
+        a_t_env = _check_label(get_key(td, k.teacher_action, name), k.teacher_action, action_shape)
+        dev = z_t.device
+        eps_v = self._noise(td, k.noise_video, video_shape, dev)
+        eps_a = self._noise(td, k.noise_action, action_shape, dev)
+        eps_f = self._noise(td, k.noise_flow, action_shape, dev)
+        cmask = td.get(k.collector_mask, None)
+        if cmask is not None:
+            _check_layout(cmask, k.collector_mask, (b,), (b, 1))
         w = sample_weight(td, k, b, dev)
         amask = td.get(k.action_mask, None)
         chunk = shapes[student.keys.noise_action][0]
         aw = w.view(b, 1, 1)
         if amask is not None:
+            _check_layout(amask, k.action_mask, (chunk,), (b, chunk))
             aw = aw * amask.reshape(-1, chunk, 1).to(w)
         vw = w.view(b, *([1] * (z_t.ndim - 1)))
         with self.student_network_params.to_module(student):

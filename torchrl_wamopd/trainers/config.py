@@ -2,16 +2,35 @@
 
 from __future__ import annotations
 
-import json
 import math
 from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 from typing import Literal
 
+from torchrl_wamopd.objectives._common import PENALTIES
+from torchrl_wamopd.utils.checks import (
+    SCREENING_SEEDS,
+    check_bool,
+    check_choice,
+    check_float,
+    check_int,
+    check_seed,
+    check_seeds,
+)
+from torchrl_wamopd.utils.io import atomic_write_json, read_json
+
 __all__ = ["JsonConfig", "OPDConfig", "beta_at"]
 
 _MODES = ("fixed_package", "iterative")
 _BETA = ("none", "constant", "linear", "exponential")
+_LABEL_MODES = ("coherent", "exact_condition")
+_LOGGERS = ("csv", "tensorboard", "wandb")
+
+
+def _as_sequence(value, name: str) -> tuple:
+    if isinstance(value, (str, bytes)) or not isinstance(value, (list, tuple, range)):
+        raise TypeError(f"{name} must be a list of ints, got {value!r}")
+    return tuple(value)
 
 
 def beta_at(schedule: str, round_index: int, *, beta0: float, rounds: int, decay: float) -> float:
@@ -57,11 +76,8 @@ class JsonConfig:
         return cls(**data)
 
     def save(self, path: str | Path) -> Path:
-        """Write the config as JSON."""
-        path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        path.write_text(json.dumps(self.to_dict(), indent=2))
-        return path
+        """Write the config as JSON (atomically: a crash leaves the old file or the new)."""
+        return atomic_write_json(path, self.to_dict())
 
     @classmethod
     def load(cls, path: str | Path):
@@ -69,10 +85,9 @@ class JsonConfig:
         path = Path(path)
         if not path.is_file():
             raise FileNotFoundError(f"no {cls.__name__} at {path}")
-        try:
-            data = json.loads(path.read_text())
-        except json.JSONDecodeError as err:
-            raise ValueError(f"{path} is not valid JSON: {err}") from err
+        data = read_json(path, what=f"{cls.__name__} file")
+        if not isinstance(data, dict):
+            raise ValueError(f"{cls.__name__} file {path} must hold a JSON object")
         return cls.from_dict(data)
 
 
@@ -114,6 +129,10 @@ class OPDConfig(JsonConfig):
         (40, 120, 20)
         >>> OPDConfig.from_dict(cfg.to_dict()) == cfg
         True
+        >>> OPDConfig(flow_coeff=-0.2)
+        Traceback (most recent call last):
+        ...
+        ValueError: OPDConfig.flow_coeff must be >= 0.0, got -0.2
     """
 
     task: str = "PickCube-v1"
@@ -148,21 +167,52 @@ class OPDConfig(JsonConfig):
     grad_interaction_every: int = 10
 
     def __post_init__(self):
-        if self.mode not in _MODES:
-            raise ValueError(f"mode must be one of {_MODES}, got {self.mode!r}")
-        if self.beta_schedule not in _BETA:
-            raise ValueError(f"beta_schedule must be one of {_BETA}, got {self.beta_schedule!r}")
-        for name in ("num_trajectories", "contexts", "epochs", "batch_size", "rounds"):
-            if int(getattr(self, name)) < 1:
-                raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
+        n = type(self).__name__
+        if not isinstance(self.task, str) or not self.task:
+            raise TypeError(f"{n}.task must be a non-empty task id, got {self.task!r}")
+        check_choice(self.mode, f"{n}.mode", _MODES)
+        for name in ("num_trajectories", "contexts", "epochs", "batch_size", "rounds",
+                     "lora_rank", "label_batch_size"):  # fmt: skip
+            setattr(self, name, check_int(getattr(self, name), f"{n}.{name}", low=1))
+        for name in ("calibration_trajectories", "grad_interaction_every"):
+            setattr(self, name, check_int(getattr(self, name), f"{n}.{name}", low=0))
         if self.contexts < self.num_trajectories:
             raise ValueError(
-                f"contexts ({self.contexts}) must be >= num_trajectories ({self.num_trajectories})"
+                f"{n}.contexts ({self.contexts}) must be >= num_trajectories "
+                f"({self.num_trajectories}): each trajectory needs a macro-step"
             )
         if self.mode == "fixed_package" and self.rounds != 1:
-            raise ValueError("rounds > 1 needs mode='iterative'")
-        self.screening_seeds = tuple(int(s) for s in self.screening_seeds)
-        self.screening_banks = tuple(int(b) for b in self.screening_banks)
+            raise ValueError(
+                f"{n}.rounds = {self.rounds} > 1 needs mode='iterative' (fixed_package has 1)"
+            )
+        self.lr = check_float(self.lr, f"{n}.lr", low=0.0, low_open=True)
+        self.weight_decay = check_float(self.weight_decay, f"{n}.weight_decay", low=0.0)
+        if self.grad_clip is not None:
+            self.grad_clip = check_float(self.grad_clip, f"{n}.grad_clip", low=0.0, low_open=True)
+        self.lora_alpha = check_float(self.lora_alpha, f"{n}.lora_alpha", low=0.0, low_open=True)
+        for name in ("video_coeff", "action_coeff", "flow_coeff"):
+            setattr(self, name, check_float(getattr(self, name), f"{n}.{name}", low=0.0))
+        self.delta = check_float(self.delta, f"{n}.delta", low=0.0, low_open=True)
+        check_choice(self.penalty, f"{n}.penalty", PENALTIES)
+        check_bool(self.action_only, f"{n}.action_only")
+        check_choice(self.label_mode, f"{n}.label_mode", _LABEL_MODES)
+        check_bool(self.aggregate, f"{n}.aggregate")
+        check_choice(self.beta_schedule, f"{n}.beta_schedule", _BETA)
+        self.beta0 = check_float(self.beta0, f"{n}.beta0", low=0.0, high=1.0)
+        self.beta_decay = check_float(self.beta_decay, f"{n}.beta_decay", low=0.0, high=1.0)
+        self.screening_seeds = check_seeds(
+            self.screening_seeds, f"{n}.screening_seeds", split=SCREENING_SEEDS
+        )
+        self.screening_banks = tuple(
+            check_int(b, f"{n}.screening_banks[{i}]", low=0)
+            for i, b in enumerate(_as_sequence(self.screening_banks, f"{n}.screening_banks"))
+        )
+        if len(set(self.screening_banks)) != len(self.screening_banks):
+            raise ValueError(f"{n}.screening_banks has repeats: {self.screening_banks}")
+        if self.screening_seeds and not self.screening_banks:
+            raise ValueError(f"{n}.screening_banks is empty but screening_seeds is not")
+        self.seed = check_seed(self.seed, f"{n}.seed")
+        check_choice(self.logger, f"{n}.logger", _LOGGERS)
 
     @property
     def macro_steps_per_trajectory(self) -> int:

@@ -19,10 +19,11 @@ bounded updates (``mode="iterative"``, the paper's stated next step). Hooks:
 from __future__ import annotations
 
 import hashlib
-import json
 import math
+import os
 import shutil
 import time
+import warnings
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -48,6 +49,7 @@ from torchrl_wamopd.objectives import OPDLoss, gradient_interaction
 from torchrl_wamopd.trainers.config import OPDConfig, beta_at
 from torchrl_wamopd.trainers.mixing import BetaMixingPolicy
 from torchrl_wamopd.transforms.teacher_labeler import TeacherLabeler
+from torchrl_wamopd.utils.io import atomic_dir, atomic_write_json, read_json
 
 __all__ = ["OPDOptimizationStepper", "OPDTrainer", "make_logger"]
 
@@ -66,6 +68,12 @@ _CONTEXT_KEYS = (
     "scene_seed",
     "macro_step",
 )
+
+
+#: The file in ``checkpoints/`` naming the last complete checkpoint (written last).
+_POINTER = "latest.json"
+_STATE_KEYS = ("iteration", "optim_steps", "collected_frames", "env_steps", "epoch_counter",
+               "stepper", "history")  # fmt: skip
 
 
 def _mix_seed(*parts: int) -> int:
@@ -105,6 +113,9 @@ class OPDOptimizationStepper(OptimizationStepper):
         grad_interaction_every: compute the video/action gradient cosine every N steps
             (0 disables it).
         clip_norm: gradient-norm clipping (``None``: no clipping).
+
+    A step whose loss or gradient norm is NaN / inf updates nothing; it is counted in
+    ``skipped`` and logged as ``train/skipped_nonfinite``.
     """
 
     def __init__(
@@ -118,6 +129,7 @@ class OPDOptimizationStepper(OptimizationStepper):
         self.grad_interaction_every = int(grad_interaction_every)
         self.clip_norm = clip_norm
         self.steps = 0
+        self.skipped = 0  # steps skipped for a non-finite loss or gradient
 
     def step(self, trainer: Trainer, sub_batch: TensorDictBase) -> TensorDictBase:
         losses = trainer.loss_module(sub_batch)
@@ -126,12 +138,21 @@ class OPDOptimizationStepper(OptimizationStepper):
             gi = gradient_interaction(losses, self.params)
             metrics["grad_cosine_video_action"] = torch.as_tensor(float(gi))
         total = sum(v for k, v in losses.items() if k.startswith("loss_"))
-        total.backward()
-        if self.clip_norm is not None:
-            gn = torch.nn.utils.clip_grad_norm_(self.params, self.clip_norm)
-        else:
-            gn = torch.sqrt(sum(p.grad.pow(2).sum() for p in self.params if p.grad is not None))
-        trainer.optimizer.step()
+        if torch.isfinite(total):
+            total.backward()
+            if self.clip_norm is not None:
+                gn = torch.nn.utils.clip_grad_norm_(self.params, self.clip_norm)
+            else:
+                gn = torch.sqrt(sum(p.grad.pow(2).sum() for p in self.params if p.grad is not None))
+            if torch.isfinite(gn):
+                trainer.optimizer.step()
+            else:  # a non-finite gradient would poison AdamW's moments: skip the update
+                self.skipped += 1
+                metrics["skipped_nonfinite"] = torch.as_tensor(float(self.skipped))
+        else:  # NaN / inf loss: no update (counted and logged, never propagated)
+            gn = torch.tensor(float("nan"))
+            self.skipped += 1
+            metrics["skipped_nonfinite"] = torch.as_tensor(float(self.skipped))
         trainer.optimizer.zero_grad(set_to_none=True)
         self.steps += 1
         out = losses.detach().clone()
@@ -146,10 +167,11 @@ class OPDOptimizationStepper(OptimizationStepper):
         return out
 
     def state_dict(self) -> dict[str, Any]:
-        return {"steps": self.steps}
+        return {"steps": self.steps, "skipped": self.skipped}
 
     def load_state_dict(self, state_dict: dict[str, Any]) -> None:
         self.steps = int(state_dict.get("steps", 0))
+        self.skipped = int(state_dict.get("skipped", 0))
 
 
 class _OPDSource:
@@ -202,9 +224,12 @@ class OPDTrainer(Trainer):
     with :class:`~torchrl_wamopd.objectives.OPDLoss` (paper eq. objective).
 
     Checkpoints are written after each epoch (fixed package) or round (iterative):
-    ``checkpoints/iter_XXX/{adapters.safetensors, optimizer.pt, state.json}`` plus the
-    replay buffer under ``buffer/``; ``resume=True`` continues from the last complete
-    one and ends with the same adapters as an uninterrupted run. Every iteration the
+    ``checkpoints/iter_XXX/{adapters.safetensors, optimizer.pt, rng.pt, buffer/,
+    state.json}``, each built in a temporary folder and renamed into place, then
+    ``checkpoints/latest.json`` names it. ``resume=True`` continues from the last
+    complete one (an unreadable one is reported with its file and skipped for the one
+    before) and ends with the same adapters as an uninterrupted run, wherever the
+    previous run was killed. Every iteration the
     student is screened on ``config.screening_seeds`` and the best checkpoint by the
     predeclared order (success, then progress, then calibration loss) is copied to
     ``selected/adapters.safetensors``.
@@ -240,6 +265,24 @@ class OPDTrainer(Trainer):
         screen: bool = True,
     ):
         config = config if config is not None else OPDConfig()
+        if not isinstance(config, OPDConfig):
+            raise TypeError(f"OPDTrainer config must be an OPDConfig, got {type(config).__name__}")
+        for name, model in (("student", student), ("teacher", teacher)):
+            if not isinstance(model, WorldActionModel):
+                raise TypeError(
+                    f"OPDTrainer {name} must be a WorldActionModel, got {type(model).__name__}"
+                )
+        if student is teacher:
+            raise ValueError("OPDTrainer student and teacher must be two models, got the same one")
+        if not callable(env_fn):
+            raise TypeError(f"OPDTrainer env_fn must be an env factory (callable), got {env_fn!r}")
+        if student.config.chunk != teacher.config.chunk or (
+            student.noise_shapes != teacher.noise_shapes
+        ):
+            raise ValueError(
+                f"OPDTrainer student and teacher disagree on their outputs: student "
+                f"{student.noise_shapes}, teacher {teacher.noise_shapes}"
+            )
         out_dir = Path(out_dir)
         out_dir.mkdir(parents=True, exist_ok=True)
         cfg_path = out_dir / "config.json"
@@ -543,60 +586,138 @@ class OPDTrainer(Trainer):
             | {"env_steps": self.env_steps, "wall_s": entry["wall_s"]}
         )
         self.save_checkpoint()
+        self._write_selection()
+
+    def _write_selection(self) -> None:
+        """Copy the best checkpoint's adapters to ``selected/`` (each file replaced atomically)."""
+        if not self.history:
+            return
         best = max(self.history, key=self.selection_key)
         sel = self.out_dir / "selected"
         sel.mkdir(exist_ok=True)
-        shutil.copyfile(
-            self.checkpoint_dir / f"iter_{best['iteration']:03d}" / "adapters.safetensors",
-            sel / "adapters.safetensors",
-        )
-        (sel / "selection.json").write_text(
-            json.dumps({"selected": best, "history": self.history}, indent=2)
-        )
+        src = self.checkpoint_dir / f"iter_{best['iteration']:03d}" / "adapters.safetensors"
+        if not src.is_file():
+            warnings.warn(f"cannot select iteration {best['iteration']}: no {src}", stacklevel=2)
+            return
+        tmp = sel / ".adapters.safetensors.tmp"
+        shutil.copyfile(src, tmp)
+        os.replace(tmp, sel / "adapters.safetensors")
+        atomic_write_json(sel / "selection.json", {"selected": best, "history": self.history})
 
     def save_checkpoint(self) -> Path:
-        """Write adapters, optimiser, RNG state, buffer and counters for this iteration."""
+        """Write adapters, optimiser, RNG state, buffer and counters for this iteration.
+
+        The checkpoint is built in a temporary folder and renamed to
+        ``checkpoints/iter_XXX`` (atomic), then ``checkpoints/latest.json`` is pointed
+        at it: a crash at any point leaves the previous checkpoint whole and in use.
+        """
         d = self.checkpoint_dir / f"iter_{self.iteration:03d}"
-        d.mkdir(parents=True, exist_ok=True)
-        save_lora_adapters(self.student, d / "adapters.safetensors")
-        torch.save(self.optimizer.state_dict(), d / "optimizer.pt")
-        torch.save({"torch": torch.get_rng_state()}, d / "rng.pt")
-        # Buffer and calibration set as memory-mapped TensorDicts (JSON + raw arrays, no pickle).
-        buf = self.out_dir / "buffer"
-        if buf.exists():
-            shutil.rmtree(buf)
-        self.replay_buffer.storage[: len(self.replay_buffer)].memmap(buf)
-        if self.calibration is not None:
-            if (d / "calibration").exists():
-                shutil.rmtree(d / "calibration")
-            self.calibration.memmap(d / "calibration")
-        state = {
-            "iteration": self.iteration,
-            "optim_steps": int(self.stepper.steps),
-            "collected_frames": int(self.collected_frames),
-            "env_steps": int(self.env_steps),
-            "screen_env_steps": int(self.screen_env_steps),
-            "epoch_counter": self._epoch,
-            "stepper": self.stepper.state_dict(),
-            "history": self.history,
-        }
-        # state.json last: its presence marks the checkpoint complete.
-        (d / "state.json").write_text(json.dumps(state, indent=2))
+        with atomic_dir(d) as tmp:
+            save_lora_adapters(self.student, tmp / "adapters.safetensors")
+            torch.save(self.optimizer.state_dict(), tmp / "optimizer.pt")
+            torch.save({"torch": torch.get_rng_state()}, tmp / "rng.pt")
+            # Buffer and calibration set as memory-mapped TensorDicts (JSON + raw arrays, no
+            # pickle), one copy per iteration: never a shared folder rewritten in place.
+            self.replay_buffer.storage[: len(self.replay_buffer)].memmap(tmp / "buffer")
+            if self.calibration is not None:
+                self.calibration.memmap(tmp / "calibration")
+            state = {
+                "iteration": self.iteration,
+                "optim_steps": int(self.stepper.steps),
+                "collected_frames": int(self.collected_frames),
+                "env_steps": int(self.env_steps),
+                "screen_env_steps": int(self.screen_env_steps),
+                "epoch_counter": self._epoch,
+                "stepper": self.stepper.state_dict(),
+                "history": self.history,
+                "buffer_size": len(self.replay_buffer),
+                "config": self.config.to_dict(),
+            }
+            atomic_write_json(tmp / "state.json", state)
+        atomic_write_json(
+            self.checkpoint_dir / _POINTER, {"iteration": self.iteration, "path": d.name}
+        )
         return d
 
+    def _checkpoint_candidates(self) -> list[Path]:
+        """Checkpoint folders to try, newest first: the pointer's, then every complete one."""
+        root = self.checkpoint_dir
+        done = sorted(
+            (p for p in root.glob("iter_*") if (p / "state.json").is_file()), reverse=True
+        )
+        pointer = root / _POINTER
+        if pointer.exists():
+            try:
+                target = root / str(read_json(pointer, what="checkpoint pointer")["path"])
+            except (ValueError, KeyError, TypeError) as err:
+                warnings.warn(
+                    f"{pointer} is unreadable ({err}); using the newest complete checkpoint",
+                    stacklevel=3,
+                )
+            else:
+                done = [target] + [p for p in done if p != target]
+        return done
+
+    def _read_checkpoint(self, d: Path) -> tuple[dict, TensorDictBase, TensorDictBase | None]:
+        """State, buffer and calibration set of checkpoint ``d``, checked against this run.
+
+        Nothing of the trainer changes here; errors name the file.
+        """
+        path = d / "state.json"
+        state = read_json(path, what="checkpoint state")
+        if not isinstance(state, dict):
+            raise ValueError(f"checkpoint state {path} must hold a JSON object")
+        missing = [k for k in _STATE_KEYS if k not in state]
+        if missing:
+            raise ValueError(f"checkpoint state {path} lacks {missing}")
+        stored = state.get("config")
+        if stored is not None and stored != self.config.to_dict():
+            raise ValueError(f"checkpoint {d} was written by another config")
+        for f in ("adapters.safetensors", "optimizer.pt", "rng.pt"):
+            if not (d / f).is_file():
+                raise ValueError(f"checkpoint {d} lacks {f}")
+        buf = d / "buffer"
+        if not buf.exists():  # checkpoints of version <= 0.1.0 kept one shared buffer folder
+            buf = self.out_dir / "buffer"
+        try:
+            data = TensorDict.load_memmap(buf).clone()
+            calibration = None
+            if (d / "calibration").exists():
+                calibration = TensorDict.load_memmap(d / "calibration").clone()
+        except Exception as err:  # tensordict raises several types for a broken folder
+            raise ValueError(f"checkpoint {d}: cannot read its buffer {buf}: {err}") from err
+        size = state.get("buffer_size", data.shape[0])
+        if data.shape[0] != size:
+            raise ValueError(f"{buf} holds {data.shape[0]} contexts, {path} says {size}")
+        return state, data, calibration
+
     def _resume(self) -> None:
-        done = sorted(p for p in self.checkpoint_dir.glob("iter_*") if (p / "state.json").exists())
-        if not done:
+        errors = []
+        for d in self._checkpoint_candidates():
+            try:
+                state, data, calibration = self._read_checkpoint(d)
+            except (FileNotFoundError, ValueError) as err:
+                errors.append(str(err))
+                continue
+            if errors:
+                warnings.warn(
+                    f"skipped unusable checkpoint(s): {errors}; resuming from {d}", stacklevel=3
+                )
+            self._load_checkpoint(d, state, data, calibration)
             return
-        d = done[-1]
-        state = json.loads((d / "state.json").read_text())
+        if errors:
+            warnings.warn(
+                f"no usable checkpoint in {self.checkpoint_dir} ({errors}); starting afresh",
+                stacklevel=3,
+            )
+
+    def _load_checkpoint(self, d: Path, state: dict, data, calibration) -> None:
         load_lora_adapters(self.student, d / "adapters.safetensors")
         self.optimizer.load_state_dict(torch.load(d / "optimizer.pt", weights_only=True))
         torch.set_rng_state(torch.load(d / "rng.pt", weights_only=True)["torch"])
         # Stored contexts carry their labels: the labeller passes them through unchanged.
-        self.replay_buffer.extend(TensorDict.load_memmap(self.out_dir / "buffer").clone())
-        if (d / "calibration").exists():
-            self.calibration = TensorDict.load_memmap(d / "calibration").clone()
+        self.replay_buffer.extend(data)
+        self.calibration = calibration
         self.iteration = state["iteration"]
         self._optim_count = state["optim_steps"]
         self.collected_frames = state["collected_frames"]
@@ -605,6 +726,8 @@ class OPDTrainer(Trainer):
         self._epoch = state["epoch_counter"]
         self.stepper.load_state_dict(state["stepper"])
         self.history = state["history"]
+        # a crash between the checkpoint and the selection left selected/ one step behind
+        self._write_selection()
 
     # ------------------------------------------------------------------ run
     def train(self, *, max_iterations: int | None = None) -> dict:
@@ -620,4 +743,6 @@ class OPDTrainer(Trainer):
         if todo > 0:
             super().train()
         sel = self.out_dir / "selected" / "selection.json"
-        return json.loads(sel.read_text()) if sel.exists() else {"history": self.history}
+        if sel.exists():
+            return read_json(sel, what="checkpoint selection")
+        return {"history": self.history}
