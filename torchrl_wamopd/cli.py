@@ -359,6 +359,7 @@ def _cmd_eval(args) -> int:
         reference="released",
         teacher=teacher,
         plan_policy=next((n for n in models if n not in ("teacher", "released")), "released"),
+        workers=args.workers,
     )
     print(result.to_markdown())
     return 0
@@ -386,6 +387,7 @@ def _cmd_quickstart(args) -> int:
         release_path=args.release,
         opd_overrides=overrides,
         max_macro_steps=args.max_macro_steps,
+        workers=args.workers,
     )
     print((out / "report" / "paired.md").read_text())
     print("gap recovery:", json.dumps(summary["gap_recovery"]))
@@ -593,6 +595,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--max-macro-steps", dest="max_macro_steps", type=int, default=None,
                    help="episode length in macro-steps (default: the release's horizon)")  # fmt: skip
     p.add_argument("--out", required=True)
+    p.add_argument("--workers", type=int, default=1, help="evaluation worker processes")
     p.set_defaults(func=_cmd_eval)
 
     p = sub.add_parser("quickstart", help="released pair -> OPD -> paired evaluation -> report")
@@ -610,6 +613,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="episode length in macro-steps (default: the release's horizon)")  # fmt: skip
     p.add_argument("--no-screen", dest="no_screen", action="store_true", help="skip screening")
     p.add_argument("--out", default="outputs/quickstart")
+    p.add_argument("--workers", type=int, default=1, help="evaluation worker processes")
     p.set_defaults(func=_cmd_quickstart)
 
     from torchrl_wamopd.compare import add_compare_arguments

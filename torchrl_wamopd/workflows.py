@@ -15,7 +15,12 @@ from pathlib import Path
 
 import torch
 
-from torchrl_wamopd.evaluation import PairedResult, PlanStripRecorder, evaluate_and_report
+from torchrl_wamopd.evaluation import (
+    PairedResult,
+    PlanStripRecorder,
+    evaluate_and_report,
+    paired_evaluate,
+)
 from torchrl_wamopd.models import FrameAutoencoder
 from torchrl_wamopd.modules import (
     LockedNoiseBank,
@@ -126,12 +131,21 @@ def evaluate_models(
     plan_policy: str | None = None,
     plan_units: int = 2,
     progress: bool = True,
+    workers: int = 1,
 ) -> PairedResult:
     """Exact-paired evaluation of several WAMs; writes ``paired.{json,md,png}`` and plan strips.
 
     ``plan_policy`` names the model whose decoded plans are drawn next to the
     ``teacher``'s plan for the same history and the real next frame.
+
+    ``workers > 1`` shards the units over that many worker processes
+    (``paired_evaluate(backend="process")``; the per-unit outcomes are those of one
+    process). The plan strips then come from a short serial roll-out of
+    ``plan_policy`` alone on the first units, which is the same roll-out as in the
+    paired run (a unit's outcome depends only on the unit).
     """
+    if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
+        raise ValueError(f"workers must be an int >= 1, got {workers!r}")
     cfg = next(iter(models.values())).config
 
     def env_fn():
@@ -158,19 +172,37 @@ def evaluate_models(
             teacher_plan=teacher_plan if teacher is not None else None,
             max_units=plan_units,
         )
+    parallel = {"backend": "process", "num_workers": workers} if workers > 1 else {}
     with torch.no_grad():
-        return evaluate_and_report(
+        result = evaluate_and_report(
             {name: WAMPolicy(m) for name, m in models.items()},
             env_fn,
             seeds=list(seeds),
             noise_banks=list(banks),
             out_dir=out_dir,
-            plan_recorder=recorder,
+            plan_recorder=None if parallel else recorder,
             max_macro_steps=max_macro_steps,
             task=task,
             reference=reference,
             progress_bar=progress,
+            **parallel,
         )
+        if parallel and recorder is not None:
+            banks = list(banks)
+            n_seeds = max(1, -(-int(plan_units) // len(banks)))  # ceil: enough for plan_units
+            paired_evaluate(
+                {plan_policy: WAMPolicy(models[plan_policy])},
+                env_fn,
+                seeds=list(seeds)[:n_seeds],
+                noise_banks=banks,
+                on_step=recorder,
+                max_macro_steps=max_macro_steps,
+                task=task,
+                progress_bar=False,
+                bootstrap_resamples=1,
+            )
+            recorder.save(Path(out_dir) / "plan_strips")
+    return result
 
 
 def opd_trajectories(horizon: int, *, contexts: int | None = None) -> dict:
@@ -209,6 +241,7 @@ def quickstart(
     opd_overrides: dict | None = None,
     max_macro_steps: int | None = None,
     progress: bool = True,
+    workers: int = 1,
 ) -> dict:
     """Load the released pair, run OPD (paper recipe), evaluate exactly paired, write a report.
 
@@ -218,6 +251,9 @@ def quickstart(
     whole trajectories (DrawSVG-v1's 62 macro-steps: 3 trajectories, 186 contexts),
     unless ``opd_overrides`` sets ``num_trajectories`` (see :func:`opd_trajectories`
     for a given ``contexts``).
+
+    ``workers > 1`` runs the paired evaluation in that many worker processes (see
+    :func:`evaluate_models`).
 
     Returns a summary with per-policy success, paired statistics and gap recovery.
     """
@@ -255,6 +291,7 @@ def quickstart(
         teacher=teacher,
         plan_policy="opd" if "opd" in models else next(iter(models)),
         progress=progress,
+        workers=workers,
     )
     rates = {name: result.success_rate(name) for name in models}
     summary = {
