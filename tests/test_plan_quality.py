@@ -184,3 +184,26 @@ def test_plan_quality_closed_loop_copy_model_has_ratio_one():
     out = plan_quality(model, codec, env_fn, seeds=[900_100], max_macro_steps=2)
     assert out["contexts"] == 2 and out["ratio"] == pytest.approx(1.0)
     assert out["copy_mse"] > 0 and "reencode_plan" in out
+
+
+def test_action_proprio_dropout_hides_proprio_from_the_action_branch_only():
+    torch.manual_seed(0)
+    model = WorldActionModel(WAMConfig(**TINY, plan_residual=True))
+    td = _ctx()
+    n = td.shape[0]
+    for k, v in {("fm", "sigma_video"): torch.full((n,), 0.5),
+                 ("fm", "sigma_action"): torch.full((n,), 0.5),
+                 ("fm", "noise_video"): torch.randn(n, 1, 2, 4, 4),
+                 ("fm", "noise_action"): torch.randn(n, 2, 3)}.items():  # fmt: skip
+        td.set(k, v)
+    other = td.clone()
+    other.set("proprio", torch.randn(n, 4))
+    loss = WAMFlowMatchingLoss(model, action_proprio_dropout=0.5)
+    for t in (td, other):
+        t.set(("fm", "proprio_draw"), torch.zeros(n))  # every context hides its proprio
+    hidden = [loss(t)["action_fm_mse"] for t in (td, other)]
+    torch.testing.assert_close(hidden[0], hidden[1])
+    for t in (td, other):
+        t.set(("fm", "proprio_draw"), torch.ones(n))  # none does
+    seen = [loss(t)["action_fm_mse"] for t in (td, other)]
+    assert not torch.allclose(seen[0], seen[1])

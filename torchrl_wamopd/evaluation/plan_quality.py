@@ -17,7 +17,13 @@ from tensordict import TensorDictBase
 
 from torchrl_wamopd.modules.world_action_model import WorldActionModel
 
-__all__ = ["PlanRecorder", "plan_metrics", "plan_quality", "plan_reliance"]
+__all__ = [
+    "PlanRecorder",
+    "plan_metrics",
+    "plan_quality",
+    "plan_reliance",
+    "recorded_diagnostics",
+]
 
 
 class PlanRecorder:
@@ -31,6 +37,9 @@ class PlanRecorder:
 
     Keyword Args:
         plan_key / history_key / next_key: where the step TensorDict holds them.
+        context_keys: also keep these input entries of every step, with the real
+            next latent as ``("target", "video_plan")`` ``[1, C, h, w]``, for
+            :func:`plan_reliance` on the roll-out's own contexts (:meth:`contexts`).
 
     Examples:
         >>> from tensordict import TensorDict
@@ -51,9 +60,12 @@ class PlanRecorder:
         plan_key: Any = "video_plan",
         history_key: Any = ("history", "latents"),
         next_key: Any = ("next", "latent"),
+        context_keys: Sequence[Any] | None = None,
     ):
         self.policy = policy
         self.plan_key, self.history_key, self.next_key = plan_key, history_key, next_key
+        self.context_keys = None if context_keys is None else list(context_keys)
+        self._contexts: list[TensorDictBase] = []
         self.plans: list[torch.Tensor] = []
         self.copies: list[torch.Tensor] = []
         self.reals: list[torch.Tensor] = []
@@ -69,6 +81,18 @@ class PlanRecorder:
         self.plans.append(plan.detach().cpu())
         self.copies.append(td.get(self.history_key)[..., -1, :, :, :].float().reshape(real.shape))
         self.reals.append(real.detach().cpu().reshape(-1, *real.shape[-3:]))
+        if self.context_keys is not None:
+            ctx = td.select(*self.context_keys).clone().reshape(-1)
+            ctx.set(("target", "video_plan"), self.reals[-1][:, None])
+            self._contexts.append(ctx.cpu())
+
+    def contexts(self) -> TensorDictBase:
+        """The kept step contexts ``[N]`` (needs ``context_keys``)."""
+        if self.context_keys is None:
+            raise ValueError("PlanRecorder(context_keys=None) keeps no contexts")
+        if not self._contexts:
+            raise ValueError(f"PlanRecorder saw no step of policy {self.policy!r}")
+        return torch.cat(self._contexts)
 
     def tensors(self) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """``(plans [N, F, C, h, w], copy-baseline latents [N, C, h, w], real next [N, C, h, w])``."""
@@ -137,6 +161,7 @@ def plan_quality(
     task: str | None = None,
     policy: Any = None,
     progress: bool = False,
+    reliance: bool = True,
 ) -> dict[str, Any]:
     """How well ``model``'s video plan predicts the real next latent, closed loop.
 
@@ -158,6 +183,8 @@ def plan_quality(
         task: task name for the noise bank (None: read from the env).
         policy: the policy that acts (default ``WAMPolicy(model)``).
         progress: show a progress bar.
+        reliance: also run :func:`plan_reliance` on the roll-out's own contexts
+            (under ``"reliance"``).
 
     Returns:
         ``{"plan_mse", "copy_mse", "mean_frame_mse", "ratio" (plan / copy),
@@ -168,7 +195,8 @@ def plan_quality(
     from torchrl_wamopd.evaluation import paired_evaluate
     from torchrl_wamopd.modules import WAMPolicy
 
-    rec = PlanRecorder("model")
+    inputs = [k for k in model.in_keys if k not in model.noise_shapes]
+    rec = PlanRecorder("model", context_keys=inputs if reliance else None)
     paired_evaluate(
         {"model": policy if policy is not None else WAMPolicy(model)},
         env_fn,
@@ -179,12 +207,22 @@ def plan_quality(
         on_step=rec,
         progress_bar=progress,
     )
-    plans, copies, reals = rec.tensors()
-    out = plan_metrics(plans, copies, reals)
+    out = recorded_diagnostics(model, rec, codec)
     out["units"] = len(list(seeds)) * len(list(banks))
+    return out
+
+
+def recorded_diagnostics(
+    model: WorldActionModel, recorder: PlanRecorder, codec: Any = None
+) -> dict[str, Any]:
+    """:func:`plan_quality`'s numbers from a recorder that watched an evaluation already run."""
+    out = plan_metrics(*recorder.tensors())
     if codec is not None:
+        plans, _, reals = recorder.tensors()
         out["reencode_plan"] = round(_reencode_shift(codec, plans[:, -1]), 6)
         out["reencode_real"] = round(_reencode_shift(codec, reals), 6)
+    if recorder.context_keys is not None:
+        out["reliance"] = plan_reliance(model, recorder.contexts(), max_contexts=None)
     return out
 
 

@@ -403,12 +403,15 @@ class WorldActionTransformer(nn.Module):
         plan: torch.Tensor,
         x_action: torch.Tensor,
         sigma: torch.Tensor,
+        hide_proprio: torch.Tensor | None = None,
     ) -> torch.Tensor:
         """Action velocity ``v_act(x_sigma, sigma, h, z)`` ``[B, H, A]`` (paper eq. cfm).
 
         ``plan`` ``[B, F, C, h, w]`` enters as clean (sigma = 0) plan tokens of the current
-        chunk; ``x_action`` ``[B, H, A]`` is the noisy normalised chunk. Other arguments as
-        in :meth:`video_velocity`.
+        chunk; ``x_action`` ``[B, H, A]`` is the noisy normalised chunk. ``hide_proprio``
+        ``[B]`` bool (training only) masks the proprio token out of this pass for those
+        contexts, so their chunk must be read from the frames and the plan. Other
+        arguments as in :meth:`video_velocity`.
         """
         c = self.config
         b = x_action.shape[0]
@@ -416,6 +419,8 @@ class WorldActionTransformer(nn.Module):
         tokens, slots, valid, groups = self._clean_context(
             hist_latents, hist_actions, hist_mask, proprio, task_cond
         )
+        if hide_proprio is not None and self.proprio_embed is not None:
+            valid[0] = ~hide_proprio.reshape(b, 1).to(valid[0].device)
         nplan = c.plan_frames * c.patches_per_frame
         dev = x_action.device
         tokens.append(self._plan_tokens(plan))

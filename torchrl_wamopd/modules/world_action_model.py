@@ -305,12 +305,22 @@ class WorldActionModel(TensorDictModuleBase):
         return self.network.video_velocity(**ctx, x_video=x_video, sigma=s)
 
     def action_velocity(
-        self, td, plan: torch.Tensor, x_action: torch.Tensor, sigma
+        self, td, plan: torch.Tensor, x_action: torch.Tensor, sigma, *, hide_proprio=None
     ) -> torch.Tensor:
-        """``v_act(x_sigma, sigma, h, z)`` ``[N, H, A]`` in model space (paper eq. cfm)."""
+        """``v_act(x_sigma, sigma, h, z)`` ``[N, H, A]`` in model space (paper eq. cfm).
+
+        ``plan`` is a latent-space plan. Residual models hand it to the network in the
+        video flow's space (:meth:`to_flow`: its normalised change from the latest
+        latent), the space their plan tokens always live in, so the action decoder
+        reads the predicted motion directly. ``hide_proprio``: see
+        :meth:`WorldActionTransformer.action_velocity` (training only).
+        """
         ctx = self.context(td)
         s = self._sigma(sigma, x_action.shape[0], x_action.device)
-        return self.network.action_velocity(**ctx, plan=plan, x_action=x_action, sigma=s)
+        return self.network.action_velocity(
+            **ctx, plan=self.to_flow(ctx, plan), x_action=x_action, sigma=s,
+            hide_proprio=hide_proprio,
+        )  # fmt: skip
 
     def karras_coefficients(self, sigma: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """``(c_skip, c_out)`` of the video consistency map at ``sigma``."""

@@ -55,6 +55,9 @@ class WAMFlowMatchingLoss(LossModule):
         video_shift / action_shift: sigma shifts (default: the model's sampler shifts).
         plan_mix: probability of conditioning the action on the model's own detached
             plan estimate rather than the real next latent (0: pure teacher forcing).
+        action_proprio_dropout: probability that a context's action branch runs with
+            its proprio token hidden (its chunk must then come from the frames and the
+            plan: inverse dynamics through the plan). The video branch keeps it.
         reduction: ``"mean"`` | ``"sum"`` | ``"none"``.
         generator: draws sigma and eps when not given.
 
@@ -84,6 +87,7 @@ class WAMFlowMatchingLoss(LossModule):
             target_action: ground-truth executed chunk ``[B, H, A]`` (env units).
             sigma_video, noise_video, sigma_action, noise_action: optional explicit randomness.
             plan_draw: optional ``[B]`` uniforms deciding plan mixing (``< plan_mix``: own plan).
+            proprio_draw: optional ``[B]`` uniforms deciding the action's proprio dropout.
             collector_mask: optional ``[B]`` padding mask (True = real).
             action_mask: optional ``[H]`` / ``[B, H]`` mask of real actions.
         """
@@ -100,6 +104,7 @@ class WAMFlowMatchingLoss(LossModule):
         sigma_action: NestedKey = ("fm", "sigma_action")
         noise_action: NestedKey = ("fm", "noise_action")
         plan_draw: NestedKey = ("fm", "plan_draw")
+        proprio_draw: NestedKey = ("fm", "proprio_draw")
         collector_mask: NestedKey = ("collector", "mask")
         action_mask: NestedKey = "action_mask"
 
@@ -119,14 +124,18 @@ class WAMFlowMatchingLoss(LossModule):
         video_shift: float | None = None,
         action_shift: float | None = None,
         plan_mix: float = 0.0,
+        action_proprio_dropout: float = 0.0,
         reduction: str = "mean",
         generator: torch.Generator | None = None,
     ):
         super().__init__()
         if not isinstance(model, WorldActionModel):
             raise TypeError(f"model must be a WorldActionModel, got {type(model)}")
-        if not 0.0 <= float(plan_mix) <= 1.0:
-            raise ValueError(f"plan_mix must be in [0, 1], got {plan_mix}")
+        for name, value in (("plan_mix", plan_mix),
+                            ("action_proprio_dropout", action_proprio_dropout)):  # fmt: skip
+            if not 0.0 <= float(value) <= 1.0:
+                raise ValueError(f"{name} must be in [0, 1], got {value}")
+        self.action_proprio_dropout = float(action_proprio_dropout)
         for name, value in (("video_coeff", video_coeff), ("action_coeff", action_coeff)):
             if not float(value) >= 0.0:
                 raise ValueError(f"{name} must be >= 0, got {value}")
@@ -198,7 +207,15 @@ class WAMFlowMatchingLoss(LossModule):
             s_a = self._sigma(td, k.sigma_action, b, self.action_shift, dev)
             e_a = self._draw(td, k.noise_action, x0_a.shape, dev)
             sa = s_a.view(b, 1, 1)
-            v_act = model.action_velocity(ctx, plan, (1 - sa) * x0_a + sa * e_a, s_a)
+            hide = None
+            if self.action_proprio_dropout > 0:
+                draw = td.get(k.proprio_draw, None)
+                if draw is None:
+                    draw = torch.rand(b, generator=self.generator)
+                hide = draw.reshape(b).to(dev) < self.action_proprio_dropout
+            v_act = model.action_velocity(
+                ctx, plan, (1 - sa) * x0_a + sa * e_a, s_a, hide_proprio=hide
+            )
             err_a = (v_act - (e_a - x0_a)) ** 2
         vid = masked_reduce(err_v, w.view(b, *([1] * (x0_v.ndim - 1))), self.reduction)
         act = masked_reduce(err_a, aw, self.reduction)

@@ -32,6 +32,11 @@ import torch
 from tensordict import TensorDict, TensorDictBase
 from torchrl.objectives import SoftUpdate
 
+from torchrl_wamopd.evaluation.plan_quality import (
+    PlanRecorder,
+    plan_quality,
+    recorded_diagnostics,
+)
 from torchrl_wamopd.models import CodecConfig, FrameAutoencoder, WAMConfig, fit_frame_autoencoder
 from torchrl_wamopd.modules import WAMPolicy, WorldActionModel
 from torchrl_wamopd.objectives import WAMConsistencyLoss, WAMFlowMatchingLoss
@@ -105,6 +110,10 @@ class ReleaseConfig(JsonConfig):
     # probability that a teacher training context's action branch reads the model's own
     # detached plan estimate instead of the real next latent (WAMFlowMatchingLoss.plan_mix)
     plan_mix: float = 0.5
+    # probability that a teacher training context's action branch runs without its
+    # proprio token (WAMFlowMatchingLoss.action_proprio_dropout): the chunk must then be
+    # decoded from the frames and the plan, so the action learns to read the plan
+    action_proprio_dropout: float = 0.0
     # Gaussian noise on the teacher's training proprio, in units of each dim's std
     # (0: off). Against a proprio shortcut: joint velocities foretell the next chunk.
     proprio_noise: float = 0.0
@@ -145,8 +154,9 @@ class ReleaseConfig(JsonConfig):
             raise ValueError(
                 f"ReleaseConfig.shift_mode={self.shift_mode!r} is not 'episode' or 'frame'"
             )
-        if not 0.0 <= self.plan_mix <= 1.0:
-            raise ValueError(f"ReleaseConfig.plan_mix={self.plan_mix} is not in [0, 1]")
+        for name in ("plan_mix", "action_proprio_dropout"):
+            if not 0.0 <= getattr(self, name) <= 1.0:
+                raise ValueError(f"ReleaseConfig.{name}={getattr(self, name)} is not in [0, 1]")
         if self.demo_max_steps < 1:
             raise ValueError(f"ReleaseConfig.demo_max_steps={self.demo_max_steps} is not positive")
         if not self.first_chunk_weight > 0:
@@ -342,6 +352,7 @@ def fit_teacher(
     proprio_dropout: float = 0.0,
     first_chunk_weight: float = 1.0,
     plan_mix: float = 0.0,
+    action_proprio_dropout: float = 0.0,
     progress: bool = True,
 ) -> tuple[WorldActionModel, list[float]]:
     """Train a teacher WAM by flow matching (teacher forcing) on demo contexts.
@@ -350,7 +361,8 @@ def fit_teacher(
     standard deviations to every minibatch's proprio; ``proprio_dropout`` > 0
     replaces a context's proprio by the data mean with that probability;
     ``first_chunk_weight`` != 1 draws contexts at ``"macro_step"`` 0 that many times
-    as often as the others; ``plan_mix`` is :class:`WAMFlowMatchingLoss`'s. A residual
+    as often as the others; ``plan_mix`` and ``action_proprio_dropout`` are
+    :class:`WAMFlowMatchingLoss`'s. A residual
     ``model_config`` gets its ``plan_delta_std`` from the contexts.
 
     Returns the teacher (``sampler="euler"``) and its per-step loss curve.
@@ -370,8 +382,9 @@ def fit_teacher(
         plan_delta_std=delta_std,
     )  # fmt: skip
     loss = WAMFlowMatchingLoss(
-        teacher, plan_mix=plan_mix, generator=torch.Generator().manual_seed(seed + 1)
-    )
+        teacher, plan_mix=plan_mix, action_proprio_dropout=action_proprio_dropout,
+        generator=torch.Generator().manual_seed(seed + 1),
+    )  # fmt: skip
     params = [p for p in teacher.parameters() if p.requires_grad]
     noise = pstd * proprio_noise if proprio_noise > 0 else None
     weight = None
@@ -438,6 +451,7 @@ def screen_models(
     max_macro_steps: int,
     out_path: str | Path | None = None,
     progress: bool = True,
+    on_step=None,
 ):
     """Exact-paired screening of several WAMs on ``task`` (returns a ``PairedResult``)."""
     from torchrl_wamopd.evaluation import paired_evaluate
@@ -456,6 +470,7 @@ def screen_models(
         task=task,
         out_path=out_path,
         progress_bar=progress,
+        on_step=on_step,
     )
 
 
@@ -534,7 +549,9 @@ def train_teacher(config: ReleaseConfig, contexts: TensorDictBase, *, progress: 
                        proprio_noise=config.proprio_noise,
                        proprio_dropout=config.proprio_dropout,
                        first_chunk_weight=config.first_chunk_weight,
-                       plan_mix=config.plan_mix, progress=progress)  # fmt: skip
+                       plan_mix=config.plan_mix,
+                       action_proprio_dropout=config.action_proprio_dropout,
+                       progress=progress)  # fmt: skip
 
 
 def train_student(config: ReleaseConfig, teacher: WorldActionModel, contexts: TensorDictBase, *,
@@ -550,7 +567,7 @@ _STAGE_FIELDS = {
     "codec": ("task", "num_demos", "demo_seed", "demo_max_steps", "action_chunk", "image_size", "camera_fov", "latent_channels",
               "latent_size", "codec_hidden", "codec_epochs", "codec_foreground_weight", "seed"),
     "teacher": ("history", "num_blocks", "width", "num_heads", "patch_size", "history_actions",
-                "plan_residual", "shift_mode", "plan_mix", "pixel_shift", "proprio_noise", "proprio_dropout", "first_chunk_weight", "augment_copies", "teacher_steps", "teacher_batch_size",
+                "plan_residual", "shift_mode", "plan_mix", "action_proprio_dropout", "pixel_shift", "proprio_noise", "proprio_dropout", "first_chunk_weight", "augment_copies", "teacher_steps", "teacher_batch_size",
                 "teacher_lr", "teacher_video_steps", "teacher_action_steps"),
     "student": ("student_steps", "student_batch_size", "student_lr"),
 }  # fmt: skip
@@ -648,11 +665,30 @@ def release(
     same_screen = previous is not None and all(previous.get(f) == now[f] for f in screen_fields)
     if screen_path.exists() and not (reused == set(_STAGES) and same_screen):
         screen_path.unlink()  # other models or seeds: screen afresh
-    result = screen_models({"teacher": teacher, "student": student}, codec, cfg.task,
+    models = {"teacher": teacher, "student": student}
+    recorders = {name: PlanRecorder(name, context_keys=[k for k in m.in_keys
+                                                        if k not in m.noise_shapes])
+                 for name, m in models.items()}  # fmt: skip
+
+    def record_plans(**step):
+        recorders[step["policy"]](**step)
+
+    result = screen_models(models, codec, cfg.task,
                            seeds=cfg.screening_seeds, banks=cfg.screening_banks,
                            max_macro_steps=cfg.max_macro_steps,
-                           out_path=screen_path, progress=progress)  # fmt: skip
+                           out_path=screen_path, progress=progress,
+                           on_step=record_plans)  # fmt: skip
     timings["screening_s"] = round(time.time() - t, 1)
+    plan_diag = {}
+    for name, m in models.items():
+        if recorders[name].plans:
+            plan_diag[name] = recorded_diagnostics(m, recorders[name], codec)
+        else:  # screening reused from disk: roll out once more for the plans
+            plan_diag[name] = plan_quality(
+                m, codec, lambda m=m: make_wam_env(cfg.task, codec=codec, config=m.config,
+                                                   max_macro_steps=cfg.max_macro_steps),
+                seeds=cfg.screening_seeds, banks=cfg.screening_banks,
+                max_macro_steps=cfg.max_macro_steps, task=cfg.task)  # fmt: skip
     from torchrl_wamopd.evaluation.reliance import input_reliance
 
     plain = contexts[: contexts.shape[0] // max(cfg.augment_copies, 1)]  # un-augmented copy
@@ -700,6 +736,7 @@ def release(
             "student_successes": int(sum(result.outcomes("student"))),
         },
         "input_reliance": reliance,
+        "plan_diagnostics": {"seeds": "screening", **plan_diag},
         "wall_time_s": timings,
         "machine": {
             "python": platform.python_version(),
@@ -735,6 +772,33 @@ def _reliance_lines(reliance: dict | None) -> list[str]:
     ]
 
 
+def plan_diagnostic_lines(diag: dict | None) -> list[str]:
+    """Markdown table of a card's ``plan_diagnostics`` (``[]`` for cards without them)."""
+    if not diag:
+        return []
+    rows = [(who, d) for who, d in diag.items() if isinstance(d, dict)]
+    lines = [
+        f"## Video plan diagnostics (closed-loop roll-outs on the {diag.get('seeds', '')} seeds)",
+        "",
+        "Plan MSE to the real next latent against copying the latest frame "
+        "(`evaluation.plan_quality`, target ratio <= 0.5); action change under another "
+        "context's plan against two action-noise draws (`evaluation.plan_reliance`, "
+        "target >= 2; reliance 1 = plan ignored).",
+        "",
+        "| model | contexts | plan MSE | copy MSE | mean-frame MSE | ratio | other-plan change / "
+        "noise spread | real-future change / noise spread | reliance |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+    for who, d in rows:
+        r = d.get("reliance", {})
+        lines.append(
+            f"| {who} | {d['contexts']} | {d['plan_mse']:.4f} | {d['copy_mse']:.4f} | "
+            f"{d['mean_frame_mse']:.4f} | {d['ratio']:.3f} | {r.get('other_plan_ratio', '')} | "
+            f"{r.get('real_future_ratio', '')} | {r.get('reliance', '')} |"
+        )
+    return [*lines, ""]
+
+
 def card_markdown(card: dict) -> str:
     """The Markdown model card."""
     s = card["screening"]
@@ -764,6 +828,7 @@ def card_markdown(card: dict) -> str:
         f"- Screening seeds {s['seeds'][0]}..{s['seeds'][-1]}, banks {s['banks']}.",
         "",
         *_reliance_lines(card.get("input_reliance")),
+        *plan_diagnostic_lines(card.get("plan_diagnostics")),
         "## Wall time (s)",
         "",
         "| " + " | ".join(card["wall_time_s"]) + " |",
