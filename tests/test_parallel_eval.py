@@ -156,3 +156,29 @@ def test_killed_worker_is_named_and_resume_loses_nothing(serial, tmp_path):
     for u in saved:
         assert by_key[(u["seed"], u["bank"])] == u
     assert PairedResult.from_json(out).units == resumed.units
+
+
+@pytest.mark.slow
+def test_evaluate_models_with_workers_equals_one_process(tmp_path):
+    """The ``wamopd eval --workers N`` path: WAM policies, rgb env, plan strips."""
+    from torchrl_wamopd.models import FrameAutoencoder, WAMConfig
+    from torchrl_wamopd.modules import WorldActionModel
+    from torchrl_wamopd.workflows import evaluate_models
+
+    cfg = WAMConfig(num_blocks=1, width=32, num_heads=2, history=2, chunk=4, action_dim=8,
+                    latent_channels=8, latent_size=8, proprio_dim=18, patch_size=4)  # fmt: skip
+    torch.manual_seed(0)
+    codec = FrameAutoencoder(hidden=4).freeze()
+    teacher = WorldActionModel(cfg, sampler="euler", video_steps=2, action_steps=2)
+    student = WorldActionModel(cfg, sampler="consistency")
+    kw = dict(seeds=[5, 6], banks=(0, 1), max_macro_steps=2, reference="released",
+              teacher=teacher, plan_policy="released", plan_units=2, progress=False)  # fmt: skip
+    models = {"teacher": teacher, "released": student}
+    one = evaluate_models("PushCube-v1", models, codec, out_dir=tmp_path / "one", **kw)
+    two = evaluate_models("PushCube-v1", models, codec, out_dir=tmp_path / "two", workers=2, **kw)
+    assert _strip(two.units) == _strip(one.units)
+    for d in ("one", "two"):
+        strips = sorted(p.name for p in (tmp_path / d / "plan_strips").iterdir())
+        assert strips == [f"plan_strip_PushCube-v1_seed5_bank{b}.png" for b in (0, 1)]
+    with pytest.raises(ValueError, match="workers"):
+        evaluate_models("PushCube-v1", models, codec, out_dir=tmp_path / "x", workers=0, **kw)
