@@ -182,3 +182,38 @@ def test_evaluate_models_with_workers_equals_one_process(tmp_path):
         assert strips == [f"plan_strip_PushCube-v1_seed5_bank{b}.png" for b in (0, 1)]
     with pytest.raises(ValueError, match="workers"):
         evaluate_models("PushCube-v1", models, codec, out_dir=tmp_path / "x", workers=0, **kw)
+
+
+@pytest.mark.slow
+def test_fresh_scene_makes_episodes_independent_of_env_history():
+    """ManiSkill's CPU sim carries state across seeded resets; rebuilding the scene does not.
+
+    Measured with the released PushCube-v1 student (8 macro-steps): the return of seed
+    1000001 is 12.8777 in a fresh env and 12.8804 after one earlier episode, with the
+    same first observation. With ``fresh_scene`` it is the fresh-env value every time.
+    """
+    from torchrl_wamopd.evaluation.runner import UnitRunner
+    from torchrl_wamopd.modules import WAMPolicy
+    from torchrl_wamopd.trainers import load_released
+    from torchrl_wamopd.transforms import make_wam_env
+
+    student, _, codec, _ = load_released("PushCube-v1")
+
+    def env_fn():
+        return make_wam_env("PushCube-v1", codec=codec, config=student.config, max_macro_steps=8)
+
+    def returns(fresh):
+        r = UnitRunner({"s": WAMPolicy(student)}, {"T": env_fn}, max_macro_steps=8,
+                       fresh_scene=fresh)  # fmt: skip
+        try:
+            first = r.run("T", 1_000_001, 0)["outcomes"]["s"]
+            r.run("T", 1_000_000, 1)
+            again = r.run("T", 1_000_001, 0)["outcomes"]["s"]
+        finally:
+            r.close()
+        assert first["first_obs_sha256"] == again["first_obs_sha256"]
+        return first["return"], again["return"]
+
+    a, b = returns(True)
+    assert a == b
+    print("fresh_scene=False:", returns(False), "fresh_scene=True:", (a, b))

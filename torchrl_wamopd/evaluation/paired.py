@@ -21,6 +21,7 @@ from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
+import torch
 from tensordict import TensorDictBase
 from tensordict.utils import NestedKey
 
@@ -46,6 +47,8 @@ _MATCHED_CONFIG = (
     "max_macro_steps",
     "noise_role",
     "policy_fingerprints",
+    "fresh_scene",
+    "num_threads",
 )
 
 
@@ -75,6 +78,8 @@ def paired_evaluate(
     backend: str = "serial",
     num_workers: int = 1,
     start_method: str = "forkserver",
+    fresh_scene: bool = True,
+    num_threads: int | None = 1,
 ) -> PairedResult:
     """Evaluate several policies on exactly paired ``(task, seed, bank)`` units.
 
@@ -129,6 +134,19 @@ def paired_evaluate(
             do not take ``on_step`` (its side effects would stay in the workers).
         num_workers: worker processes / actors of a parallel backend (``1`` with
             ``"serial"``).
+        fresh_scene: rebuild a ManiSkill env's physics scene before every episode
+            (``reset(options={"reconfigure": True})``, about 0.9 s). ManiSkill's CPU
+            simulation otherwise carries state across seeded resets, so an episode
+            would depend on the episodes the env ran before it: the policies of a unit
+            would not be exactly paired, and serial and parallel runs would differ.
+            ``False`` is the faster, history-dependent behaviour of results written
+            before this option (their files read as ``fresh_scene=False``). Envs that
+            wrap no ManiSkill env are simply reset.
+        num_threads: torch intra-op threads while units run (restored afterwards;
+            every worker uses it too). The thread count changes the order of float
+            reductions, hence trajectories: ``1`` (default) makes the serial run equal
+            to the workers' bit for bit. ``None`` leaves torch's setting as it is (the
+            behaviour of files written before this option; workers then use 1).
         start_method: ``"forkserver"`` or ``"spawn"`` for ``backend="process"``
             (``fork`` hangs with SAPIEN). Scripts must guard their entry point with
             ``if __name__ == "__main__":``.
@@ -162,6 +180,8 @@ def paired_evaluate(
             f"on_step runs in the evaluating process; backend={backend!r} runs units in "
             "workers, where its side effects would be lost: use backend='serial'"
         )
+    if num_threads is not None and (not isinstance(num_threads, int) or num_threads < 1):
+        raise ValueError(f"num_threads must be None or an int >= 1, got {num_threads!r}")
     if not policies:
         raise ValueError("paired_evaluate needs at least one policy")
     names = list(policies)
@@ -216,6 +236,8 @@ def paired_evaluate(
         "max_macro_steps": max_macro_steps,
         "noise_role": noise_role,
         "policy_fingerprints": fingerprints,
+        "fresh_scene": bool(fresh_scene),
+        "num_threads": num_threads,
         "success_key": list(_as_tuple(success_key)),
         "progress_key": list(_as_tuple(progress_key)),
         "bootstrap": {
@@ -229,6 +251,8 @@ def paired_evaluate(
     finished: dict[tuple, dict] = {}
     if out_path is not None and Path(out_path).is_file():
         old = PairedResult.from_json(Path(out_path))
+        old.config.setdefault("fresh_scene", False)  # files from before the options
+        old.config.setdefault("num_threads", None)
         diff = {
             k: (old.config.get(k), config[k])
             for k in _MATCHED_CONFIG
@@ -280,10 +304,14 @@ def paired_evaluate(
         "progress_key": progress_key,
         "exploration_type": exploration_type,
         "on_step": on_step,
+        "fresh_scene": bool(fresh_scene),
     }
     runner = None
+    threads_before = torch.get_num_threads()
     try:
         if backend == "serial":
+            if num_threads is not None:
+                torch.set_num_threads(num_threads)
             runner = UnitRunner(**runner_kwargs, envs=env_cache)
             env_cache.clear()  # the runner holds (and closes) them now
             for t, s, b in todo:
@@ -296,8 +324,10 @@ def paired_evaluate(
             env_cache.clear()
             run = run_units_process if backend == "process" else run_units_ray
             extra = {"start_method": start_method} if backend == "process" else {}
+            extra["num_threads"] = 1 if num_threads is None else num_threads
             run(runner_kwargs, todo, num_workers=num_workers, on_unit=on_unit, **extra)
     finally:
+        torch.set_num_threads(threads_before)
         if bar is not None:
             bar.close()
         if close_envs:

@@ -5,9 +5,10 @@
 (``backend="serial"``) or in a worker (``"process"``, ``"ray"``): it holds the
 policies and the env factories, builds one env per task lazily, and runs each policy
 of a unit from the unit's scene seed on the bank's locked noise, checking that the
-first observations of all policies hash equal. A unit's outcomes depend only on the
-unit, never on which units ran before it in that process, which is what lets units be
-sharded over workers.
+first observations of all policies hash equal. With ``fresh_scene`` (the evaluator's
+default) a ManiSkill scene is rebuilt before every episode, so a unit's outcomes depend
+only on the unit, never on which episodes ran before it in that process: that is what
+makes policies exactly paired and lets units be sharded over workers.
 """
 
 from __future__ import annotations
@@ -22,7 +23,7 @@ import torch
 from tensordict import TensorDict, TensorDictBase
 from tensordict.utils import NestedKey
 
-__all__ = ["UnitRunner", "default_reset", "policy_fingerprint"]
+__all__ = ["UnitRunner", "default_reset", "policy_fingerprint", "rebuild_scene"]
 
 _OUTCOME_FIELDS = (
     "success",
@@ -95,6 +96,37 @@ def default_reset(env: Any, seed: int) -> TensorDictBase:
     return env.reset(td)
 
 
+def _maniskill_env(env: Any) -> Any | None:
+    """The ManiSkill ``BaseEnv`` under a TorchRL env (``TransformedEnv`` layers included)."""
+    for obj in (env, getattr(env, "base_env", None)):
+        inner = getattr(obj, "unwrapped", None) if obj is not None else None
+        if inner is not None and hasattr(inner, "_reconfigure") and hasattr(inner, "reset"):
+            return inner
+    return None
+
+
+def rebuild_scene(env: Any, seed: int) -> bool:
+    """Rebuild a ManiSkill env's physics scene on ``seed``; ``False`` if ``env`` has none.
+
+    ManiSkill's CPU simulation carries state from one episode to the next that its
+    seeded reset does not clear: the same scene seed, the same first observation and
+    the same actions give a (slightly) different trajectory depending on what the env
+    ran before (measured: PushCube-v1, released student, 8 macro-steps, return 12.8777
+    in a fresh env vs 12.8804 after one earlier episode). A reset with
+    ``options={"reconfigure": True}`` deletes and rebuilds the scene, after which the
+    episode is that of a fresh env, whatever ran before (about 0.9 s here).
+
+    Examples:
+        >>> rebuild_scene(object(), 0)  # not a ManiSkill env: nothing to rebuild
+        False
+    """
+    inner = _maniskill_env(env)
+    if inner is None:
+        return False
+    inner.reset(seed=int(seed), options={"reconfigure": True})
+    return True
+
+
 def _task_name(env: Any) -> str:
     for obj in (env, getattr(env, "base_env", None)):
         if obj is None:
@@ -149,10 +181,13 @@ def _run_episode(
     progress_key: NestedKey,
     exploration_type: Any,
     on_step: Callable[..., Any] | None,
+    fresh_scene: bool = False,
 ) -> dict[str, Any]:
     from torchrl.envs.utils import set_exploration_type, step_mdp
 
     t0 = time.perf_counter()
+    if fresh_scene:
+        rebuild_scene(env, reset_seed)
     td = reset_fn(env, reset_seed)
     if td.batch_size.numel() != 1:
         raise ValueError(
@@ -230,6 +265,9 @@ class UnitRunner:
             on_step: as in :func:`~torchrl_wamopd.evaluation.paired_evaluate`.
         envs: envs already built, ``task -> env`` (reused, e.g. the one the task name was
             read from).
+        fresh_scene: rebuild a ManiSkill env's scene before every episode
+            (:func:`rebuild_scene`), so that an episode depends only on its unit, not on
+            the episodes the env ran before.
 
     Examples:
         >>> runner = UnitRunner({}, {})
@@ -251,6 +289,7 @@ class UnitRunner:
         exploration_type: Any = None,
         on_step: Callable[..., Any] | None = None,
         envs: Mapping[str, Any] | None = None,
+        fresh_scene: bool = False,
     ):
         self.policies = dict(policies)
         self.factories = dict(factories)
@@ -267,6 +306,7 @@ class UnitRunner:
         self.exploration_type = exploration_type
         self.on_step = on_step
         self.envs: dict[str, Any] = dict(envs or {})
+        self.fresh_scene = bool(fresh_scene)
 
     def env(self, task: str) -> Any:
         """The env of ``task`` (built on first use)."""
@@ -300,6 +340,7 @@ class UnitRunner:
                 progress_key=self.progress_key,
                 exploration_type=self.exploration_type,
                 on_step=self.on_step,
+                fresh_scene=self.fresh_scene,
             )
             if self.max_macro_steps is None and outcomes[n]["macro_steps"] >= limit:
                 raise ValueError(

@@ -63,22 +63,24 @@ def _exception_payload(err: BaseException) -> bytes:
         return cloudpickle.dumps(RuntimeError(f"{type(err).__name__}: {err}"))
 
 
-def _single_thread() -> None:
+def _single_thread(num_threads: int = 1) -> None:
     """One torch thread per worker: N workers share N cores instead of oversubscribing."""
-    os.environ["OMP_NUM_THREADS"] = "1"
-    os.environ["MKL_NUM_THREADS"] = "1"
+    os.environ["OMP_NUM_THREADS"] = str(num_threads)
+    os.environ["MKL_NUM_THREADS"] = str(num_threads)
     import torch
 
-    torch.set_num_threads(1)
+    torch.set_num_threads(num_threads)
     try:
         torch.set_num_interop_threads(1)
     except RuntimeError:  # already set (or parallel work ran): intra-op is what matters
         pass
 
 
-def _worker_main(worker_id: int, payload: bytes, inbox: Any, outbox: Any) -> None:
+def _worker_main(
+    worker_id: int, payload: bytes, inbox: Any, outbox: Any, num_threads: int = 1
+) -> None:
     """Worker loop: build the runner, then run ``(index, unit)`` items until ``None``."""
-    _single_thread()
+    _single_thread(num_threads)
     import cloudpickle
 
     from torchrl_wamopd.evaluation.runner import UnitRunner
@@ -123,6 +125,7 @@ def run_units_process(
     on_unit: Callable[[dict], None],
     start_method: str = "forkserver",
     join_timeout_s: float = 30.0,
+    num_threads: int = 1,
 ) -> None:
     """Run ``units`` over ``num_workers`` processes; ``on_unit`` gets each finished unit.
 
@@ -140,6 +143,7 @@ def run_units_process(
         on_unit: called in the caller's process with every finished unit dict.
         start_method: ``"forkserver"`` or ``"spawn"`` (``"fork"`` hangs with SAPIEN).
         join_timeout_s: how long to wait for a worker to exit before terminating it.
+        num_threads: torch threads per worker.
 
     Raises:
         EvaluationWorkerError: a worker died; names it, its exit code and its unit.
@@ -172,7 +176,7 @@ def run_units_process(
     procs = [
         ctx.Process(
             target=_worker_main,
-            args=(i, payload, inboxes[i], outbox),
+            args=(i, payload, inboxes[i], outbox, int(num_threads)),
             name=f"wamopd-eval-worker-{i}",
             daemon=True,
         )
@@ -294,6 +298,7 @@ def run_units_ray(
     *,
     num_workers: int,
     on_unit: Callable[[dict], None],
+    num_threads: int = 1,
 ) -> None:
     """Run ``units`` over ``num_workers`` Ray actors (same contract as the process backend).
 
@@ -323,12 +328,12 @@ def run_units_ray(
 
     @ray.remote(num_cpus=1)
     class _RayWorker:
-        def __init__(self, blob: bytes):
+        def __init__(self, blob: bytes, threads: int):
             import cloudpickle
 
             from torchrl_wamopd.evaluation.runner import UnitRunner
 
-            _single_thread()
+            _single_thread(threads)
             self.runner = UnitRunner(**cloudpickle.loads(blob))
 
         def run(self, unit):
@@ -336,7 +341,7 @@ def run_units_ray(
 
     n = min(int(num_workers), len(units))
     ref = ray.put(payload)
-    actors = [_RayWorker.remote(ref) for _ in range(n)]
+    actors = [_RayWorker.remote(ref, int(num_threads)) for _ in range(n)]
     pending = list(enumerate(units))[::-1]
     running: dict[Any, tuple[int, int]] = {}  # object ref -> (worker, index)
 
