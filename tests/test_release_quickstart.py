@@ -6,7 +6,7 @@ from dataclasses import asdict
 import pytest
 
 from torchrl_wamopd.cli import main
-from torchrl_wamopd.models import CodecConfig
+from torchrl_wamopd.models import CodecConfig, WAMConfig
 from torchrl_wamopd.trainers.release import RELEASED_ROOT, ReleaseConfig, load_released, release
 from torchrl_wamopd.workflows import quickstart
 
@@ -48,6 +48,14 @@ def test_release_then_quickstart_writes_a_complete_report(tmp_path):
         # past actions are masked out, so zeroing them changes nothing
         assert rel["zero_past_actions"] == pytest.approx(rel["none"], abs=1e-5)
     assert "Input reliance" in (tmp_path / "rel" / "card.md").read_text()
+    # the video-first diagnostics of both models, from the screening roll-outs
+    assert teacher.config.plan_residual is True
+    for who in ("teacher", "student"):
+        d = card["plan_diagnostics"][who]
+        assert d["contexts"] >= 1 and d["copy_mse"] > 0
+        assert d["ratio"] == pytest.approx(d["plan_mse"] / d["copy_mse"], rel=1e-3)
+        assert d["reliance"]["contexts"] == d["contexts"]
+    assert "Video plan diagnostics" in (tmp_path / "rel" / "card.md").read_text()
 
     # a rerun with another student budget keeps codec and teacher, retrains the student
     before = {d: (tmp_path / "rel" / d / f).read_bytes()
@@ -98,7 +106,10 @@ def test_release_then_quickstart_writes_a_complete_report(tmp_path):
 def test_packaged_release_loads_and_matches_its_card(task):
     student, teacher, codec, card = load_released(task)
     assert card["task"] == task
-    assert asdict(teacher.config) == card["model_config"] == asdict(student.config)
+    # a card older than a model field has no entry for it: the field's default applies
+    model_config = {**asdict(WAMConfig()), **card["model_config"]}
+    assert asdict(teacher.config) == model_config == asdict(student.config)
+    assert set(card["model_config"]) <= set(asdict(teacher.config))
     # a card older than a codec field has no entry for it: the field's default applies
     assert asdict(codec.config) == {**asdict(CodecConfig()), **card["codec_config"]}
     assert set(card["codec_config"]) <= set(asdict(codec.config))
@@ -233,3 +244,34 @@ def test_first_chunk_weight_oversamples_macro_step_zero(monkeypatch):
     with pytest.raises(KeyError, match="macro_step"):
         rel.fit_teacher(contexts.exclude("macro_step"), cfg, steps=1, first_chunk_weight=2.0,
                         progress=False)  # fmt: skip
+
+
+_WITH_PLAN_DIAGNOSTICS = sorted(
+    p.name
+    for p in RELEASED_ROOT.glob("*")
+    if (p / "card.json").exists() and "plan_diagnostics" in json.loads((p / "card.json").read_text())
+)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("task", _WITH_PLAN_DIAGNOSTICS)
+def test_packaged_release_reproduces_its_recorded_plan_diagnostics(task):
+    """The student's closed-loop plan diagnostics on the screening seeds match the card."""
+    from torchrl_wamopd.evaluation import plan_quality
+    from torchrl_wamopd.transforms import make_wam_env
+
+    student, _, codec, card = load_released(task)
+    rc = ReleaseConfig.from_dict(card["release_config"])
+    recorded = card["plan_diagnostics"]["student"]
+
+    def env_fn():
+        return make_wam_env(task, codec=codec, config=student.config,
+                            max_macro_steps=rc.max_macro_steps)  # fmt: skip
+
+    got = plan_quality(student, codec, env_fn, seeds=rc.screening_seeds, banks=rc.screening_banks,
+                       max_macro_steps=rc.max_macro_steps, task=task)  # fmt: skip
+    # float kernels differ between CPUs, and closed loop amplifies it: same roll-out
+    # lengths within a few steps, the same plan error within 10 %
+    assert abs(got["contexts"] - recorded["contexts"]) <= max(3, recorded["contexts"] // 10)
+    assert got["ratio"] == pytest.approx(recorded["ratio"], rel=0.1)
+    assert got["copy_mse"] == pytest.approx(recorded["copy_mse"], rel=0.1)
