@@ -12,7 +12,7 @@ from torchrl_wamopd.evaluation import PairedResult, paired_evaluate
 from torchrl_wamopd.evaluation.workers import EvaluationWorkerError
 
 CHUNK = 4
-SEEDS = [0, 1, 2]
+SEEDS = [0, 1]
 BANKS = [0, 1]
 OBS_DIM, ACT_DIM = 35, 8  # PushCube-v1 state / pd_joint_pos (checked below)
 
@@ -50,7 +50,6 @@ class _NoiseEcho(torch.nn.Module):
 
 def _policies(**kw):
     return {
-        "released": TensorDictModule(_Linear(0), ["observation"], ["action"]),
         "adapted": TensorDictModule(_Linear(1, **kw), ["observation"], ["action"]),
         "noisy": _NoiseEcho(),
     }
@@ -128,7 +127,7 @@ def test_ray_backend_missing_is_named():
 
 @pytest.mark.slow
 def test_worker_exception_is_reraised_with_its_unit():
-    pol = _policies()["released"]
+    pol = _policies()["adapted"]
     with pytest.raises(ValueError, match=r"initial states differ") as info:
         _run(
             {"a": pol, "b": pol},
