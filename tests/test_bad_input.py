@@ -126,7 +126,7 @@ def test_opd_config_files_unknown_keys_and_torn_json(tmp_path):
         (PPOConfig, "seed", -1, ValueError),
         (PPOConfig, "hidden", (), TypeError),
         (PPOConfig, "lr", -3e-4, ValueError),
-        (PPOConfig, "eval_episodes", 0, ValueError),
+        (PPOConfig, "eval_episodes", -1, ValueError),
         (PPOConfig, "total_frames", 1.5e5, TypeError),
         (StudentPPOConfig, "critic_lr", 0.0, ValueError),
         (StudentPPOConfig, "seed", 2**32, ValueError),

@@ -186,9 +186,10 @@ class PPOConfig:
         if not isinstance(self.control_mode, str) or not self.control_mode:
             raise TypeError(f"PPOConfig.control_mode must be a str, got {self.control_mode!r}")
         for name in ("total_frames", "frames_per_batch", "num_workers", "update_epochs",
-                     "num_minibatches", "eval_episodes", "checkpoint_every"):  # fmt: skip
+                     "num_minibatches", "checkpoint_every"):  # fmt: skip
             check_int(getattr(self, name), f"PPOConfig.{name}", low=1)
         check_int(self.eval_every, "PPOConfig.eval_every", low=0)
+        check_int(self.eval_episodes, "PPOConfig.eval_episodes", low=0)
         for name in ("max_episode_steps", "num_threads"):
             if getattr(self, name) is not None:
                 check_int(getattr(self, name), f"PPOConfig.{name}", low=1)
@@ -273,7 +274,6 @@ class SnapshotKeys(Transform):
         return self._snapshot(tensordict_reset)
 
 
-@contextlib.contextmanager
 def _check_ppo_floats(cfg) -> None:
     """The float fields shared by :class:`PPOConfig` and ``StudentPPOConfig``."""
     n = type(cfg).__name__
@@ -293,6 +293,7 @@ def _check_ppo_floats(cfg) -> None:
         raise TypeError(f"{n}.logger must be a logger name, got {cfg.logger!r}")
 
 
+@contextlib.contextmanager
 def _num_threads(n: int | None):
     """Sets torch's intra-op thread count for the block, then restores it."""
     previous = torch.get_num_threads()

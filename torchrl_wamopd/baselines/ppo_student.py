@@ -183,9 +183,10 @@ class StudentPPOConfig:
         if not isinstance(self.task, str) or not self.task:
             raise TypeError(f"StudentPPOConfig.task must be a non-empty task id, got {self.task!r}")
         for name in ("total_frames", "frames_per_batch", "update_epochs", "lora_rank",
-                     "num_minibatches", "eval_episodes", "checkpoint_every"):  # fmt: skip
+                     "num_minibatches", "checkpoint_every"):  # fmt: skip
             check_int(getattr(self, name), f"StudentPPOConfig.{name}", low=1)
         check_int(self.eval_every, "StudentPPOConfig.eval_every", low=0)
+        check_int(self.eval_episodes, "StudentPPOConfig.eval_episodes", low=0)
         for name in ("max_macro_steps", "num_threads"):
             if getattr(self, name) is not None:
                 check_int(getattr(self, name), f"StudentPPOConfig.{name}", low=1)

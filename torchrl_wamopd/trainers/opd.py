@@ -692,6 +692,9 @@ class OPDTrainer(Trainer):
         return state, data, calibration
 
     def _resume(self) -> None:
+        # folders of a checkpoint that was being written when the last run was killed
+        for tmp in self.checkpoint_dir.glob(".iter_*"):
+            shutil.rmtree(tmp, ignore_errors=True)
         errors = []
         for d in self._checkpoint_candidates():
             try:

@@ -133,6 +133,7 @@ def atomic_dir(path: str | Path) -> Iterator[Path]:
     except BaseException:
         if old is not None and not path.exists():
             os.replace(old, path)
+        shutil.rmtree(tmp, ignore_errors=True)
         raise
     if old is not None:
         shutil.rmtree(old, ignore_errors=True)
