@@ -495,8 +495,8 @@ def test_cli_ppo_config_file(tmp_path):
         ["smoke"],
         ["demos", "--out", "X"],
         ["train-codec", "--out", "X"],
-        ["train-teacher", "--codec", "c", "--out", "X"],
-        ["distill-student", "--codec", "c", "--teacher", "t", "--out", "X"],
+        ["train-teacher", "--codec", "D", "--out", "X"],
+        ["distill-student", "--codec", "D", "--teacher", "D", "--out", "X"],
         ["release", "--out", "X"],
         ["opd", "--out", "X"],
         ["eval", "--out", "X"],
@@ -507,7 +507,9 @@ def test_cli_ppo_config_file(tmp_path):
     ],
 )
 def test_every_command_prints_its_config_and_writes_nothing(argv, tmp_path, capsys):
-    argv = [str(tmp_path / "out") if a == "X" else a for a in argv]
+    (tmp_path / "d").mkdir()
+    names = {"X": str(tmp_path / "out"), "D": str(tmp_path / "d")}
+    argv = [names.get(a, a) for a in argv]
     assert main([*argv, "--print-config"]) == 0
     cfg = json.loads(capsys.readouterr().out)
     assert isinstance(cfg, dict) and cfg
@@ -551,6 +553,9 @@ def test_cli_missing_config_file(tmp_path):
         (["ppo", "--seed", "4294967296"], ValueError, "PPOConfig.seed"),
         (["ppo-student", "--lr", "0"], ValueError, "StudentPPOConfig.lr"),
         (["smoke", "--steps", "0"], ValueError, "--steps"),
+        (["opd", "--release", "/no/such/release"], FileNotFoundError, "--release"),
+        (["train-teacher", "--codec", "/no/codec"], FileNotFoundError, "--codec"),
+        (["train-codec", "--demos", "/no/demos"], FileNotFoundError, "--demos"),
     ],
 )
 def test_cli_bad_flags_fail_before_writing(argv, error, words, tmp_path):

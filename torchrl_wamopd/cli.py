@@ -451,19 +451,36 @@ def _resolve_smoke(args) -> dict:
     return _flags_config(args)
 
 
+def _check_inputs(args) -> None:
+    """Input folders named by flags exist (checked before anything is written)."""
+    checks = (("release", "card.json"), ("demos", None), ("codec", None), ("teacher", None))
+    for flag, marker in checks:
+        value = getattr(args, flag, None)
+        if value is None:
+            continue
+        path = Path(value)
+        if not path.is_dir():
+            raise FileNotFoundError(f"--{flag} {path}: no such folder")
+        if marker is not None and not (path / marker).is_file():
+            raise FileNotFoundError(f"--{flag} {path}: no {marker} (not a release folder)")
+
+
 def _resolve_release(args) -> dict:
+    _check_inputs(args)
     return _release_config(args).to_dict()
 
 
 def _resolve_opd(args) -> dict:
     from torchrl_wamopd.trainers import OPDConfig
 
+    _check_inputs(args)
     return _dataclass_from(OPDConfig, args, _OPD_FLAGS).to_dict()
 
 
 def _resolve_eval(args) -> dict:
     from torchrl_wamopd.utils.checks import HELD_OUT_SEEDS
 
+    _check_inputs(args)
     check_int(args.seeds, "--seeds", low=1)
     check_int(args.first_seed, "--first-seed", low=0)
     base = HELD_OUT_SEEDS.start + args.first_seed
@@ -482,6 +499,7 @@ def _resolve_eval(args) -> dict:
 
 
 def _resolve_quickstart(args) -> dict:
+    _check_inputs(args)
     check_int(args.seeds, "--seeds", low=1)
     _check_banks(args.banks)
     _check_max_macro_steps(args.max_macro_steps)
@@ -500,6 +518,7 @@ def _resolve_ppo(args) -> dict:
 def _resolve_ppo_student(args) -> dict:
     from torchrl_wamopd.baselines import student_config_from_args
 
+    _check_inputs(args)
     return student_config_from_args(args).to_dict()
 
 
