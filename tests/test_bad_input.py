@@ -602,3 +602,32 @@ def test_cli_refuses_another_command_in_the_same_folder(tmp_path, monkeypatch):
     (out / "config.json").unlink()
     with pytest.raises(ValueError, match="'opd' run"):
         main(["quickstart", "--out", str(out)])
+
+
+def test_a_non_finite_training_step_is_skipped_and_counted():
+    from torchrl_wamopd.trainers import OPDOptimizationStepper
+
+    p = torch.nn.Parameter(torch.ones(3))
+    opt = torch.optim.AdamW([p], lr=0.1)
+    logged = {}
+
+    class _Trainer:
+        optimizer = opt
+
+        @staticmethod
+        def loss_module(batch):
+            scale = batch["scale"]
+            return TensorDict({"loss_action": (p * scale).sum()}, [])
+
+        @staticmethod
+        def _log_scalars(values, step):
+            logged.update(values)
+
+    stepper = OPDOptimizationStepper(params=[p], grad_interaction_every=0, clip_norm=1.0)
+    stepper.step(_Trainer, TensorDict({"scale": torch.tensor(float("nan"))}, []))
+    assert torch.equal(p.detach(), torch.ones(3)) and stepper.skipped == 1
+    assert logged["train/skipped_nonfinite"] == 1.0
+    assert not opt.state  # AdamW's moments were never fed a NaN
+    stepper.step(_Trainer, TensorDict({"scale": torch.tensor(1.0)}, []))
+    assert not torch.equal(p.detach(), torch.ones(3)) and stepper.skipped == 1
+    assert stepper.state_dict() == {"steps": 2, "skipped": 1}

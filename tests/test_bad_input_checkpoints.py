@@ -252,6 +252,28 @@ def test_a_deleted_buffer_falls_back_to_the_previous_checkpoint(models, referenc
     _check_finish(resumed, reference, out)
 
 
+def test_fixed_package_and_non_aggregating_runs_store_what_they_need(models, tmp_path):
+    fixed = OPDConfig(**{**OPD.to_dict(), "mode": "fixed_package", "rounds": 1, "epochs": 3})
+    trainer = _trainer(models, tmp_path / "fixed", config=fixed)
+    _iterate(trainer)  # the package
+    for _ in range(2):  # two more epochs over it: no new contexts
+        trainer._end_iteration()
+    ckpt = tmp_path / "fixed" / "checkpoints"
+    assert [p.name for p in sorted(ckpt.glob("iter_*/buffer"))] == ["buffer"]
+    assert read_json(ckpt / "iter_003" / "state.json")["buffer_parts"] == ["iter_001/buffer"]
+    resumed = _trainer(models, tmp_path / "fixed", resume=True, config=fixed)
+    assert resumed.iteration == 3 and len(resumed.replay_buffer) == N
+
+    replace = OPDConfig(**{**OPD.to_dict(), "aggregate": False})
+    trainer = _run(_trainer(models, tmp_path / "replace", config=replace), until=2)
+    state = read_json(tmp_path / "replace" / "checkpoints" / "iter_002" / "state.json")
+    assert state["buffer_parts"] == ["iter_002/buffer"] and state["buffer_size"] == N
+    resumed = _trainer(models, tmp_path / "replace", resume=True, config=replace)
+    a = trainer.replay_buffer.storage[:N]
+    b = resumed.replay_buffer.storage[: len(resumed.replay_buffer)]
+    assert all(torch.equal(a[k], b[k]) for k in a.keys(True, True))
+
+
 def test_checkpoints_of_another_config_are_never_resumed(models, tmp_path):
     out = tmp_path / "run"
     _run(_trainer(models, out), until=2)
@@ -279,7 +301,31 @@ def test_checkpoint_layout(reference):
     assert read_json(out / "checkpoints" / "latest.json") == {"iteration": 3, "path": "iter_003"}
     for i in (1, 2, 3):
         d = out / "checkpoints" / f"iter_{i:03d}"
-        assert TensorDict.load_memmap(d / "buffer").shape[0] == i * N
+        # each checkpoint stores its round's contexts and lists the parts of its buffer
+        assert TensorDict.load_memmap(d / "buffer").shape[0] == N
         state = read_json(d / "state.json")
         assert state["config"] == OPD.to_dict() and state["buffer_size"] == i * N
+        assert state["buffer_parts"] == [f"iter_{j:03d}/buffer" for j in range(1, i + 1)]
     assert not [p for p in (out / "checkpoints").iterdir() if p.name.startswith(".")]
+
+
+def test_checkpoints_of_the_old_layout_still_resume(models, reference, tmp_path):
+    import json
+    import shutil
+
+    out = tmp_path / "run"
+    trainer = _run(_trainer(models, out), until=2)
+    # version 0.1.0: one shared buffer/ folder, no pointer, no parts / config in state.json
+    trainer.replay_buffer.storage[: len(trainer.replay_buffer)].memmap(out / "buffer")
+    ckpt = out / "checkpoints"
+    (ckpt / "latest.json").unlink()
+    for i in (1, 2):
+        d = ckpt / f"iter_{i:03d}"
+        shutil.rmtree(d / "buffer")
+        state = read_json(d / "state.json")
+        for key in ("buffer_parts", "buffer_size", "calibration", "config"):
+            state.pop(key)
+        (d / "state.json").write_text(json.dumps(state))
+    resumed = _trainer(models, out, resume=True)
+    assert resumed.iteration == 2 and len(resumed.replay_buffer) == 2 * N
+    _check_finish(resumed, reference, out)

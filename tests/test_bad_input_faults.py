@@ -219,7 +219,7 @@ def test_checkpoint_layout_has_no_shared_buffer(setup, reference):
     assert pointer == {"iteration": 3, "path": "iter_003"}
     for i in (1, 2, 3):
         d = out / "checkpoints" / f"iter_{i:03d}"
-        assert TensorDict.load_memmap(d / "buffer").shape[0] == i * OPD["contexts"]
+        assert TensorDict.load_memmap(d / "buffer").shape[0] == OPD["contexts"]
         assert read_json(d / "state.json")["config"] == setup["cfg"].to_dict()
     assert not [p for p in (out / "checkpoints").iterdir() if p.name.startswith(".")]
     assert os.path.isfile(out / "checkpoints" / "iter_001" / "calibration" / "meta.json")

@@ -40,7 +40,7 @@ from torchrl_wamopd.utils.io import atomic_write_json, read_json
 # ---------------------------------------------------------------------- helpers
 #: ``args`` entries that are not part of a command's config (run control, plumbing).
 _NOT_CONFIG = ("command", "func", "resolve", "config", "out", "resume", "overwrite",
-               "print_config", "no_progress", "argv")  # fmt: skip
+               "print_config", "no_progress", "argv", "workers")  # fmt: skip
 
 
 def _write_config(out: Path, args: argparse.Namespace, **extra) -> None:

@@ -224,9 +224,10 @@ class OPDTrainer(Trainer):
     with :class:`~torchrl_wamopd.objectives.OPDLoss` (paper eq. objective).
 
     Checkpoints are written after each epoch (fixed package) or round (iterative):
-    ``checkpoints/iter_XXX/{adapters.safetensors, optimizer.pt, rng.pt, buffer/,
-    state.json}``, each built in a temporary folder and renamed into place, then
-    ``checkpoints/latest.json`` names it. ``resume=True`` continues from the last
+    ``checkpoints/iter_XXX/{adapters.safetensors, optimizer.pt, rng.pt, state.json}`` and
+    ``buffer/`` (the contexts added since the previous checkpoint; ``state.json`` lists
+    the parts of the whole buffer), each built in a temporary folder and renamed into
+    place, then ``checkpoints/latest.json`` names it. ``resume=True`` continues from the last
     complete one (an unreadable one is reported with its file and skipped for the one
     before) and ends with the same adapters as an uninterrupted run, wherever the
     previous run was killed. Every iteration the
@@ -339,6 +340,10 @@ class OPDTrainer(Trainer):
         capacity = config.contexts * (config.rounds if config.aggregate else 1)
         buffer = self._make_buffer(capacity)
         self.calibration: TensorDictBase | None = None
+        # what the last checkpoint stored (see save_checkpoint)
+        self._buffer_parts: list[str] = []
+        self._saved_len = 0
+        self._calibration_part: str | None = None
         self._perm: torch.Tensor | None = None
         self._cursor = 0
         self._epoch = 0
@@ -481,6 +486,7 @@ class OPDTrainer(Trainer):
         if batch.get_non_tensor("fresh"):
             if not self.config.aggregate:
                 self.replay_buffer.empty()
+                self._buffer_parts, self._saved_len = [], 0
             data = batch.exclude("fresh")
             n_traj = int(torch.unique(data["episode"]).numel()) if "episode" in data.keys() else -1
             self.replay_buffer.extend(data)  # TeacherLabeler labels on write
@@ -617,10 +623,17 @@ class OPDTrainer(Trainer):
             torch.save(self.optimizer.state_dict(), tmp / "optimizer.pt")
             torch.save({"torch": torch.get_rng_state()}, tmp / "rng.pt")
             # Buffer and calibration set as memory-mapped TensorDicts (JSON + raw arrays, no
-            # pickle), one copy per iteration: never a shared folder rewritten in place.
-            self.replay_buffer.storage[: len(self.replay_buffer)].memmap(tmp / "buffer")
-            if self.calibration is not None:
+            # pickle), never a shared folder rewritten in place: each checkpoint stores the
+            # contexts added since the previous one and lists the parts that make its buffer.
+            n = len(self.replay_buffer)
+            parts = list(self._buffer_parts)
+            if n > self._saved_len:
+                self.replay_buffer.storage[self._saved_len : n].memmap(tmp / "buffer")
+                parts.append(f"{d.name}/buffer")
+            calibration = self._calibration_part
+            if self.calibration is not None and calibration is None:
                 self.calibration.memmap(tmp / "calibration")
+                calibration = f"{d.name}/calibration"
             state = {
                 "iteration": self.iteration,
                 "optim_steps": int(self.stepper.steps),
@@ -630,13 +643,16 @@ class OPDTrainer(Trainer):
                 "epoch_counter": self._epoch,
                 "stepper": self.stepper.state_dict(),
                 "history": self.history,
-                "buffer_size": len(self.replay_buffer),
+                "buffer_size": n,
+                "buffer_parts": parts,
+                "calibration": calibration,
                 "config": self.config.to_dict(),
             }
             atomic_write_json(tmp / "state.json", state)
         atomic_write_json(
             self.checkpoint_dir / _POINTER, {"iteration": self.iteration, "path": d.name}
         )
+        self._buffer_parts, self._saved_len, self._calibration_part = parts, n, calibration
         return d
 
     def _checkpoint_candidates(self) -> list[Path]:
@@ -676,20 +692,36 @@ class OPDTrainer(Trainer):
         for f in ("adapters.safetensors", "optimizer.pt", "rng.pt"):
             if not (d / f).is_file():
                 raise ValueError(f"checkpoint {d} lacks {f}")
-        buf = d / "buffer"
-        if not buf.exists():  # checkpoints of version <= 0.1.0 kept one shared buffer folder
-            buf = self.out_dir / "buffer"
+        parts = state.get("buffer_parts")
+        if parts is None:  # checkpoints of version <= 0.1.0 kept one shared buffer folder
+            folders = [d / "buffer" if (d / "buffer").exists() else self.out_dir / "buffer"]
+            cal = d / "calibration"
+        else:
+            folders = [self._part(p, path) for p in parts]
+            cal = state.get("calibration")
+            cal = None if cal is None else self._part(cal, path)
         try:
-            data = TensorDict.load_memmap(buf).clone()
+            loaded = [TensorDict.load_memmap(f) for f in folders]
+            data = torch.cat(loaded).clone() if loaded else None
             calibration = None
-            if (d / "calibration").exists():
-                calibration = TensorDict.load_memmap(d / "calibration").clone()
+            if cal is not None and cal.exists():
+                calibration = TensorDict.load_memmap(cal).clone()
+            elif parts is not None and cal is not None:
+                raise FileNotFoundError(f"no calibration set {cal}")
         except Exception as err:  # tensordict raises several types for a broken folder
-            raise ValueError(f"checkpoint {d}: cannot read its buffer {buf}: {err}") from err
-        size = state.get("buffer_size", data.shape[0])
-        if data.shape[0] != size:
-            raise ValueError(f"{buf} holds {data.shape[0]} contexts, {path} says {size}")
+            raise ValueError(f"checkpoint {d}: cannot read its buffer {folders}: {err}") from err
+        got = 0 if data is None else data.shape[0]
+        size = state.get("buffer_size", got)
+        if got != size:
+            raise ValueError(f"checkpoint {d}: its buffer holds {got} contexts, {path} says {size}")
         return state, data, calibration
+
+    def _part(self, name: str, path: Path) -> Path:
+        """A buffer part named in a ``state.json``: ``iter_XXX/buffer`` inside ``checkpoints/``."""
+        parts = Path(str(name)).parts
+        if len(parts) != 2 or not parts[0].startswith("iter_") or ".." in parts:
+            raise ValueError(f"checkpoint state {path} names a bad buffer part {name!r}")
+        return self.checkpoint_dir / name
 
     def _resume(self) -> None:
         # folders of a checkpoint that was being written when the last run was killed
@@ -719,8 +751,13 @@ class OPDTrainer(Trainer):
         self.optimizer.load_state_dict(torch.load(d / "optimizer.pt", weights_only=True))
         torch.set_rng_state(torch.load(d / "rng.pt", weights_only=True)["torch"])
         # Stored contexts carry their labels: the labeller passes them through unchanged.
-        self.replay_buffer.extend(data)
+        if data is not None:
+            self.replay_buffer.extend(data)
         self.calibration = calibration
+        legacy = "buffer_parts" not in state  # the next checkpoint then stores everything
+        self._buffer_parts = [] if legacy else list(state["buffer_parts"])
+        self._saved_len = 0 if legacy else int(state["buffer_size"])
+        self._calibration_part = None if legacy else state.get("calibration")
         self.iteration = state["iteration"]
         self._optim_count = state["optim_steps"]
         self.collected_frames = state["collected_frames"]
