@@ -631,3 +631,16 @@ def test_a_non_finite_training_step_is_skipped_and_counted():
     stepper.step(_Trainer, TensorDict({"scale": torch.tensor(1.0)}, []))
     assert not torch.equal(p.detach(), torch.ones(3)) and stepper.skipped == 1
     assert stepper.state_dict() == {"steps": 2, "skipped": 1}
+
+
+def test_ppo_student_refuses_to_resume_with_another_config_before_writing(tmp_path):
+    from torchrl_wamopd.baselines import train_student_ppo
+
+    cfg = StudentPPOConfig(total_frames=12, frames_per_batch=6, num_minibatches=2)
+    torch.save({"config": cfg.to_dict()}, tmp_path / "checkpoint.pt")
+    (tmp_path / "config.json").write_text(json.dumps(cfg.to_dict()))
+    before = _tree(tmp_path)
+    other = StudentPPOConfig(total_frames=12, frames_per_batch=6, num_minibatches=2, lr=5e-4)
+    with pytest.raises(ValueError, match=r"config differs .* in \['lr'\]"):
+        train_student_ppo(other, student=None, codec=None, out_dir=tmp_path, resume=True)
+    assert _tree(tmp_path) == before

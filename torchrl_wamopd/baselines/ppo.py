@@ -77,6 +77,7 @@ from torchrl.record.loggers import get_logger
 from torchrl.weight_update import SharedMemWeightSyncScheme
 
 from torchrl_wamopd.utils.checks import check_bool, check_float, check_int, check_seed
+from torchrl_wamopd.utils.io import atomic_write_json
 
 __all__ = [
     "PPOConfig",
@@ -693,7 +694,7 @@ def _train_ppo(
                 f"resume: config differs from the one stored in {str(out / CHECKPOINT_NAME)!r}"
                 f" in {diff} (only {list(_RESUME_FREE)} may change)"
             )
-    (out / "config.json").write_text(json.dumps(config.to_dict(), indent=2))
+    atomic_write_json(out / "config.json", config.to_dict())
     env_fn = env_fn or functools.partial(make_ppo_env, config)
 
     eval_env = env_fn()
@@ -827,7 +828,7 @@ def _train_ppo(
         "checkpoint": str(out / CHECKPOINT_NAME),
         "history": history,
     }
-    (out / "summary.json").write_text(json.dumps(summary, indent=2))
+    atomic_write_json(out / "summary.json", summary)
     return summary
 
 

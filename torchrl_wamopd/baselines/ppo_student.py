@@ -88,6 +88,7 @@ from torchrl_wamopd.baselines.ppo import (
     ppo_update,
 )
 from torchrl_wamopd.utils.checks import check_bool, check_float, check_int, check_seed
+from torchrl_wamopd.utils.io import atomic_write_json
 
 __all__ = [
     "ChunkGaussianScale",
@@ -506,10 +507,19 @@ def _train_student_ppo(
 ) -> dict[str, Any]:
     """The body of :func:`train_student_ppo` (run under its thread setting)."""
     from torchrl_wamopd.modules import load_lora_adapters, lora_parameters, save_lora_adapters
+    from torchrl_wamopd.modules.lora import load_lora_state_dict, lora_state_dict
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    (out / "config.json").write_text(json.dumps(config.to_dict(), indent=2))
+    ckpt_path = out / CHECKPOINT_NAME
+    ckpt = None
+    if resume:
+        if not ckpt_path.is_file():
+            raise ValueError(f"no student-PPO checkpoint at {str(ckpt_path)!r}")
+        ckpt = torch.load(ckpt_path, map_location="cpu", weights_only=True)
+        _check_resume_config(ckpt["config"], config, ckpt_path)
+    # config.json after the resume check: a refused resume leaves the folder as it was
+    atomic_write_json(out / "config.json", config.to_dict())
     actor, critic = make_student_ppo_modules(student, config=config)
     model = _student(actor)
     head = actor.module[0][1].module
@@ -538,21 +548,20 @@ def _train_student_ppo(
     )
     params = policy_params + critic_params
     iteration, frames = 0, 0
-    ckpt_path = out / CHECKPOINT_NAME
-    if resume:
-        if not ckpt_path.is_file():
-            raise ValueError(f"no student-PPO checkpoint at {str(ckpt_path)!r}")
-        ckpt = torch.load(ckpt_path, map_location="cpu", weights_only=True)
-        load_lora_adapters(model, out / ADAPTERS_NAME)
+    if ckpt is not None:
+        if "lora" in ckpt:  # the adapters of the checkpoint itself (one atomic file)
+            load_lora_state_dict(model, ckpt["lora"], source=str(ckpt_path))
+        else:  # checkpoints written before the adapters moved inside them
+            load_lora_adapters(model, out / ADAPTERS_NAME)
         head.load_state_dict(ckpt["head"])
         critic.load_state_dict(ckpt["critic"])
         optimizer.load_state_dict(ckpt["optimizer"])
         iteration, frames = int(ckpt["iteration"]), int(ckpt["frames"])
 
     def save() -> None:
-        save_lora_adapters(model, out / ADAPTERS_NAME)
         state = {
             "config": config.to_dict(),
+            "lora": lora_state_dict(model),
             "head": head.state_dict(),
             "critic": critic.state_dict(),
             "optimizer": optimizer.state_dict(),
@@ -561,6 +570,9 @@ def _train_student_ppo(
         }
         torch.save(state, out / (CHECKPOINT_NAME + ".tmp"))
         (out / (CHECKPOINT_NAME + ".tmp")).replace(ckpt_path)
+        # the adapters alone, for load_lora_adapters (written after the checkpoint, which
+        # holds them too: a crash in between resumes consistently)
+        save_lora_adapters(model, out / ADAPTERS_NAME)
 
     logger = get_logger(config.logger, logger_name=str(out / "logs"), experiment_name="ppo_student")
     buffer = TensorDictReplayBuffer(
@@ -649,7 +661,7 @@ def _train_student_ppo(
         "adapters": str(out / ADAPTERS_NAME),
         "history": history,
     }
-    (out / "summary.json").write_text(json.dumps(summary, indent=2))
+    atomic_write_json(out / "summary.json", summary)
     return summary
 
 
@@ -701,6 +713,23 @@ STUDENT_PPO_FLAGS = {
     "seed": "seed",
     "logger": "logger",
 }
+
+
+#: Fields a resumed run may change (budget, evaluation, checkpoint cadence, threads).
+_RESUME_FREE = ("total_frames", "eval_every", "eval_at_start", "eval_episodes",
+                "checkpoint_every", "num_threads")  # fmt: skip
+
+
+def _check_resume_config(saved: dict, config: StudentPPOConfig, path: Path) -> None:
+    """Refuse to resume ``path`` with a config that differs beyond :data:`_RESUME_FREE`."""
+    now = config.to_dict()
+    diff = sorted(k for k in set(saved) | set(now) if k not in _RESUME_FREE
+                  and json.dumps(saved.get(k)) != json.dumps(now.get(k)))  # fmt: skip
+    if diff:
+        raise ValueError(
+            f"resume: config differs from the one stored in {str(path)!r} in {diff} "
+            f"(only {list(_RESUME_FREE)} may change)"
+        )
 
 
 def student_config_from_args(args: argparse.Namespace) -> StudentPPOConfig:

@@ -25,6 +25,7 @@ __all__ = [
     "apply_joint_lora",
     "has_lora",
     "load_lora_adapters",
+    "load_lora_state_dict",
     "lora_hparams",
     "lora_parameters",
     "lora_state_dict",
@@ -222,18 +223,42 @@ def load_lora_adapters(model: nn.Module, path: str | Path) -> nn.Module:
                 f"{path}: adapters of rank {theirs['rank']} / alpha {theirs['alpha']}, the model "
                 f"has rank {mine['rank']} / alpha {mine['alpha']}"
             )
+    return load_lora_state_dict(model, state, source=str(path))
+
+
+def load_lora_state_dict(
+    model: nn.Module, state: dict[str, torch.Tensor], *, source: str = "state dict"
+) -> nn.Module:
+    """Copy adapter weights (as :func:`lora_state_dict` gives them) into ``model``.
+
+    All or nothing: keys, shapes and values (finite floats) are checked before any
+    adapter is copied; errors name ``source`` and the key.
+
+    Examples:
+        >>> from torchrl_wamopd.models import WAMConfig
+        >>> net = apply_joint_lora(
+        ...     WorldActionTransformer(WAMConfig(num_blocks=1, width=32, num_heads=2)), rank=2
+        ... )
+        >>> state = {k: v + 1 for k, v in lora_state_dict(net).items()}
+        >>> _ = load_lora_state_dict(net, state)
+        >>> all(torch.equal(lora_state_dict(net)[k], v) for k, v in state.items())
+        True
+    """
+    own = dict(lora_parameters(model))
+    if not own:
+        raise ValueError(f"apply_joint_lora to the model before loading adapters from {source}")
     missing = sorted(set(own) - set(state))
     unexpected = sorted(set(state) - set(own))
     if missing or unexpected:
-        raise KeyError(f"{path}: missing adapter keys {missing[:3]}, unexpected {unexpected[:3]}")
+        raise KeyError(f"{source}: missing adapter keys {missing[:3]}, unexpected {unexpected[:3]}")
     for name, value in state.items():
         if own[name].shape != value.shape:
             raise ValueError(
-                f"{path}: adapter {name!r} has shape {tuple(value.shape)}, expected "
+                f"{source}: adapter {name!r} has shape {tuple(value.shape)}, expected "
                 f"{tuple(own[name].shape)} (rank mismatch?)"
             )
         if not value.is_floating_point() or not torch.isfinite(value).all():
-            raise ValueError(f"{path}: adapter {name!r} holds non-finite or non-float values")
+            raise ValueError(f"{source}: adapter {name!r} holds non-finite or non-float values")
     with torch.no_grad():
         for name, value in state.items():
             own[name].copy_(value)
