@@ -555,7 +555,6 @@ def test_cli_missing_config_file(tmp_path):
         (["smoke", "--steps", "0"], ValueError, "--steps"),
         (["opd", "--release", "/no/such/release"], FileNotFoundError, "--release"),
         (["train-teacher", "--codec", "/no/codec"], FileNotFoundError, "--codec"),
-        (["train-codec", "--demos", "/no/demos"], FileNotFoundError, "--demos"),
     ],
 )
 def test_cli_bad_flags_fail_before_writing(argv, error, words, tmp_path):

@@ -453,7 +453,8 @@ def _resolve_smoke(args) -> dict:
 
 def _check_inputs(args) -> None:
     """Input folders named by flags exist (checked before anything is written)."""
-    checks = (("release", "card.json"), ("demos", None), ("codec", None), ("teacher", None))
+    # (--demos may name a folder to generate demonstrations into)
+    checks = (("release", "card.json"), ("codec", None), ("teacher", None))
     for flag, marker in checks:
         value = getattr(args, flag, None)
         if value is None:
