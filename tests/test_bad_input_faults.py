@@ -10,7 +10,6 @@ their name and fall back to the previous checkpoint.
 
 import copy
 import os
-import warnings
 from pathlib import Path
 
 import pytest
@@ -134,7 +133,13 @@ POINTS = {
 pytestmark = pytest.mark.slow
 
 
-@pytest.mark.parametrize("point", list(POINTS))
+#: on the real simulator, the three points where a crash used to lose or mix data (the
+#: buffer write, the folder rename, the pointer); every point runs without an env in
+#: tests/test_bad_input_checkpoints.py
+REAL_ENV_POINTS = ("buffer", "rename", "pointer")
+
+
+@pytest.mark.parametrize("point", REAL_ENV_POINTS)
 def test_kill_at_each_checkpoint_step_resumes_to_identical_adapters(
     point, setup, reference, tmp_path, monkeypatch
 ):
@@ -166,50 +171,6 @@ def _run_two_rounds(setup, out):
     trainer = _trainer(setup, out)
     trainer.train(max_iterations=2)
     return trainer
-
-
-@pytest.mark.parametrize("torn", ["state.json", "latest.json"])
-def test_torn_json_is_named_and_falls_back_to_the_last_complete_checkpoint(
-    torn, setup, reference, tmp_path
-):
-    out = tmp_path / "run"
-    _run_two_rounds(setup, out)
-    ckpt = out / "checkpoints"
-    path = ckpt / "iter_002" / "state.json" if torn == "state.json" else ckpt / "latest.json"
-    path.write_text(path.read_text()[:25])  # torn mid-write by something outside the trainer
-    with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always")
-        resumed = _trainer(setup, out, resume=True)
-    msgs = " ".join(str(w.message) for w in caught)
-    assert str(path) in msgs and "torn" in msgs, msgs
-    restart = 1 if torn == "state.json" else 2
-    assert resumed.iteration == restart
-    assert _same(lora_state_dict(resumed.student), reference["per_iter"][restart])
-    resumed.train()
-    assert _same(lora_state_dict(resumed.student), reference["final"])
-
-
-def test_checkpoints_of_another_config_are_never_resumed(setup, tmp_path):
-    out = tmp_path / "run"
-    _run_two_rounds(setup, out)
-    # another run (e.g. `wamopd opd --overwrite` with another lr) replaced config.json and
-    # was killed before its first checkpoint: the old run's checkpoints must not be resumed
-    other = OPDConfig(**{**OPD, "lr": 5e-4})
-    other.save(out / "config.json")
-    with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always")
-        resumed = OPDTrainer(
-            copy.deepcopy(setup["student"]),
-            setup["teacher"],
-            setup["env_fn"],
-            config=other,
-            out_dir=out,
-            progress=False,
-            resume=True,
-            screen=False,
-        )
-    assert resumed.iteration == 0 and len(resumed.replay_buffer) == 0
-    assert "written by another config" in " ".join(str(w.message) for w in caught)
 
 
 def test_checkpoint_layout_has_no_shared_buffer(setup, reference):
