@@ -249,7 +249,8 @@ def test_first_chunk_weight_oversamples_macro_step_zero(monkeypatch):
 _WITH_PLAN_DIAGNOSTICS = sorted(
     p.name
     for p in RELEASED_ROOT.glob("*")
-    if (p / "card.json").exists() and "plan_diagnostics" in json.loads((p / "card.json").read_text())
+    if (p / "card.json").exists()
+    and "plan_diagnostics" in json.loads((p / "card.json").read_text())
 )
 
 

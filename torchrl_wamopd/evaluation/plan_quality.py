@@ -108,9 +108,7 @@ def _reencode_shift(codec, latents: torch.Tensor) -> float:
         return float(((codec.encode(codec.decode(latents)) - latents) ** 2).mean())
 
 
-def plan_metrics(
-    plans: torch.Tensor, copies: torch.Tensor, reals: torch.Tensor
-) -> dict[str, Any]:
+def plan_metrics(plans: torch.Tensor, copies: torch.Tensor, reals: torch.Tensor) -> dict[str, Any]:
     """Plan MSE against the copy-latest-frame and mean-frame baselines (see :func:`plan_quality`).
 
     Args:

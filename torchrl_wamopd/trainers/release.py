@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import copy
 import dataclasses
-import json
 import math
 import platform
 import shlex
@@ -43,6 +42,7 @@ from torchrl_wamopd.objectives import WAMConsistencyLoss, WAMFlowMatchingLoss
 from torchrl_wamopd.trainers.config import JsonConfig
 from torchrl_wamopd.transforms.history import build_history_contexts
 from torchrl_wamopd.transforms.wam_env import make_wam_env
+from torchrl_wamopd.utils.io import atomic_write_json, atomic_write_text, read_json
 
 __all__ = [
     "ReleaseConfig",
@@ -602,13 +602,13 @@ def release(
     cfg_path = out_dir / "release_config.json"
     # An interrupted release continues: stages whose checkpoints exist are loaded, not
     # retrained -- but only for the very same config.
-    previous = json.loads(cfg_path.read_text()) if cfg_path.exists() else None
+    previous = read_json(cfg_path) if cfg_path.exists() else None
     resume = previous is not None
     now = cfg.to_dict()
-    cfg_path.write_text(json.dumps(now, indent=2))
+    atomic_write_json(cfg_path, now)
     curves_path = out_dir / "work" / "curves.json"
-    curves = json.loads(curves_path.read_text()) if resume and curves_path.exists() else {}
-    timings = json.loads((out_dir / "work" / "timings.json").read_text()) if resume and (
+    curves = read_json(curves_path) if resume and curves_path.exists() else {}
+    timings = read_json(out_dir / "work" / "timings.json") if resume and (
         out_dir / "work" / "timings.json").exists() else {}  # fmt: skip
     reused: set[str] = set()
 
@@ -628,8 +628,8 @@ def release(
         if curve is not None:
             curves[stage] = curve
         (out_dir / "work").mkdir(parents=True, exist_ok=True)
-        curves_path.write_text(json.dumps(curves))
-        (out_dir / "work" / "timings.json").write_text(json.dumps(timings))
+        atomic_write_json(curves_path, curves)
+        atomic_write_json(out_dir / "work" / "timings.json", timings)
 
     t0 = time.time()
     demos, meta = load_demo_data(cfg, demos_dir or out_dir / "work" / "demos", progress=progress)
@@ -747,8 +747,8 @@ def release(
     }
     gap = card["screening"]["teacher_success"] - card["screening"]["student_success"]
     card["screening"]["gap_pp"] = round(100 * gap, 1)
-    (out_dir / "card.json").write_text(json.dumps(card, indent=2))
-    (out_dir / "card.md").write_text(card_markdown(card))
+    atomic_write_text(out_dir / "card.md", card_markdown(card))
+    atomic_write_json(out_dir / "card.json", card)  # last: a card.json means a whole release
     return card
 
 
@@ -865,7 +865,7 @@ def load_released(
         raise FileNotFoundError(
             f"no released checkpoint at {path} (missing card.json); released tasks: {available}"
         )
-    card = json.loads(card_path.read_text())
+    card = read_json(card_path)
     codec = FrameAutoencoder.from_pretrained(path / "codec")
     teacher = WorldActionModel.from_pretrained(path / "teacher")
     student = WorldActionModel.from_pretrained(path / "student")

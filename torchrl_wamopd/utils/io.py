@@ -16,7 +16,7 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
-__all__ = ["atomic_dir", "atomic_write_json", "read_json"]
+__all__ = ["atomic_dir", "atomic_write_json", "atomic_write_text", "read_json"]
 
 
 def atomic_write_json(
@@ -48,8 +48,20 @@ def atomic_write_json(
         >>> sorted(f.name for f in p.parent.iterdir())  # no temporary file left behind
         ['state.json']
     """
+    return atomic_write_text(path, json.dumps(data, indent=indent, default=default))
+
+
+def atomic_write_text(path: str | Path, text: str) -> Path:
+    """Write ``text`` to ``path`` atomically (temporary file, fsync, ``os.replace``).
+
+    Examples:
+        >>> import tempfile
+        >>> from pathlib import Path
+        >>> p = atomic_write_text(Path(tempfile.mkdtemp()) / "card.md", "# card")
+        >>> p.read_text()
+        '# card'
+    """
     path = Path(path)
-    text = json.dumps(data, indent=indent, default=default)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     try:
