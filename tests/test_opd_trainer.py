@@ -125,6 +125,11 @@ def test_fixed_package_trains_only_lora_and_logs(models, tmp_path):
     assert all(h["success"] in (0.0, 1.0) for h in summary["history"])
     assert summary["selected"] == max(summary["history"], key=OPDTrainer.selection_key)
     assert math.isfinite(summary["selected"]["calibration_loss"])
+    # each term of the calibration loss is kept apart, and they sum to it
+    sel = summary["selected"]
+    terms = {k: v for k, v in sel.items() if k.startswith("calibration_loss_")}
+    assert {"calibration_loss_video", "calibration_loss_action"} <= set(terms)
+    assert sum(terms.values()) == pytest.approx(sel["calibration_loss"])
     # only LoRA weights moved; the teacher never did
     after = trainer.student.state_dict()
     assert all(torch.equal(after[k], v) for k, v in base_before.items())

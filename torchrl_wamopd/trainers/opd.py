@@ -525,13 +525,22 @@ class OPDTrainer(Trainer):
                 self.logger.log_scalar(k, float(v), step=step)
 
     # ------------------------------------------------------------------ screening
-    def calibration_loss(self) -> float | None:
-        """The OPD loss on the disjoint calibration trajectories (no gradient)."""
+    def calibration_terms(self) -> dict[str, float] | None:
+        """Each ``loss_*`` term of the OPD loss on the calibration trajectories.
+
+        Logged apart because the sum hides them: on PullCube-v1 the video term was 97 %
+        of it and hid a 25 % drop of the action term.
+        """
         if self.calibration is None:
             return None
         with torch.no_grad():
             out = self.loss_module(self.calibration.clone())
-        return float(sum(v for k, v in out.items() if k.startswith("loss_")))
+        return {k: float(v) for k, v in out.items() if k.startswith("loss_")}
+
+    def calibration_loss(self) -> float | None:
+        """The OPD loss on the disjoint calibration trajectories (no gradient)."""
+        terms = self.calibration_terms()
+        return None if terms is None else float(sum(terms.values()))
 
     def screen(self) -> dict[str, float | None]:
         """Screening-split success / progress of the current student, and calibration loss."""
@@ -554,7 +563,10 @@ class OPDTrainer(Trainer):
             self.screen_env_steps += steps * self._chunk
             prog = [p for p in result.outcomes("student", "progress") if p is not None]
             res["progress"] = float(sum(prog) / len(prog)) if prog else None
-        res["calibration_loss"] = self.calibration_loss()
+        terms = self.calibration_terms()
+        res["calibration_loss"] = None if terms is None else float(sum(terms.values()))
+        for k, v in (terms or {}).items():
+            res[f"calibration_{k}"] = v
         return res
 
     @staticmethod
