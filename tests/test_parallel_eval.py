@@ -38,6 +38,20 @@ class _Linear(torch.nn.Module):
         return torch.tanh(obs @ self.weight.T).reshape(*obs.shape[:-1], CHUNK, ACT_DIM)
 
 
+class _Slow(torch.nn.Module):
+    """A zero-action policy that takes ``delay`` seconds per call."""
+
+    def __init__(self, delay: float):
+        super().__init__()
+        self.delay = delay
+
+    def forward(self, obs):
+        import time
+
+        time.sleep(self.delay)
+        return torch.zeros(*obs.shape[:-1], CHUNK, ACT_DIM)
+
+
 class _NoiseEcho(torch.nn.Module):
     """A WAMPolicy-like policy: its action is the locked action noise it was fed."""
 
@@ -67,13 +81,13 @@ def _strip(units):
     ]
 
 
-def _run(policies, **kw):
+def _run(policies, seeds=SEEDS, banks=BANKS, **kw):
     return paired_evaluate(
         policies,
         _env_fn,
         task="PushCube-v1",
-        seeds=SEEDS,
-        noise_banks=BANKS,
+        seeds=seeds,
+        noise_banks=banks,
         max_macro_steps=3,
         progress_bar=False,
         **kw,
@@ -98,6 +112,13 @@ def test_process_backend_equals_serial(serial):
             assert o["success_once"] == o["success"]
             assert isinstance(o["success_at_end"], bool)
     assert par.summary() == serial.summary()
+
+
+def test_a_worker_told_to_stop_while_another_runs_is_not_a_death():
+    """3 equal units on 2 workers: one worker is out of work while the last unit runs."""
+    slow = {"slow": TensorDictModule(_Slow(0.5), ["observation"], ["action"])}
+    res = _run(slow, backend="process", num_workers=2, seeds=[0, 1, 2], banks=[0])
+    assert [u["seed"] for u in res.units] == [0, 1, 2]
 
 
 def test_bad_backend_and_workers():

@@ -186,6 +186,7 @@ def run_units_process(
     busy: dict[int, int] = {}  # worker -> index of its unit
     pids: dict[int, int | None] = {}
     failure: tuple | None = None  # ("error", worker, index, payload) | ("died", worker, index)
+    stopped: set[int] = set()
     for i, p in enumerate(procs):
         p.start()
         pids[i] = p.pid
@@ -197,6 +198,7 @@ def run_units_process(
             inboxes[w].put((index, unit))
         else:
             inboxes[w].put(None)
+            stopped.add(w)  # told to stop: its exit is not a death
 
     def handle(msg) -> None:
         nonlocal failure
@@ -240,6 +242,9 @@ def run_units_process(
                     handle(m)
                 if w not in alive:
                     continue  # it reported an error, handled above
+                if w in stopped and w not in busy:
+                    alive.discard(w)  # it finished: no unit left to hand it
+                    continue
                 alive.discard(w)
                 starting.discard(w)
                 index = busy.pop(w, None)
