@@ -643,3 +643,22 @@ def test_ppo_student_refuses_to_resume_with_another_config_before_writing(tmp_pa
     with pytest.raises(ValueError, match=r"config differs .* in \['lr'\]"):
         train_student_ppo(other, student=None, codec=None, out_dir=tmp_path, resume=True)
     assert _tree(tmp_path) == before
+
+
+def test_opd_recipe_layers_under_config_file_and_typed_flags(tmp_path, capsys):
+    """--recipe sets its fields; a --config file and the flags typed still win over it."""
+    import json as _json
+
+    from torchrl_wamopd.cli import main as cli_main
+
+    cfg = tmp_path / "c.json"
+    cfg.write_text(_json.dumps({"lr": 1e-4}))
+    argv = ["opd", "--task", "PullCube-v1", "--recipe", "scaled", "--config", str(cfg),
+            "--contexts", "240", "--print-config", "--out", str(tmp_path / "o")]  # fmt: skip
+    assert cli_main(argv) == 0
+    out = _json.loads(capsys.readouterr().out)
+    out = out.get("opd_config", out)
+    assert (out["contexts"], out["num_trajectories"], out["lr"]) == (240, 24, 1e-4)
+    assert not (tmp_path / "o").exists()
+    with pytest.raises(SystemExit):
+        cli_main(["opd", "--recipe", "fast", "--print-config", "--out", str(tmp_path / "o")])

@@ -289,8 +289,12 @@ _OPD_FLAGS = {
 
 
 def _add_opd_flags(p: argparse.ArgumentParser) -> None:
+    from torchrl_wamopd.trainers.config import OPD_RECIPES
+
     p.add_argument("--task", default="PushCube-v1")
     p.add_argument("--config", default=None, help="OPDConfig JSON")
+    p.add_argument("--recipe", default="paper", choices=sorted(OPD_RECIPES),
+                   help="named OPD recipe under --config and the flags (default: paper)")  # fmt: skip
     p.add_argument("--release", default=None, help="release folder (default: the packaged one)")
     p.add_argument("--mode", default="fixed_package", choices=["fixed_package", "iterative"])
     p.add_argument("--trajectories", type=int, default=None)
@@ -314,10 +318,9 @@ def _add_opd_flags(p: argparse.ArgumentParser) -> None:
 
 
 def _cmd_opd(args) -> int:
-    from torchrl_wamopd.trainers import OPDConfig
     from torchrl_wamopd.workflows import opd_from_release
 
-    cfg = _dataclass_from(OPDConfig, args, _OPD_FLAGS)
+    cfg = _opd_config(args)
     out = Path(args.out)
     _write_config(out, args, opd_config=cfg.to_dict())
     _, summary = opd_from_release(cfg, out_dir=out, release_path=args.release, resume=args.resume)
@@ -366,10 +369,11 @@ def _cmd_eval(args) -> int:
 
 
 def _cmd_quickstart(args) -> int:
+    from torchrl_wamopd.trainers.config import OPD_RECIPES
     from torchrl_wamopd.workflows import quickstart
 
     modes = ["fixed_package", "iterative"] if args.mode == "both" else [args.mode]
-    overrides = {}
+    overrides = dict(OPD_RECIPES[args.recipe])
     for flag, field in (("contexts", "contexts"), ("trajectories", "num_trajectories"),
                         ("epochs", "epochs")):  # fmt: skip
         if getattr(args, flag) is not None:
@@ -471,11 +475,17 @@ def _resolve_release(args) -> dict:
     return _release_config(args).to_dict()
 
 
-def _resolve_opd(args) -> dict:
+def _opd_config(args):
+    """The OPD config: flag defaults < ``--recipe`` < ``--config`` < the flags passed."""
     from torchrl_wamopd.trainers import OPDConfig
+    from torchrl_wamopd.trainers.config import OPD_RECIPES
 
+    return layered_config(OPDConfig, args, _OPD_FLAGS, base=OPD_RECIPES[args.recipe])
+
+
+def _resolve_opd(args) -> dict:
     _check_inputs(args)
-    return _dataclass_from(OPDConfig, args, _OPD_FLAGS).to_dict()
+    return _opd_config(args).to_dict()
 
 
 def _resolve_eval(args) -> dict:
@@ -560,6 +570,8 @@ def resolve_config(args: argparse.Namespace) -> dict:
 # ---------------------------------------------------------------------- parser
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of ``wamopd`` (one sub-parser per sub-command)."""
+    from torchrl_wamopd.trainers.config import OPD_RECIPES
+
     parser = argparse.ArgumentParser(prog="wamopd", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True)
 
@@ -626,6 +638,8 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--seeds", type=int, default=10, help="held-out scene seeds (x banks)")
     p.add_argument("--banks", type=int, nargs="+", default=[0, 1])
+    p.add_argument("--recipe", default="paper", choices=sorted(OPD_RECIPES),
+                   help="named OPD recipe (default: paper)")  # fmt: skip
     p.add_argument("--contexts", type=int, default=None)
     p.add_argument("--trajectories", type=int, default=None)
     p.add_argument("--epochs", type=int, default=None)

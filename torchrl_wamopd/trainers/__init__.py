@@ -1,11 +1,12 @@
 """torchrl_wamopd.trainers: the OPD trainer (TorchRL Trainer + hooks) and the release pipeline."""
 
-from torchrl_wamopd.trainers.config import OPDConfig, beta_at
+from torchrl_wamopd.trainers.config import OPD_RECIPES, OPDConfig, beta_at, opd_recipe
 from torchrl_wamopd.trainers.mixing import BetaMixingPolicy
 from torchrl_wamopd.trainers.opd import OPDOptimizationStepper, OPDTrainer, make_logger
 from torchrl_wamopd.trainers.release import ReleaseConfig, load_released, release
 
 __all__ = [
+    "OPD_RECIPES",
     "BetaMixingPolicy",
     "OPDConfig",
     "OPDOptimizationStepper",
@@ -14,5 +15,6 @@ __all__ = [
     "beta_at",
     "load_released",
     "make_logger",
+    "opd_recipe",
     "release",
 ]

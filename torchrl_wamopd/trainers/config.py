@@ -234,3 +234,34 @@ class OPDConfig(JsonConfig):
         """Optimiser steps of the whole run (without aggregation growth)."""
         per_round = self.optim_steps_per_epoch * self.epochs
         return per_round if self.mode == "fixed_package" else per_round * self.rounds
+
+
+#: Named OPD recipes: ``OPDConfig`` fields that differ from its defaults (the paper's).
+#: ``"scaled"`` is sized for this project's small WAMs, where the paper's 160 contexts
+#: at lr 2e-5 move the adapters by 0.4 % of the weight norm: 480 contexts, lr 3e-4,
+#: 3 epochs = 360 steps. On the packaged PullCube-v1 pair it gained +12.5, +3.8 and
+#: +15.6 pp over the released student on 160 held-out units (training seeds 0, 1, 2;
+#: docs/experiments.md). Those held-out numbers cannot choose a default, so the
+#: default stays ``"paper"``.
+OPD_RECIPES: dict[str, dict] = {
+    "paper": {},
+    "scaled": {"contexts": 480, "num_trajectories": 24, "lr": 3e-4},
+}
+
+
+def opd_recipe(name: str, **overrides) -> OPDConfig:
+    """The :class:`OPDConfig` of a named recipe (:data:`OPD_RECIPES`), with ``overrides``.
+
+    Examples:
+        >>> opd_recipe("scaled", task="PullCube-v1").total_optim_steps
+        360
+        >>> opd_recipe("paper").total_optim_steps
+        120
+        >>> opd_recipe("fast")
+        Traceback (most recent call last):
+        ...
+        ValueError: unknown OPD recipe 'fast'; choose one of ['paper', 'scaled']
+    """
+    if name not in OPD_RECIPES:
+        raise ValueError(f"unknown OPD recipe {name!r}; choose one of {sorted(OPD_RECIPES)}")
+    return OPDConfig(**{**OPD_RECIPES[name], **overrides})

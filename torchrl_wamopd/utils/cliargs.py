@@ -69,8 +69,13 @@ def read_config_file(path: str | Path, cls: type) -> dict[str, Any]:
     return data
 
 
-def layered_config(cls: type, args: argparse.Namespace, names: Mapping[str, str]):
-    """Build dataclass ``cls`` from flag defaults < ``--config`` file < flags the user passed.
+def layered_config(
+    cls: type,
+    args: argparse.Namespace,
+    names: Mapping[str, str],
+    base: Mapping[str, Any] | None = None,
+):
+    """Build dataclass ``cls`` from flag defaults < ``base`` < ``--config`` file < flags passed.
 
     Args:
         cls: the config dataclass.
@@ -78,6 +83,7 @@ def layered_config(cls: type, args: argparse.Namespace, names: Mapping[str, str]
             the flags given on the command line; without it every non-``None`` flag
             counts as given.
         names: flag ``dest`` -> ``cls`` field.
+        base: fields of a named preset (e.g. an OPD recipe), above the flag defaults.
 
     Examples:
         >>> @dataclasses.dataclass
@@ -99,7 +105,7 @@ def layered_config(cls: type, args: argparse.Namespace, names: Mapping[str, str]
             given[field] = value
         else:
             defaults[field] = value
-    data = dict(defaults)
+    data = {**defaults, **(base or {})}
     if path:
         data.update(read_config_file(path, cls))
     data.update(given)
