@@ -662,3 +662,23 @@ def test_opd_recipe_layers_under_config_file_and_typed_flags(tmp_path, capsys):
     assert not (tmp_path / "o").exists()
     with pytest.raises(SystemExit):
         cli_main(["opd", "--recipe", "fast", "--print-config", "--out", str(tmp_path / "o")])
+
+
+@pytest.mark.parametrize(
+    "field,value,err,match",
+    [
+        ("num_demos", 0, ValueError, "num_demos must be >= 1"),
+        ("teacher_steps", 2.5, TypeError, "teacher_steps must be an int"),
+        ("teacher_lr", 0.0, ValueError, "teacher_lr must be > 0"),
+        ("screening_seeds", (1_000_000,), ValueError, "outside its split"),
+        ("screening_seeds", (), ValueError, "screening_seeds is empty"),
+        ("demo_seed", 899_900, ValueError, "demo split"),
+        ("shift_mode", "pixel", ValueError, "shift_mode"),
+        ("plan_mix", 1.5, ValueError, "plan_mix"),
+    ],
+)
+def test_release_config_refuses_bad_fields(field, value, err, match):
+    from torchrl_wamopd.trainers import ReleaseConfig
+
+    with pytest.raises(err, match=match):
+        ReleaseConfig(**{field: value})

@@ -42,6 +42,14 @@ from torchrl_wamopd.objectives import WAMConsistencyLoss, WAMFlowMatchingLoss
 from torchrl_wamopd.trainers.config import JsonConfig
 from torchrl_wamopd.transforms.history import build_history_contexts
 from torchrl_wamopd.transforms.wam_env import make_wam_env
+from torchrl_wamopd.utils.checks import (
+    DEMO_SEEDS,
+    SCREENING_SEEDS,
+    check_float,
+    check_int,
+    check_seed,
+    check_seeds,
+)
 from torchrl_wamopd.utils.io import atomic_write_json, atomic_write_text, read_json
 
 __all__ = [
@@ -163,8 +171,37 @@ class ReleaseConfig(JsonConfig):
             raise ValueError(
                 f"ReleaseConfig.first_chunk_weight={self.first_chunk_weight} is not positive"
             )
-        self.screening_seeds = tuple(int(s) for s in self.screening_seeds)
-        self.screening_banks = tuple(int(b) for b in self.screening_banks)
+        n = "ReleaseConfig"
+        for name in ("num_demos", "action_chunk", "image_size", "latent_channels",
+                     "latent_size", "codec_hidden", "codec_epochs", "history", "num_blocks",
+                     "width", "num_heads", "patch_size", "augment_copies",
+                     "teacher_batch_size", "teacher_video_steps", "teacher_action_steps",
+                     "student_batch_size", "max_macro_steps"):  # fmt: skip
+            setattr(self, name, check_int(getattr(self, name), f"{n}.{name}", low=1))
+        for name in ("pixel_shift", "teacher_steps", "student_steps"):
+            setattr(self, name, check_int(getattr(self, name), f"{n}.{name}", low=0))
+        for name in ("teacher_lr", "student_lr"):
+            value = check_float(getattr(self, name), f"{n}.{name}")
+            if not value > 0:
+                raise ValueError(f"{n}.{name} must be > 0, got {value}")
+            setattr(self, name, value)
+        self.seed = check_seed(self.seed, f"{n}.seed")
+        # demos use scene seeds demo_seed, demo_seed + 1, ...: all inside the demo split
+        self.demo_seed = check_seed(self.demo_seed, f"{n}.demo_seed")
+        if self.demo_seed + self.num_demos * 2 > DEMO_SEEDS.stop:
+            raise ValueError(
+                f"{n}.demo_seed={self.demo_seed} with num_demos={self.num_demos} can reach past "
+                f"the demo split [0, {DEMO_SEEDS.stop}) (screening seeds start there)"
+            )
+        self.screening_seeds = check_seeds(
+            self.screening_seeds, f"{n}.screening_seeds", split=SCREENING_SEEDS
+        )
+        if not self.screening_seeds:
+            raise ValueError(f"{n}.screening_seeds is empty: the release rule needs them")
+        self.screening_banks = tuple(
+            check_int(b, f"{n}.screening_banks[{i}]", low=0)
+            for i, b in enumerate(self.screening_banks)
+        )
 
     def codec_config(self) -> CodecConfig:
         """The frame codec's config."""
