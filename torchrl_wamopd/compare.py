@@ -51,7 +51,6 @@ import contextlib
 import copy
 import json
 import math
-import os
 import shutil
 import time
 from collections.abc import Callable, Sequence
@@ -62,6 +61,7 @@ from typing import Any
 import torch
 
 from torchrl_wamopd.trainers.config import JsonConfig
+from torchrl_wamopd.utils.io import atomic_write_text
 
 __all__ = [
     "METHODS",
@@ -328,10 +328,7 @@ class CompareConfig(JsonConfig):
 
 
 def _atomic_json(path: Path, data: Any) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(json.dumps(data, indent=1, allow_nan=False, default=str))
-    os.replace(tmp, path)
+    atomic_write_text(path, json.dumps(data, indent=1, allow_nan=False, default=str))
 
 
 @contextlib.contextmanager

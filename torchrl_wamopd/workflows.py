@@ -8,7 +8,6 @@ held-out evaluation 1000000+.
 from __future__ import annotations
 
 import copy
-import json
 import time
 from dataclasses import replace
 from pathlib import Path
@@ -31,6 +30,7 @@ from torchrl_wamopd.modules import (
 )
 from torchrl_wamopd.trainers import OPDConfig, OPDTrainer, load_released
 from torchrl_wamopd.transforms import TeacherLabeler, make_wam_env
+from torchrl_wamopd.utils.io import atomic_write_json
 
 __all__ = [
     "EVAL_SEED_BASE",
@@ -308,7 +308,7 @@ def quickstart(
         "release_card": card.get("screening"),
         "wall_s": round(time.time() - t0, 1),
     }
-    (out / "summary.json").write_text(json.dumps(summary, indent=2, default=str))
+    atomic_write_json(out / "summary.json", summary, default=str)
     return summary
 
 

@@ -12,7 +12,6 @@ are not independent scenes. It is produced by
 from __future__ import annotations
 
 import json
-import os
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -24,6 +23,7 @@ from torchrl_wamopd.evaluation.statistics import (
     mcnemar_exact,
     paired_bootstrap_ci,
 )
+from torchrl_wamopd.utils.io import atomic_write_text
 
 __all__ = ["SCHEMA", "PairedResult"]
 
@@ -338,7 +338,4 @@ class PairedResult:
 
 
 def _atomic_write(path: Path, text: str) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(text)
-    os.replace(tmp, path)
+    atomic_write_text(path, text)

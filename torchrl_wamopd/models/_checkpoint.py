@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import os
 from pathlib import Path
 
 import torch
@@ -19,8 +20,13 @@ def save_checkpoint(
     directory = Path(directory)
     directory.mkdir(parents=True, exist_ok=True)
     state = {k: v.detach().contiguous() for k, v in module.state_dict().items()}
-    save_file(state, str(directory / weights))
-    (directory / config_name).write_text(json.dumps(config, indent=2))
+    from torchrl_wamopd.utils.io import atomic_write_json
+
+    # weights first, each file replaced whole: a config.json never names missing weights
+    tmp = directory / f".{weights}.tmp"
+    save_file(state, str(tmp))
+    os.replace(tmp, directory / weights)
+    atomic_write_json(directory / config_name, config)
     return directory
 
 
