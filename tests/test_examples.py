@@ -41,7 +41,7 @@ def test_custom_opd_loop_random_init(tmp_path):
     path = out / "adapters.safetensors"
     assert path.is_file()
     cfg = WAMConfig(num_blocks=1, width=32, num_heads=2, history=2, chunk=8, patch_size=4)
-    fresh = apply_joint_lora(WorldActionModel(cfg, sampler="consistency"), rank=8)
+    fresh = apply_joint_lora(WorldActionModel(cfg, sampler="consistency"), rank=8, alpha=16)
     load_lora_adapters(fresh, path)
     lora_b = [p for n, p in lora_parameters(fresh) if "lora_B" in n]
     assert lora_b and any(p.abs().sum() > 0 for p in lora_b)  # trained: B left its zero init
