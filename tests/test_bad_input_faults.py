@@ -16,8 +16,9 @@ import pytest
 import torch
 from tensordict import TensorDict
 
-import torchrl_wamopd.trainers.opd as opd_module
-import torchrl_wamopd.utils.io as io_module
+# the kill helpers and points are those of the env-free checkpoint tests
+from test_bad_input_checkpoints import POINTS, Killed, _kill_at, _same  # noqa: E402
+
 from torchrl_wamopd.models import FrameAutoencoder, WAMConfig
 from torchrl_wamopd.models._checkpoint import load_tensors
 from torchrl_wamopd.modules import WorldActionModel, lora_state_dict
@@ -44,10 +45,6 @@ OPD = dict(
     calibration_trajectories=1,
     grad_interaction_every=0,
 )
-
-
-class Killed(Exception):
-    """Stands for SIGKILL at a checkpoint step."""
 
 
 @pytest.fixture(scope="module")
@@ -93,41 +90,6 @@ def reference(setup, tmp_path_factory):
                 history=trainer.history, buffer=len(trainer.replay_buffer))  # fmt: skip
 
 
-def _same(a: dict, b: dict) -> bool:
-    return a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
-
-
-def _kill_at(monkeypatch, target, attr, match, nth=2):
-    """Raise :class:`Killed` at the ``nth`` call of ``target.attr`` whose path ``match``es."""
-    real = getattr(target, attr)
-    seen = []
-
-    def wrapper(*args, **kwargs):
-        paths = [Path(a) for a in (*args, *kwargs.values()) if isinstance(a, (str, Path))]
-        if any(match(p) for p in paths):
-            seen.append(1)
-            if len(seen) == nth:
-                raise Killed(f"killed at {attr} {paths}")
-        return real(*args, **kwargs)
-
-    monkeypatch.setattr(target, attr, wrapper)
-
-
-#: checkpoint step -> (where the kill is injected, the iteration a resume restarts from)
-POINTS = {
-    "adapters": ((opd_module, "save_lora_adapters", lambda p: p.name == "adapters.safetensors"), 1),
-    "optimizer": ((torch, "save", lambda p: p.name == "optimizer.pt"), 1),
-    "rng": ((torch, "save", lambda p: p.name == "rng.pt"), 1),
-    "buffer": ((TensorDict, "memmap", lambda p: p.name == "buffer"), 1),
-    "state": ((opd_module, "atomic_write_json", lambda p: p.name == "state.json"), 1),
-    "rename": ((io_module.os, "replace", lambda p: p.name.startswith("iter_")), 1),
-    # the pointer names the checkpoint to resume: a complete iter_002 it does not name yet
-    # is redone (and replaced) exactly
-    "pointer": ((opd_module, "atomic_write_json", lambda p: p.name == "latest.json"), 1),
-    "selected_adapters": ((opd_module.os, "replace", lambda p: p.parent.name == "selected"
-                           and p.name == "adapters.safetensors"), 2),
-    "selection": ((opd_module, "atomic_write_json", lambda p: p.name == "selection.json"), 2),
-}  # fmt: skip
 # A fresh ManiSkill env per collection costs seconds: about a minute per case on a busy
 # 2-core CPU. tests/test_bad_input_checkpoints.py runs the same kills without an env, fast.
 pytestmark = pytest.mark.slow
