@@ -76,11 +76,14 @@ class PlanRecorder:
         for key in (self.plan_key, self.history_key, self.next_key):
             if td.get(key, None) is None:
                 raise KeyError(f"PlanRecorder needs {key!r} in the step TensorDict")
-        real = td.get(self.next_key).float()
-        plan = td.get(self.plan_key).float().reshape(-1, *td.get(self.plan_key).shape[-4:])
-        self.plans.append(plan.detach().cpu())
-        self.copies.append(td.get(self.history_key)[..., -1, :, :, :].float().reshape(real.shape))
-        self.reals.append(real.detach().cpu().reshape(-1, *real.shape[-3:]))
+        real = td.get(self.next_key).detach().float().cpu()
+        real = real.reshape(-1, *real.shape[-3:])
+        plan = td.get(self.plan_key).detach().float().cpu()
+        self.plans.append(plan.reshape(-1, *plan.shape[-4:]))
+        self.copies.append(
+            td.get(self.history_key)[..., -1, :, :, :].float().cpu().reshape(real.shape)
+        )
+        self.reals.append(real)
         if self.context_keys is not None:
             ctx = td.select(*self.context_keys).clone().reshape(-1)
             ctx.set(("target", "video_plan"), self.reals[-1][:, None])
@@ -98,8 +101,7 @@ class PlanRecorder:
         """``(plans [N, F, C, h, w], copy-baseline latents [N, C, h, w], real next [N, C, h, w])``."""
         if not self.plans:
             raise ValueError(f"PlanRecorder saw no step of policy {self.policy!r}")
-        copies = torch.cat([c.reshape(-1, *c.shape[-3:]) for c in self.copies])
-        return torch.cat(self.plans), copies.cpu(), torch.cat(self.reals)
+        return torch.cat(self.plans), torch.cat(self.copies), torch.cat(self.reals)
 
 
 def _reencode_shift(codec, latents: torch.Tensor) -> float:
@@ -193,8 +195,7 @@ def plan_quality(
     from torchrl_wamopd.evaluation import paired_evaluate
     from torchrl_wamopd.modules import WAMPolicy
 
-    inputs = [k for k in model.in_keys if k not in model.noise_shapes]
-    rec = PlanRecorder("model", context_keys=inputs if reliance else None)
+    rec = PlanRecorder("model", context_keys=model.in_keys if reliance else None)
     paired_evaluate(
         {"model": policy if policy is not None else WAMPolicy(model)},
         env_fn,
@@ -214,9 +215,9 @@ def recorded_diagnostics(
     model: WorldActionModel, recorder: PlanRecorder, codec: Any = None
 ) -> dict[str, Any]:
     """:func:`plan_quality`'s numbers from a recorder that watched an evaluation already run."""
-    out = plan_metrics(*recorder.tensors())
+    plans, copies, reals = recorder.tensors()
+    out = plan_metrics(plans, copies, reals)
     if codec is not None:
-        plans, _, reals = recorder.tensors()
         out["reencode_plan"] = round(_reencode_shift(codec, plans[:, -1]), 6)
         out["reencode_real"] = round(_reencode_shift(codec, reals), 6)
     if recorder.context_keys is not None:

@@ -195,12 +195,12 @@ class WAMConsistencyLoss(LossModule):
         s_a, s_a1 = grid_a[n_a], grid_a[n_a + 1]
         bv = (b, *([1] * (x0_v.ndim - 1)))
         view = model_view(teacher, td, k, name)
+        t_ctx = teacher.context(view)  # the frozen teacher's context (no parameters in it)
         # the video flow's own space (residual models: change from the latest latent)
-        r0 = teacher.to_flow(teacher.context(view), x0_v)
+        r0 = teacher.to_flow(t_ctx, x0_v)
         x_v = (1 - s_v.view(bv)) * r0 + s_v.view(bv) * e_v
         x_a = (1 - s_a.view(b, 1, 1)) * x0_a + s_a.view(b, 1, 1) * e_a
         with torch.no_grad():
-            t_ctx = teacher.context(view)
             x_v1 = x_v + (s_v1 - s_v).view(bv) * teacher.video_velocity(t_ctx, x_v, s_v)
             x_a1 = x_a + (s_a1 - s_a).view(b, 1, 1) * teacher.action_velocity(t_ctx, x0_v, x_a, s_a)
             with self.target_student_network_params.to_module(student):

@@ -291,6 +291,8 @@ def augmented_contexts(
         >>> augmented_contexts(demos, codec, history=2, copies=2, max_shift=2).shape
         torch.Size([6])
     """
+    if shift_mode not in ("episode", "frame"):
+        raise ValueError(f"shift_mode must be 'episode' or 'frame', got {shift_mode!r}")
     gen = torch.Generator().manual_seed(seed)
     keep = [k for k in ("action", "episode", "macro_step", "proprio", "task_cond", "scene_seed",
                         "action_mask") if k in demos.keys()]  # fmt: skip
@@ -298,19 +300,13 @@ def augmented_contexts(
     for c in range(copies):
         shift = 0 if c == 0 else max_shift
         data = demos.select(*keep).clone()
+        offsets = None
         if shift_mode == "episode" and shift > 0:
             episodes, inverse = torch.unique(demos["episode"].reshape(-1), return_inverse=True)
             d = torch.randint(0, 2 * shift + 1, (2, episodes.numel()), generator=gen)
             offsets = (d[0][inverse], d[1][inverse])
-            cur = _random_shift(demos["pixels"], shift, offsets=offsets)
-            nxt = _random_shift(demos["next", "pixels"], shift, offsets=offsets)
-        elif shift_mode in ("episode", "frame"):
-            cur = _random_shift(demos["pixels"], shift, gen)
-            nxt = _random_shift(demos["next", "pixels"], shift, gen)
-        else:
-            raise ValueError(f"shift_mode must be 'episode' or 'frame', got {shift_mode!r}")
-        data.set("latent", codec.encode(cur))
-        data.set(("next", "latent"), codec.encode(nxt))
+        for key, out_key in (("pixels", "latent"), (("next", "pixels"), ("next", "latent"))):
+            data.set(out_key, codec.encode(_random_shift(demos[key], shift, gen, offsets=offsets)))
         ctx = build_history_contexts(data, history=history)
         if "action_mask" in data.keys():
             ctx.set("action_mask", data["action_mask"])
@@ -703,9 +699,7 @@ def release(
     if screen_path.exists() and not (reused == set(_STAGES) and same_screen):
         screen_path.unlink()  # other models or seeds: screen afresh
     models = {"teacher": teacher, "student": student}
-    recorders = {name: PlanRecorder(name, context_keys=[k for k in m.in_keys
-                                                        if k not in m.noise_shapes])
-                 for name, m in models.items()}  # fmt: skip
+    recorders = {name: PlanRecorder(name, context_keys=m.in_keys) for name, m in models.items()}
 
     def record_plans(**step):
         recorders[step["policy"]](**step)
