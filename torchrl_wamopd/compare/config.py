@@ -1,0 +1,257 @@
+"""The configuration of a comparison run and its budget helpers.
+
+:class:`CompareConfig` says what :func:`~torchrl_wamopd.compare.run_comparison`
+does; a rerun into the same output folder must match it (except the fields in
+``runner._FREE``). :func:`log_budgets` spaces the PPO-from-scratch budgets.
+
+Examples:
+    >>> from torchrl_wamopd.compare.config import METHODS, CompareConfig
+    >>> CompareConfig().methods == METHODS
+    True
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, replace
+
+from torchrl_wamopd.trainers.config import JsonConfig
+
+__all__ = ["METHODS", "CompareConfig", "log_budgets"]
+
+#: The methods a comparison can run, in report order.
+METHODS = ("opd_fixed", "opd_iterative", "ppo_student", "ppo_scratch")
+
+
+def log_budgets(max_frames: int, points: int, *, step: int) -> list[int]:
+    """``points`` log-spaced budgets up to ``max_frames``, rounded up to multiples of ``step``.
+
+    Args:
+        max_frames: the largest budget (rounded up to a multiple of ``step``).
+        points: how many budgets (duplicates after rounding are dropped).
+
+    Keyword Args:
+        step: the granularity (a PPO batch).
+
+    Returns:
+        Increasing budgets, the first ``step``, the last ``>= max_frames``.
+
+    Examples:
+        >>> log_budgets(100_000, 5, step=2000)
+        [2000, 6000, 16000, 38000, 100000]
+        >>> log_budgets(400, 3, step=200)
+        [200, 400]
+    """
+    if max_frames < 1 or points < 1 or step < 1:
+        raise ValueError(f"need max_frames, points, step >= 1, got {max_frames}, {points}, {step}")
+    top = math.ceil(max_frames / step)
+    if points == 1 or top == 1:
+        return [top * step]
+    out = []
+    for i in range(points):
+        x = top ** (i / (points - 1))
+        out.append(max(1, math.ceil(round(x, 9))) * step)
+    return sorted(set(out))
+
+
+@dataclass
+class CompareConfig(JsonConfig):
+    """What a comparison run does; a rerun into the same folder must match it.
+
+    Attributes:
+        task: ManiSkill task with a release (``load_released(task)``).
+        release: a release folder instead of the task's packaged one.
+        num_seeds, first_seed: held-out scene seeds
+            ``EVAL_SEED_BASE + first_seed + i``, ``i < num_seeds``.
+        banks: locked noise banks (units = seeds x banks).
+        max_macro_steps: evaluation episode length in macro-steps (PPO from
+            scratch gets the same number of control steps); ``None``: the
+            release's horizon (:func:`~torchrl_wamopd.workflows.release_horizon`).
+        methods: which of :data:`METHODS` to run.
+        wam_budgets: training env-step budgets of ``opd_iterative`` and
+            ``ppo_student``, each rounded up to whole OPD rounds
+            (``opd_contexts x H`` env steps).
+        opd_trajectories, opd_contexts, opd_epochs, opd_batch_size, opd_lr: the OPD
+            recipe (paper: 8, 160, 3, 4, 2e-5); contexts / trajectories is the
+            collection episode length in macro-steps. ``opd_trajectories=None``:
+            ``opd_contexts // max_macro_steps`` (8 at the usual horizon of 20), as
+            :func:`~torchrl_wamopd.workflows.quickstart` does.
+        opd_screen: select OPD checkpoints on the screening seeds (paper recipe);
+            the screening roll-outs count as env steps.
+        opd_calibration_trajectories: OPD calibration trajectories (selection tie-break).
+        iterative_epochs, iterative_beta_schedule, iterative_beta0, iterative_beta_decay:
+            per-round epochs and DAgger mixing of ``opd_iterative``.
+        ppo_student_reward: ``"dense"`` or ``"sparse"`` reward of ``ppo_student``.
+        ppo_student_lr: its adapter / log-std learning rate.
+        ppo_budgets: env-step budgets of ``ppo_scratch``; empty: ``ppo_points``
+            log-spaced up to ``ppo_frames`` (:func:`log_budgets`).
+        ppo_frames, ppo_points: see ``ppo_budgets``.
+        ppo_frames_per_batch, ppo_num_minibatches: PPO-from-scratch batch
+            (budgets are rounded up to whole batches).
+        seed: seeds every training run.
+        num_threads: torch intra-op threads during the run (``None``: leave).
+
+    Examples:
+        >>> cfg = CompareConfig(wam_budgets=(1000, 4000), ppo_frames=20_000, ppo_points=3)
+        >>> cfg.wam_rounds(chunk=8), cfg.scratch_budgets()
+        ([1, 4], [2000, 8000, 20000])
+        >>> CompareConfig.from_dict(cfg.to_dict()) == cfg
+        True
+    """
+
+    task: str = "PushCube-v1"
+    release: str | None = None
+    num_seeds: int = 10
+    first_seed: int = 0
+    banks: tuple[int, ...] = (0, 1)
+    max_macro_steps: int | None = None
+    methods: tuple[str, ...] = METHODS
+    wam_budgets: tuple[int, ...] = (1280, 3840, 12800)
+    opd_trajectories: int | None = None
+    opd_contexts: int = 160
+    opd_epochs: int = 3
+    opd_batch_size: int = 4
+    opd_lr: float = 2e-5
+    opd_screen: bool = True
+    opd_calibration_trajectories: int = 2
+    iterative_epochs: int = 1
+    iterative_beta_schedule: str = "exponential"
+    iterative_beta0: float = 0.5
+    iterative_beta_decay: float = 0.5
+    ppo_student_reward: str = "dense"
+    ppo_student_lr: float = 1e-4
+    ppo_budgets: tuple[int, ...] = ()
+    ppo_frames: int = 100_000
+    ppo_points: int = 5
+    ppo_frames_per_batch: int = 2000
+    ppo_num_minibatches: int = 32
+    seed: int = 0
+    num_threads: int | None = 1
+
+    def __post_init__(self) -> None:
+        self.banks = tuple(int(b) for b in self.banks)
+        self.methods = tuple(str(m) for m in self.methods)
+        self.wam_budgets = tuple(int(b) for b in self.wam_budgets)
+        self.ppo_budgets = tuple(int(b) for b in self.ppo_budgets)
+        unknown = [m for m in self.methods if m not in METHODS]
+        if unknown:
+            raise ValueError(f"unknown methods {unknown}; known: {list(METHODS)}")
+        if self.num_seeds < 1 or not self.banks:
+            raise ValueError("need num_seeds >= 1 and at least one bank")
+        if self.max_macro_steps is not None and self.max_macro_steps < 1:
+            raise ValueError(f"max_macro_steps must be >= 1, got {self.max_macro_steps}")
+        if any(b < 1 for b in self.wam_budgets + self.ppo_budgets):
+            raise ValueError("budgets must be >= 1 env step")
+        if self.ppo_student_reward not in ("dense", "sparse"):
+            raise ValueError(
+                f"ppo_student_reward must be 'dense' or 'sparse', got {self.ppo_student_reward!r}"
+            )
+        if self.iterative_beta_schedule == "linear":
+            # a prefix of a linear schedule depends on the total number of rounds
+            raise ValueError(
+                "iterative_beta_schedule='linear' depends on the total rounds, so the "
+                "checkpoints of one run would not be the shorter runs; use 'exponential', "
+                "'constant' or 'none'"
+            )
+
+    def resolved(self, card: dict) -> CompareConfig:
+        """A copy with ``max_macro_steps`` / ``opd_trajectories`` filled in from a release card.
+
+        Examples:
+            >>> c = CompareConfig().resolved({"release_config": {"max_macro_steps": 32}})
+            >>> c.max_macro_steps, c.opd_trajectories
+            (32, 5)
+        """
+        from torchrl_wamopd.workflows import release_horizon
+
+        horizon = self.max_macro_steps or release_horizon(card)
+        traj = self.opd_trajectories or max(1, self.opd_contexts // horizon)
+        return replace(self, max_macro_steps=int(horizon), opd_trajectories=int(traj))
+
+    @property
+    def eval_seeds(self) -> list[int]:
+        """The held-out scene seeds."""
+        from torchrl_wamopd.workflows import EVAL_SEED_BASE
+
+        base = EVAL_SEED_BASE + self.first_seed
+        return list(range(base, base + self.num_seeds))
+
+    def round_env_steps(self, chunk: int) -> int:
+        """Env steps of one OPD package / round: ``opd_contexts x chunk``."""
+        return self.opd_contexts * int(chunk)
+
+    def wam_rounds(self, chunk: int) -> list[int]:
+        """The budgets of ``opd_iterative`` / ``ppo_student`` in whole OPD rounds."""
+        r = self.round_env_steps(chunk)
+        return sorted({max(1, math.ceil(b / r)) for b in self.wam_budgets})
+
+    def scratch_budgets(self) -> list[int]:
+        """The budgets of ``ppo_scratch`` (whole PPO batches)."""
+        step = self.ppo_frames_per_batch
+        if self.ppo_budgets:
+            return sorted({math.ceil(b / step) * step for b in self.ppo_budgets})
+        return log_budgets(self.ppo_frames, self.ppo_points, step=step)
+
+    def opd_config(self, mode: str, rounds: int = 1):
+        """The :class:`~torchrl_wamopd.trainers.OPDConfig` of an OPD method."""
+        from torchrl_wamopd.trainers import OPDConfig
+
+        common = dict(
+            task=self.task,
+            num_trajectories=self.opd_trajectories,
+            contexts=self.opd_contexts,
+            batch_size=self.opd_batch_size,
+            lr=self.opd_lr,
+            calibration_trajectories=self.opd_calibration_trajectories,
+            seed=self.seed,
+        )
+        if not self.opd_screen:
+            common["screening_seeds"] = ()
+        if mode == "fixed_package":
+            return OPDConfig(mode="fixed_package", epochs=self.opd_epochs, **common)
+        return OPDConfig(
+            mode="iterative",
+            rounds=int(rounds),
+            epochs=self.iterative_epochs,
+            beta_schedule=self.iterative_beta_schedule,
+            beta0=self.iterative_beta0,
+            beta_decay=self.iterative_beta_decay,
+            **common,
+        )
+
+    def student_ppo_config(self, macro_frames: int):
+        """The :class:`~torchrl_wamopd.baselines.StudentPPOConfig` of ``ppo_student``."""
+        from torchrl_wamopd.baselines import StudentPPOConfig
+
+        return StudentPPOConfig(
+            task=self.task,
+            reward=self.ppo_student_reward,
+            max_macro_steps=self.max_macro_steps,
+            total_frames=int(macro_frames),
+            frames_per_batch=self.opd_contexts,  # one PPO batch = one OPD round of data
+            num_minibatches=max(1, self.opd_contexts // 40),
+            lr=self.ppo_student_lr,
+            seed=self.seed,
+            eval_every=0,
+            eval_at_start=False,
+            eval_episodes=0,
+            checkpoint_every=1,
+            num_threads=self.num_threads,
+        )
+
+    def scratch_ppo_config(self, frames: int):
+        """The :class:`~torchrl_wamopd.baselines.PPOConfig` of ``ppo_scratch``."""
+        from torchrl_wamopd.baselines import PPOConfig
+
+        return PPOConfig(
+            task=self.task,
+            total_frames=int(frames),
+            frames_per_batch=self.ppo_frames_per_batch,
+            num_minibatches=min(self.ppo_num_minibatches, self.ppo_frames_per_batch),
+            num_workers=1,
+            seed=self.seed,
+            eval_every=0,
+            eval_episodes=0,
+            checkpoint_every=10**9,
+            num_threads=self.num_threads,
+        )

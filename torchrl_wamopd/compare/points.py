@@ -1,0 +1,271 @@
+"""The training runs of a comparison, each checkpointed at its budgets (one point per budget).
+
+Every method runs one loop, :meth:`_PointLoop.run`: for each budget not yet in the
+record, train the method's run (resumed from its folder ``runs/<method>/``) up to
+that budget, keep the point's artefact and ``meta.json`` (env steps, wall time)
+in ``runs/<method>/points/<budget>/``, then evaluate the artefact and add the
+point. What differs between methods -- the budgets, how to train up to one and how
+to turn the artefact into a policy -- is the subclasses' part:
+
+* :class:`_OPDPoints`: ``opd_fixed`` (one package) and ``opd_iterative`` (one
+  run, its screening-selected adapters after every budget's rounds);
+* :class:`_StudentPPOPoints`: PPO post-training of the released student;
+* :class:`_ScratchPPOPoints`: PPO from scratch on state observations.
+
+A point whose ``meta.json`` exists is not trained again (a crash between training
+and evaluation resumes at the evaluation); a run folder already past a missing
+point is refused.
+
+Examples:
+    >>> from torchrl_wamopd.compare.points import point_key
+    >>> point_key("ppo_scratch", 2000), point_key("teacher")
+    ('ppo_scratch@2000', 'teacher')
+"""
+
+from __future__ import annotations
+
+import copy
+import shutil
+import time
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+from torchrl_wamopd.utils.io import atomic_write_json, read_json
+
+if TYPE_CHECKING:
+    from torchrl_wamopd.compare.runner import _Comparison
+
+__all__ = ["POINT_LOOPS", "point_key"]
+
+
+def point_key(method: str, budget: int | None = None) -> str:
+    """The record key of a point: ``"method@budget"``, or ``method`` for a reference.
+
+    Examples:
+        >>> point_key("opd_fixed", 1280)
+        'opd_fixed@1280'
+    """
+    return method if budget is None else f"{method}@{int(budget)}"
+
+
+def _previous_wall(run_dir: Path, budget: int) -> float:
+    """Training wall time of the run's largest finished point below ``budget``."""
+    best, wall = -1, 0.0
+    for meta in (run_dir / "points").glob("*/meta.json"):
+        b = int(meta.parent.name)
+        if best < b < budget:
+            best, wall = b, float(read_json(meta, what="point meta").get("train_wall_s", 0.0))
+    return wall
+
+
+class _PointLoop:
+    """One method's run and its points; subclasses say how to train and load a point.
+
+    Args:
+        cmp: the comparison (config, release, record, output folder).
+        method: one of :data:`~torchrl_wamopd.compare.METHODS`.
+    """
+
+    #: the file a point keeps (copied from the run folder after training)
+    artifact = "adapters.safetensors"
+    #: evaluate on the state env (PPO from scratch) instead of the WAM env
+    state_env = False
+
+    def __init__(self, cmp: _Comparison, method: str):
+        self.cmp, self.method = cmp, method
+        self.config = cmp.config
+        self.run_dir = cmp.out / "runs" / method
+
+    @staticmethod
+    def targets(cmp: _Comparison, method: str) -> list[tuple[int, int]]:
+        """``(budget in env steps, training target)`` of every point, increasing."""
+        raise NotImplementedError
+
+    def train(self, key: str, target: int) -> tuple[dict[str, Any], Path]:
+        """Train the run up to ``target``; the point's record (no wall time) and artefact."""
+        raise NotImplementedError
+
+    def policy(self, artifact: Path, target: int):
+        """The policy a point's artefact holds."""
+        raise NotImplementedError
+
+    def run(self, bar) -> None:
+        """Train, keep, evaluate and record every point not yet in the record."""
+        cmp = self.cmp
+        for budget, target in self.targets(cmp, self.method):
+            key = point_key(self.method, budget)
+            if cmp.done(key):
+                bar.update(1)
+                continue
+            point_dir = self.run_dir / "points" / f"{budget}"
+            meta_path = point_dir / "meta.json"
+            if not meta_path.is_file():
+                t0 = time.time()
+                rec, source = self.train(key, target)
+                wall = _previous_wall(self.run_dir, budget) + time.time() - t0
+                rec["train_wall_s"] = round(wall, 2)
+                point_dir.mkdir(parents=True, exist_ok=True)
+                shutil.copyfile(source, point_dir / self.artifact)
+                atomic_write_json(meta_path, rec, indent=1, default=str)
+            rec = read_json(meta_path, what="point meta")
+            policy = self.policy(point_dir / self.artifact, target)
+            ev = cmp.evaluate(key, policy, state_env=self.state_env)
+            cmp.add_point(key, self.method, budget, rec, ev)
+            bar.update(1)
+
+    def _adapted_policy(self, artifact: Path, *, rank: int, alpha: float | None):
+        from torchrl_wamopd.modules import WAMPolicy
+
+        return WAMPolicy(self.cmp.adapted(artifact, rank=rank, alpha=alpha))
+
+
+class _OPDPoints(_PointLoop):
+    """``opd_fixed`` (one point) or ``opd_iterative`` (one run, a point per budget)."""
+
+    def __init__(self, cmp: _Comparison, method: str):
+        super().__init__(cmp, method)
+        if method == "opd_fixed":
+            self.opd = self.config.opd_config("fixed_package")
+        else:
+            rounds = self.targets(cmp, method)[-1][1]
+            self.opd = self.config.opd_config("iterative", rounds=rounds)
+
+    @staticmethod
+    def targets(cmp: _Comparison, method: str) -> list[tuple[int, int]]:
+        rounds = [1] if method == "opd_fixed" else cmp.config.wam_rounds(cmp.chunk)
+        return [(r * cmp.config.round_env_steps(cmp.chunk), r) for r in rounds]
+
+    def train(self, key: str, target: int) -> tuple[dict[str, Any], Path]:
+        from torchrl_wamopd.trainers import OPDTrainer
+
+        cmp, cfg, run_dir = self.cmp, self.opd, self.run_dir
+        trainer = OPDTrainer(
+            copy.deepcopy(cmp.student),
+            cmp.teacher,
+            cmp.wam_env_fn(cfg.macro_steps_per_trajectory),
+            config=cfg,
+            out_dir=run_dir,
+            resume=True,
+            progress=cmp.progress,
+            screen=self.config.opd_screen,
+        )
+        todo = cfg.iterations if self.method == "opd_fixed" else target
+        if trainer.iteration > todo:
+            raise ValueError(
+                f"{run_dir} is already past {todo} iterations but point {key} is missing; "
+                "delete the run folder"
+            )
+        trainer.train(max_iterations=todo - trainer.iteration)
+        selection = read_json(run_dir / "selected" / "selection.json", what="OPD selection")
+        entry = trainer.history[-1]
+        train_steps = int(entry["env_steps"])
+        screen_steps = int(entry.get("screen_env_steps", 0))
+        rec = {
+            "env_steps_train": train_steps,
+            "env_steps_selection": screen_steps,
+            "env_steps": train_steps + screen_steps,
+            "optim_steps": int(entry["optim_steps"]),
+            "selected_iteration": int(selection["selected"]["iteration"]),
+        }
+        return rec, run_dir / "selected" / "adapters.safetensors"
+
+    def policy(self, artifact: Path, target: int):
+        return self._adapted_policy(artifact, rank=self.opd.lora_rank, alpha=self.opd.lora_alpha)
+
+
+class _StudentPPOPoints(_PointLoop):
+    """PPO post-training of the released student: one run, a point per budget."""
+
+    @staticmethod
+    def targets(cmp: _Comparison, method: str) -> list[tuple[int, int]]:
+        r = cmp.config.round_env_steps(cmp.chunk)
+        return [(n * r, n) for n in cmp.config.wam_rounds(cmp.chunk)]
+
+    def _ppo_config(self, rounds: int):
+        return self.config.student_ppo_config(rounds * self.config.opd_contexts)
+
+    def train(self, key: str, target: int) -> tuple[dict[str, Any], Path]:
+        import torch
+
+        from torchrl_wamopd.baselines import train_student_ppo
+
+        cmp, run_dir, cfg = self.cmp, self.run_dir, self._ppo_config(target)
+        resume = (run_dir / "checkpoint.pt").is_file()
+        if resume:
+            frames = int(torch.load(run_dir / "checkpoint.pt", weights_only=True)["frames"])
+            if frames > cfg.total_frames:
+                raise ValueError(
+                    f"{run_dir} is already at {frames} macro-steps, past point {key}; "
+                    "delete the run folder"
+                )
+        summary = train_student_ppo(
+            cfg,
+            student=cmp.student,
+            codec=cmp.codec,
+            out_dir=run_dir,
+            resume=resume,
+            progress=cmp.progress,
+        )
+        steps = int(summary["frames"]) * cmp.chunk  # macro-steps -> control steps
+        rec = {
+            "env_steps_train": steps,
+            "env_steps_selection": 0,
+            "env_steps": steps,
+            "iterations": int(summary["iterations"]),
+        }
+        return rec, run_dir / "lora_adapters.safetensors"
+
+    def policy(self, artifact: Path, target: int):
+        # the deterministic PPO policy is the Gaussian's mean: the adapted student's chunk
+        cfg = self._ppo_config(target)
+        return self._adapted_policy(artifact, rank=cfg.lora_rank, alpha=cfg.lora_alpha)
+
+
+class _ScratchPPOPoints(_PointLoop):
+    """PPO from scratch on state observations: one run, a point per budget."""
+
+    artifact = "checkpoint.pt"
+    state_env = True
+
+    @staticmethod
+    def targets(cmp: _Comparison, method: str) -> list[tuple[int, int]]:
+        return [(b, b) for b in cmp.config.scratch_budgets()]
+
+    def train(self, key: str, target: int) -> tuple[dict[str, Any], Path]:
+        from torchrl_wamopd.baselines import load_ppo_checkpoint, train_ppo
+
+        run_dir = self.run_dir
+        resume = (run_dir / "checkpoint.pt").is_file()
+        if resume and int(load_ppo_checkpoint(run_dir)["frames"]) > target:
+            raise ValueError(f"{run_dir} is already past point {key}; delete the run folder")
+        summary = train_ppo(
+            self.config.scratch_ppo_config(target),
+            out_dir=run_dir,
+            resume=resume,
+            progress=self.cmp.progress,
+        )
+        rec = {
+            "env_steps_train": int(summary["frames"]),
+            "env_steps_selection": 0,
+            "env_steps": int(summary["frames"]),
+            "iterations": int(summary["iterations"]),
+        }
+        return rec, run_dir / "checkpoint.pt"
+
+    def policy(self, artifact: Path, target: int):
+        from torchrl_wamopd.baselines import load_ppo_actor
+
+        env = self.cmp.state_env_fn()()
+        try:
+            return load_ppo_actor(artifact, env=env)
+        finally:
+            env.close()
+
+
+#: The point loop of every method.
+POINT_LOOPS: dict[str, type[_PointLoop]] = {
+    "opd_fixed": _OPDPoints,
+    "opd_iterative": _OPDPoints,
+    "ppo_student": _StudentPPOPoints,
+    "ppo_scratch": _ScratchPPOPoints,
+}
