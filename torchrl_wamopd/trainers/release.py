@@ -13,22 +13,27 @@ student distilled from it) at a scale a 2-core CPU can run:
    parameterisation and distilled with :class:`~torchrl_wamopd.objectives.WAMConsistencyLoss`
    for a fixed, documented budget (``student_steps``),
 5. screening evaluation of both and a model card (JSON + Markdown).
+
+The pieces live in one module each: :mod:`~torchrl_wamopd.trainers.release_config`
+(:class:`ReleaseConfig`), :mod:`~torchrl_wamopd.trainers.release_data` (demos and
+augmented contexts), :mod:`~torchrl_wamopd.trainers.release_card` (the model card)
+and :mod:`torchrl_wamopd.releases` (loading a release: :class:`~torchrl_wamopd.releases.Release`).
+This module trains the models and runs the stages in order (:func:`release`); it
+re-exports the names it used to define.
 """
 
 from __future__ import annotations
 
 import copy
-import dataclasses
+import functools
 import math
-import platform
 import shlex
 import sys
 import time
-from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 
 import torch
-from tensordict import TensorDict, TensorDictBase
+from tensordict import TensorDictBase
 from torchrl.objectives import SoftUpdate
 
 from torchrl_wamopd.evaluation.plan_quality import (
@@ -36,20 +41,19 @@ from torchrl_wamopd.evaluation.plan_quality import (
     plan_quality,
     recorded_diagnostics,
 )
-from torchrl_wamopd.models import CodecConfig, FrameAutoencoder, WAMConfig, fit_frame_autoencoder
+from torchrl_wamopd.models import FrameAutoencoder, WAMConfig, fit_frame_autoencoder
 from torchrl_wamopd.modules import WAMPolicy, WorldActionModel
 from torchrl_wamopd.objectives import WAMConsistencyLoss, WAMFlowMatchingLoss
-from torchrl_wamopd.trainers.config import JsonConfig
-from torchrl_wamopd.transforms.history import build_history_contexts
-from torchrl_wamopd.transforms.wam_env import make_wam_env
-from torchrl_wamopd.utils.checks import (
-    DEMO_SEEDS,
-    SCREENING_SEEDS,
-    check_float,
-    check_int,
-    check_seed,
-    check_seeds,
+from torchrl_wamopd.releases import RELEASED_ROOT, load_released, released_dir  # noqa: F401
+from torchrl_wamopd.trainers.release_card import (  # noqa: F401
+    CARD_SCHEMA,
+    card_markdown,
+    model_card,
+    plan_diagnostic_lines,
 )
+from torchrl_wamopd.trainers.release_config import ReleaseConfig
+from torchrl_wamopd.trainers.release_data import augmented_contexts, demo_contexts, load_demo_data
+from torchrl_wamopd.transforms.wam_env import make_wam_env
 from torchrl_wamopd.utils.io import atomic_write_json, atomic_write_text, read_json
 
 __all__ = [
@@ -68,258 +72,13 @@ __all__ = [
     "train_teacher",
 ]
 
-CARD_SCHEMA = "torchrl_wamopd.model_card/v1"
-#: Where released checkpoints live inside the package (``torchrl_wamopd/released/<task>``).
-RELEASED_ROOT = Path(__file__).resolve().parent.parent / "released"
 
-
-@dataclass
-class ReleaseConfig(JsonConfig):
-    """Everything that determines a release (the model card stores it verbatim).
-
-    Examples:
-        >>> cfg = ReleaseConfig(task="PushCube-v1")
-        >>> cfg.model_config().chunk, cfg.codec_config().latent_shape
-        (8, (8, 8, 8))
-        >>> ReleaseConfig.from_dict(cfg.to_dict()) == cfg
-        True
-    """
-
-    task: str = "PushCube-v1"
-    num_demos: int = 150
-    demo_seed: int = 0
-    # control-step limit of a motion-planner demo (longer plans count as failures);
-    # DrawSVG-v1's plans run 460-500 steps
-    demo_max_steps: int = 400
-    action_chunk: int = 8
-    image_size: int = 64
-    camera_fov: float | None = None  # None: the task's camera; see ManiSkillEnv(camera_fov)
-    # codec
-    latent_channels: int = 8
-    latent_size: int = 8
-    codec_hidden: int = 16
-    codec_epochs: int = 40
-    codec_foreground_weight: float = 20.0  # small objects survive the codec
-    # model (sized for a 2-core CPU: ~0.3 s per teacher step at batch 32)
-    history: int = 2
-    num_blocks: int = 3
-    width: int = 64
-    num_heads: int = 4
-    patch_size: int = 4
-    history_actions: bool = False  # see WAMConfig.history_actions (copycat)
-    # video branch as a residual world model (see WAMConfig.plan_residual)
-    plan_residual: bool = True
-    # teacher (flow matching)
-    pixel_shift: int = 4
-    # "episode": one random shift per episode and augmented copy, shared by every frame
-    # of it (current, history and next frame move together, so the next-frame target
-    # is a prediction, not noise); "frame": each frame shifted independently (before 0.2)
-    shift_mode: str = "episode"
-    # probability that a teacher training context's action branch reads the model's own
-    # detached plan estimate instead of the real next latent (WAMFlowMatchingLoss.plan_mix)
-    plan_mix: float = 0.5
-    # probability that a teacher training context's action branch runs without its
-    # proprio token (WAMFlowMatchingLoss.action_proprio_dropout): the chunk must then be
-    # decoded from the frames and the plan, so the action learns to read the plan
-    action_proprio_dropout: float = 0.0
-    # Gaussian noise on the teacher's training proprio, in units of each dim's std
-    # (0: off). Against a proprio shortcut: joint velocities foretell the next chunk.
-    proprio_noise: float = 0.0
-    # Probability that a training context's proprio is replaced by the data mean
-    # (modality dropout: the teacher must then find the object in its frames).
-    proprio_dropout: float = 0.0
-    # Sampling weight of first-macro-step contexts relative to the others (1: uniform).
-    # The first chunk is the only one whose direction the frames alone must supply.
-    first_chunk_weight: float = 1.0
-    augment_copies: int = 4
-    teacher_steps: int = 10000
-    teacher_batch_size: int = 32
-    teacher_lr: float = 3e-4
-    teacher_video_steps: int = 10
-    teacher_action_steps: int = 10
-    # student (consistency distillation, fixed budget)
-    student_steps: int = 200
-    student_batch_size: int = 32
-    student_lr: float = 1e-4
-    # screening
-    screening_seeds: tuple[int, ...] = field(default_factory=lambda: tuple(range(900_000, 900_010)))
-    screening_banks: tuple[int, ...] = (0,)
-    max_macro_steps: int = 20
-    seed: int = 0
-
-    def __post_init__(self):
-        if not 0.0 <= self.proprio_dropout <= 1.0:
-            raise ValueError(
-                f"ReleaseConfig.proprio_dropout={self.proprio_dropout} is not in [0, 1]"
-            )
-        if self.proprio_noise < 0:
-            raise ValueError(f"ReleaseConfig.proprio_noise={self.proprio_noise} is negative")
-        if self.camera_fov is not None and not 0.0 < float(self.camera_fov) < math.pi:
-            raise ValueError(
-                f"ReleaseConfig.camera_fov={self.camera_fov} is not in (0, pi) radians"
-            )
-        if self.shift_mode not in ("episode", "frame"):
-            raise ValueError(
-                f"ReleaseConfig.shift_mode={self.shift_mode!r} is not 'episode' or 'frame'"
-            )
-        for name in ("plan_mix", "action_proprio_dropout"):
-            if not 0.0 <= getattr(self, name) <= 1.0:
-                raise ValueError(f"ReleaseConfig.{name}={getattr(self, name)} is not in [0, 1]")
-        if self.demo_max_steps < 1:
-            raise ValueError(f"ReleaseConfig.demo_max_steps={self.demo_max_steps} is not positive")
-        if not self.first_chunk_weight > 0:
-            raise ValueError(
-                f"ReleaseConfig.first_chunk_weight={self.first_chunk_weight} is not positive"
-            )
-        n = "ReleaseConfig"
-        for name in ("num_demos", "action_chunk", "image_size", "latent_channels",
-                     "latent_size", "codec_hidden", "codec_epochs", "history", "num_blocks",
-                     "width", "num_heads", "patch_size", "augment_copies",
-                     "teacher_batch_size", "teacher_video_steps", "teacher_action_steps",
-                     "student_batch_size", "max_macro_steps"):  # fmt: skip
-            setattr(self, name, check_int(getattr(self, name), f"{n}.{name}", low=1))
-        for name in ("pixel_shift", "teacher_steps", "student_steps"):
-            setattr(self, name, check_int(getattr(self, name), f"{n}.{name}", low=0))
-        for name in ("teacher_lr", "student_lr"):
-            value = check_float(getattr(self, name), f"{n}.{name}")
-            if not value > 0:
-                raise ValueError(f"{n}.{name} must be > 0, got {value}")
-            setattr(self, name, value)
-        self.seed = check_seed(self.seed, f"{n}.seed")
-        # demos use scene seeds demo_seed, demo_seed + 1, ...: all inside the demo split
-        self.demo_seed = check_seed(self.demo_seed, f"{n}.demo_seed")
-        if self.demo_seed + self.num_demos * 2 > DEMO_SEEDS.stop:
-            raise ValueError(
-                f"{n}.demo_seed={self.demo_seed} with num_demos={self.num_demos} can reach past "
-                f"the demo split [0, {DEMO_SEEDS.stop}) (screening seeds start there)"
-            )
-        self.screening_seeds = check_seeds(
-            self.screening_seeds, f"{n}.screening_seeds", split=SCREENING_SEEDS
-        )
-        if not self.screening_seeds:
-            raise ValueError(f"{n}.screening_seeds is empty: the release rule needs them")
-        self.screening_banks = tuple(
-            check_int(b, f"{n}.screening_banks[{i}]", low=0)
-            for i, b in enumerate(self.screening_banks)
-        )
-
-    def codec_config(self) -> CodecConfig:
-        """The frame codec's config."""
-        return CodecConfig(
-            image_size=self.image_size,
-            camera_fov=self.camera_fov,
-            latent_channels=self.latent_channels,
-            latent_size=self.latent_size,
-            hidden=self.codec_hidden,
-        )
-
-    def model_config(
-        self, *, action_dim: int = 8, proprio_dim: int = 18, task_cond_dim: int = 3
-    ) -> WAMConfig:
-        """The WAM's config (dims of the task's env)."""
-        return WAMConfig(
-            num_blocks=self.num_blocks,
-            width=self.width,
-            num_heads=self.num_heads,
-            patch_size=self.patch_size,
-            history=self.history,
-            chunk=self.action_chunk,
-            action_dim=action_dim,
-            latent_channels=self.latent_channels,
-            latent_size=self.latent_size,
-            proprio_dim=proprio_dim,
-            task_cond_dim=task_cond_dim,
-            history_actions=self.history_actions,
-            plan_residual=self.plan_residual,
-        )
-
-
-# ---------------------------------------------------------------------- data
-def _random_shift(
-    frames: torch.Tensor,
-    max_shift: int,
-    gen: torch.Generator | None = None,
-    *,
-    offsets: tuple[torch.Tensor, torch.Tensor] | None = None,
-) -> torch.Tensor:
-    """DrQ-style random shift of uint8 ``[N, S, S, 3]`` frames (replicate padding).
-
-    ``offsets``: per-frame ``(dx, dy)`` in ``[0, 2 * max_shift]`` (drawn from ``gen``
-    when absent), so that several frames can share one shift.
-    """
-    if max_shift <= 0:
-        return frames
-    n, s = frames.shape[0], frames.shape[1]
-    x = frames.permute(0, 3, 1, 2).float()
-    x = torch.nn.functional.pad(x, (max_shift,) * 4, mode="replicate")
-    if offsets is None:
-        offsets = (
-            torch.randint(0, 2 * max_shift + 1, (n,), generator=gen),
-            torch.randint(0, 2 * max_shift + 1, (n,), generator=gen),
-        )
-    dx, dy = offsets
-    out = torch.stack([x[i, :, dy[i] : dy[i] + s, dx[i] : dx[i] + s] for i in range(n)])
-    return out.permute(0, 2, 3, 1).round().clamp(0, 255).to(torch.uint8)
-
-
-@torch.no_grad()
-def augmented_contexts(
-    demos: TensorDictBase,
-    codec: FrameAutoencoder,
-    *,
-    history: int,
-    copies: int = 1,
-    max_shift: int = 0,
-    seed: int = 0,
-    shift_mode: str = "episode",
-) -> TensorDict:
-    """Training contexts (history + targets) from demo macro-steps, with shift augmentation.
-
-    Copy 0 is un-augmented; copies ``1..copies-1`` shift frames by up to ``max_shift``
-    px before encoding: with ``shift_mode="episode"`` one shift per episode and copy,
-    shared by all its frames (a context's history, current and next frame move
-    together, as a camera offset would); with ``"frame"`` every frame independently
-    (which turns the next-frame target into noise; kept to reproduce old releases).
-
-    Examples:
-        >>> demos = TensorDict({"pixels": torch.zeros(3, 16, 16, 3, dtype=torch.uint8),
-        ...     ("next", "pixels"): torch.zeros(3, 16, 16, 3, dtype=torch.uint8),
-        ...     "action": torch.zeros(3, 2, 8), "episode": torch.zeros(3, dtype=torch.long),
-        ...     "macro_step": torch.arange(3), "proprio": torch.zeros(3, 18),
-        ...     "task_cond": torch.zeros(3, 3)}, [3])
-        >>> codec = FrameAutoencoder(image_size=16, latent_channels=2, latent_size=4, hidden=4)
-        >>> augmented_contexts(demos, codec, history=2, copies=2, max_shift=2).shape
-        torch.Size([6])
-    """
-    if shift_mode not in ("episode", "frame"):
-        raise ValueError(f"shift_mode must be 'episode' or 'frame', got {shift_mode!r}")
-    gen = torch.Generator().manual_seed(seed)
-    keep = [k for k in ("action", "episode", "macro_step", "proprio", "task_cond", "scene_seed",
-                        "action_mask") if k in demos.keys()]  # fmt: skip
-    out = []
-    for c in range(copies):
-        shift = 0 if c == 0 else max_shift
-        data = demos.select(*keep).clone()
-        offsets = None
-        if shift_mode == "episode" and shift > 0:
-            episodes, inverse = torch.unique(demos["episode"].reshape(-1), return_inverse=True)
-            d = torch.randint(0, 2 * shift + 1, (2, episodes.numel()), generator=gen)
-            offsets = (d[0][inverse], d[1][inverse])
-        for key, out_key in (("pixels", "latent"), (("next", "pixels"), ("next", "latent"))):
-            data.set(out_key, codec.encode(_random_shift(demos[key], shift, gen, offsets=offsets)))
-        ctx = build_history_contexts(data, history=history)
-        if "action_mask" in data.keys():
-            ctx.set("action_mask", data["action_mask"])
-        out.append(ctx)
-    return torch.cat(out, 0)
-
-
+# ---------------------------------------------------------------------- training
 def _stats(x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     flat = x.reshape(-1, x.shape[-1]).float()
     return flat.mean(0), flat.std(0)
 
 
-# ---------------------------------------------------------------------- training
 def _train_loop(loss_fn, params, data: TensorDictBase, *, steps, batch_size, lr, seed, desc,
                 progress, after_step=None, proprio_noise=None,
                 proprio_dropout=None, sample_weight=None) -> list[float]:  # fmt: skip
@@ -474,6 +233,13 @@ def distill_student(
     return student, curve
 
 
+def _wam_env_fn(task: str, codec: FrameAutoencoder, config: WAMConfig, max_macro_steps: int):
+    """Zero-argument factory of the env the models are screened in (``make_wam_env``)."""
+    return functools.partial(
+        make_wam_env, task, codec=codec, config=config, max_macro_steps=max_macro_steps
+    )
+
+
 def screen_models(
     models: dict[str, WorldActionModel],
     codec: FrameAutoencoder,
@@ -490,13 +256,9 @@ def screen_models(
     from torchrl_wamopd.evaluation import paired_evaluate
 
     cfg = next(iter(models.values())).config
-
-    def env_fn():
-        return make_wam_env(task, codec=codec, config=cfg, max_macro_steps=max_macro_steps)
-
     return paired_evaluate(
         {name: WAMPolicy(m) for name, m in models.items()},
-        env_fn,
+        _wam_env_fn(task, codec, cfg, max_macro_steps),
         seeds=list(seeds),
         noise_banks=list(banks),
         max_macro_steps=max_macro_steps,
@@ -507,49 +269,7 @@ def screen_models(
     )
 
 
-# ---------------------------------------------------------------------- pipeline
-def released_dir(task: str, root: str | Path | None = None) -> Path:
-    """Folder of a task's release (``torchrl_wamopd/released/<task>`` by default)."""
-    return Path(root) if root is not None else RELEASED_ROOT / task
-
-
-def load_demo_data(config: ReleaseConfig, demos_dir: str | Path, *, progress: bool = True):
-    """The first ``config.num_demos`` demo episodes at ``demos_dir`` (generated there if absent).
-
-    Returns ``(demos [N] macro-steps, metadata)``; existing demos must match the task,
-    chunk and image size of ``config`` (the error names the mismatch).
-    """
-    from torchrl_wamopd.envs.demos import generate_demos, load_demos, read_demo_metadata
-
-    cfg, demos_dir = config, Path(demos_dir)
-    if (demos_dir / "demos.json").exists():
-        meta = read_demo_metadata(demos_dir)
-        for k, want in (
-            ("task", cfg.task),
-            ("action_chunk", cfg.action_chunk),
-            ("image_size", cfg.image_size),
-            ("camera_fov", cfg.camera_fov),
-            ("max_steps", cfg.demo_max_steps),
-        ):
-            if meta.get(k) != want:
-                raise ValueError(
-                    f"demos at {demos_dir} have {k}={meta.get(k)!r}, config wants {want!r}"
-                )
-        if meta["num_episodes"] < cfg.num_demos:
-            raise ValueError(
-                f"demos at {demos_dir} hold {meta['num_episodes']} < {cfg.num_demos} episodes"
-            )
-        rb = load_demos(demos_dir)
-    else:
-        rb = generate_demos(cfg.task, cfg.num_demos, out_dir=demos_dir, action_chunk=cfg.action_chunk,
-                            image_size=cfg.image_size, camera_fov=cfg.camera_fov, seed=cfg.demo_seed,
-                            max_steps=cfg.demo_max_steps, progress=progress)  # fmt: skip
-        meta = read_demo_metadata(demos_dir)
-    demos = rb[:]
-    keep = torch.unique(demos["episode"])[: cfg.num_demos]
-    return demos[torch.isin(demos["episode"], keep)], meta
-
-
+# ---------------------------------------------------------------------- stages
 def train_codec(config: ReleaseConfig, demos: TensorDictBase, *, progress: bool = True):
     """Fit and freeze the frame codec on the demo frames; returns ``(codec, mse curve)``."""
     torch.manual_seed(config.seed)
@@ -560,15 +280,6 @@ def train_codec(config: ReleaseConfig, demos: TensorDictBase, *, progress: bool 
                                   generator=torch.Generator().manual_seed(config.seed),
                                   progress=progress)  # fmt: skip
     return codec.freeze(), curve
-
-
-def demo_contexts(
-    config: ReleaseConfig, demos: TensorDictBase, codec: FrameAutoencoder
-) -> TensorDict:
-    """Augmented training contexts of the release (see :func:`augmented_contexts`)."""
-    return augmented_contexts(demos, codec, history=config.history, copies=config.augment_copies,
-                              max_shift=config.pixel_shift, seed=config.seed,
-                              shift_mode=config.shift_mode)  # fmt: skip
 
 
 def train_teacher(config: ReleaseConfig, contexts: TensorDictBase, *, progress: bool = True):
@@ -605,14 +316,6 @@ _STAGE_FIELDS = {
     "student": ("student_steps", "student_batch_size", "student_lr"),
 }  # fmt: skip
 """Config fields each release stage depends on (a rerun retrains from the first changed)."""
-
-
-def _with_defaults(config_cls, values: dict) -> dict:
-    """``values`` completed with ``config_cls``'s defaults for the fields it lacks."""
-    defaults = {
-        f.name: f.default for f in fields(config_cls) if f.default is not dataclasses.MISSING
-    }
-    return {**defaults, **values}
 
 
 def release(
@@ -689,9 +392,6 @@ def release(
         student, student_curve = train_student(cfg, teacher, contexts, progress=progress)
         student.save_pretrained(out_dir / "student")
         record("student", t, student_curve)
-    codec_curve = curves.get("codec", [])
-    teacher_curve = curves.get("teacher", [])
-    student_curve = curves.get("student", [])
     t = time.time()
     screen_path = out_dir / "work" / "screening.json"
     screen_fields = ("screening_seeds", "screening_banks", "max_macro_steps")
@@ -716,8 +416,7 @@ def release(
             plan_diag[name] = recorded_diagnostics(m, recorders[name], codec)
         else:  # screening reused from disk: roll out once more for the plans
             plan_diag[name] = plan_quality(
-                m, codec, lambda m=m: make_wam_env(cfg.task, codec=codec, config=m.config,
-                                                   max_macro_steps=cfg.max_macro_steps),
+                m, codec, _wam_env_fn(cfg.task, codec, m.config, cfg.max_macro_steps),
                 seeds=cfg.screening_seeds, banks=cfg.screening_banks,
                 max_macro_steps=cfg.max_macro_steps, task=cfg.task)  # fmt: skip
     from torchrl_wamopd.evaluation.reliance import input_reliance
@@ -726,190 +425,11 @@ def release(
     reliance = {name: input_reliance(m, plain, seed=cfg.seed)
                 for name, m in (("teacher", teacher), ("student", student))}  # fmt: skip
     timings["total_s"] = round(sum(v for k, v in timings.items() if k != "total_s"), 1)
-    n_units = len(cfg.screening_seeds) * len(cfg.screening_banks)
-    card = {
-        "schema": CARD_SCHEMA,
-        "task": cfg.task,
-        "command": command or " ".join(shlex.quote(a) for a in sys.argv),
-        "release_config": now,
-        "model_config": asdict(teacher.config),
-        "codec_config": asdict(codec.config),
-        "teacher_sampler": teacher.sampler_config(),
-        "student_sampler": student.sampler_config(),
-        "data": {
-            "demos": int(torch.unique(demos["episode"]).numel()),
-            "demo_transitions": int(demos.shape[0]),
-            "training_contexts": int(contexts.shape[0]),
-            "demo_scene_seeds": sorted({int(s) for s in demos["scene_seed"].reshape(-1).tolist()})[
-                :1
-            ]
-            + sorted({int(s) for s in demos["scene_seed"].reshape(-1).tolist()})[-1:],
-            "planner_successes": meta.get("planner_successes"),
-            "planner_failures": meta.get("planner_failures"),
-            "replay_failures": meta.get("replay_failures"),
-        },
-        "training": {
-            "codec_final_mse": codec_curve[-1] if codec_curve else None,
-            "teacher_final_loss": (sum(teacher_curve[-100:]) / len(teacher_curve[-100:]))
-            if teacher_curve
-            else None,
-            "student_final_loss": (sum(student_curve[-50:]) / len(student_curve[-50:]))
-            if student_curve
-            else None,
-        },
-        "screening": {
-            "seeds": list(cfg.screening_seeds),
-            "banks": list(cfg.screening_banks),
-            "units": n_units,
-            "teacher_success": result.success_rate("teacher"),
-            "student_success": result.success_rate("student"),
-            "teacher_successes": int(sum(result.outcomes("teacher"))),
-            "student_successes": int(sum(result.outcomes("student"))),
-        },
-        "input_reliance": reliance,
-        "plan_diagnostics": {"seeds": "screening", **plan_diag},
-        "wall_time_s": timings,
-        "machine": {
-            "python": platform.python_version(),
-            "torch": torch.__version__,
-            "threads": torch.get_num_threads(),
-            "platform": platform.platform(),
-        },  # fmt: skip
-    }
-    gap = card["screening"]["teacher_success"] - card["screening"]["student_success"]
-    card["screening"]["gap_pp"] = round(100 * gap, 1)
+    card = model_card(cfg, command=command or " ".join(shlex.quote(a) for a in sys.argv),
+                      teacher=teacher, student=student, codec=codec, demos=demos,
+                      contexts=contexts, demo_metadata=meta, curves=curves, screening=result,
+                      input_reliance=reliance, plan_diagnostics=plan_diag,
+                      wall_time_s=timings)  # fmt: skip
     atomic_write_text(out_dir / "card.md", card_markdown(card))
     atomic_write_json(out_dir / "card.json", card)  # last: a card.json means a whole release
     return card
-
-
-def _reliance_lines(reliance: dict | None) -> list[str]:
-    if not reliance:
-        return []
-    names = list(next(iter(reliance.values())))
-    return [
-        "## Input reliance (normalised action MSE on the un-augmented demo contexts)",
-        "",
-        "An input the model uses raises the error when it is destroyed "
-        "(`torchrl_wamopd.evaluation.input_reliance`).",
-        "",
-        "| model | " + " | ".join(names) + " |",
-        "|---|" + "---|" * len(names),
-        *(
-            f"| {who} | " + " | ".join(f"{r[n]:.4f}" for n in names) + " |"
-            for who, r in reliance.items()
-        ),  # fmt: skip
-        "",
-    ]
-
-
-def plan_diagnostic_lines(diag: dict | None) -> list[str]:
-    """Markdown table of a card's ``plan_diagnostics`` (``[]`` for cards without them)."""
-    if not diag:
-        return []
-    rows = [(who, d) for who, d in diag.items() if isinstance(d, dict)]
-    lines = [
-        f"## Video plan diagnostics (closed-loop roll-outs on the {diag.get('seeds', '')} seeds)",
-        "",
-        "Plan MSE to the real next latent against copying the latest frame "
-        "(`evaluation.plan_quality`, target ratio <= 0.5); action change under another "
-        "context's plan against two action-noise draws (`evaluation.plan_reliance`, "
-        "target >= 2; reliance 1 = plan ignored).",
-        "",
-        "| model | contexts | plan MSE | copy MSE | mean-frame MSE | ratio | other-plan change / "
-        "noise spread | real-future change / noise spread | reliance |",
-        "|---|---|---|---|---|---|---|---|---|",
-    ]
-    for who, d in rows:
-        r = d.get("reliance", {})
-        lines.append(
-            f"| {who} | {d['contexts']} | {d['plan_mse']:.4f} | {d['copy_mse']:.4f} | "
-            f"{d['mean_frame_mse']:.4f} | {d['ratio']:.3f} | {r.get('other_plan_ratio', '')} | "
-            f"{r.get('real_future_ratio', '')} | {r.get('reliance', '')} |"
-        )
-    return [*lines, ""]
-
-
-def card_markdown(card: dict) -> str:
-    """The Markdown model card."""
-    s = card["screening"]
-    cfg = card["release_config"]
-    lines = [
-        f"# Released WAM pair: {card['task']}",
-        "",
-        f"Made by: `{card['command']}`",
-        "",
-        "| | success on screening seeds | units |",
-        "|---|---|---|",
-        f"| teacher (Euler {card['teacher_sampler']['video_steps']}/{card['teacher_sampler']['action_steps']} steps) "
-        f"| {100 * s['teacher_success']:.1f}% ({s['teacher_successes']}/{s['units']}) | {s['units']} |",
-        f"| released student (one step) | {100 * s['student_success']:.1f}% ({s['student_successes']}/{s['units']}) "
-        f"| {s['units']} |",
-        "",
-        f"Teacher - student gap: {s['gap_pp']:+.1f} pp.",
-        "",
-        "## Data",
-        "",
-        f"- {card['data']['demos']} motion-planner demos ({card['data']['demo_transitions']} macro-steps of "
-        f"{cfg['action_chunk']} actions), {card['data']['training_contexts']} training contexts "
-        f"({cfg['augment_copies']} copies, +-{cfg['pixel_shift']} px shift).",
-        f"- Teacher: flow matching, {cfg['teacher_steps']} steps x batch {cfg['teacher_batch_size']}.",
-        f"- Student: consistency distillation, fixed budget {cfg['student_steps']} steps x batch "
-        f"{cfg['student_batch_size']}.",
-        f"- Screening seeds {s['seeds'][0]}..{s['seeds'][-1]}, banks {s['banks']}.",
-        "",
-        *_reliance_lines(card.get("input_reliance")),
-        *plan_diagnostic_lines(card.get("plan_diagnostics")),
-        "## Wall time (s)",
-        "",
-        "| " + " | ".join(card["wall_time_s"]) + " |",
-        "|" + "---|" * len(card["wall_time_s"]),
-        "| " + " | ".join(str(v) for v in card["wall_time_s"].values()) + " |",
-        "",
-    ]
-    return "\n".join(lines)
-
-
-def load_released(
-    task: str | None = None, *, path: str | Path | None = None
-) -> tuple[WorldActionModel, WorldActionModel, FrameAutoencoder, dict]:
-    """Load a released ``(student, teacher, codec, card)``; checks the card against the configs.
-
-    Args:
-        task: a task with a release inside the package (``torchrl_wamopd/released``).
-
-    Keyword Args:
-        path: a release folder instead (e.g. one written by ``wamopd release``).
-
-    Raises:
-        FileNotFoundError: no release for ``task`` / at ``path`` (names the folder).
-        ValueError: the card does not match the stored configs.
-    """
-    if path is None:
-        if task is None:
-            raise ValueError("give a task or a path")
-        path = released_dir(task)
-    path = Path(path)
-    card_path = path / "card.json"
-    if not card_path.is_file():
-        available = sorted(p.name for p in RELEASED_ROOT.glob("*") if (p / "card.json").exists())
-        raise FileNotFoundError(
-            f"no released checkpoint at {path} (missing card.json); released tasks: {available}"
-        )
-    card = read_json(card_path)
-    codec = FrameAutoencoder.from_pretrained(path / "codec")
-    teacher = WorldActionModel.from_pretrained(path / "teacher")
-    student = WorldActionModel.from_pretrained(path / "student")
-    # (a card written before a config field existed holds no entry for it: its default)
-    model_config = _with_defaults(type(teacher.config), card["model_config"])
-    if asdict(teacher.config) != model_config or asdict(student.config) != model_config:
-        raise ValueError(
-            f"{card_path}: model_config does not match the stored teacher/student configs"
-        )
-    if asdict(codec.config) != _with_defaults(type(codec.config), card["codec_config"]):
-        raise ValueError(f"{card_path}: codec_config does not match {path / 'codec'}")
-    for m in (teacher, student, codec):
-        m.eval()
-        for p in m.parameters():
-            p.requires_grad_(False)
-    return student, teacher, codec, card

@@ -1,0 +1,232 @@
+"""A release's model card: the JSON record (:func:`model_card`) and its Markdown page."""
+
+from __future__ import annotations
+
+import platform
+from dataclasses import asdict
+
+import torch
+from tensordict import TensorDictBase
+
+from torchrl_wamopd.models import FrameAutoencoder
+from torchrl_wamopd.modules import WorldActionModel
+from torchrl_wamopd.trainers.release_config import ReleaseConfig
+
+__all__ = ["CARD_SCHEMA", "card_markdown", "model_card", "plan_diagnostic_lines"]
+
+CARD_SCHEMA = "torchrl_wamopd.model_card/v1"
+
+
+def model_card(
+    config: ReleaseConfig,
+    *,
+    command: str,
+    teacher: WorldActionModel,
+    student: WorldActionModel,
+    codec: FrameAutoencoder,
+    demos: TensorDictBase,
+    contexts: TensorDictBase,
+    demo_metadata: dict,
+    curves: dict,
+    screening,
+    input_reliance: dict,
+    plan_diagnostics: dict,
+    wall_time_s: dict,
+) -> dict:
+    """The model card of a finished release (what ``card.json`` holds).
+
+    Args:
+        config: the release's config (stored verbatim as ``"release_config"``).
+
+    Keyword Args:
+        command: the command line that made the release.
+        teacher: the teacher WAM (its config is the card's ``"model_config"``).
+        student: the released one-step student.
+        codec: the frame codec.
+        demos: the demo macro-steps (``"episode"``, ``"scene_seed"``).
+        contexts: the training contexts (all augmented copies).
+        demo_metadata: the demos' metadata (planner and replay counts).
+        curves: per-stage loss curves (``"codec"``, ``"teacher"``, ``"student"``; any
+            may be missing or empty).
+        screening: the :class:`~torchrl_wamopd.evaluation.PairedResult` of the
+            screening run (policies ``"teacher"`` and ``"student"``).
+        input_reliance: :func:`~torchrl_wamopd.evaluation.reliance.input_reliance`
+            of each model.
+        plan_diagnostics: the video-plan diagnostics of each model.
+        wall_time_s: seconds per stage.
+
+    Returns:
+        The card: a JSON-ready dict with schema :data:`CARD_SCHEMA`; its
+        ``"screening"`` holds both success rates and their gap in pp.
+    """
+    codec_curve = curves.get("codec") or []
+    teacher_curve = curves.get("teacher") or []
+    student_curve = curves.get("student") or []
+    scene_seeds = sorted({int(s) for s in demos["scene_seed"].reshape(-1).tolist()})
+    card = {
+        "schema": CARD_SCHEMA,
+        "task": config.task,
+        "command": command,
+        "release_config": config.to_dict(),
+        "model_config": asdict(teacher.config),
+        "codec_config": asdict(codec.config),
+        "teacher_sampler": teacher.sampler_config(),
+        "student_sampler": student.sampler_config(),
+        "data": {
+            "demos": int(torch.unique(demos["episode"]).numel()),
+            "demo_transitions": int(demos.shape[0]),
+            "training_contexts": int(contexts.shape[0]),
+            "demo_scene_seeds": scene_seeds[:1] + scene_seeds[-1:],
+            "planner_successes": demo_metadata.get("planner_successes"),
+            "planner_failures": demo_metadata.get("planner_failures"),
+            "replay_failures": demo_metadata.get("replay_failures"),
+        },
+        "training": {
+            "codec_final_mse": codec_curve[-1] if codec_curve else None,
+            "teacher_final_loss": _tail_mean(teacher_curve, 100),
+            "student_final_loss": _tail_mean(student_curve, 50),
+        },
+        "screening": {
+            "seeds": list(config.screening_seeds),
+            "banks": list(config.screening_banks),
+            "units": len(config.screening_seeds) * len(config.screening_banks),
+            "teacher_success": screening.success_rate("teacher"),
+            "student_success": screening.success_rate("student"),
+            "teacher_successes": int(sum(screening.outcomes("teacher"))),
+            "student_successes": int(sum(screening.outcomes("student"))),
+        },
+        "input_reliance": input_reliance,
+        "plan_diagnostics": {"seeds": "screening", **plan_diagnostics},
+        "wall_time_s": wall_time_s,
+        "machine": {
+            "python": platform.python_version(),
+            "torch": torch.__version__,
+            "threads": torch.get_num_threads(),
+            "platform": platform.platform(),
+        },
+    }
+    gap = card["screening"]["teacher_success"] - card["screening"]["student_success"]
+    card["screening"]["gap_pp"] = round(100 * gap, 1)
+    return card
+
+
+def _tail_mean(curve: list[float], n: int) -> float | None:
+    """Mean of the last ``n`` entries of ``curve`` (``None`` for an empty curve).
+
+    Examples:
+        >>> _tail_mean([4.0, 1.0, 3.0], 2), _tail_mean([], 50)
+        (2.0, None)
+    """
+    return sum(curve[-n:]) / len(curve[-n:]) if curve else None
+
+
+def _reliance_lines(reliance: dict | None) -> list[str]:
+    """Markdown table of a card's ``input_reliance`` (``[]`` for cards without it).
+
+    Examples:
+        >>> _reliance_lines({"teacher": {"none": 0.1, "zero_plan": 0.25}})[4:7]
+        ['| model | none | zero_plan |', '|---|---|---|', '| teacher | 0.1000 | 0.2500 |']
+    """
+    if not reliance:
+        return []
+    names = list(next(iter(reliance.values())))
+    return [
+        "## Input reliance (normalised action MSE on the un-augmented demo contexts)",
+        "",
+        "An input the model uses raises the error when it is destroyed "
+        "(`torchrl_wamopd.evaluation.input_reliance`).",
+        "",
+        "| model | " + " | ".join(names) + " |",
+        "|---|" + "---|" * len(names),
+        *(
+            f"| {who} | " + " | ".join(f"{r[n]:.4f}" for n in names) + " |"
+            for who, r in reliance.items()
+        ),  # fmt: skip
+        "",
+    ]
+
+
+def plan_diagnostic_lines(diag: dict | None) -> list[str]:
+    """Markdown table of a card's ``plan_diagnostics`` (``[]`` for cards without them).
+
+    Examples:
+        >>> d = {"contexts": 40, "plan_mse": 0.02, "copy_mse": 0.05, "mean_frame_mse": 0.1,
+        ...      "ratio": 0.4, "reliance": {"other_plan_ratio": 3.1, "real_future_ratio": 2.5,
+        ...      "reliance": 2.8}}
+        >>> plan_diagnostic_lines({"seeds": "screening", "student": d})[-2]
+        '| student | 40 | 0.0200 | 0.0500 | 0.1000 | 0.400 | 3.1 | 2.5 | 2.8 |'
+        >>> plan_diagnostic_lines(None)
+        []
+    """
+    if not diag:
+        return []
+    rows = [(who, d) for who, d in diag.items() if isinstance(d, dict)]
+    lines = [
+        f"## Video plan diagnostics (closed-loop roll-outs on the {diag.get('seeds', '')} seeds)",
+        "",
+        "Plan MSE to the real next latent against copying the latest frame "
+        "(`evaluation.plan_quality`, target ratio <= 0.5); action change under another "
+        "context's plan against two action-noise draws (`evaluation.plan_reliance`, "
+        "target >= 2; reliance 1 = plan ignored).",
+        "",
+        "| model | contexts | plan MSE | copy MSE | mean-frame MSE | ratio | other-plan change / "
+        "noise spread | real-future change / noise spread | reliance |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+    for who, d in rows:
+        r = d.get("reliance", {})
+        lines.append(
+            f"| {who} | {d['contexts']} | {d['plan_mse']:.4f} | {d['copy_mse']:.4f} | "
+            f"{d['mean_frame_mse']:.4f} | {d['ratio']:.3f} | {r.get('other_plan_ratio', '')} | "
+            f"{r.get('real_future_ratio', '')} | {r.get('reliance', '')} |"
+        )
+    return [*lines, ""]
+
+
+def card_markdown(card: dict) -> str:
+    """The Markdown model card (``card.md``) of a card (``card.json``).
+
+    Examples:
+        >>> from torchrl_wamopd.releases import RELEASED_ROOT
+        >>> from torchrl_wamopd.utils.io import read_json
+        >>> folder = RELEASED_ROOT / "PushCube-v1"
+        >>> md = card_markdown(read_json(folder / "card.json"))
+        >>> md.splitlines()[0], md == (folder / "card.md").read_text()
+        ('# Released WAM pair: PushCube-v1', True)
+    """
+    s = card["screening"]
+    cfg = card["release_config"]
+    lines = [
+        f"# Released WAM pair: {card['task']}",
+        "",
+        f"Made by: `{card['command']}`",
+        "",
+        "| | success on screening seeds | units |",
+        "|---|---|---|",
+        f"| teacher (Euler {card['teacher_sampler']['video_steps']}/{card['teacher_sampler']['action_steps']} steps) "
+        f"| {100 * s['teacher_success']:.1f}% ({s['teacher_successes']}/{s['units']}) | {s['units']} |",
+        f"| released student (one step) | {100 * s['student_success']:.1f}% ({s['student_successes']}/{s['units']}) "
+        f"| {s['units']} |",
+        "",
+        f"Teacher - student gap: {s['gap_pp']:+.1f} pp.",
+        "",
+        "## Data",
+        "",
+        f"- {card['data']['demos']} motion-planner demos ({card['data']['demo_transitions']} macro-steps of "
+        f"{cfg['action_chunk']} actions), {card['data']['training_contexts']} training contexts "
+        f"({cfg['augment_copies']} copies, +-{cfg['pixel_shift']} px shift).",
+        f"- Teacher: flow matching, {cfg['teacher_steps']} steps x batch {cfg['teacher_batch_size']}.",
+        f"- Student: consistency distillation, fixed budget {cfg['student_steps']} steps x batch "
+        f"{cfg['student_batch_size']}.",
+        f"- Screening seeds {s['seeds'][0]}..{s['seeds'][-1]}, banks {s['banks']}.",
+        "",
+        *_reliance_lines(card.get("input_reliance")),
+        *plan_diagnostic_lines(card.get("plan_diagnostics")),
+        "## Wall time (s)",
+        "",
+        "| " + " | ".join(card["wall_time_s"]) + " |",
+        "|" + "---|" * len(card["wall_time_s"]),
+        "| " + " | ".join(str(v) for v in card["wall_time_s"].values()) + " |",
+        "",
+    ]
+    return "\n".join(lines)
