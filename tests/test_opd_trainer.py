@@ -8,9 +8,9 @@ import pytest
 import torch
 
 from torchrl_wamopd.models import FrameAutoencoder, WAMConfig
-from torchrl_wamopd.modules import WorldActionModel, lora_state_dict
+from torchrl_wamopd.modules import LockedNoiseBank, WorldActionModel, lora_state_dict
 from torchrl_wamopd.trainers import OPDConfig, OPDTrainer
-from torchrl_wamopd.transforms import make_wam_env
+from torchrl_wamopd.transforms import TeacherLabeler, make_wam_env
 
 CFG = WAMConfig(
     num_blocks=1,
@@ -110,7 +110,12 @@ def test_fixed_package_trains_only_lora_and_logs(models, tmp_path):
     codec, teacher, student = models
     teacher_before = copy.deepcopy(teacher.state_dict())
     trainer = _trainer(
-        models, tmp_path / "run", screening_seeds=(900_000,), calibration_trajectories=1
+        models,
+        tmp_path / "run",
+        screening_seeds=(900_000,),
+        screening_banks=(0,),
+        selection="screening",
+        calibration_trajectories=1,
     )
     base_before = {
         k: v.clone() for k, v in trainer.student.state_dict().items() if "lora_" not in k
@@ -119,11 +124,13 @@ def test_fixed_package_trains_only_lora_and_logs(models, tmp_path):
     summary = trainer.train()
     # 2 epochs x ceil(6 / 2) steps
     assert trainer.stepper.steps == 6
-    assert [h["iteration"] for h in summary["history"]] == [1, 2]
+    # iteration 0 is the released student, measured before any update
+    assert [h["iteration"] for h in summary["history"]] == [0, 1, 2]
+    assert summary["before"] == summary["history"][0]
     # one screening unit per iteration: each success is 0 or 1, and the selected entry
-    # is the best of the history by the predeclared key
+    # is the best trained iteration by the predeclared key
     assert all(h["success"] in (0.0, 1.0) for h in summary["history"])
-    assert summary["selected"] == max(summary["history"], key=OPDTrainer.selection_key)
+    assert summary["selected"] == max(summary["history"][1:], key=OPDTrainer.selection_key)
     assert math.isfinite(summary["selected"]["calibration_loss"])
     # each term of the calibration loss is kept apart, and they sum to it
     sel = summary["selected"]
@@ -151,7 +158,8 @@ def test_fixed_package_trains_only_lora_and_logs(models, tmp_path):
         "train/grad_cosine_video_action",
     ):
         assert len(logs[name]) == 6 and all(math.isfinite(v) for v in logs[name]), name
-    assert logs["screen/success"] == [h["success"] for h in summary["history"]]
+    assert logs["screen/success"] == [h["success"] for h in summary["history"][1:]]
+    assert logs["before/success"] == [summary["before"]["success"]]
     assert logs["collect/contexts"] == [6.0]
     run = tmp_path / "run"
     assert (run / "selected" / "adapters.safetensors").exists()
@@ -222,3 +230,52 @@ def test_interaction_every_n_steps_need_not_divide_an_epoch(models, tmp_path):
     logs = _scalars(tmp_path / "run")
     assert len(logs["train/grad_cosine_video_action"]) == 3  # steps 0, 2, 4
     assert len(logs["train/loss_video"]) == 6
+
+
+def test_disagreement_is_logged_before_and_after_and_selects(models, tmp_path):
+    """Fast lane: the default rule measures disagreement at iteration 0 and after each
+    iteration, on the screening roll-outs, and selects the lowest one."""
+    trainer = _trainer(
+        models,
+        tmp_path / "run",
+        num_trajectories=1,
+        contexts=2,
+        epochs=2,
+        screening_seeds=(900_000,),
+        screening_banks=(0,),
+        disagreement_draws=2,
+    )
+    assert trainer.config.selection == "disagreement"
+    summary = trainer.train()
+    hist = summary["history"]
+    assert [h["iteration"] for h in hist] == [0, 1, 2]
+    for h in hist:
+        assert math.isfinite(h["action_disagreement"]) and h["action_disagreement"] >= 0
+        assert math.isfinite(h["plan_disagreement"]) and h["disagreement_contexts"] >= 1
+        assert h["screening_scenes"] == 1 and h["screening_banks"] == 1
+    # one screening scene is below the rule's 10 x 2: disagreement alone decides
+    best = min(hist[1:], key=lambda h: h["action_disagreement"])
+    assert summary["selected"]["iteration"] == best["iteration"]
+    assert summary["before"]["iteration"] == 0
+    logs = _scalars(tmp_path / "run")
+    assert len(logs["before/action_disagreement"]) == 1
+    assert len(logs["screen/action_disagreement"]) == 2
+
+
+def test_shared_label_noise_labels_with_the_stored_student_noise(models, tmp_path):
+    """Fast lane: with label_noise='shared' the stored teacher label is the teacher's
+    solve from exactly the noise the student consumed (and differs from independent)."""
+    codec, teacher, student = models
+    trainer = _trainer(
+        models, tmp_path / "run", num_trajectories=1, contexts=2, epochs=1, label_noise="shared"
+    )
+    trainer.train()
+    stored = trainer.replay_buffer.storage[:2]
+    fresh = stored.exclude("teacher").clone()
+    again = TeacherLabeler(teacher, noise="shared")(fresh)
+    assert torch.equal(again["teacher", "action_chunk"], stored["teacher", "action_chunk"])
+    assert torch.equal(again["teacher", "video_plan"], stored["teacher", "video_plan"])
+    other = TeacherLabeler(teacher, noise_bank=LockedNoiseBank(TASK, "teacher"))(
+        stored.exclude("teacher").clone()
+    )
+    assert not torch.equal(other["teacher", "action_chunk"], stored["teacher", "action_chunk"])

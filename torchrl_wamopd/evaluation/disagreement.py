@@ -26,7 +26,7 @@ consumed (``K = 1``); the teacher against itself then disagrees by exactly zero.
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from typing import Any
 
 import torch
@@ -57,6 +57,9 @@ class OnPolicyDisagreement:
         success_rate: the student's success over the roll-out units.
         num_teacher_draws: ``K``.
         teacher_noise: ``"independent"`` or ``"shared"``.
+        result: the student roll-outs' ``PairedResult`` (per-unit success, progress,
+            macro-steps), so one roll-out serves both screening and disagreement; not
+            part of :meth:`to_dict`.
 
     Examples:
         >>> d = OnPolicyDisagreement(action=0.5, plan=2.0, num_contexts=2)
@@ -74,10 +77,12 @@ class OnPolicyDisagreement:
     success_rate: float | None = None
     num_teacher_draws: int = 1
     teacher_noise: str = "independent"
+    result: Any = field(default=None, repr=False, compare=False)
 
     def to_dict(self) -> dict[str, Any]:
-        """The fields as a dict (contexts as lists)."""
-        d = asdict(self)
+        """The fields as a dict (contexts as lists; without ``result``)."""
+        d = asdict(replace(self, result=None))
+        d.pop("result")
         d["contexts"] = [list(c) for c in self.contexts]
         return d
 
@@ -303,4 +308,5 @@ def on_policy_disagreement(
         success_rate=result.success_rate("student"),
         num_teacher_draws=int(num_teacher_draws),
         teacher_noise=teacher_noise,
+        result=result,
     )

@@ -98,7 +98,7 @@ class OPDConfig(JsonConfig):
     Defaults reproduce the paper's protocol (DESIGN §4): 8 student trajectories, 160
     labelled macro-step contexts, rank-8 JointLoRA, AdamW lr 2e-5, batch 4, 3 epochs
     = 120 optimiser steps, losses weighted (1, 1, 0.2), checkpoint chosen on a
-    screening split by (success, progress, calibration loss).
+    screening split of 10 scenes x 2 banks by the predeclared disagreement-first rule.
 
     Attributes:
         task: ManiSkill task id.
@@ -116,12 +116,27 @@ class OPDConfig(JsonConfig):
         label_batch_size: contexts per teacher call.
         rounds, aggregate, beta_schedule, beta0, beta_decay: iterative mode.
         screening_seeds, screening_banks: the screening split (disjoint from
-            evaluation seeds) used to select a checkpoint.
+            evaluation seeds) the student is rolled out on after every iteration
+            (default 10 scenes x 2 banks).
+        selection: the predeclared checkpoint rule. ``"disagreement"``
+            (:func:`~torchrl_wamopd.evaluation.select_checkpoint`): lowest on-policy
+            action disagreement with the teacher on the screening roll-outs, ties
+            (within 5 %) broken by screening success; ``"screening"``: the round-1
+            order (success, then progress, then calibration loss). Without
+            screening seeds the rule has no data and the last iteration is selected.
+        disagreement_draws: teacher draws ``K`` per screening context whose mean the
+            student's executed chunk is compared with.
+        label_noise: ``"independent"`` (the teacher labels with its own locked noise)
+            or ``"shared"`` (the teacher's solve starts from the noise the student
+            consumed; see :class:`~torchrl_wamopd.transforms.TeacherLabeler`).
         calibration_trajectories: disjoint student trajectories whose labelled OPD loss
             is the third selection criterion (0 disables it).
         seed: every random choice of the run derives from it.
         logger: ``"csv"``, ``"tensorboard"`` or ``"wandb"``.
         grad_interaction_every: log the video/action gradient cosine every N steps.
+        collector_backend: ``"local"`` (a TorchRL ``Collector`` in this process) or ``"ray"``
+            (TorchRL's ``RayCollector``: one Ray actor collects with the current student
+            weights; needs ``pip install -e ".[ray]"``; same contexts as ``"local"``).
 
     Examples:
         >>> cfg = OPDConfig()
@@ -159,12 +174,16 @@ class OPDConfig(JsonConfig):
     beta_schedule: Literal["none", "constant", "linear", "exponential"] = "none"
     beta0: float = 0.5
     beta_decay: float = 0.5
-    screening_seeds: tuple[int, ...] = field(default_factory=lambda: (900_000, 900_001, 900_002))
-    screening_banks: tuple[int, ...] = (0,)
+    screening_seeds: tuple[int, ...] = field(default_factory=lambda: tuple(range(900_000, 900_010)))
+    screening_banks: tuple[int, ...] = (0, 1)
+    selection: Literal["disagreement", "screening"] = "disagreement"
+    disagreement_draws: int = 2
+    label_noise: Literal["independent", "shared"] = "independent"
     calibration_trajectories: int = 2
     seed: int = 0
     logger: Literal["csv", "tensorboard", "wandb"] = "csv"
     grad_interaction_every: int = 10
+    collector_backend: Literal["local", "ray"] = "local"
 
     def __post_init__(self):
         n = type(self).__name__
@@ -211,8 +230,14 @@ class OPDConfig(JsonConfig):
             raise ValueError(f"{n}.screening_banks has repeats: {self.screening_banks}")
         if self.screening_seeds and not self.screening_banks:
             raise ValueError(f"{n}.screening_banks is empty but screening_seeds is not")
+        check_choice(self.selection, f"{n}.selection", ("disagreement", "screening"))
+        self.disagreement_draws = check_int(
+            self.disagreement_draws, f"{n}.disagreement_draws", low=1
+        )
+        check_choice(self.label_noise, f"{n}.label_noise", ("independent", "shared"))
         self.seed = check_seed(self.seed, f"{n}.seed")
         check_choice(self.logger, f"{n}.logger", _LOGGERS)
+        check_choice(self.collector_backend, f"{n}.collector_backend", ("local", "ray"))
 
     @property
     def macro_steps_per_trajectory(self) -> int:
