@@ -22,9 +22,8 @@ from pathlib import Path
 import torch
 
 from torchrl_wamopd.evaluation import on_policy_disagreement
-from torchrl_wamopd.trainers import load_released
-from torchrl_wamopd.transforms import make_wam_env
-from torchrl_wamopd.workflows import EVAL_SEED_BASE, load_adapted, release_horizon
+from torchrl_wamopd.releases import Release
+from torchrl_wamopd.workflows import EVAL_SEED_BASE, load_adapted
 
 
 def main(argv=None) -> int:
@@ -39,9 +38,9 @@ def main(argv=None) -> int:
     p.add_argument("--json", default=None)
     args = p.parse_args(argv)
     torch.set_num_threads(1)
-    released, teacher, codec, card = load_released(args.task, path=args.release)
-    horizon = release_horizon(card)
-    students = {"released": released}
+    release = Release.load(args.task, path=args.release)
+    horizon = release.horizon
+    students = {"released": release.student}
     for spec in args.adapters:
         name, _, path = spec.partition("=")
         if not path:
@@ -49,15 +48,12 @@ def main(argv=None) -> int:
         students[name] = load_adapted(args.task, path, release_path=args.release)
     base = EVAL_SEED_BASE + args.first_seed
     seeds = list(range(base, base + args.seeds))
-
-    def env_fn():
-        return make_wam_env(args.task, codec=codec, config=released.config,
-                            max_macro_steps=horizon)  # fmt: skip
+    env_fn = release.env_fn(task=args.task)  # args.task: the task= of every roll-out below
 
     out, ref = {}, None
     for name, model in students.items():
         t0 = time.time()
-        d = on_policy_disagreement(model, teacher, env_fn, seeds, banks=args.banks,
+        d = on_policy_disagreement(model, release.teacher, env_fn, seeds, banks=args.banks,
                                    num_teacher_draws=args.draws, max_macro_steps=horizon,
                                    task=args.task)  # fmt: skip
         ref = d.action if ref is None else ref

@@ -23,9 +23,8 @@ from pathlib import Path
 import torch
 
 from torchrl_wamopd.evaluation import plan_quality
-from torchrl_wamopd.trainers import load_released
-from torchrl_wamopd.transforms import make_wam_env
-from torchrl_wamopd.workflows import EVAL_SEED_BASE, release_horizon
+from torchrl_wamopd.releases import Release
+from torchrl_wamopd.workflows import EVAL_SEED_BASE
 
 
 def main(argv=None) -> int:
@@ -39,17 +38,13 @@ def main(argv=None) -> int:
     if (args.task is None) == (args.release is None):
         p.error("give exactly one of --task / --release")
     torch.set_num_threads(1)
-    student, teacher, codec, card = load_released(args.task, path=args.release)
-    task = card["task"]
-    horizon = release_horizon(card)
+    release = Release.load(args.task, path=args.release)
+    task, horizon, codec = release.task, release.horizon, release.codec
     seeds = list(range(EVAL_SEED_BASE, EVAL_SEED_BASE + args.seeds))
     out = {"task": task, "seeds": [seeds[0], seeds[-1]], "banks": args.banks}
-    for name, model in (("teacher", teacher), ("student", student)):
+    env_fn = release.env_fn()  # (Release.load checked that both models share one config)
+    for name, model in (("teacher", release.teacher), ("student", release.student)):
         t0 = time.time()
-
-        def env_fn(model=model):
-            return make_wam_env(task, codec=codec, config=model.config, max_macro_steps=horizon)
-
         d = plan_quality(model, codec, env_fn, seeds, banks=args.banks, max_macro_steps=horizon,
                          task=task)  # fmt: skip
         d["wall_s"] = round(time.time() - t0, 1)

@@ -29,9 +29,8 @@ from torchrl_wamopd.modules import (
     save_lora_adapters,
 )
 from torchrl_wamopd.objectives import OPDLoss
-from torchrl_wamopd.trainers import load_released
+from torchrl_wamopd.releases import Release
 from torchrl_wamopd.transforms.teacher_labeler import TeacherLabeler
-from torchrl_wamopd.transforms.wam_env import make_wam_env
 
 # Entries of a collected step that OPD reads; pixels and the "next" sub-TensorDict are dropped.
 CONTEXT_KEYS = [("history", "latents"), ("history", "actions"), ("history", "mask"), "proprio",
@@ -53,29 +52,27 @@ args = parser.parse_args()
 torch.manual_seed(args.seed)  # the buffer's sampler draws its permutations from the global RNG
 
 # -- build: models, env factory, labeller, buffer, loss, optimiser ----------------------------
-student = teacher = None
+release = None
 if not args.random_init:
     try:  # a given release folder, else the one shipped in torchrl_wamopd/released/<task>
-        student, teacher, codec, _ = load_released(args.task, path=args.released)
+        release = Release.load(args.task, path=args.released)
     except FileNotFoundError as err:
         if args.released is not None:
             raise
         print(f"{err}\n-> falling back to --random-init")
-if teacher is None:  # a tiny random pair (the student is the teacher's one-step map)
+if release is None:  # a tiny random pair (the student is the teacher's one-step map)
     cfg = WAMConfig(num_blocks=1, width=32, num_heads=2, history=2, chunk=8, patch_size=4)
     codec = FrameAutoencoder(image_size=64, latent_channels=8, latent_size=8, hidden=8).eval()
     teacher = WorldActionModel(cfg, sampler="euler", video_steps=10, action_steps=10)
     teacher.set_normalization(action_std=torch.full((cfg.action_dim,), 0.05))  # small moves
     student = WorldActionModel(cfg, sampler="consistency", video_steps=1, action_steps=1)
     student.load_state_dict(teacher.state_dict())
-student = apply_joint_lora(student, rank=8, alpha=16)  # as OPDConfig; base frozen
+    release = Release(student=student, teacher=teacher, codec=codec, task=args.task)
+teacher = release.teacher
+student = apply_joint_lora(release.student, rank=8, alpha=16)  # as OPDConfig; base frozen
 steps_per_traj = args.contexts // args.trajectories
-
-
-def env_fn():
-    return make_wam_env(args.task, codec=codec, config=student.config,
-                        max_macro_steps=steps_per_traj, seed=args.seed)  # fmt: skip
-
+# the task's WAM env: episodes of steps_per_traj macro-steps, scene seeds drawn from args.seed
+env_fn = release.env_fn(max_macro_steps=steps_per_traj, seed=args.seed)
 
 labeler = TeacherLabeler(teacher, noise_bank=LockedNoiseBank(args.task, "teacher"), batch_size=32)
 rb = TensorDictReplayBuffer(

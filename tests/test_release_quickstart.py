@@ -7,6 +7,7 @@ import pytest
 
 from torchrl_wamopd.cli import main
 from torchrl_wamopd.models import CodecConfig, WAMConfig
+from torchrl_wamopd.releases import Release
 from torchrl_wamopd.trainers.release import RELEASED_ROOT, ReleaseConfig, load_released, release
 from torchrl_wamopd.workflows import quickstart
 
@@ -37,8 +38,10 @@ def test_release_then_quickstart_writes_a_complete_report(tmp_path):
     for f in ("card.json", "card.md", "codec", "teacher", "student"):
         assert (tmp_path / "rel" / f).exists(), f
     assert card["data"]["demos"] == 2 and card["screening"]["units"] == 1
-    student, teacher, codec, loaded = load_released(path=tmp_path / "rel")
-    assert loaded == json.loads((tmp_path / "rel" / "card.json").read_text())
+    loaded = Release.load(tmp_path / "rel")
+    student, teacher = loaded.student, loaded.teacher
+    assert loaded.card == json.loads((tmp_path / "rel" / "card.json").read_text())
+    assert loaded.task == "PushCube-v1" and loaded.horizon == TINY["max_macro_steps"]
     assert student.sampler == "consistency" and teacher.sampler == "euler"
     assert teacher.config.history_actions is False  # the release recipe masks past chunks
     for who in ("teacher", "student"):
@@ -104,8 +107,9 @@ def test_release_then_quickstart_writes_a_complete_report(tmp_path):
     "task", sorted(p.name for p in RELEASED_ROOT.glob("*") if (p / "card.json").exists())
 )
 def test_packaged_release_loads_and_matches_its_card(task):
-    student, teacher, codec, card = load_released(task)
-    assert card["task"] == task
+    rel = Release.load(task)
+    student, teacher, codec, card = rel.student, rel.teacher, rel.codec, rel.card
+    assert card["task"] == task == rel.task
     # a card older than a model field has no entry for it: the field's default applies
     model_config = {**asdict(WAMConfig()), **card["model_config"]}
     assert asdict(teacher.config) == model_config == asdict(student.config)
@@ -132,7 +136,9 @@ def test_cli_help_for_every_subcommand(capsys):
 
 
 def test_missing_release_names_the_folder(tmp_path):
-    with pytest.raises(FileNotFoundError, match="card.json"):
+    with pytest.raises(FileNotFoundError, match="nothing.*card.json"):
+        Release.load(tmp_path / "nothing")
+    with pytest.raises(FileNotFoundError, match="nothing.*card.json"):  # the kept wrapper
         load_released(path=tmp_path / "nothing")
 
 
@@ -259,18 +265,14 @@ _WITH_PLAN_DIAGNOSTICS = sorted(
 def test_packaged_release_reproduces_its_recorded_plan_diagnostics(task):
     """The student's closed-loop plan diagnostics on the screening seeds match the card."""
     from torchrl_wamopd.evaluation import plan_quality
-    from torchrl_wamopd.transforms import make_wam_env
 
-    student, _, codec, card = load_released(task)
-    rc = ReleaseConfig.from_dict(card["release_config"])
-    recorded = card["plan_diagnostics"]["student"]
-
-    def env_fn():
-        return make_wam_env(task, codec=codec, config=student.config,
-                            max_macro_steps=rc.max_macro_steps)  # fmt: skip
-
-    got = plan_quality(student, codec, env_fn, seeds=rc.screening_seeds, banks=rc.screening_banks,
-                       max_macro_steps=rc.max_macro_steps, task=task)  # fmt: skip
+    rel = Release.load(task)
+    rc = ReleaseConfig.from_dict(rel.card["release_config"])
+    recorded = rel.card["plan_diagnostics"]["student"]
+    assert rel.horizon == rc.max_macro_steps  # env_fn()'s episode length
+    got = plan_quality(rel.student, rel.codec, rel.env_fn(), seeds=rc.screening_seeds,
+                       banks=rc.screening_banks, max_macro_steps=rc.max_macro_steps,
+                       task=task)  # fmt: skip
     # float kernels differ between CPUs, and closed loop amplifies it: same roll-out
     # lengths within a few steps, the same plan error within 10 %
     assert abs(got["contexts"] - recorded["contexts"]) <= max(3, recorded["contexts"] // 10)

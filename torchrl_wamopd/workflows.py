@@ -28,7 +28,8 @@ from torchrl_wamopd.modules import (
     apply_joint_lora,
     load_lora_adapters,
 )
-from torchrl_wamopd.trainers import OPDConfig, OPDTrainer, load_released
+from torchrl_wamopd.releases import Release, release_horizon
+from torchrl_wamopd.trainers import OPDConfig, OPDTrainer
 from torchrl_wamopd.transforms import TeacherLabeler, make_wam_env
 from torchrl_wamopd.utils.io import atomic_write_json
 
@@ -46,8 +47,9 @@ __all__ = [
 EVAL_SEED_BASE = 1_000_000
 
 
-def _load(task: str, release_path: str | Path | None):
-    return load_released(task if release_path is None else None, path=release_path)
+def _load(task: str, release_path: str | Path | None) -> Release:
+    """The release at ``release_path``, else the packaged release of ``task``."""
+    return Release.load(task, path=release_path)
 
 
 def opd_from_release(
@@ -63,17 +65,12 @@ def opd_from_release(
 
     The returned student carries the *selected* checkpoint's adapters.
     """
-    student, teacher, codec, card = _load(config.task, release_path)
-    max_steps = config.macro_steps_per_trajectory
-
-    def env_fn():
-        return make_wam_env(
-            config.task, codec=codec, config=student.config, max_macro_steps=max_steps
-        )
-
+    rel = _load(config.task, release_path)
+    # config.task, not the card's: the trainer keys its noise banks by it as well
+    env_fn = rel.env_fn(task=config.task, max_macro_steps=config.macro_steps_per_trajectory)
     trainer = OPDTrainer(
-        student,
-        teacher,
+        rel.student,
+        rel.teacher,
         env_fn,
         config=config,
         out_dir=out_dir,
@@ -86,22 +83,6 @@ def opd_from_release(
     if selected.exists():
         load_lora_adapters(trainer.student, selected)
     return trainer.student, summary
-
-
-def release_horizon(card: dict) -> int:
-    """Episode length in macro-steps that a release was screened with (its card's config).
-
-    Evaluation and OPD collection default to it, so a task whose demonstrations need
-    more than 20 macro-steps (LiftPegUpright-v1) is run at the horizon it was
-    released at.
-
-    Examples:
-        >>> release_horizon({"release_config": {"max_macro_steps": 32}})
-        32
-        >>> release_horizon({})
-        20
-    """
-    return int(card.get("release_config", {}).get("max_macro_steps", 20))
 
 
 def gap_recovery(teacher: float, student: float, opd: float) -> float | None:
@@ -260,9 +241,10 @@ def quickstart(
     t0 = time.time()
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    student, teacher, codec, card = _load(task, release_path)
+    rel = _load(task, release_path)
+    student, teacher, codec, card = rel.student, rel.teacher, rel.codec, rel.card
     if max_macro_steps is None:
-        max_macro_steps = release_horizon(card)
+        max_macro_steps = rel.horizon
     overrides = dict(opd_overrides or {})
     if "num_trajectories" not in overrides:
         overrides.update(opd_trajectories(max_macro_steps, contexts=overrides.get("contexts")))
@@ -321,7 +303,6 @@ def load_adapted(
     alpha: float = 16.0,
 ) -> WorldActionModel:
     """A released student with OPD adapters loaded from ``adapters`` (safetensors)."""
-    student, _, _, _ = _load(task, release_path)
-    student = copy.deepcopy(student)
+    student = copy.deepcopy(_load(task, release_path).student)
     apply_joint_lora(student, rank=rank, alpha=alpha)
     return load_lora_adapters(student, adapters)
