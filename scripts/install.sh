@@ -6,7 +6,9 @@
 #     WAMOPD_TORCH_SPEC, e.g. WAMOPD_TORCH_SPEC="torch==2.13.0" plus
 #     WAMOPD_TORCH_INDEX=<your CUDA index url>), so the project's own torch
 #     range never pulls a multi-GB CUDA build on a CPU machine
-#   * installs the package in editable mode with the dev extra
+#   * installs the package in editable mode with the dev and ray extras
+#     (WAMOPD_EXTRAS, default "dev,ray"; the ray extra adds ~30-50 s and ~250 MB,
+#     set WAMOPD_EXTRAS=dev to skip it: the Ray tests are then skipped)
 #   * makes sure SAPIEN sees a Vulkan device; if not, installs Mesa's lavapipe
 #     >= 24.3 (Debian 12: bookworm-backports, Debian 13: main) and checks again.
 #
@@ -17,6 +19,7 @@ cd "$(dirname "$0")/.."
 VENV=${VENV:-.venv}
 PY=${PYTHON:-python3}
 TORCH_SPEC=${WAMOPD_TORCH_SPEC:-torch==2.13.0}
+EXTRAS=${WAMOPD_EXTRAS:-dev,ray}
 STAMP="$VENV/.wamopd-installed"
 
 say() { printf '[install] %s\n' "$*"; }
@@ -38,11 +41,11 @@ if ! "$VPY" -c "import torch" >/dev/null 2>&1; then
   fi
 fi
 
-# Re-install the package only when pyproject.toml changed since the last run.
-if [ ! -f "$STAMP" ] || [ pyproject.toml -nt "$STAMP" ]; then
-  say "installing torchrl_wamopd (editable, dev extra)"
-  "$VENV/bin/pip" install -e ".[dev]"
-  touch "$STAMP"
+# Re-install the package only when pyproject.toml or the extras changed since the last run.
+if [ ! -f "$STAMP" ] || [ pyproject.toml -nt "$STAMP" ] || [ "$(cat "$STAMP")" != "$EXTRAS" ]; then
+  say "installing torchrl_wamopd (editable, extras: $EXTRAS)"
+  "$VENV/bin/pip" install -e ".[$EXTRAS]"
+  printf '%s' "$EXTRAS" > "$STAMP"
 else
   say "package already installed (pyproject.toml unchanged)"
 fi

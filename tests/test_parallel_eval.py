@@ -135,15 +135,12 @@ def test_bad_backend_and_workers():
         _run(pols, backend="process", num_workers=2, start_method="fork")
 
 
-def test_ray_backend_missing_is_named():
-    pytest.importorskip("cloudpickle")
-    try:
-        import ray  # noqa: F401
-    except ImportError:
-        with pytest.raises(ImportError, match=r"backend='ray' needs Ray.*pip install"):
-            _run(_policies(), backend="ray", num_workers=2)
-    else:
-        pytest.skip("ray is installed; the serial == ray test lives with the ray tests")
+def test_ray_backend_missing_is_named(monkeypatch):
+    import sys
+
+    monkeypatch.setitem(sys.modules, "ray", None)  # an environment without Ray
+    with pytest.raises(ImportError, match=r"backend='ray' needs Ray.*pip install -e '\.\[ray\]'"):
+        _run(_policies(), backend="ray", num_workers=2)
 
 
 @pytest.mark.slow
@@ -237,77 +234,3 @@ def test_fresh_scene_makes_episodes_independent_of_env_history():
     a, b = returns(True)
     assert a == b
     print("fresh_scene=False:", returns(False), "fresh_scene=True:", (a, b))
-
-
-class _Ref:
-    """A hashable object reference of the stand-in."""
-
-    def __init__(self, value):
-        self.value = value
-
-
-class _FakeRay:
-    """An in-process stand-in for the few Ray calls the ray backend makes (Ray is optional)."""
-
-    class exceptions:  # noqa: N801 -- mirrors ray.exceptions
-        class RayActorError(Exception):
-            pass
-
-        class RayTaskError(Exception):
-            def as_instanceof_cause(self):
-                return self.args[0]
-
-    def __init__(self):
-        self.killed = 0
-
-    def is_initialized(self):
-        return True
-
-    def put(self, obj):
-        return obj
-
-    def remote(self, num_cpus=1):
-        ray = self
-
-        def wrap(cls):
-            class Handle:
-                def __init__(self, *args):
-                    self._obj = cls(*args)
-                    self.run = self
-
-                def remote(self, unit):
-                    try:
-                        return _Ref(("ok", self._obj.run(unit)))
-                    except Exception as err:  # noqa: BLE001
-                        return _Ref(("err", ray.exceptions.RayTaskError(err)))
-
-            class Actor:
-                @staticmethod
-                def remote(*args):
-                    return Handle(*args)
-
-            return Actor
-
-        return wrap
-
-    def wait(self, refs, num_returns=1):
-        return refs[:num_returns], refs[num_returns:]
-
-    def get(self, ref):
-        kind, value = ref.value
-        if kind == "err":
-            raise value
-        return value
-
-    def kill(self, actor):
-        self.killed += 1
-
-
-def test_ray_backend_control_flow_with_a_stand_in(serial, monkeypatch):
-    from torchrl_wamopd.evaluation import workers
-
-    fake = _FakeRay()
-    monkeypatch.setattr(workers, "_require_ray", lambda: fake)
-    res = _run(_policies(), backend="ray", num_workers=2)
-    assert _strip(res.units) == _strip(serial.units)
-    assert fake.killed == 2

@@ -20,13 +20,17 @@ starts workers must guard its entry point with ``if __name__ == "__main__":``.
 
 from __future__ import annotations
 
+import contextlib
 import multiprocessing as mp
 import os
 import queue
+import re
 import time
 import traceback
 from collections.abc import Callable, Sequence
 from typing import Any
+
+from torchrl_wamopd.utils.ray_utils import cluster_cpus, init_ray, require_ray, shutdown_ray
 
 __all__ = ["BACKENDS", "EvaluationWorkerError", "run_units_process", "run_units_ray"]
 
@@ -287,14 +291,7 @@ def run_units_process(
 
 
 def _require_ray():
-    try:
-        import ray
-    except ImportError as err:
-        raise ImportError(
-            "backend='ray' needs Ray, which is not installed: pip install 'ray>=2.10' "
-            "(or use backend='process')"
-        ) from err
-    return ray
+    return require_ray("backend='ray'")
 
 
 def run_units_ray(
@@ -307,31 +304,47 @@ def run_units_ray(
 ) -> None:
     """Run ``units`` over ``num_workers`` Ray actors (same contract as the process backend).
 
-    Uses the running Ray cluster, or starts a local one (``ray.init(num_cpus=
-    num_workers, include_dashboard=False)``) on this machine's loopback address.
-    Each actor reserves one CPU and runs torch on one thread.
+    Uses the running Ray cluster, or starts a local one for the call with
+    :func:`~torchrl_wamopd.utils.ray_utils.init_ray` (``num_cpus=num_workers``, loopback
+    address, no dashboard) and shuts it down at the end. Each actor reserves one CPU and
+    runs torch on ``num_threads`` threads; units are handed out one at a time to
+    whichever actor is free.
 
     Raises:
         ImportError: Ray is not installed (names the install command).
-        EvaluationWorkerError: an actor died; names it and its unit.
+        ValueError: the running cluster has fewer CPUs than the actors need.
+        EvaluationWorkerError: an actor died (killed, crashed); names it, its pid and
+            its unit. The units other actors were finishing are reported first.
+        Exception: an exception raised in an actor is re-raised as is, with notes
+            naming the actor and the unit.
+
+    Examples:
+        >>> run_units_ray({}, [], num_workers=2, on_unit=print)  # nothing to run
     """
-    ray = _require_ray()
     if num_workers < 1:
         raise ValueError(f"num_workers must be >= 1, got {num_workers}")
     units = list(units)
     if not units:
         return
+    ray = _require_ray()
     payload = _dumps(runner_kwargs, "the policies, env factories and hooks")
-    if not ray.is_initialized():
-        # Ray registers the node on the outward address unless told otherwise.
-        ray.init(
-            num_cpus=num_workers,
-            include_dashboard=False,
-            _node_ip_address="127.0.0.1",
-            log_to_driver=False,
-        )
+    n = min(int(num_workers), len(units))
+    started = init_ray(num_cpus=n)
+    try:
+        cpus = cluster_cpus()
+        if cpus < n:
+            raise ValueError(
+                f"backend='ray' starts {n} actors of one CPU each, but the running Ray "
+                f"cluster has {cpus:g} CPUs: lower num_workers or start Ray with more CPUs"
+            )
+        _run_on_actors(ray, payload, units, n=n, on_unit=on_unit, num_threads=num_threads)
+    finally:
+        if started:
+            shutdown_ray()
 
-    @ray.remote(num_cpus=1)
+
+def _run_on_actors(ray, payload: bytes, units: list, *, n: int, on_unit, num_threads: int):
+    @ray.remote(num_cpus=1, max_restarts=0)
     class _RayWorker:
         def __init__(self, blob: bytes, threads: int):
             import cloudpickle
@@ -341,47 +354,67 @@ def run_units_ray(
             _single_thread(threads)
             self.runner = UnitRunner(**cloudpickle.loads(blob))
 
+        def pid(self) -> int:
+            return os.getpid()
+
         def run(self, unit):
             return self.runner.run(*unit)
 
-    n = min(int(num_workers), len(units))
+        def close(self) -> None:
+            self.runner.close()
+
     ref = ray.put(payload)
     actors = [_RayWorker.remote(ref, int(num_threads)) for _ in range(n)]
-    pending = list(enumerate(units))[::-1]
-    running: dict[Any, tuple[int, int]] = {}  # object ref -> (worker, index)
+    pids: dict[int, int | None] = dict.fromkeys(range(n))
+    pending = list(enumerate(units))[::-1]  # pop() hands out units in plan order
+    running: dict[Any, tuple[int, int | None]] = {}  # object ref -> (actor, unit index)
+    for w, a in enumerate(actors):
+        running[a.pid.remote()] = (w, None)  # the actor is up: hand it its first unit
 
     def hand_out(w: int) -> None:
         if pending:
             index, unit = pending.pop()
             running[actors[w].run.remote(unit)] = (w, index)
 
-    for w in range(n):
-        hand_out(w)
-    failure: tuple | None = None
+    failure: tuple | None = None  # (actor, unit index, exception)
     try:
         while running:
             ready, _ = ray.wait(list(running), num_returns=1)
             w, index = running.pop(ready[0])
             try:
-                unit = ray.get(ready[0])
+                value = ray.get(ready[0])
             except ray.exceptions.RayActorError as err:
                 failure = failure or (w, index, err)
                 continue
             except ray.exceptions.RayTaskError as err:
                 failure = failure or (w, index, err.as_instanceof_cause())
                 continue
-            on_unit(unit)
+            if index is None:
+                pids[w] = value
+            else:
+                on_unit(value)
             if failure is None:
                 hand_out(w)
     finally:
         for a in actors:
-            ray.kill(a)
+            with contextlib.suppress(Exception):
+                ray.get(a.close.remote(), timeout=10)
+            with contextlib.suppress(Exception):
+                ray.kill(a, no_restart=True)
     if failure is not None:
         w, index, err = failure
-        t, s, b = units[index]
+        unit = units[index] if index is not None else None
+        where = (
+            f"while running unit (task={unit[0]!r}, seed={unit[1]}, bank={unit[2]!r})"
+            if unit
+            else "before it ran any unit"
+        )
         if isinstance(err, ray.exceptions.RayActorError):
+            cause = re.sub(r"\x1b\[[0-9;]*m", "", str(err)).strip() or type(err).__name__
             raise EvaluationWorkerError(
-                f"evaluation Ray actor {w} died while running unit (task={t!r}, seed={s}, "
-                f"bank={b!r}); the finished units were kept (re-run with the same out_path)"
+                f"evaluation Ray actor {w} (pid {pids[w]}) died {where}; the finished "
+                f"units were kept (re-run with the same out_path to resume). Ray says: {cause}"
             ) from err
+        if hasattr(err, "add_note"):
+            err.add_note(f"raised in evaluation Ray actor {w} (pid {pids[w]}) {where}")
         raise err
