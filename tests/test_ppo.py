@@ -45,7 +45,7 @@ def _csv_rows(path):
 def test_short_run_logs_finite_losses_and_checkpoints(tmp_path):
     out = tmp_path / "run"
     summary = train_ppo(_tiny(), out_dir=out, progress=False)
-    assert summary["frames"] == 800 and summary["iterations"] == 2
+    assert summary["frames"] == summary["env_steps"] == 800 and summary["iterations"] == 2
     assert len(summary["history"]) == 2
     for row in summary["history"]:
         for key in ("train/loss_objective", "train/loss_critic", "train/kl_approx"):
@@ -59,7 +59,7 @@ def test_short_run_logs_finite_losses_and_checkpoints(tmp_path):
     assert [int(r[0]) for r in rows] == [400, 800]
     assert (out / "logs" / "ppo" / "scalars" / "eval" / "return.csv").is_file()
     ckpt = load_ppo_checkpoint(out)  # weights_only=True
-    assert ckpt["frames"] == 800 and ckpt["iteration"] == 2
+    assert ckpt["frames"] == ckpt["env_steps"] == 800 and ckpt["iteration"] == 2
     assert all(torch.isfinite(v).all() for v in ckpt["actor"].values())
 
 

@@ -44,8 +44,8 @@ def _tiny(**kw):
     base = dict(
         task="PushCube-v1",
         max_macro_steps=3,
-        total_frames=12,
-        frames_per_batch=6,
+        total_frames=12 * CFG.chunk,  # env control steps: 12 macro-steps
+        frames_per_batch=6 * CFG.chunk,
         num_minibatches=2,
         update_epochs=2,
         lora_rank=2,
@@ -101,8 +101,11 @@ def test_short_post_training_run_changes_only_adapters(tmp_path):
     student, codec = _student()
     base_before = {k: v.clone() for k, v in student.state_dict().items()}
     cfg = _tiny(eval_at_start=True)
-    summary = train_student_ppo(cfg, student=student, codec=codec, out_dir=tmp_path, progress=False)
-    assert summary["frames"] == 12 and summary["iterations"] == 2
+    summary = train_student_ppo(
+        cfg, student=student, codec=codec, out_dir=tmp_path, progress=False, budget_unit="env_steps"
+    )
+    assert summary["frames"] == 12 and summary["iterations"] == 2  # macro-steps
+    assert summary["env_steps"] == 12 * CFG.chunk
     for row in summary["history"]:
         assert math.isfinite(row["train/loss_objective"]) and math.isfinite(
             row["train/loss_critic"]
@@ -119,14 +122,16 @@ def test_short_post_training_run_changes_only_adapters(tmp_path):
     assert ckpt["frames"] == 12 and not torch.equal(
         ckpt["head"]["log_std"], torch.full_like(ckpt["head"]["log_std"], cfg.init_log_std)
     )
+    assert ckpt["env_steps"] == 12 * CFG.chunk
     # resume: continue to 18 macro-steps from the checkpoint
     more = train_student_ppo(
-        _tiny(total_frames=18),
+        _tiny(total_frames=18 * CFG.chunk),
         student=student,
         codec=codec,
         out_dir=tmp_path,
         resume=True,
         progress=False,
+        budget_unit="env_steps",
     )
     assert more["frames"] == 18 and more["iterations"] == 3 and len(more["history"]) == 1
 
@@ -138,4 +143,16 @@ def test_errors_name_the_problem(tmp_path):
         StudentPPOConfig(reward="shaped")
     student, codec = _student()
     with pytest.raises(ValueError, match="no student-PPO checkpoint"):
-        train_student_ppo(_tiny(), student=student, codec=codec, out_dir=tmp_path, resume=True)
+        train_student_ppo(
+            _tiny(),
+            student=student,
+            codec=codec,
+            out_dir=tmp_path,
+            resume=True,
+            budget_unit="env_steps",
+        )
+    with pytest.raises(TypeError, match="WorldActionModel"):
+        train_student_ppo(
+            _tiny(), student=None, codec=codec, out_dir=tmp_path, budget_unit="env_steps"
+        )
+    assert not (tmp_path / "config.json").exists()  # refused before anything was written
