@@ -24,6 +24,7 @@ Examples:
 
 from __future__ import annotations
 
+import abc
 import copy
 import shutil
 import time
@@ -58,7 +59,7 @@ def _previous_wall(run_dir: Path, budget: int) -> float:
     return wall
 
 
-class _PointLoop:
+class _PointLoop(abc.ABC):
     """One method's run and its points; subclasses say how to train and load a point.
 
     Args:
@@ -77,17 +78,17 @@ class _PointLoop:
         self.run_dir = cmp.out / "runs" / method
 
     @staticmethod
+    @abc.abstractmethod
     def targets(cmp: _Comparison, method: str) -> list[tuple[int, int]]:
         """``(budget in env steps, training target)`` of every point, increasing."""
-        raise NotImplementedError
 
+    @abc.abstractmethod
     def train(self, key: str, target: int) -> tuple[dict[str, Any], Path]:
         """Train the run up to ``target``; the point's record (no wall time) and artefact."""
-        raise NotImplementedError
 
+    @abc.abstractmethod
     def policy(self, artifact: Path, target: int):
         """The policy a point's artefact holds."""
-        raise NotImplementedError
 
     def run(self, bar) -> None:
         """Train, keep, evaluate and record every point not yet in the record."""
