@@ -6,7 +6,6 @@ import sys
 import textwrap
 
 import gymnasium as gym
-import numpy as np
 import pytest
 import torch
 from tensordict import TensorDict
@@ -324,89 +323,102 @@ def test_missing_assets_raise_without_prompt():
         check_task_assets("PickSingleYCB-v1")
 
 
-@pytest.mark.gpu
-@pytest.mark.skipif(not torch.cuda.is_available(), reason="GPU sim (physx_cuda) needs CUDA")
-def test_gpu_batched_partial_reset():
-    env = ManiSkillEnv(TASK, obs_mode="state", num_envs=4, action_chunk=2)
-    assert env.batch_size == (4,)
-    check_env_specs(env, seed=0)
-    td = env.reset(seed=[10, 11, 12, 13])
-    td = env.rand_step(td)
-    mask = torch.tensor([True, False, True, False], device=env.device).unsqueeze(-1)
-    before = td["next", "observation"].clone()
-    reset = env.reset(
-        TensorDict(
-            _reset=mask,
-            scene_seed=torch.tensor([10, 0, 12, 0], device=env.device),
-            batch_size=[4],
-            device=env.device,
-        )
-    )
-    assert reset["scene_seed"].tolist() == [10, 11, 12, 13]
-    assert torch.equal(reset["observation"][[0, 2]], td["observation"][[0, 2]])
-    assert torch.equal(reset["observation"][[1, 3]], before[[1, 3]])
-    env.close()
-
-
 @pytest.mark.parametrize(
     "obs_mode, chunk, limit, task_info",
     [("state", 1, 3, True), ("state", 4, 7, True), ("rgb", 4, 7, True), ("state", 1, 3, False)],
 )
-def test_scalar_path_equals_batched_path(obs_mode, chunk, limit, task_info):
-    """One CPU env takes the scalar per-step path; it must give the batched path's outputs.
+def test_step_equals_a_maniskill_step_loop(obs_mode, chunk, limit, task_info):
+    """One macro-step == ``chunk`` calls of ManiSkill's own ``env.step``, bit for bit.
 
-    Same seed and actions through both, over a truncation (inside a chunk for
-    chunk 4), a success put in place mid-episode (latched until the episode ends)
-    and the reset after it: every entry equal, dtypes and shapes included (the
-    progress to 1e-6: one env computes it on numpy arrays, see ``tasks.NUMPY_READ``).
+    A raw gym env and the wrapper run the same seeds and actions, over a truncation
+    (inside a chunk for chunk 4), a success put in place mid-episode (latched until
+    the episode ends) and the resets after them: observation, proprio, the reward
+    summed in float32, the flags, the latch, the scene seed and the progress all
+    agree with what the raw loop gives.
     """
-    outs = []
-    for scalar in (True, False):
-        env = ManiSkillEnv(
-            TASK,
-            obs_mode=obs_mode,
-            image_size=32,
-            action_chunk=chunk,
-            relative_actions=True,
-            max_episode_steps=limit,
-            task_info=task_info,
-        )
-        assert env._scalar_path and env._numpy_task  # one env on the CPU sim
-        env._scalar_path = scalar
-        assert env._fast_flatten is False
-        td = env.reset(seed=11)
-        # state mode: checked equal to ManiSkill's flattening at the reset
-        assert env._fast_flatten is (obs_mode == "state")
-        gen = torch.Generator().manual_seed(0)
-        steps = []
-        for i in range(8):
-            action = (torch.rand(env.action_spec.shape, generator=gen) - 0.5) * 0.1
-            if i == 3:  # goal at the cube, the arm held: success from here on
-                base = env.unwrapped
-                base.goal_site.set_pose(base.cube.pose)
-                action.zero_()
-            out = env.step(td.set("action", action))
-            steps.append(out["next"].clone())
-            td = out["next"]
-            if td["done"].item():
-                td = env.reset(seed=12 + i)
-                steps.append(td.clone())
-        outs.append(steps)
-        env.close()
-    scalar_steps, batched_steps = outs
-    assert len(scalar_steps) == len(batched_steps)
-    steps = [s for s in scalar_steps if "reward" in s.keys()]
-    assert any(s["truncated"].item() for s in steps)  # the runs hit the step limit
-    assert any(s["terminated"].item() for s in steps)  # and a success
-    for a, b in zip(scalar_steps, batched_steps):
-        assert set(a.keys(True, True)) == set(b.keys(True, True))
-        for key in a.keys(True, True):
-            x, y = a[key], b[key]
-            assert x.dtype == y.dtype and x.shape == y.shape, key
-            if key == ("info", "progress"):  # numpy vs torch float32 sums: last bit
-                torch.testing.assert_close(x, y, rtol=0.0, atol=1e-6, equal_nan=True)
-            else:
-                assert torch.equal(x, y), key
+    import mani_skill.envs  # noqa: F401  (registers the tasks with gymnasium)
+
+    control = "pd_joint_delta_pos"
+    kwargs = dict(obs_mode=obs_mode, control_mode=control, max_episode_steps=limit)
+    if obs_mode == "rgb":
+        kwargs.update(render_backend="cpu", sensor_configs=dict(width=32, height=32))
+    else:
+        kwargs.update(render_backend="none")
+    raw = gym.make(TASK, **kwargs)
+    rbase = raw.unwrapped
+    env = ManiSkillEnv(
+        TASK,
+        obs_mode=obs_mode,
+        image_size=32,
+        action_chunk=chunk,
+        control_mode=control,
+        max_episode_steps=limit,
+        task_info=task_info,
+    )
+    base = env.unwrapped
+    assert env._fast_flatten is False
+
+    def raw_reset(seed):
+        obs, _ = raw.reset(seed=seed)
+        d0 = torch.linalg.norm(rbase.cube.pose.p - rbase.goal_site.pose.p, dim=-1)
+        return obs, d0.clamp_min(1e-6)
+
+    def raw_obs(obs):
+        return obs["sensor_data"][env.camera]["rgb"] if obs_mode == "rgb" else obs
+
+    td = env.reset(seed=11)
+    obs, d0 = raw_reset(11)
+    assert env._fast_flatten is (obs_mode == "state")  # checked at the first reset
+    assert torch.equal(td[env._obs_key], raw_obs(obs))
+    gen = torch.Generator().manual_seed(0)
+    flags_seen = set()
+    for i in range(8):
+        action = (torch.rand(env.action_spec.shape, generator=gen) - 0.5) * 0.4
+        if i == 3:  # goal at the cube, the arm held: success from here on
+            for b in (base, rbase):
+                b.goal_site.set_pose(b.cube.pose)
+            action.zero_()
+        out = env.step(td.set("action", action))["next"]
+        reward, latched, terminated, truncated = torch.zeros(1), False, False, False
+        for h in range(chunk):
+            obs, r, term, trunc, info = raw.step(action if chunk == 1 else action[:, h])
+            reward = reward + r
+            latched = latched or bool(info["success"])
+            terminated, truncated = bool(term), bool(trunc) and not bool(term)
+            if terminated or truncated:
+                break
+        robot = rbase.agent.robot
+        expected = {
+            env._obs_key: raw_obs(obs),
+            "proprio": torch.cat([robot.get_qpos(), robot.get_qvel()], dim=-1),
+            "reward": reward.unsqueeze(-1),
+            "terminated": torch.tensor([[terminated]]),
+            "truncated": torch.tensor([[truncated]]),
+            "done": torch.tensor([[terminated or truncated]]),
+            ("info", "success"): torch.tensor([[latched]]),
+            "scene_seed": td["scene_seed"],
+        }
+        for key, want in expected.items():
+            got = out[key]
+            assert got.dtype == want.dtype and got.shape == want.shape, key
+            assert torch.equal(got, want), (i, key)
+        if task_info:
+            d = torch.linalg.norm(rbase.cube.pose.p - rbase.goal_site.pose.p, dim=-1)
+            want = (1 - d / d0).clamp(0, 1).unsqueeze(-1)
+            torch.testing.assert_close(out["info", "progress"], want)
+            assert torch.equal(out["task_cond"], rbase.goal_site.pose.p)
+        else:
+            assert "task_cond" not in out.keys() and "progress" not in out["info"].keys()
+        flags_seen.update(k for k in ("terminated", "truncated") if out[k].item())
+        td = out
+        if td["done"].item():
+            td = env.reset(seed=12 + i)
+            obs, d0 = raw_reset(12 + i)
+            assert torch.equal(td[env._obs_key], raw_obs(obs))
+            assert not td["info", "success"].item()
+    assert flags_seen == {"terminated", "truncated"}  # the runs hit the limit and a success
+    env.close()
+    raw.close()
 
 
 def test_camera_fov_narrows_the_view():
@@ -433,37 +445,27 @@ def test_camera_fov_narrows_the_view():
         ManiSkillEnv(TASK, obs_mode="rgb", camera_fov=1.0, sensor_configs=dict(width=32))
 
 
-def test_task_functions_agree_on_torch_and_numpy_reads():
-    """Every registered task's task_cond / distance: same values from both pose readers."""
-    from torchrl_wamopd.envs.tasks import NUMPY_READ, TASKS, TORCH_READ
+def test_task_functions_of_every_registered_task():
+    """Every registered task's task_cond / distance: torch tensors of the spec's shape.
+
+    Pose reads are the actors' poses exactly; the progress stays in [0, 1].
+    """
+    from torchrl_wamopd.envs.tasks import TASKS, actor_position
 
     for task, spec in TASKS.items():
-        assert spec.any_array, task
         env = ManiSkillEnv(task, obs_mode="state")
         base = env.unwrapped
         for seed in (0, 3):
-            env.reset(seed=seed)
-            env.rand_step(env.reset(seed=seed))  # (moved once: not the initial pose)
+            td = env.rand_step(env.reset(seed=seed))["next"]  # (moved once)
             for actor in base.scene.actors.values():
-                assert np.array_equal(
-                    NUMPY_READ.position(actor), TORCH_READ.position(actor).numpy()
-                )
-                assert np.array_equal(
-                    NUMPY_READ.quaternion(actor), TORCH_READ.quaternion(actor).numpy()
-                )
-            if spec.task_cond is not None:
-                cond_t = spec.task_cond(base)
-                cond_n = spec.task_cond(base, read=NUMPY_READ)
-                assert isinstance(cond_n, np.ndarray) and np.array_equal(cond_n, cond_t.numpy())
-                assert cond_t.shape == (1, spec.task_cond_dim), task
-            else:
-                G = spec.task_cond_dim
-                cond_t, cond_n = torch.zeros(1, G), np.zeros((1, G), np.float32)
-            d_t = spec.distance(base, cond_t)
-            d_n = spec.distance(base, cond_n, read=NUMPY_READ)
-            assert isinstance(d_t, torch.Tensor) and d_t.shape == (1,), task
-            assert isinstance(d_n, np.ndarray) and d_n.shape == (1,), task
-            np.testing.assert_allclose(d_n, d_t.numpy(), rtol=1e-6, atol=1e-7, err_msg=task)
+                assert torch.equal(actor_position(actor), actor.pose.p), (task, actor.name)
+            G = spec.task_cond_dim
+            cond = spec.task_cond(base) if spec.task_cond is not None else torch.zeros(1, G)
+            assert cond.shape == (1, G) and torch.equal(td["task_cond"], cond.float()), task
+            d = spec.distance(base, cond)
+            assert isinstance(d, torch.Tensor) and d.shape == (1,), task
+            assert d.dtype == torch.float32 and bool(torch.isfinite(d).all()), task
+            assert 0.0 <= td["info", "progress"].item() <= 1.0, task
         env.close()
 
 

@@ -40,6 +40,7 @@ from tensordict import TensorDict
 from torchrl.data import LazyMemmapStorage, TensorDictReplayBuffer, TensorStorage
 from torchrl.envs.utils import step_mdp
 
+from torchrl_wamopd.envs.compat import repair_stick_planner
 from torchrl_wamopd.envs.maniskill import ManiSkillEnv, check_task_assets
 from torchrl_wamopd.envs.tasks import TASKS, get_task_spec
 
@@ -67,45 +68,13 @@ class _RecordActions(gym.Wrapper):
         return self.env.step(action)
 
 
-def _repair_stick_planner() -> None:
-    """Make ManiSkill's stick planner (the drawing tasks) constructible, once.
-
-    In ManiSkill 3.0.1 ``PandaStickMotionPlanningSolver.__init__`` passes its
-    ``visualize_target_grasp_pose`` argument on to ``BaseMotionPlanningSolver``, whose
-    ``__init__`` has no such parameter, so every stick plan fails with a ``TypeError``.
-    When the base class still lacks it, the stick solver gets an ``__init__`` that
-    passes the same arguments less that one (a stick has nothing to grasp).
-    """
-    import inspect
-
-    from mani_skill.examples.motionplanning.base_motionplanner.motionplanner import (
-        BaseMotionPlanningSolver,
-    )
-    from mani_skill.examples.motionplanning.panda import motionplanner_stick
-
-    solver = motionplanner_stick.PandaStickMotionPlanningSolver
-    base_params = inspect.signature(BaseMotionPlanningSolver.__init__).parameters
-    if "visualize_target_grasp_pose" in base_params or getattr(solver, "_wamopd_repaired", False):
-        return
-
-    def __init__(self, env, debug=False, vis=True, base_pose=None,
-                 visualize_target_grasp_pose=True, print_env_info=True,
-                 joint_vel_limits=0.9, joint_acc_limits=0.9):  # fmt: skip
-        BaseMotionPlanningSolver.__init__(
-            self, env, debug, vis, base_pose, print_env_info, joint_vel_limits, joint_acc_limits
-        )
-
-    solver.__init__ = __init__
-    solver._wamopd_repaired = True
-
-
 def _solver(task: str):
     spec = get_task_spec(task)
     if spec.planner is None:
         raise ValueError(f"no motion planner registered for task {task!r}; have {DEMO_TASKS}")
     from mani_skill.examples.motionplanning.panda import solutions
 
-    _repair_stick_planner()  # (a no-op once done, or where ManiSkill has no such bug)
+    repair_stick_planner()  # (a no-op once done, or where ManiSkill has no such bug)
     return getattr(solutions, spec.planner)
 
 
@@ -174,7 +143,7 @@ def replay_demo(env: ManiSkillEnv, targets: torch.Tensor, scene_seed: int):
         (transitions ``[T]`` TensorDict, success bool).
     """
     H = env.action_chunk
-    arm = env._arm_slice
+    arm = env.arm_slice
     td = env.reset(seed=int(scene_seed))
     steps = []
     n_chunks = math.ceil(targets.shape[0] / H)
@@ -185,7 +154,7 @@ def replay_demo(env: ManiSkillEnv, targets: torch.Tensor, scene_seed: int):
         if chunk.shape[0] < H:  # pad: hold the last target
             chunk = torch.cat([chunk, chunk[-1:].expand(H - chunk.shape[0], -1)])
         action = chunk.clone()
-        start = td["proprio"][0, env._arm_joints.cpu()]
+        start = td["proprio"][0, env.arm_joints.cpu()]
         action[:, arm] -= start
         td.set("action", action.unsqueeze(0) if H > 1 else action[:1])
         td.set("action_mask", mask.unsqueeze(0))

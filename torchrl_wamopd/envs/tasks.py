@@ -30,8 +30,9 @@ from __future__ import annotations
 from collections.abc import Callable
 from dataclasses import dataclass
 
-import numpy as np
 import torch
+
+from torchrl_wamopd.envs.compat import cpu_positions
 
 TASK_COND_DIM = 3
 """Default width G of ``"task_cond"`` (zeros where nothing is hidden); ``TaskSpec.task_cond_dim``."""
@@ -51,9 +52,9 @@ class TaskSpec:
         planner: name of the solver in ``mani_skill.examples.motionplanning.panda.solutions``
             (``None``: no demonstrations).
         description: what ``task_cond`` and progress mean, in words.
-        any_array: both functions take a ``read=`` keyword (:data:`TORCH_READ` by
-            default, :data:`NUMPY_READ` on one CPU env) and work on what it returns.
-            Leave ``False`` for functions written for torch only.
+        any_array: ignored, kept so that specs written for earlier versions still
+            build (task functions once had a numpy variant for one CPU env; every
+            task function is now a torch function, on any sim).
         task_cond_dim: width G of ``"task_cond"`` (default :data:`TASK_COND_DIM`).
         max_control_steps: the longest episode the ManiSkill task itself can run
             (``None``: no limit); :class:`~torchrl_wamopd.envs.ManiSkillEnv` refuses a
@@ -70,12 +71,12 @@ class TaskSpec:
 
 
 def actor_position(actor) -> torch.Tensor:
-    """``[B, 3]`` world position of a ManiSkill actor, equal to ``actor.pose.p``.
+    """``[B, 3]`` world position of a ManiSkill actor, equal to ``actor.pose.p``, a fresh tensor.
 
-    On the CPU sim this reads the SAPIEN entities' poses directly, which skips the
-    full :class:`~mani_skill.utils.structs.Pose` (and its quaternion) that
-    ``actor.pose`` builds: about 5 us instead of 17 us per read (measured on this
-    project's 2-core CPU), and these are read on every env step.
+    On the CPU sim this reads the SAPIEN entities' poses directly
+    (:func:`~torchrl_wamopd.envs.compat.cpu_positions`), which skips the full
+    :class:`~mani_skill.utils.structs.Pose` (and its quaternion) that ``actor.pose``
+    builds; these are read on every env step.
 
     Examples:
         >>> import gymnasium as gym, mani_skill.envs
@@ -86,111 +87,67 @@ def actor_position(actor) -> torch.Tensor:
         >>> env.close()
     """
     if actor.scene.gpu_sim_enabled:
-        return actor.pose.p.clone()  # (a fresh tensor on both paths: callers may edit it)
-    # (the CPU sim's tensors live on the CPU: no device move)
-    return torch.from_numpy(NUMPY_READ.position(actor))
+        return actor.pose.p.clone()  # (fresh on both sims: callers may edit it)
+    return torch.from_numpy(cpu_positions(actor))  # (the CPU sim's tensors live on the CPU)
 
 
-class _TorchRead:
-    """Pose reads as ``[B, 3]`` / ``[B, 4]`` torch tensors (any sim)."""
-
-    position = staticmethod(actor_position)
-
-    @staticmethod
-    def quaternion(actor):
-        return actor.pose.q
-
-    @staticmethod
-    def tensor(t):
-        """A task's own torch state tensor, as is."""
-        return t
-
-
-class _NumpyRead:
-    """Pose reads as ``[B, 3]`` / ``[B, 4]`` float32 numpy arrays (CPU sim only).
-
-    With one env the per-step ``task_cond`` and distance are a handful of tiny
-    array ops; numpy runs those for less than torch's dispatcher costs.
-    """
-
-    @staticmethod
-    def position(actor):
-        return np.array([obj.pose.p for obj in actor._objs], dtype=np.float32)
-
-    @staticmethod
-    def quaternion(actor):  # (w, x, y, z), as ManiSkill's ``Pose.q``
-        return np.array([obj.pose.q for obj in actor._objs], dtype=np.float32)
-
-    @staticmethod
-    def tensor(t):
-        """A task's own (CPU) torch state tensor as a numpy array."""
-        return t.numpy()
-
-
-TORCH_READ = _TorchRead()
-"""Reads task state as torch tensors: the default of every registered task function."""
-NUMPY_READ = _NumpyRead()
-"""Reads task state as numpy arrays (CPU sim): what one CPU env's per-step path uses."""
-
-
-def _norm(x):
-    # works on torch tensors and numpy arrays alike
+def _norm(x: torch.Tensor) -> torch.Tensor:
+    # (not ``linalg.vector_norm``: this order of float32 operations is what every
+    # progress value written so far was computed with)
     return (x * x).sum(-1) ** 0.5
 
 
-# The task functions below use only operators, indexing and ``.sum`` on what
-# ``read`` returns, so the same code runs on torch tensors and on numpy arrays.
-def _pick_goal(env, read=TORCH_READ):
-    return read.position(env.goal_site)
+def _pick_goal(env):
+    return actor_position(env.goal_site)
 
 
-def _pick_distance(env, goal, read=TORCH_READ):
-    return _norm(read.position(env.cube) - goal)  # task_cond is the goal
+def _pick_distance(env, goal):
+    return _norm(actor_position(env.cube) - goal)  # task_cond is the goal
 
 
-def _push_distance(env, _cond=None, read=TORCH_READ):
-    delta = read.position(env.obj) - read.position(env.goal_region)
+def _push_distance(env, _cond=None):
+    delta = actor_position(env.obj) - actor_position(env.goal_region)
     return _norm(delta[..., :2])
 
 
-def _stack_distance(env, _cond=None, read=TORCH_READ):
-    target = read.position(env.cubeB)
-    target[..., 2] = target[..., 2] + 2 * float(env.cube_half_size[..., 2])
-    return _norm(read.position(env.cubeA) - target)
+def _stack_distance(env, _cond=None):
+    target = actor_position(env.cubeB)
+    target[..., 2] += 2 * float(env.cube_half_size[..., 2])
+    return _norm(actor_position(env.cubeA) - target)
 
 
-def _peg_upright_distance(env, _cond=None, read=TORCH_READ):
+def _peg_upright_distance(env, _cond=None):
     # tilt of the peg's long (x) axis from vertical, 0 when upright, plus the
     # height error of its centre above the table (ManiSkill's success terms).
-    q = read.quaternion(env.peg)
-    qw, qx, qy, qz = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
+    pose = env.peg.pose
+    qw, qx, qy, qz = pose.q.unbind(-1)
     axis_z = 2 * (qx * qz - qw * qy)  # z-component of R @ (1, 0, 0)
-    height = abs(read.position(env.peg)[..., 2] - float(env.peg_half_length))
-    return (1 - abs(axis_z)) + height
+    height = (pose.p[..., 2] - float(env.peg_half_length)).abs()
+    return (1 - axis_z.abs()) + height
 
 
-def _place_sphere_distance(env, _cond=None, read=TORCH_READ):
+def _place_sphere_distance(env, _cond=None):
     # ManiSkill's success pose: the sphere resting on the bin's bottom block.
-    target = read.position(env.bin)
+    target = actor_position(env.bin)
     target[..., 2] = target[..., 2] + float(env.radius) + float(env.block_half_size[0])
-    return _norm(read.position(env.obj) - target)
+    return _norm(actor_position(env.obj) - target)
 
 
-def _draw_corners(env, read=TORCH_READ):
+def _draw_corners(env):
     # The planner draws vertex 0 -> 1 -> 2 -> 0. The outline looks the same turned by
     # 120 degrees, so the frames cannot tell which vertex comes first, and a start
     # vertex alone leaves the turn open (teachers given only vertex 0 ignored their
     # frames and traced an average triangle). So the goal is the three corners (x, y)
     # in drawing order, like PickCube's hidden goal position; z is the canvas height.
-    corners = read.tensor(env.vertices[:, :, :2].float())
+    corners = env.vertices[:, :, :2].float()
     return corners.reshape(corners.shape[0], -1)
 
 
-def _draw_uncovered(env, _cond=None, read=TORCH_READ):
+def _draw_uncovered(env, _cond=None):
     # ManiSkill's drawing tasks mark each point of the goal outline once a paint dot
     # lands near it (DrawTriangle: 153 points, 2.5 cm; DrawSVG: 10 cm); success is
     # all of them. This is 1 - the covered fraction.
-    return 1 - read.tensor(env.ref_dist.float()).mean(-1)
+    return 1 - env.ref_dist.float().mean(-1)
 
 
 TASKS: dict[str, TaskSpec] = {
@@ -198,37 +155,31 @@ TASKS: dict[str, TaskSpec] = {
         task_cond=_pick_goal,
         distance=_pick_distance,
         planner="solvePickCube",
-        any_array=True,
         description="task_cond = goal position (hidden marker); progress = cube-to-goal",
     ),
     "PushCube-v1": TaskSpec(
         distance=_push_distance,
         planner="solvePushCube",
-        any_array=True,
         description="task_cond = zeros (goal visible); progress = cube-to-goal in x-y",
     ),
     "StackCube-v1": TaskSpec(
         distance=_stack_distance,
         planner="solveStackCube",
-        any_array=True,
         description="task_cond = zeros; progress = cube A to its pose on top of cube B",
     ),
     "PullCube-v1": TaskSpec(
         distance=_push_distance,
         planner="solvePullCube",
-        any_array=True,
         description="task_cond = zeros (goal visible); progress = cube-to-goal in x-y",
     ),
     "LiftPegUpright-v1": TaskSpec(
         distance=_peg_upright_distance,
         planner="solveLiftPegUpright",
-        any_array=True,
         description="task_cond = zeros; progress = peg tilt from vertical + height error",
     ),
     "PlaceSphere-v1": TaskSpec(
         distance=_place_sphere_distance,
         planner="solvePlaceSphere",
-        any_array=True,
         description="task_cond = zeros (bin visible); progress = sphere to its pose in the bin",
     ),
     "DrawTriangle-v1": TaskSpec(
@@ -236,14 +187,12 @@ TASKS: dict[str, TaskSpec] = {
         task_cond_dim=6,
         distance=_draw_uncovered,
         planner="solveDrawTriangle",
-        any_array=True,
         max_control_steps=300,
         description="task_cond = the goal triangle's corners (x, y) in drawing order; progress = fraction of the outline drawn",
     ),
     "DrawSVG-v1": TaskSpec(
         distance=_draw_uncovered,
         planner="solveDrawSVG",
-        any_array=True,
         max_control_steps=500,
         description="task_cond = zeros (goal outline visible); progress = fraction of the outline drawn",
     ),
