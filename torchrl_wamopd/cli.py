@@ -40,7 +40,7 @@ from torchrl_wamopd.utils.io import atomic_write_json, read_json
 # ---------------------------------------------------------------------- helpers
 #: ``args`` entries that are not part of a command's config (run control, plumbing).
 _NOT_CONFIG = ("command", "func", "resolve", "config", "out", "resume", "overwrite",
-               "print_config", "no_progress", "argv", "workers")  # fmt: skip
+               "print_config", "no_progress", "argv", "workers", "video")  # fmt: skip
 
 
 def _write_config(out: Path, args: argparse.Namespace, **extra) -> None:
@@ -364,6 +364,13 @@ def _cmd_eval(args) -> int:
         plan_policy=next((n for n in models if n not in ("teacher", "released")), "released"),
         workers=args.workers,
     )
+    if args.video:
+        from torchrl_wamopd.evaluation.video import record_model_videos
+
+        videos = record_model_videos(args.task, models, codec, seeds=seeds, banks=args.banks,
+                                     num_units=args.video, out_dir=out / "videos",
+                                     max_macro_steps=args.max_macro_steps or release_horizon(card))  # fmt: skip
+        print(f"{len(videos)} videos in {out / 'videos'}")
     print(result.to_markdown())
     return 0
 
@@ -498,6 +505,7 @@ def _resolve_eval(args) -> dict:
     check_seeds(range(base, base + args.seeds), "eval seeds", split=HELD_OUT_SEEDS)
     _check_banks(args.banks)
     _check_max_macro_steps(args.max_macro_steps)
+    check_int(args.video, "--video", low=0)
     for spec in args.adapters or []:
         name, _, path = spec.partition("=")
         if not name or not path:
@@ -628,6 +636,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="episode length in macro-steps (default: the release's horizon)")  # fmt: skip
     p.add_argument("--out", required=True)
     p.add_argument("--workers", type=int, default=1, help="evaluation worker processes")
+    p.add_argument("--video", type=int, default=0, metavar="N",
+                   help="write an mp4 per policy for each of the first N units (real frames "
+                        "beside the decoded plan) into OUT/videos")  # fmt: skip
     p.set_defaults(func=_cmd_eval)
 
     p = sub.add_parser("quickstart", help="released pair -> OPD -> paired evaluation -> report")

@@ -261,6 +261,7 @@ class PairedResult:
                     f"{c['discordant_better']}/{c['discordant_worse']} | {c['mcnemar_p']:.4g} | "
                     f"[{100 * c['ci_low']:+.1f}, {100 * c['ci_high']:+.1f}] pp |"
                 )
+        lines += ["", *self._maniskill_table()]
         lines += [
             "",
             f"Tasks are reported separately. Bootstrap: {boot['num_resamples']} resamples of "
@@ -268,6 +269,33 @@ class PairedResult:
             f", seed {boot['seed']}. Units sharing a scene seed are not independent scene samples.",
         ]
         return "\n".join(lines) + "\n"
+
+    def _maniskill_table(self) -> list[str]:
+        """ManiSkill's ``success_once`` / ``success_at_end`` per task and policy (Markdown)."""
+        lines = [
+            "| Task | Policy | success_once | success_at_end |",
+            "|---|---|---|---|",
+        ]
+        for task in self.tasks:
+            units = [u for u in self.units if u["task"] == task]
+            for p in self.policies:
+                cells = []
+                for field in ("success_once", "success_at_end"):
+                    vals = [u["outcomes"][p].get(field) for u in units]
+                    vals = [bool(v) for v in vals if v is not None]
+                    cells.append(
+                        f"{100 * sum(vals) / len(vals):.1f}% ({sum(vals)}/{len(vals)})"
+                        if vals
+                        else "n/a"
+                    )
+                lines.append(f"| {task} | {p} | {cells[0]} | {cells[1]} |")
+        lines += [
+            "",
+            "ManiSkill's metrics: success at any step of the episode (`success_once`) and at "
+            "its last step (`success_at_end`); the headline success is the latched "
+            "`success_once`. n/a: a file written before they were recorded.",
+        ]
+        return lines
 
     def to_dict(self, *, summary: bool = True) -> dict[str, Any]:
         """The JSON-ready form: schema tag, config, units and a derived summary.

@@ -23,7 +23,7 @@ import torch
 from tensordict import TensorDict, TensorDictBase
 from tensordict.utils import NestedKey
 
-__all__ = ["UnitRunner", "default_reset", "policy_fingerprint", "rebuild_scene"]
+__all__ = ["UnitRunner", "default_reset", "policy_fingerprint", "rebuild_scene", "success_now"]
 
 _OUTCOME_FIELDS = (
     "success",
@@ -125,6 +125,25 @@ def rebuild_scene(env: Any, seed: int) -> bool:
         return False
     inner.reset(seed=int(seed), options={"reconfigure": True})
     return True
+
+
+def success_now(env: Any) -> bool | None:
+    """ManiSkill's success predicate on the env's current state (``None``: not ManiSkill).
+
+    The env's ``("info", "success")`` is latched over an episode; ManiSkill's
+    ``success_at_end`` is the predicate itself at the episode's last step, which is
+    ``evaluate()`` on the final state (a read: the simulation does not move).
+
+    Examples:
+        >>> success_now(object()) is None
+        True
+    """
+    inner = _maniskill_env(env)
+    if inner is None or not hasattr(inner, "evaluate"):
+        return None
+    info = inner.evaluate()
+    s = info.get("success") if isinstance(info, dict) else None
+    return None if s is None else bool(torch.as_tensor(s).reshape(-1)[0])
 
 
 def _task_name(env: Any) -> str:
@@ -232,12 +251,14 @@ def _run_episode(
         if d is not None and bool(d.any()):
             break
         td = step_mdp(td)
+    # ManiSkill's metrics: success at any step (the latch, ORed over every control step)
+    # and at the last step (the predicate on the final state; the last step's flag for an
+    # env that is not ManiSkill's, exact when that flag is not latched).
+    now = success_now(env)
     return {
         "success": success,
-        # ManiSkill's metrics. With a latched success key (ManiSkillEnv's) and episodes
-        # that end on success, the two coincide; a per-step key tells them apart.
         "success_once": success,
-        "success_at_end": at_end,
+        "success_at_end": at_end if now is None else now,
         "progress": progress,
         "macro_steps": steps,
         "return": ret,
