@@ -126,8 +126,10 @@ def paired_evaluate(
         close_envs: close the envs built from ``env_fn`` at the end.
         backend: where units run: ``"serial"`` (this process), ``"process"``
             (``num_workers`` worker processes, see
-            :mod:`~torchrl_wamopd.evaluation.workers`) or ``"ray"`` (Ray actors; needs
-            ``pip install ray``). Per-unit outcomes do not depend on it: a unit's
+            :mod:`~torchrl_wamopd.evaluation.workers`) or ``"ray"`` (``num_workers`` Ray
+            actors on the running cluster, else on a local one started for the call by
+            :func:`~torchrl_wamopd.utils.ray_utils.init_ray`; needs
+            ``pip install -e ".[ray]"``). Per-unit outcomes do not depend on it: a unit's
             outcomes depend only on its scene seed and locked noise. Parallel backends
             ship the policies, ``env_fn``, ``reset_fn`` and ``seed_fn`` to the workers
             with cloudpickle (closures work), run torch on one thread per worker and
