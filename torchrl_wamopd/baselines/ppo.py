@@ -369,6 +369,14 @@ class StatePPOTrainer(PPOTrainer):
         progress: a tqdm bar over env control steps.
         env_fn: picklable zero-argument env factory; defaults to
             ``functools.partial(make_ppo_env, config)``.
+
+    Examples:
+        >>> import tempfile
+        >>> cfg = PPOConfig(total_frames=100, frames_per_batch=100, num_workers=1,
+        ...                 num_minibatches=2, hidden=(16,), eval_episodes=0)
+        >>> summary = StatePPOTrainer(cfg, out_dir=tempfile.mkdtemp(), progress=False).train()
+        >>> summary["env_steps"], summary["iterations"], len(summary["history"])
+        (100, 1, 1)
     """
 
     experiment_name = "ppo"
