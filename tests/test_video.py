@@ -98,5 +98,13 @@ def test_wamopd_eval_video_flag(tmp_path):
     for v in videos:
         policy = v.stem.rsplit("_", 1)[1]
         assert read_mp4(v).shape[0] == units[0]["outcomes"][policy]["macro_steps"]
-    with pytest.raises(ValueError, match="--video"):
-        main([*argv[:-4], "--video", "-1", "--out", str(tmp_path / "bad")])
+
+
+def test_eval_video_flag_is_checked_and_is_run_control(tmp_path, capsys):
+    from torchrl_wamopd.cli import main
+
+    argv = ["eval", "--seeds", "2", "--out", str(tmp_path / "e"), "--print-config"]
+    with pytest.raises(ValueError, match="--video must be >= 0, got -1"):
+        main([*argv, "--video", "-1"])
+    assert main([*argv, "--video", "2"]) == 0
+    assert "video" not in json.loads(capsys.readouterr().out)  # like --workers: not config
