@@ -1,9 +1,10 @@
-"""Paired-evaluation throughput: 1 vs N worker processes, measured in one run.
+"""Paired-evaluation throughput: 1 vs N worker processes (and Ray actors), in one run.
 
 Evaluates the released (student, teacher) pair of a task exactly paired, once with
-``backend="process", num_workers=1`` and once per requested worker count, on the
-same units, and prints units/s for each, the ratio to one worker, and whether the
-per-unit outcomes are identical (they must be). Two rates are printed:
+``backend="process", num_workers=1`` and once per requested worker count and backend
+(``--backends process ray``), on the same units, and prints units/s for each, the
+ratio to one worker process, and whether the per-unit outcomes are identical (they
+must be). Two rates are printed:
 
 * ``total``: units / wall time of the whole ``paired_evaluate`` call, worker start-up
   (importing ManiSkill, building the env) included -- what a user waits for;
@@ -11,9 +12,12 @@ per-unit outcomes are identical (they must be). Two rates are printed:
   to the last -- the rate once the workers are up.
 
 The 1-worker run goes first, so it also pays for starting the fork server (the torch
-stack is imported once there); that is part of what a first call costs.
+stack is imported once there); that is part of what a first call costs. The Ray rows
+run on one local cluster started before them (its start-up time is printed apart);
+each row starts its own actors, which is in ``total``.
 
-Run:  python benchmarks/eval_workers.py --task PushCube-v1 --seeds 4 --workers 1 2
+Run:  python benchmarks/eval_workers.py --task PushCube-v1 --seeds 4 --workers 1 2 \
+          --backends process ray
 """
 
 from __future__ import annotations
@@ -47,6 +51,7 @@ def main() -> None:
     parser.add_argument("--seeds", type=int, default=4, help="scene seeds (x 2 banks)")
     parser.add_argument("--max-macro-steps", type=int, default=8)
     parser.add_argument("--workers", type=int, nargs="+", default=[1, 2])
+    parser.add_argument("--backends", nargs="+", default=["process"], choices=["process", "ray"])
     parser.add_argument("--json", default=None, help="also write the numbers here")
     args = parser.parse_args()
 
@@ -70,7 +75,18 @@ def main() -> None:
     banks = [0, 1]
     n_units = len(seeds) * len(banks)
     rows, outcomes = [], {}
-    for workers in [1, *[w for w in args.workers if w != 1]]:
+    runs = [("process", 1), *[("process", w) for w in args.workers if w != 1]]
+    runs += [("ray", w) for w in args.workers if "ray" in args.backends]
+    if "process" not in args.backends:
+        runs = [runs[0], *[r for r in runs if r[0] == "ray"]]  # the baseline stays
+    ray_start = None
+    for backend, workers in runs:
+        if backend == "ray" and ray_start is None:
+            from torchrl_wamopd.utils.ray_utils import init_ray
+
+            t = time.perf_counter()
+            init_ray(num_cpus=max(args.workers))
+            ray_start = time.perf_counter() - t
         with tempfile.TemporaryDirectory() as tmp:
             out = Path(tmp) / "paired.json"
             stamps: list[float] = []
@@ -87,7 +103,7 @@ def main() -> None:
                 max_macro_steps=steps,
                 out_path=out,
                 progress_bar=False,
-                backend="process",
+                backend=backend,
                 num_workers=workers,
                 bootstrap_resamples=100,
             )
@@ -95,16 +111,19 @@ def main() -> None:
             stop.set()
             watcher.join()
         steady = (len(stamps) - 1) / (stamps[-1] - stamps[0]) if len(stamps) > 1 else None
-        outcomes[workers] = [
+        outcomes[(backend, workers)] = [
             {p: {k: v for k, v in o.items() if k != "wall_s"} for p, o in u["outcomes"].items()}
             for u in res.units
         ]
-        rows.append({"workers": workers, "wall_s": wall, "total": n_units / wall, "steady": steady})
+        rows.append({"backend": backend, "workers": workers, "wall_s": wall,
+                     "total": n_units / wall, "steady": steady})  # fmt: skip
     base = rows[0]
     print(f"{task}: {n_units} units ({len(seeds)} seeds x 2 banks), 2 policies (released + "
           f"teacher), {steps} macro-steps; cpus={os.cpu_count()}, "
           f"load average {os.getloadavg()[0]:.2f}")  # fmt: skip
-    print("workers | wall s | units/s total | x1 | units/s steady | x1")
+    if ray_start is not None:
+        print(f"Ray local cluster start-up: {ray_start:.1f} s (not in the rows)")
+    print("backend | workers | wall s | units/s total | x1 | units/s steady | x1")
     for r in rows:
         st = "n/a" if r["steady"] is None else f"{r['steady']:.3f}"
         sx = (
@@ -112,14 +131,16 @@ def main() -> None:
             if r["steady"] is None or base["steady"] is None
             else f"{r['steady'] / base['steady']:.2f}"
         )
-        print(f"{r['workers']} | {r['wall_s']:.1f} | {r['total']:.3f} | "
+        print(f"{r['backend']} | {r['workers']} | {r['wall_s']:.1f} | {r['total']:.3f} | "
               f"{r['total'] / base['total']:.2f} | {st} | {sx}")  # fmt: skip
-    same = all(outcomes[w] == outcomes[1] for w in outcomes)
-    print(f"per-unit outcomes identical across worker counts: {same}")
+    same = all(o == outcomes[("process", 1)] for o in outcomes.values())
+    print(f"per-unit outcomes identical across backends and worker counts: {same}")
     if args.json:
-        Path(args.json).write_text(json.dumps({"rows": rows, "identical": same}, indent=1))
+        Path(args.json).write_text(
+            json.dumps({"rows": rows, "identical": same, "ray_start_s": ray_start}, indent=1)
+        )
     if not same:
-        raise SystemExit("per-unit outcomes differ between worker counts")
+        raise SystemExit("per-unit outcomes differ between backends / worker counts")
 
 
 if __name__ == "__main__":
