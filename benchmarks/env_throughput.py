@@ -34,6 +34,10 @@ CONTROL_MODE = "pd_joint_delta_pos"
 EPISODE_STEPS = 48
 # Control steps run before timing starts, by every runner alike.
 WARMUP_STEPS = 16
+# The in-process runners' clock (``--clock``): wall time, or this process's CPU time,
+# which other processes on the same core do not inflate. Collectors use wall time.
+CLOCKS = {"wall": time.perf_counter, "cpu": time.process_time}
+clock = CLOCKS["wall"]
 
 
 def bench_env_fn(task: str, obs_mode: str, chunk: int, image_size: int, task_info: bool = True):
@@ -89,9 +93,9 @@ class RawLoop:
     def rate(self, steps: int) -> float:
         """Control steps/s over ``steps`` steps from a fresh episode."""
         self.env.reset(seed=0)
-        start = time.perf_counter()
+        start = clock()
         self._run(steps)
-        return steps / (time.perf_counter() - start)
+        return steps / (clock() - start)
 
     def close(self) -> None:
         self.env.close()
@@ -113,9 +117,9 @@ class EnvRollout:
         td = env.reset()
         macro = max(1, steps // self.chunk)
         env.render_count = env.control_steps = 0
-        start = time.perf_counter()
+        start = clock()
         out = env.rollout(macro, break_when_any_done=False, auto_reset=False, tensordict=td)
-        seconds = time.perf_counter() - start
+        seconds = clock() - start
         resets = int(out["next", "done"][:, :-1].sum())  # auto-resets inside the rollout
         renders = (env.render_count - resets) / macro if self.obs_mode == "rgb" else 0.0
         return env.control_steps / seconds, renders
@@ -131,12 +135,12 @@ class EnvRollout:
         td = env.reset()
         macro = max(1, steps // self.chunk)
         env.control_steps = 0
-        start = time.perf_counter()
+        start = clock()
         for _ in range(macro):
             td = env._step(env.rand_action(td))
             if bool(td["done"].any()):
                 td = env.reset()
-        return env.control_steps / (time.perf_counter() - start)
+        return env.control_steps / (clock() - start)
 
     def close(self) -> None:
         self.env.close()
@@ -181,9 +185,9 @@ def null_step_seconds(like: ManiSkillEnv, macro: int, rounds: int = 5) -> float:
     times = []
     for _ in range(rounds):
         td = env.reset()
-        start = time.perf_counter()
+        start = clock()
         env.rollout(macro, break_when_any_done=False, auto_reset=False, tensordict=td)
-        times.append((time.perf_counter() - start) / macro)
+        times.append((clock() - start) / macro)
     return statistics.median(times)
 
 
@@ -270,7 +274,19 @@ def main() -> None:
     parser.add_argument("--image-size", type=int, default=64)
     parser.add_argument("--chunks", type=int, nargs="+", default=[1, 8])
     parser.add_argument("--workers", type=int, nargs="+", default=[1, 2])
+    parser.add_argument(
+        "--modes", nargs="+", default=["state", "rgb"], choices=["state", "rgb"], help="obs modes"
+    )
+    parser.add_argument(
+        "--clock",
+        choices=sorted(CLOCKS),
+        default="wall",
+        help="in-process runners' clock; 'cpu' (process CPU time) is robust to other jobs "
+        "on the same core",
+    )
     args = parser.parse_args()
+    global clock
+    clock = CLOCKS[args.clock]
     torch.set_num_threads(1)
 
     rows, spread, floors = [], [], []
@@ -278,6 +294,8 @@ def main() -> None:
         ("state", args.state_steps, args.rounds),
         ("rgb", args.rgb_steps, args.rgb_rounds),
     ):
+        if obs_mode not in args.modes:
+            continue
         raw, results = interleaved(args.task, obs_mode, args.chunks, steps, args.image_size, rounds)
         rows.append(
             (obs_mode, 1, "raw ManiSkill gym loop", raw, 1.0, "1" if obs_mode == "rgb" else "-")
@@ -308,7 +326,8 @@ def main() -> None:
             floors.append((obs_mode, results["null_s"], raw, floor))
 
     print(
-        f"\n{args.task}, {torch.get_num_threads()} torch thread(s); rates in control steps/s "
+        f"\n{args.task}, {torch.get_num_threads()} torch thread(s), {args.clock} clock; "
+        "rates in control steps/s "
         f"(medians of {args.rounds} interleaved state / {args.rgb_rounds} rgb rounds; "
         "rollout x raw = median per-round ratio, "
         "collector x raw = its rate / median raw rate)"

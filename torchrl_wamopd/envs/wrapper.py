@@ -347,14 +347,14 @@ class ManiSkillWrapper(EnvBase):
         return td
 
     def _control_step(self, action: torch.Tensor):
-        """One control step: ``(action, info, reward, success, terminated, truncated, done)``.
+        """One control step (of a clamped action): ``(action, info, reward, success, terminated, done)``.
 
-        ``success`` is this step's (not latched); ``truncated`` excludes
-        ``terminated``. The flags may be ManiSkill's own tensors or shared ones:
-        the caller writes copies of them into the output.
+        All of this step's alone (``success`` is not latched); ``done`` is
+        ``terminated`` or at the step limit. The flags may be ManiSkill's own tensors
+        or shared ones: the caller writes only copies of them into the output.
         """
         base = self._base
-        action = compat.control_step(base, action.clamp(self._abs_low, self._abs_high))
+        action = compat.control_step(base, action)
         self._tally.control_steps += 1
         info = base.get_info()
         reward = base.get_reward(obs=None, action=action, info=info)
@@ -367,9 +367,9 @@ class ManiSkillWrapper(EnvBase):
         else:
             terminated = success if fail is None else success | fail
         if self.max_episode_steps is None:
-            return action, info, reward, success, terminated, self._false, terminated
+            return action, info, reward, success, terminated, terminated
         done = terminated | (base.elapsed_steps >= self.max_episode_steps)
-        return action, info, reward, success, terminated, done ^ terminated, done
+        return action, info, reward, success, terminated, done
 
     # ------------------------------------------------------------ EnvBase API
     def _set_seed(self, seed: int | None) -> None:
@@ -414,10 +414,11 @@ class ManiSkillWrapper(EnvBase):
             start_q = base.agent.robot.get_qpos()[:, self._arm_joints]
             actions = actions.clone()
             actions[..., self._arm_slice] += start_q if H == 1 else start_q.unsqueeze(1)
+        actions = actions.clamp(self._abs_low, self._abs_high)  # (the whole chunk at once)
         latch = self._success  # (updated in place: no Module attribute write)
         # Sub-step 0: every env of the batch is active, nothing to mask.
         first = actions if H == 1 else actions[:, 0]
-        held, info, reward, success, terminated, truncated, done = self._control_step(first)
+        held, info, reward, success, terminated, done = self._control_step(first)
         latch.bitwise_or_(success)
         for h in range(1, H):
             active, a = None, actions[:, h]
@@ -426,14 +427,14 @@ class ManiSkillWrapper(EnvBase):
                     break  # every episode of the batch ended inside the chunk
                 active = ~done  # finished envs of a batch hold their last action
                 a = torch.where(active.unsqueeze(-1), a, held)
-            held, info, r, success, term, trunc, _ = self._control_step(a)
+            held, info, r, success, term, done_h = self._control_step(a)
             if active is not None:
                 r, success = torch.where(active, r, 0.0), success & active
-                term, trunc = term & active, trunc & active
+                term, done_h = term & active, done_h & active
             reward = reward + r
             latch.bitwise_or_(success)
-            terminated, truncated = terminated | term, truncated | trunc
-            done = terminated | truncated
+            terminated, done = terminated | term, done | done_h
+        truncated = done ^ terminated  # ended, not by termination: the step limit
         data = self._observe(info)
         # one fresh tensor for the four flags, one view each (stored transitions keep them)
         flags = torch.stack((done, terminated, truncated, latch)).unsqueeze(-1)
