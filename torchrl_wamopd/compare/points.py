@@ -206,6 +206,7 @@ class _StudentPPOPoints(_PointLoop):
             out_dir=run_dir,
             resume=resume,
             progress=cmp.progress,
+            budget_unit="macro_steps",  # the config's budgets: one OPD round of contexts
         )
         steps = int(summary["frames"]) * cmp.chunk  # macro-steps -> control steps
         rec = {

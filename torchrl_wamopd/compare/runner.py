@@ -37,18 +37,6 @@ _FREE = ("methods", "num_threads")
 
 
 @contextlib.contextmanager
-def _threads(n: int | None):
-    """Sets torch's intra-op thread count for the block (``None``: leave it), then restores it."""
-    previous = torch.get_num_threads()
-    if n is not None:
-        torch.set_num_threads(int(n))
-    try:
-        yield
-    finally:
-        torch.set_num_threads(previous)
-
-
-@contextlib.contextmanager
 def _renderer_kept_alive(task: str):
     """Hold one small rgb env open for the block.
 
@@ -246,10 +234,11 @@ def run_comparison(
     """
     from tqdm.auto import tqdm
 
+    from torchrl_wamopd.baselines.ppo_parts import num_threads
     from torchrl_wamopd.modules import WAMPolicy
 
     t_start = time.time()
-    with _threads(config.num_threads), contextlib.ExitStack() as stack:
+    with num_threads(config.num_threads), contextlib.ExitStack() as stack:
         cmp = _Comparison(config, out_dir, progress)
         c = cmp.config
         keys = cmp.expected_keys()
