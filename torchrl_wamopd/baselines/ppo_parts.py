@@ -33,7 +33,14 @@ from torchrl.weight_update import SharedMemWeightSyncScheme
 
 from torchrl_wamopd.utils.checks import check_float
 
-__all__ = ["PPOStepper", "SnapshotKeys", "evaluate_policy", "make_collector", "ppo_update"]
+__all__ = [
+    "PPOStepper",
+    "SnapshotKeys",
+    "evaluate_policy",
+    "make_collector",
+    "num_threads",
+    "ppo_update",
+]
 
 SUCCESS_KEY = ("info", "success")
 REWARD_MODES = {"dense": "normalized_dense", "sparse": "sparse"}
