@@ -80,14 +80,28 @@ def require_ray(feature: str = "this feature") -> Any:
     return ray
 
 
-def _use_loopback(ray: Any) -> None:
+@contextlib.contextmanager
+def _loopback() -> Iterator[None]:
+    """Ray's loopback switch on while the cluster starts (its processes keep it), then off.
+
+    Left on, it would also send a later ``ray.init(address=...)`` to a real cluster
+    through the loopback address.
+    """
     if _LOOPBACK_SWITCH in os.environ:  # the user chose
+        yield
         return
-    os.environ[_LOOPBACK_SWITCH] = "0"  # read by the processes the cluster starts
-    # ... and by this process, whose ``ray`` was imported already (torchrl imports it)
+    # read by the processes the cluster starts, and by this process's ``ray``, which
+    # was imported already (torchrl imports it)
     from ray._private import ray_constants
 
+    before = ray_constants.ENABLE_RAY_CLUSTER
+    os.environ[_LOOPBACK_SWITCH] = "0"
     ray_constants.ENABLE_RAY_CLUSTER = False
+    try:
+        yield
+    finally:
+        os.environ.pop(_LOOPBACK_SWITCH, None)
+        ray_constants.ENABLE_RAY_CLUSTER = before
 
 
 def init_ray(
@@ -121,8 +135,8 @@ def init_ray(
         raise ValueError(f"init_ray num_cpus must be None or an int >= 1, got {num_cpus!r}")
     os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
     kwargs: dict[str, Any] = {"include_dashboard": False, "log_to_driver": log_to_driver}
-    if ray_init_kwargs.get("address") is None:  # a local cluster
-        _use_loopback(ray)
+    local = ray_init_kwargs.get("address") is None
+    if local:
         kwargs["_node_ip_address"] = "127.0.0.1"
         if num_cpus is not None:
             kwargs["num_cpus"] = int(num_cpus)
@@ -132,7 +146,8 @@ def init_ray(
         runtime_env["env_vars"] = {**env_vars, **dict(runtime_env.get("env_vars", {}))}
         kwargs["runtime_env"] = runtime_env
     kwargs.update(ray_init_kwargs)
-    ray.init(**kwargs)
+    with _loopback() if local else contextlib.nullcontext():
+        ray.init(**kwargs)
     return True
 
 
