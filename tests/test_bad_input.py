@@ -475,9 +475,11 @@ def test_cli_config_file_wins_over_flags_not_given(tmp_path):
     # a flag given on the command line still wins, even at its default value
     cfg = _resolved(["opd", "--config", str(path), "--task", "PushCube-v1", "--out", "x"])
     assert (cfg["task"], cfg["mode"]) == ("PushCube-v1", "iterative")
-    # without a file the flags' defaults apply, as before
+    # without a file the flags' defaults and the default recipe (iterative) apply
     cfg = _resolved(["opd", "--out", "x"])
-    assert (cfg["task"], cfg["mode"]) == ("PushCube-v1", "fixed_package")
+    assert (cfg["task"], cfg["mode"], cfg["rounds"]) == ("PushCube-v1", "iterative", 3)
+    cfg = _resolved(["opd", "--out", "x", "--recipe", "paper"])
+    assert (cfg["mode"], cfg["rounds"], cfg["contexts"]) == ("fixed_package", 1, 160)
 
 
 def test_cli_ppo_config_file(tmp_path):

@@ -21,8 +21,8 @@ Examples:
     >>> from torchrl_wamopd.cli import build_parser
     >>> build_parser().parse_args(["smoke", "--out", "/tmp/x"]).command
     'smoke'
-    >>> build_parser().parse_args(["opd", "--task", "PushCube-v1", "--out", "/tmp/o"]).mode
-    'fixed_package'
+    >>> build_parser().parse_args(["opd", "--task", "PushCube-v1", "--out", "/tmp/o"]).recipe
+    'scaled_iter'
 """
 
 from __future__ import annotations
@@ -289,14 +289,15 @@ _OPD_FLAGS = {
 
 
 def _add_opd_flags(p: argparse.ArgumentParser) -> None:
-    from torchrl_wamopd.trainers.config import OPD_RECIPES
+    from torchrl_wamopd.trainers.config import DEFAULT_RECIPE, OPD_RECIPES
 
     p.add_argument("--task", default="PushCube-v1")
     p.add_argument("--config", default=None, help="OPDConfig JSON")
-    p.add_argument("--recipe", default="paper", choices=sorted(OPD_RECIPES),
-                   help="named OPD recipe under --config and the flags (default: paper)")  # fmt: skip
+    p.add_argument("--recipe", default=DEFAULT_RECIPE, choices=sorted(OPD_RECIPES),
+                   help=f"named OPD recipe under --config and the flags (default: {DEFAULT_RECIPE})")  # fmt: skip
     p.add_argument("--release", default=None, help="release folder (default: the packaged one)")
-    p.add_argument("--mode", default="fixed_package", choices=["fixed_package", "iterative"])
+    p.add_argument("--mode", default=None, choices=["fixed_package", "iterative"],
+                   help="OPD mode (default: the recipe's)")  # fmt: skip
     p.add_argument("--trajectories", type=int, default=None)
     p.add_argument("--contexts", type=int, default=None)
     p.add_argument("--epochs", type=int, default=None)
@@ -379,8 +380,9 @@ def _cmd_quickstart(args) -> int:
     from torchrl_wamopd.trainers.config import OPD_RECIPES
     from torchrl_wamopd.workflows import quickstart
 
-    modes = ["fixed_package", "iterative"] if args.mode == "both" else [args.mode]
     overrides = dict(OPD_RECIPES[args.recipe])
+    mode = args.mode or overrides.get("mode", "fixed_package")  # the recipe's, unless passed
+    modes = ["fixed_package", "iterative"] if mode == "both" else [mode]
     for flag, field in (("contexts", "contexts"), ("trajectories", "num_trajectories"),
                         ("epochs", "epochs")):  # fmt: skip
         if getattr(args, flag) is not None:
@@ -402,6 +404,11 @@ def _cmd_quickstart(args) -> int:
     )
     print((out / "report" / "paired.md").read_text())
     print("gap recovery:", json.dumps(summary["gap_recovery"]))
+    for name, d in summary["disagreement"].items():
+        if d is not None:
+            print(f"{name}: on-policy action disagreement on the screening roll-outs "
+                  f"{d['action_before']:.4g} (released) -> {d['action_after']:.4g} "
+                  f"(iteration {d['iteration']}, {d['action_ratio']:.2f}x)")  # fmt: skip
     print(f"report: {out / 'report'}  (paired.md, paired.json, paired.png, plan_strips/)")
     print(f"wall time: {summary['wall_s']} s")
     return 0
@@ -569,8 +576,8 @@ def resolve_config(args: argparse.Namespace) -> dict:
     Examples:
         >>> args = build_parser().parse_args(["opd", "--out", "/tmp/o", "--epochs", "2"])
         >>> cfg = resolve_config(args)
-        >>> cfg["task"], cfg["mode"], cfg["epochs"]
-        ('PushCube-v1', 'fixed_package', 2)
+        >>> cfg["task"], cfg["mode"], cfg["epochs"]  # the default recipe is iterative
+        ('PushCube-v1', 'iterative', 2)
     """
     return _as_json(_RESOLVERS[args.command](args))
 
@@ -578,7 +585,7 @@ def resolve_config(args: argparse.Namespace) -> dict:
 # ---------------------------------------------------------------------- parser
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of ``wamopd`` (one sub-parser per sub-command)."""
-    from torchrl_wamopd.trainers.config import OPD_RECIPES
+    from torchrl_wamopd.trainers.config import DEFAULT_RECIPE, OPD_RECIPES
 
     parser = argparse.ArgumentParser(prog="wamopd", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True)
@@ -644,13 +651,12 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("quickstart", help="released pair -> OPD -> paired evaluation -> report")
     p.add_argument("--task", default="PushCube-v1")
     p.add_argument("--release", default=None)
-    p.add_argument(
-        "--mode", default="fixed_package", choices=["fixed_package", "iterative", "both"]
-    )
+    p.add_argument("--mode", default=None, choices=["fixed_package", "iterative", "both"],
+                   help="OPD mode (default: the recipe's)")  # fmt: skip
     p.add_argument("--seeds", type=int, default=10, help="held-out scene seeds (x banks)")
     p.add_argument("--banks", type=int, nargs="+", default=[0, 1])
-    p.add_argument("--recipe", default="paper", choices=sorted(OPD_RECIPES),
-                   help="named OPD recipe (default: paper)")  # fmt: skip
+    p.add_argument("--recipe", default=DEFAULT_RECIPE, choices=sorted(OPD_RECIPES),
+                   help=f"named OPD recipe (default: {DEFAULT_RECIPE})")  # fmt: skip
     p.add_argument("--contexts", type=int, default=None)
     p.add_argument("--trajectories", type=int, default=None)
     p.add_argument("--epochs", type=int, default=None)

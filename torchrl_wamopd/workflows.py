@@ -85,6 +85,27 @@ def opd_from_release(
     return trainer.student, summary
 
 
+def disagreement_before_after(selection: dict) -> dict | None:
+    """Screening on-policy disagreement of the released (before) and selected (after) student.
+
+    ``selection`` is what :meth:`OPDTrainer.train` returns; ``None`` without screening.
+
+    Examples:
+        >>> disagreement_before_after({"before": {"action_disagreement": 0.02,
+        ...     "plan_disagreement": 0.5}, "selected": {"action_disagreement": 0.01,
+        ...     "plan_disagreement": 0.4, "iteration": 3}})["action_ratio"]
+        0.5
+    """
+    before, after = selection.get("before"), selection.get("selected")
+    if not before or not after or before.get("action_disagreement") is None:
+        return None
+    out = {"iteration": after["iteration"]}
+    for k in ("action", "plan"):
+        b, a = before[f"{k}_disagreement"], after[f"{k}_disagreement"]
+        out |= {f"{k}_before": b, f"{k}_after": a, f"{k}_ratio": a / b if b else None}
+    return out
+
+
 def gap_recovery(teacher: float, student: float, opd: float) -> float | None:
     """``(OPD - student) / (teacher - student)``; ``None`` when there is no gap.
 
@@ -211,6 +232,16 @@ def opd_trajectories(horizon: int, *, contexts: int | None = None) -> dict:
     return {"num_trajectories": n, "contexts": n * int(horizon)}
 
 
+#: OPDConfig fields that only an iterative run has.
+_ITERATIVE_FIELDS = ("rounds", "aggregate", "beta_schedule", "beta0", "beta_decay")
+
+
+def _mode_overrides(overrides: dict, mode: str) -> dict:
+    """A recipe's fields for ``mode``: its own mode dropped, iterative fields only if iterative."""
+    drop = ("task", "mode") + (_ITERATIVE_FIELDS if mode == "fixed_package" else ())
+    return {k: v for k, v in overrides.items() if k not in drop}
+
+
 def quickstart(
     task: str = "PushCube-v1",
     *,
@@ -224,7 +255,11 @@ def quickstart(
     progress: bool = True,
     workers: int = 1,
 ) -> dict:
-    """Load the released pair, run OPD (paper recipe), evaluate exactly paired, write a report.
+    """Load the released pair, run OPD, evaluate exactly paired, write a report.
+
+    ``opd_overrides`` are :class:`OPDConfig` fields (the CLI passes its ``--recipe``,
+    by default :data:`~torchrl_wamopd.trainers.config.DEFAULT_RECIPE`); with one mode the
+    adapted model is called ``"opd"``, with both ``"opd"`` and ``"opd_iterative"``.
 
     ``max_macro_steps`` (``None``: the release's horizon, :func:`release_horizon`) is the
     evaluation episode length; OPD trajectories have the same length, so when it is
@@ -251,10 +286,10 @@ def quickstart(
     models: dict[str, WorldActionModel] = {"teacher": teacher, "released": student}
     opd_summaries = {}
     for mode in modes:
-        cfg = OPDConfig(task=task, mode=mode, **overrides)
+        cfg = OPDConfig(**_mode_overrides(overrides, mode), task=task, mode=mode)
         if mode == "iterative" and "rounds" not in overrides:
             cfg = replace(cfg, rounds=3, epochs=1, beta_schedule="linear", beta0=0.5)
-        name = "opd" if mode == "fixed_package" else "opd_iterative"
+        name = "opd" if len(modes) == 1 or mode == "fixed_package" else "opd_iterative"
         adapted, summary = opd_from_release(
             cfg, out_dir=out / name, release_path=release_path, progress=progress
         )
@@ -285,6 +320,9 @@ def quickstart(
             name: gap_recovery(rates["teacher"], rates["released"], rates[name])
             for name in models
             if name.startswith("opd")
+        },
+        "disagreement": {
+            name: disagreement_before_after(sel) for name, sel in opd_summaries.items()
         },
         "opd": opd_summaries,
         "release_card": card.get("screening"),

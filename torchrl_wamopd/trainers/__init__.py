@@ -1,11 +1,18 @@
 """torchrl_wamopd.trainers: the OPD trainer (TorchRL Trainer + hooks) and the release pipeline."""
 
-from torchrl_wamopd.trainers.config import OPD_RECIPES, OPDConfig, beta_at, opd_recipe
+from torchrl_wamopd.trainers.config import (
+    DEFAULT_RECIPE,
+    OPD_RECIPES,
+    OPDConfig,
+    beta_at,
+    opd_recipe,
+)
 from torchrl_wamopd.trainers.mixing import BetaMixingPolicy
 from torchrl_wamopd.trainers.opd import OPDOptimizationStepper, OPDTrainer, make_logger
 from torchrl_wamopd.trainers.release import ReleaseConfig, load_released, release
 
 __all__ = [
+    "DEFAULT_RECIPE",
     "OPD_RECIPES",
     "BetaMixingPolicy",
     "OPDConfig",

@@ -19,7 +19,7 @@ from torchrl_wamopd.utils.checks import (
 )
 from torchrl_wamopd.utils.io import atomic_write_json, read_json
 
-__all__ = ["JsonConfig", "OPDConfig", "beta_at"]
+__all__ = ["DEFAULT_RECIPE", "OPD_RECIPES", "JsonConfig", "OPDConfig", "beta_at", "opd_recipe"]
 
 _MODES = ("fixed_package", "iterative")
 _BETA = ("none", "constant", "linear", "exponential")
@@ -262,16 +262,37 @@ class OPDConfig(JsonConfig):
 
 
 #: Named OPD recipes: ``OPDConfig`` fields that differ from its defaults (the paper's).
-#: ``"scaled"`` is sized for this project's small WAMs, where the paper's 160 contexts
-#: at lr 2e-5 move the adapters by 0.4 % of the weight norm: 480 contexts, lr 3e-4,
-#: 3 epochs = 360 steps. On the packaged PullCube-v1 pair it gained +12.5, +3.8 and
-#: +15.6 pp over the released student on 160 held-out units (training seeds 0, 1, 2;
-#: docs/experiments.md). Those held-out numbers cannot choose a default, so the
-#: default stays ``"paper"``.
+#:
+#: * ``"paper"``: the paper's 160 contexts, lr 2e-5, 3 epochs = 120 steps. On this
+#:   project's small WAMs it moves the adapters by 0.4 % of the weight norm.
+#: * ``"scaled"``: 480 contexts, lr 3e-4, 3 epochs = 360 steps.
+#: * ``"scaled_shared"`` / ``"scaled_action"``: ``scaled`` with shared label noise / the
+#:   action term only.
+#: * ``"scaled_iter"``: iterative aggregate, 3 rounds x 160 contexts (the same 480
+#:   collected contexts as ``scaled``), lr 3e-4, 3 epochs per round.
+#:
+#: :data:`DEFAULT_RECIPE` is the one a predeclared protocol chose on screening seeds
+#: only (experiments/PullCube-v1/opd_default/PROTOCOL.md): the lowest mean on-policy
+#: action disagreement over 3 training seeds on the packaged PullCube-v1 pair.
 OPD_RECIPES: dict[str, dict] = {
     "paper": {},
     "scaled": {"contexts": 480, "num_trajectories": 24, "lr": 3e-4},
+    "scaled_shared": {"contexts": 480, "num_trajectories": 24, "lr": 3e-4, "label_noise": "shared"},
+    "scaled_action": {"contexts": 480, "num_trajectories": 24, "lr": 3e-4, "action_only": True},
+    "scaled_iter": {
+        "mode": "iterative",
+        "rounds": 3,
+        "contexts": 160,
+        "num_trajectories": 8,
+        "lr": 3e-4,
+        "aggregate": True,
+        "epochs": 3,
+    },  # fmt: skip
 }
+
+#: The recipe ``wamopd opd`` and ``wamopd quickstart`` run unless ``--recipe`` says
+#: otherwise (``OPDConfig()`` itself stays the paper's recipe).
+DEFAULT_RECIPE = "scaled_iter"
 
 
 def opd_recipe(name: str, **overrides) -> OPDConfig:
@@ -282,10 +303,12 @@ def opd_recipe(name: str, **overrides) -> OPDConfig:
         360
         >>> opd_recipe("paper").total_optim_steps
         120
+        >>> opd_recipe(DEFAULT_RECIPE).mode, opd_recipe(DEFAULT_RECIPE).rounds
+        ('iterative', 3)
         >>> opd_recipe("fast")
         Traceback (most recent call last):
         ...
-        ValueError: unknown OPD recipe 'fast'; choose one of ['paper', 'scaled']
+        ValueError: unknown OPD recipe 'fast'; choose one of ['paper', 'scaled', 'scaled_action', 'scaled_iter', 'scaled_shared']
     """
     if name not in OPD_RECIPES:
         raise ValueError(f"unknown OPD recipe {name!r}; choose one of {sorted(OPD_RECIPES)}")

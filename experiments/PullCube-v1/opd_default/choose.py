@@ -1,0 +1,79 @@
+"""Apply PROTOCOL.md's recipe rule to the finished runs under runs/opd_default/.
+
+Usage: .venv/bin/python experiments/PullCube-v1/opd_default/choose.py
+Writes choice.json and choice.md next to this file.
+"""
+
+import json
+import statistics
+from pathlib import Path
+
+HERE = Path(__file__).parent
+RUNS = HERE.parents[2] / "runs" / "opd_default"
+CANDIDATES = ["paper", "scaled", "scaled_shared", "scaled_action", "scaled_iter"]
+BAND = 0.05
+
+
+def main() -> None:
+    per = {}
+    for c in CANDIDATES:
+        for s in (0, 1, 2):
+            f = RUNS / f"{c}_s{s}" / "selected" / "selection.json"
+            if (RUNS / f"{c}_s{s}" / ".done").exists() and f.exists():
+                sel = json.loads(f.read_text())
+                per.setdefault(c, {})[s] = sel
+    seeds = sorted(set.intersection(*(set(per.get(c, {})) for c in CANDIDATES)))
+    if not seeds:
+        raise SystemExit("no training seed is complete for every candidate yet")
+    rows, before = [], None
+    for c in CANDIDATES:
+        sels = [per[c][s] for s in seeds]
+        before = before or sels[0]["before"]
+        d = [x["selected"]["action_disagreement"] for x in sels]
+        p = [x["selected"]["plan_disagreement"] for x in sels]
+        succ = [x["selected"]["success"] for x in sels]
+        rows.append({
+            "candidate": c,
+            "seeds": seeds,
+            "selected_iteration": [x["selected"]["iteration"] for x in sels],
+            "action_disagreement": d,
+            "mean_action_disagreement": statistics.mean(d),
+            "plan_disagreement": p,
+            "screening_success": succ,
+            "mean_screening_success": statistics.mean(succ),
+            "wall_s": [x["selected"]["wall_s"] for x in sels],
+        })
+    best = min(r["mean_action_disagreement"] for r in rows)
+    tied = [r for r in rows if r["mean_action_disagreement"] <= best * (1 + BAND)]
+    order = sorted(tied, key=lambda r: (-r["mean_screening_success"], r["mean_action_disagreement"]))
+    winner = order[0]["candidate"]
+    out = {"seeds": seeds, "before": {k: before[k] for k in ("action_disagreement",
+           "plan_disagreement", "success")}, "rows": rows,
+           "tied": [r["candidate"] for r in tied], "winner": winner}  # fmt: skip
+    (HERE / "choice.json").write_text(json.dumps(out, indent=1))
+    b = out["before"]
+    lines = [
+        f"Training seeds used: {seeds}. Released student on the same screening units: action "
+        f"disagreement {b['action_disagreement']:.4f}, plan {b['plan_disagreement']:.4f}, "
+        f"success {100 * b['success']:.0f} % (20 units).",
+        "",
+        "| candidate | selected iteration per seed | action disagreement per seed | mean | vs released "
+        "| screening success per seed (20 units) | mean |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for r in rows:
+        lines.append(
+            f"| {r['candidate']} | {r['selected_iteration']} | "
+            + ", ".join(f"{x:.4f}" for x in r["action_disagreement"])
+            + f" | {r['mean_action_disagreement']:.4f} | "
+            f"{r['mean_action_disagreement'] / b['action_disagreement']:.2f}x | "
+            + ", ".join(f"{100 * x:.0f} %" for x in r["screening_success"])
+            + f" | {100 * r['mean_screening_success']:.1f} % |"
+        )
+    lines += ["", f"Tie band (5 % of the lowest mean): {out['tied']}. Winner: **{winner}**."]
+    (HERE / "choice.md").write_text("\n".join(lines) + "\n")
+    print("\n".join(lines))
+
+
+if __name__ == "__main__":
+    main()

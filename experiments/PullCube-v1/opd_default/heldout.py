@@ -1,0 +1,57 @@
+"""Held-out evaluation of PROTOCOL.md: a recipe's three selected checkpoints on 160 units.
+
+Usage:
+    .venv/bin/python experiments/PullCube-v1/opd_default/heldout.py --task PullCube-v1 \
+        --recipe scaled_iter --runs runs/opd_default --out runs/opd_default/heldout_PullCube \
+        [--no-teacher] [--workers 2]
+
+Seeds 1000000-1000079 x banks 0, 1; the released student is always evaluated (its
+outcomes check the reuse of stored teacher outcomes, see analyse.py).
+"""
+
+import argparse
+from pathlib import Path
+
+import torch
+
+from torchrl_wamopd.releases import Release
+from torchrl_wamopd.utils.checks import HELD_OUT_SEEDS
+from torchrl_wamopd.workflows import evaluate_models, load_adapted
+
+
+def main() -> None:
+    p = argparse.ArgumentParser()
+    p.add_argument("--task", required=True)
+    p.add_argument("--recipe", required=True)
+    p.add_argument("--runs", required=True, help="folder with <recipe>_s<seed>/selected/")
+    p.add_argument("--out", required=True)
+    p.add_argument("--seeds", type=int, default=80)
+    p.add_argument("--train-seeds", type=int, nargs="+", default=[0, 1, 2])
+    p.add_argument("--no-teacher", action="store_true")
+    p.add_argument("--workers", type=int, default=2)
+    a = p.parse_args()
+    torch.set_num_threads(1)
+    rel = Release.load(a.task)
+    models = {} if a.no_teacher else {"teacher": rel.teacher}
+    models["released"] = rel.student
+    for s in a.train_seeds:
+        path = Path(a.runs) / f"{a.recipe}_s{s}" / "selected" / "adapters.safetensors"
+        models[f"{a.recipe}_s{s}"] = load_adapted(a.task, path)
+    first = HELD_OUT_SEEDS.start
+    evaluate_models(
+        a.task,
+        models,
+        rel.codec,
+        seeds=range(first, first + a.seeds),
+        banks=(0, 1),
+        out_dir=a.out,
+        max_macro_steps=rel.horizon,
+        reference="released",
+        teacher=rel.teacher,
+        plan_policy=f"{a.recipe}_s{a.train_seeds[0]}",
+        workers=a.workers,
+    )
+
+
+if __name__ == "__main__":
+    main()
