@@ -104,12 +104,13 @@ def resolve_backends(
     cuda = torch.cuda.is_available()
     if sim_backend == "auto":
         sim_backend = "physx_cuda" if num_envs > 1 else "physx_cpu"
-    if sim_backend in _GPU_SIM and not cuda:
+    gpu_sim = sim_backend.split(":")[0] in _GPU_SIM  # ("physx_cuda:1": a device index)
+    if gpu_sim and not cuda:
         raise ValueError(
             f"num_envs={num_envs} / sim_backend={sim_backend!r} needs CUDA (ManiSkill's GPU sim); "
             "on CPU use num_envs=1 and several processes (make_collector(num_workers=...))"
         )
-    if sim_backend not in _GPU_SIM and num_envs > 1:
+    if not gpu_sim and num_envs > 1:
         raise ValueError(
             f"sim_backend={sim_backend!r} runs one env per process (ManiSkill's CPU sim), "
             f"got num_envs={num_envs}; use sim_backend='physx_cuda' or several processes "

@@ -29,6 +29,7 @@ __all__ = [
     "check_wrappable",
     "control_step",
     "cpu_positions",
+    "maniskill_base",
     "maniskill_version",
     "obs_state_dict",
     "repair_stick_planner",
@@ -116,6 +117,26 @@ def check_wrappable(base) -> None:
             f"{type(base).__name__} (mani_skill {maniskill_version()}) has no _elapsed_steps "
             "step counter, which the wrapper advances as BaseEnv.step does"
         )
+
+
+def maniskill_base(env):
+    """The ManiSkill ``BaseEnv`` under ``env`` (a TorchRL env, ``TransformedEnv``
+    layers included, a gym wrapper or the ``BaseEnv`` itself), or ``None``.
+
+    Examples:
+        >>> from torchrl_wamopd.envs import ManiSkillEnv
+        >>> env = ManiSkillEnv("PushCube-v1")
+        >>> maniskill_base(env) is env.unwrapped, maniskill_base(object())
+        (True, None)
+        >>> env.close()
+    """
+    from mani_skill.envs.sapien_env import BaseEnv
+
+    for obj in (env, getattr(env, "base_env", None)):
+        inner = getattr(obj, "unwrapped", obj) if obj is not None else None
+        if isinstance(inner, BaseEnv):
+            return inner
+    return None
 
 
 def control_step(base, action):

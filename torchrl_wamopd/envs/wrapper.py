@@ -29,6 +29,14 @@ from torchrl_wamopd.utils.checks import check_seed
 __all__ = ["ManiSkillWrapper"]
 
 
+def _ordinal(device) -> torch.device:
+    """``device`` with its index: tensors made on ``"cuda"`` live on ``"cuda:<current>"``."""
+    device = torch.device(device)
+    if device.type == "cuda" and device.index is None:
+        return torch.device("cuda", torch.cuda.current_device())
+    return device
+
+
 class _Tally:
     """A wrapper's counters, outside ``nn.Module.__setattr__`` (each write on a Module costs checks)."""
 
@@ -118,11 +126,8 @@ class ManiSkillWrapper(EnvBase):
             raise ValueError(
                 f"relative_actions=True needs control_mode='pd_joint_pos', got {base.control_mode!r}"
             )
-        ms_device = torch.device(str(base.device))
-        if device is not None:
-            device = torch.device(device)
-            if device.type == ms_device.type and device.index is None:
-                device = ms_device  # "cuda" is ManiSkill's "cuda:0": no copy per step
+        ms_device = _ordinal(base.device)  # (ManiSkill's GPU device is "cuda", no index)
+        device = None if device is None else _ordinal(device)  # as EnvBase makes it
         super().__init__(
             device=ms_device if device is None else device, batch_size=torch.Size([base.num_envs])
         )
