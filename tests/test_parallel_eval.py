@@ -211,13 +211,11 @@ def test_fresh_scene_makes_episodes_independent_of_env_history():
     """
     from torchrl_wamopd.evaluation.runner import UnitRunner
     from torchrl_wamopd.modules import WAMPolicy
-    from torchrl_wamopd.trainers import load_released
-    from torchrl_wamopd.transforms import make_wam_env
+    from torchrl_wamopd.releases import Release
 
-    student, _, codec, _ = load_released("PushCube-v1")
-
-    def env_fn():
-        return make_wam_env("PushCube-v1", codec=codec, config=student.config, max_macro_steps=8)
+    release = Release.load("PushCube-v1")
+    student = release.student
+    env_fn = release.env_fn(max_macro_steps=8)
 
     def returns(fresh):
         r = UnitRunner({"s": WAMPolicy(student)}, {"T": env_fn}, max_macro_steps=8,

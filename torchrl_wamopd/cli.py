@@ -30,34 +30,33 @@ from __future__ import annotations
 import argparse
 import json
 import sys
-import time
 from pathlib import Path
 
+from torchrl_wamopd.cli_commands import (
+    _NOT_CONFIG,
+    _check_banks,
+    _check_max_macro_steps,
+    _cmd_compare,
+    _cmd_demos,
+    _cmd_distill_student,
+    _cmd_eval,
+    _cmd_opd,
+    _cmd_ppo,
+    _cmd_ppo_student,
+    _cmd_quickstart,
+    _cmd_release,
+    _cmd_smoke,
+    _cmd_train_codec,
+    _cmd_train_teacher,
+    _opd_config,
+    _print,
+    _release_config,
+)
 from torchrl_wamopd.utils.checks import check_int, check_seed, check_seeds
-from torchrl_wamopd.utils.cliargs import explicit_dests, layered_config
-from torchrl_wamopd.utils.io import atomic_write_json, read_json
+from torchrl_wamopd.utils.cliargs import explicit_dests
+from torchrl_wamopd.utils.io import read_json
 
 # ---------------------------------------------------------------------- helpers
-#: ``args`` entries that are not part of a command's config (run control, plumbing).
-_NOT_CONFIG = ("command", "func", "resolve", "config", "out", "resume", "overwrite",
-               "print_config", "no_progress", "argv", "workers", "video")  # fmt: skip
-
-
-def _write_config(out: Path, args: argparse.Namespace, **extra) -> None:
-    """``command.json`` (atomically): the flags, the resolved config and ``argv``."""
-    data = {k: v for k, v in vars(args).items() if k not in ("func", "resolve")}
-    data = {k: v for k, v in data.items() if not k.startswith("_")}
-    data.update(extra)
-    data["argv"] = sys.argv
-    resolved = getattr(args, "_resolved", None)
-    if resolved is not None:
-        data["resolved_config"] = resolved
-    atomic_write_json(out / "command.json", data, default=str)
-
-
-def _dataclass_from(cls, args: argparse.Namespace, names: dict[str, str]):
-    """Build ``cls`` from flag defaults < ``--config`` JSON < the flags the user passed."""
-    return layered_config(cls, args, names)
 
 
 def _as_json(obj):
@@ -119,144 +118,10 @@ def _guard_out(args: argparse.Namespace, resolved: dict) -> None:
     )
 
 
-def _print(obj) -> None:
-    print(json.dumps(obj, indent=2, default=str))
-
-
 # ---------------------------------------------------------------------- smoke
-def _cmd_smoke(args: argparse.Namespace) -> int:
-    """Build a ManiSkill task with CPU rendering, roll it out and save a frame."""
-    import gymnasium as gym
-    import mani_skill.envs  # noqa: F401  (registers the tasks)
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    import torch
-
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    t0 = time.time()
-    env = gym.make(
-        args.task,
-        obs_mode="rgb",
-        render_backend="cpu",
-        sensor_configs=dict(width=args.image_size, height=args.image_size),
-    )
-    obs, _ = env.reset(seed=args.seed)
-    gen = torch.Generator().manual_seed(args.seed)
-    low = torch.as_tensor(env.action_space.low)
-    high = torch.as_tensor(env.action_space.high)
-    total_reward = 0.0
-    for _ in range(args.steps):
-        action = low + (high - low) * torch.rand(low.shape, generator=gen)
-        obs, reward, terminated, truncated, info = env.step(action)
-        total_reward += float(reward.sum())
-    frame = obs["sensor_data"]["base_camera"]["rgb"][0].cpu().numpy()
-    env.close()
-    path = out / "frame.png"
-    plt.imsave(path, frame)
-    summary = {
-        "task": args.task,
-        "steps": args.steps,
-        "seed": args.seed,
-        "return": total_reward,
-        "success": bool(info["success"].any()),
-        "frame": str(path),
-        "frame_shape": list(frame.shape),
-        "frame_std": float(frame.std()),
-        "wall_s": round(time.time() - t0, 2),
-    }
-    (out / "summary.json").write_text(json.dumps(summary, indent=2))
-    _print(summary)
-    return 0
 
 
 # ---------------------------------------------------------------------- release stages
-_RELEASE_FLAGS = {
-    "task": "task",
-    "num_demos": "num_demos",
-    "teacher_steps": "teacher_steps",
-    "student_steps": "student_steps",
-    "seed": "seed",
-}
-
-
-def _release_config(args):
-    from torchrl_wamopd.trainers.release import ReleaseConfig
-
-    return _dataclass_from(ReleaseConfig, args, _RELEASE_FLAGS)
-
-
-def _cmd_demos(args) -> int:
-    from torchrl_wamopd.envs.demos import generate_demos, read_demo_metadata
-
-    cfg = _release_config(args)
-    out = Path(args.out)
-    generate_demos(
-        cfg.task,
-        cfg.num_demos,
-        out_dir=out,
-        action_chunk=cfg.action_chunk,
-        image_size=cfg.image_size,
-        seed=cfg.demo_seed,
-    )
-    _print(read_demo_metadata(out))
-    return 0
-
-
-def _cmd_train_codec(args) -> int:
-    from torchrl_wamopd.trainers.release import load_demo_data, train_codec
-
-    cfg = _release_config(args)
-    out = Path(args.out)
-    _write_config(out, args, release_config=cfg.to_dict())
-    demos, _ = load_demo_data(cfg, args.demos)
-    codec, curve = train_codec(cfg, demos)
-    codec.save_pretrained(out / "codec")
-    _print({"codec": str(out / "codec"), "mse_per_epoch": curve})
-    return 0
-
-
-def _cmd_train_teacher(args) -> int:
-    from torchrl_wamopd.models import FrameAutoencoder
-    from torchrl_wamopd.trainers.release import demo_contexts, load_demo_data, train_teacher
-
-    cfg = _release_config(args)
-    out = Path(args.out)
-    _write_config(out, args, release_config=cfg.to_dict())
-    demos, _ = load_demo_data(cfg, args.demos)
-    codec = FrameAutoencoder.from_pretrained(args.codec)
-    teacher, curve = train_teacher(cfg, demo_contexts(cfg, demos, codec))
-    teacher.save_pretrained(out / "teacher")
-    _print({"teacher": str(out / "teacher"), "final_loss": sum(curve[-100:]) / len(curve[-100:])})
-    return 0
-
-
-def _cmd_distill_student(args) -> int:
-    from torchrl_wamopd.models import FrameAutoencoder
-    from torchrl_wamopd.modules import WorldActionModel
-    from torchrl_wamopd.trainers.release import demo_contexts, load_demo_data, train_student
-
-    cfg = _release_config(args)
-    out = Path(args.out)
-    _write_config(out, args, release_config=cfg.to_dict())
-    demos, _ = load_demo_data(cfg, args.demos)
-    codec = FrameAutoencoder.from_pretrained(args.codec)
-    teacher = WorldActionModel.from_pretrained(args.teacher)
-    student, curve = train_student(cfg, teacher, demo_contexts(cfg, demos, codec))
-    student.save_pretrained(out / "student")
-    _print({"student": str(out / "student"), "steps": len(curve)})
-    return 0
-
-
-def _cmd_release(args) -> int:
-    from torchrl_wamopd.trainers.release import release
-
-    cfg = _release_config(args)
-    card = release(cfg, out_dir=args.out, demos_dir=args.demos, command=" ".join(sys.argv))
-    _print(card["screening"])
-    return 0
 
 
 def _add_release_flags(p: argparse.ArgumentParser, *, demos: bool = True) -> None:
@@ -271,21 +136,6 @@ def _add_release_flags(p: argparse.ArgumentParser, *, demos: bool = True) -> Non
 
 
 # ---------------------------------------------------------------------- OPD / eval
-_OPD_FLAGS = {
-    "task": "task",
-    "mode": "mode",
-    "trajectories": "num_trajectories",
-    "contexts": "contexts",
-    "epochs": "epochs",
-    "batch_size": "batch_size",
-    "lr": "lr",
-    "rounds": "rounds",
-    "beta_schedule": "beta_schedule",
-    "beta0": "beta0",
-    "label_mode": "label_mode",
-    "seed": "seed",
-    "logger": "logger",
-}
 
 
 def _add_opd_flags(p: argparse.ArgumentParser) -> None:
@@ -318,148 +168,11 @@ def _add_opd_flags(p: argparse.ArgumentParser) -> None:
     p.add_argument("--logger", default=None, choices=["csv", "tensorboard", "wandb"])
 
 
-def _cmd_opd(args) -> int:
-    from torchrl_wamopd.workflows import opd_from_release
-
-    cfg = _opd_config(args)
-    out = Path(args.out)
-    _write_config(out, args, opd_config=cfg.to_dict())
-    _, summary = opd_from_release(cfg, out_dir=out, release_path=args.release, resume=args.resume)
-    _print(summary)
-    return 0
-
-
-def _cmd_eval(args) -> int:
-    from torchrl_wamopd.trainers import load_released
-    from torchrl_wamopd.workflows import (
-        EVAL_SEED_BASE,
-        evaluate_models,
-        load_adapted,
-        release_horizon,
-    )
-
-    student, teacher, codec, card = load_released(
-        args.task if args.release is None else None, path=args.release
-    )
-    models = {"teacher": teacher, "released": student}
-    for spec in args.adapters or []:
-        name, _, path = spec.partition("=")
-        if not path:
-            raise ValueError(f"--adapters expects NAME=PATH, got {spec!r}")
-        models[name] = load_adapted(args.task, path, release_path=args.release)
-    seeds = list(
-        range(EVAL_SEED_BASE + args.first_seed, EVAL_SEED_BASE + args.first_seed + args.seeds)
-    )
-    out = Path(args.out)
-    _write_config(out, args)
-    result = evaluate_models(
-        args.task,
-        models,
-        codec,
-        seeds=seeds,
-        banks=args.banks,
-        out_dir=out,
-        max_macro_steps=args.max_macro_steps or release_horizon(card),
-        reference="released",
-        teacher=teacher,
-        plan_policy=next((n for n in models if n not in ("teacher", "released")), "released"),
-        workers=args.workers,
-    )
-    if args.video:
-        from torchrl_wamopd.evaluation.video import record_model_videos
-
-        videos = record_model_videos(args.task, models, codec, seeds=seeds, banks=args.banks,
-                                     num_units=args.video, out_dir=out / "videos",
-                                     max_macro_steps=args.max_macro_steps or release_horizon(card))  # fmt: skip
-        print(f"{len(videos)} videos in {out / 'videos'}")
-    print(result.to_markdown())
-    return 0
-
-
-def _cmd_quickstart(args) -> int:
-    from torchrl_wamopd.trainers.config import OPD_RECIPES
-    from torchrl_wamopd.workflows import quickstart
-
-    overrides = dict(OPD_RECIPES[args.recipe])
-    mode = args.mode or overrides.get("mode", "fixed_package")  # the recipe's, unless passed
-    modes = ["fixed_package", "iterative"] if mode == "both" else [mode]
-    for flag, field in (("contexts", "contexts"), ("trajectories", "num_trajectories"),
-                        ("epochs", "epochs")):  # fmt: skip
-        if getattr(args, flag) is not None:
-            overrides[field] = getattr(args, flag)
-    if args.no_screen:
-        overrides["screening_seeds"] = ()
-    out = Path(args.out)
-    _write_config(out, args)
-    summary = quickstart(
-        args.task,
-        out_dir=out,
-        num_seeds=args.seeds,
-        banks=args.banks,
-        modes=modes,
-        release_path=args.release,
-        opd_overrides=overrides,
-        max_macro_steps=args.max_macro_steps,
-        workers=args.workers,
-    )
-    print((out / "report" / "paired.md").read_text())
-    print("gap recovery:", json.dumps(summary["gap_recovery"]))
-    for name, d in summary["disagreement"].items():
-        if d is not None:
-            print(f"{name}: on-policy action disagreement on the screening roll-outs "
-                  f"{d['action_before']:.4g} (released) -> {d['action_after']:.4g} "
-                  f"(iteration {d['iteration']}, {d['action_ratio']:.2f}x)")  # fmt: skip
-    print(f"report: {out / 'report'}  (paired.md, paired.json, paired.png, plan_strips/)")
-    print(f"wall time: {summary['wall_s']} s")
-    return 0
-
-
-def _cmd_ppo(args) -> int:
-    from torchrl_wamopd.baselines import run_from_args
-
-    return int(run_from_args(args) or 0)
-
-
-def _cmd_ppo_student(args) -> int:
-    from torchrl_wamopd.baselines import run_student_from_args
-
-    return int(run_student_from_args(args) or 0)
-
-
-def _cmd_compare(args) -> int:
-    from torchrl_wamopd.compare import compare_config_from_args, print_summary, run_comparison
-
-    out = Path(args.out)
-    record = run_comparison(
-        compare_config_from_args(args),
-        out_dir=out,
-        progress=not args.no_progress,
-        command="wamopd " + " ".join(sys.argv[1:]),
-    )
-    _write_config(out, args)  # after the run: compare.json refuses another config first
-    print_summary(record, out)
-    return 0
-
-
 # ---------------------------------------------------------------------- resolved configs
 #: Commands whose ``--out`` is refused when another config wrote it (``release`` reuses
 #: the stages of an earlier config by design; ``compare`` checks its own record).
 _GUARDED = ("train-codec", "train-teacher", "distill-student", "opd", "eval", "quickstart",
             "ppo", "ppo-student")  # fmt: skip
-
-
-def _check_banks(banks, name: str = "--banks") -> None:
-    if not banks:
-        raise ValueError(f"{name} needs at least one noise bank, got {banks!r}")
-    for b in banks:
-        check_int(b, f"{name} entry", low=0)
-    if len(set(banks)) != len(banks):
-        raise ValueError(f"{name} has repeated banks: {banks}")
-
-
-def _check_max_macro_steps(value) -> None:
-    if value is not None:
-        check_int(value, "--max-macro-steps", low=1)
 
 
 def _resolve_smoke(args) -> dict:
@@ -487,14 +200,6 @@ def _check_inputs(args) -> None:
 def _resolve_release(args) -> dict:
     _check_inputs(args)
     return _release_config(args).to_dict()
-
-
-def _opd_config(args):
-    """The OPD config: flag defaults < ``--recipe`` < ``--config`` < the flags passed."""
-    from torchrl_wamopd.trainers import OPDConfig
-    from torchrl_wamopd.trainers.config import OPD_RECIPES
-
-    return layered_config(OPDConfig, args, _OPD_FLAGS, base=OPD_RECIPES[args.recipe])
 
 
 def _resolve_opd(args) -> dict:

@@ -191,17 +191,15 @@ def run_from_args(args: argparse.Namespace) -> int:
 
 
 def run_student_from_args(args: argparse.Namespace) -> int:
-    """Loads the released student and codec (``trainers.release.load_released``), trains, prints.
+    """Loads the released student and codec (:class:`~torchrl_wamopd.releases.Release`), trains, prints.
 
     The budgets are env control steps (``budget_unit="env_steps"``).
     """
     from torchrl_wamopd.baselines.ppo_student import train_student_ppo
-    from torchrl_wamopd.trainers.release import load_released
+    from torchrl_wamopd.releases import Release
 
-    if args.release is not None:
-        student, _teacher, codec, _card = load_released(path=args.release)
-    else:
-        student, _teacher, codec, _card = load_released(args.task)
+    rel = Release.load(args.task, path=args.release)
+    student, codec = rel.student, rel.codec
     summary = train_student_ppo(
         student_config_from_args(args),
         student=student,

@@ -59,14 +59,14 @@ class CompareConfig(JsonConfig):
     """What a comparison run does; a rerun into the same folder must match it.
 
     Attributes:
-        task: ManiSkill task with a release (``load_released(task)``).
+        task: ManiSkill task with a release (``Release.load(task)``).
         release: a release folder instead of the task's packaged one.
         num_seeds, first_seed: held-out scene seeds
             ``EVAL_SEED_BASE + first_seed + i``, ``i < num_seeds``.
         banks: locked noise banks (units = seeds x banks).
         max_macro_steps: evaluation episode length in macro-steps (PPO from
             scratch gets the same number of control steps); ``None``: the
-            release's horizon (:func:`~torchrl_wamopd.workflows.release_horizon`).
+            release's horizon (:func:`~torchrl_wamopd.releases.release_horizon`).
         methods: which of :data:`METHODS` to run.
         wam_budgets: training env-step budgets of ``opd_iterative`` and
             ``ppo_student``, each rounded up to whole OPD rounds
@@ -162,7 +162,7 @@ class CompareConfig(JsonConfig):
             >>> c.max_macro_steps, c.opd_trajectories
             (32, 5)
         """
-        from torchrl_wamopd.workflows import release_horizon
+        from torchrl_wamopd.releases import release_horizon
 
         horizon = self.max_macro_steps or release_horizon(card)
         traj = self.opd_trajectories or max(1, self.opd_contexts // horizon)

@@ -59,17 +59,15 @@ class _Comparison:
     """Holds the run's state: release, JSON record, output folders."""
 
     def __init__(self, config: CompareConfig, out_dir: str | Path, progress: bool):
-        from torchrl_wamopd.trainers import load_released
+        from torchrl_wamopd.releases import Release
 
         self.given = config
         self.out = Path(out_dir)
         self.out.mkdir(parents=True, exist_ok=True)
         self.progress = progress
-        if config.release is None:
-            loaded = load_released(config.task)
-        else:
-            loaded = load_released(path=config.release)
-        self.student, self.teacher, self.codec, self.card = loaded
+        self.release = Release.load(config.task, path=config.release)
+        r = self.release
+        self.student, self.teacher, self.codec, self.card = r.student, r.teacher, r.codec, r.card
         self.config = config.resolved(self.card)  # horizon and trajectories from the release
         self.chunk = int(self.student.config.chunk)
         self.json_path = self.out / "compare.json"
@@ -127,11 +125,9 @@ class _Comparison:
     # --- evaluation
     def wam_env_fn(self, max_macro_steps: int | None = None) -> Callable[[], Any]:
         """A maker of the release's WAM env (episodes of ``max_macro_steps``, default: eval's)."""
-        from torchrl_wamopd.transforms import make_wam_env
-
-        c, codec, mcfg = self.config, self.codec, self.student.config
+        c = self.config
         steps = c.max_macro_steps if max_macro_steps is None else int(max_macro_steps)
-        return lambda: make_wam_env(c.task, codec=codec, config=mcfg, max_macro_steps=steps)
+        return self.release.env_fn(task=c.task, max_macro_steps=steps)
 
     def state_env_fn(self) -> Callable[[], Any]:
         """A maker of PPO from scratch's state env, with the eval horizon in control steps."""
