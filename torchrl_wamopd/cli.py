@@ -351,6 +351,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--video", type=int, default=0, metavar="N",
                    help="write an mp4 per policy for each of the first N units (real frames "
                         "beside the decoded plan) into OUT/videos")  # fmt: skip
+    p.add_argument("--cache", default=None, metavar="DIR",
+                   help="reuse the teacher's and the released student's per-unit outcomes "
+                        "from earlier evaluations on this machine (stored in DIR)")  # fmt: skip
     p.set_defaults(func=_cmd_eval)
 
     p = sub.add_parser("quickstart", help="released pair -> OPD -> paired evaluation -> report")

@@ -18,7 +18,7 @@ from torchrl_wamopd.utils.io import atomic_write_json
 
 #: ``args`` entries that are not part of a command's config (run control, plumbing).
 _NOT_CONFIG = ("command", "func", "resolve", "config", "out", "resume", "overwrite",
-               "print_config", "no_progress", "argv", "workers", "video")  # fmt: skip
+               "print_config", "no_progress", "argv", "workers", "video", "cache")  # fmt: skip
 
 
 def _dataclass_from(cls, args: argparse.Namespace, names: dict[str, str]):
@@ -234,6 +234,7 @@ def _cmd_eval(args) -> int:
         teacher=teacher,
         plan_policy=next((n for n in models if n not in ("teacher", "released")), "released"),
         workers=args.workers,
+        cache_dir=args.cache,
     )
     if args.video:
         from torchrl_wamopd.evaluation.video import record_model_videos

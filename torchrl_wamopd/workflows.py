@@ -134,8 +134,14 @@ def evaluate_models(
     plan_units: int = 2,
     progress: bool = True,
     workers: int = 1,
+    cache_dir: str | Path | None = None,
 ) -> PairedResult:
     """Exact-paired evaluation of several WAMs; writes ``paired.{json,md,png}`` and plan strips.
+
+    ``cache_dir``: reuse the per-unit outcomes of ``"teacher"`` and ``"released"`` from
+    earlier evaluations on this machine (:class:`~torchrl_wamopd.evaluation.cache.
+    OutcomeCache`, keyed by their weights, the codec's weights, the unit and the
+    episode cap); only the other models run where the cache has them.
 
     ``plan_policy`` names the model whose decoded plans are drawn next to the
     ``teacher``'s plan for the same history and the real next frame.
@@ -176,6 +182,12 @@ def evaluate_models(
         )
     parallel = {"backend": "process", "num_workers": workers} if workers > 1 else {}
     with torch.no_grad():
+        if cache_dir is not None:
+            return _evaluate_cached(task, models, env_fn, codec, seeds=seeds, banks=banks,
+                                    out_dir=out_dir, max_macro_steps=max_macro_steps,
+                                    reference=reference, recorder=recorder,
+                                    plan_policy=plan_policy, plan_units=plan_units,
+                                    progress=progress, cache_dir=cache_dir, **parallel)  # fmt: skip
         result = evaluate_and_report(
             {name: WAMPolicy(m) for name, m in models.items()},
             env_fn,
@@ -190,20 +202,54 @@ def evaluate_models(
             **parallel,
         )
         if parallel and recorder is not None:
-            banks = list(banks)
-            n_seeds = max(1, -(-int(plan_units) // len(banks)))  # ceil: enough for plan_units
-            paired_evaluate(
-                {plan_policy: WAMPolicy(models[plan_policy])},
-                env_fn,
-                seeds=list(seeds)[:n_seeds],
-                noise_banks=banks,
-                on_step=recorder,
-                max_macro_steps=max_macro_steps,
-                task=task,
-                progress_bar=False,
-                bootstrap_resamples=1,
-            )
-            recorder.save(Path(out_dir) / "plan_strips")
+            _plan_strips(recorder, models[plan_policy], plan_policy, env_fn, seeds, banks,
+                         plan_units, max_macro_steps, task, out_dir)  # fmt: skip
+    return result
+
+
+def _plan_strips(recorder, model, name, env_fn, seeds, banks, plan_units, max_macro_steps,
+                 task, out_dir) -> None:  # fmt: skip
+    """Plan strips from a short serial roll-out of one model on the first units."""
+    banks = list(banks)
+    n_seeds = max(1, -(-int(plan_units) // len(banks)))  # ceil: enough for plan_units
+    paired_evaluate(
+        {name: WAMPolicy(model)},
+        env_fn,
+        seeds=list(seeds)[:n_seeds],
+        noise_banks=banks,
+        on_step=recorder,
+        max_macro_steps=max_macro_steps,
+        task=task,
+        progress_bar=False,
+        bootstrap_resamples=1,
+    )
+    recorder.save(Path(out_dir) / "plan_strips")
+
+
+def _evaluate_cached(task, models, env_fn, codec, *, seeds, banks, out_dir, max_macro_steps,
+                     reference, recorder, plan_policy, plan_units, progress, cache_dir,
+                     **parallel) -> PairedResult:  # fmt: skip
+    from torchrl_wamopd.evaluation import policy_fingerprint, write_report
+    from torchrl_wamopd.evaluation.cache import OutcomeCache, cached_paired_evaluate
+
+    cache = OutcomeCache(cache_dir, env_key=f"codec:{policy_fingerprint(codec)}")
+    result = cached_paired_evaluate(
+        {name: WAMPolicy(m) for name, m in models.items()},
+        env_fn,
+        cache=cache,
+        cached=[n for n in ("teacher", "released") if n in models],
+        task=task,
+        seeds=list(seeds),
+        noise_banks=list(banks),
+        max_macro_steps=max_macro_steps,
+        reference=reference,
+        progress_bar=progress,
+        **parallel,
+    )
+    write_report(result, out_dir)
+    if recorder is not None:
+        _plan_strips(recorder, models[plan_policy], plan_policy, env_fn, seeds, banks,
+                     plan_units, max_macro_steps, task, out_dir)  # fmt: skip
     return result
 
 

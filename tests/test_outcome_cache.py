@@ -1,0 +1,106 @@
+"""Cached outcomes of unchanged policies equal a full paired evaluation, on real ManiSkill."""
+
+import json
+
+import pytest
+import torch
+from tensordict.nn import TensorDictModule
+
+from torchrl_wamopd.envs import ManiSkillEnv
+from torchrl_wamopd.evaluation import paired_evaluate
+from torchrl_wamopd.evaluation.cache import OutcomeCache, cached_paired_evaluate
+
+CHUNK, OBS_DIM, ACT_DIM = 4, 35, 8
+SEEDS, BANKS = [0, 1], [0]
+
+
+def _env_fn():
+    return ManiSkillEnv("PushCube-v1", obs_mode="state", action_chunk=CHUNK)
+
+
+class _Counted(torch.nn.Module):
+    """Deterministic tanh(W obs) chunk policy that counts its calls."""
+
+    def __init__(self, seed: int):
+        super().__init__()
+        g = torch.Generator().manual_seed(seed)
+        self.weight = torch.nn.Parameter(0.3 * torch.randn(CHUNK * ACT_DIM, OBS_DIM, generator=g))
+        self.calls = 0
+
+    def forward(self, obs):
+        self.calls += 1
+        return torch.tanh(obs @ self.weight.T).reshape(*obs.shape[:-1], CHUNK, ACT_DIM)
+
+
+def _policy(seed):
+    return TensorDictModule(_Counted(seed), ["observation"], ["action"])
+
+
+def _strip(res):
+    return [
+        {p: {k: v for k, v in o.items() if k != "wall_s"} for p, o in u["outcomes"].items()}
+        for u in res.units
+    ]
+
+
+KW = dict(task="PushCube-v1", seeds=SEEDS, noise_banks=BANKS, max_macro_steps=2,
+          progress_bar=False)  # fmt: skip
+
+
+def test_cached_policies_are_not_rerun_and_give_the_full_run(tmp_path):
+    ref, new = _policy(0), _policy(1)
+    full = paired_evaluate({"released": ref, "opd": new}, _env_fn, **KW)
+    cache = OutcomeCache(tmp_path / "cache", env_key="state")
+    first = cached_paired_evaluate({"released": ref, "opd": new}, _env_fn, cache=cache,
+                                   cached=["released"], **KW)  # fmt: skip
+    assert first.config["cached"] == []
+    assert _strip(first) == _strip(full)
+    calls = ref.module.calls
+    # a second comparison with another variant: the released policy is not called again
+    other = _policy(2)
+    second = cached_paired_evaluate({"released": ref, "opd2": other}, _env_fn,
+                                    cache=OutcomeCache(tmp_path / "cache", env_key="state"),
+                                    cached=["released"], **KW)  # fmt: skip
+    assert ref.module.calls == calls and other.module.calls > 0
+    assert second.config["cached"] == ["released"]
+    assert [u["released"] for u in _strip(second)] == [u["released"] for u in _strip(full)]
+    assert second.compare("opd2", reference="released")["n_units"] == len(SEEDS) * len(BANKS)
+    # other settings are other keys: nothing is reused for a longer episode cap
+    third = cached_paired_evaluate({"released": ref, "opd": new}, _env_fn, cache=cache,
+                                   cached=["released"], **{**KW, "max_macro_steps": 3})  # fmt: skip
+    assert third.config["cached"] == []
+
+
+def test_a_cache_from_another_env_is_refused(tmp_path):
+    ref, new = _policy(0), _policy(1)
+    cache = OutcomeCache(tmp_path / "cache")
+    cached_paired_evaluate({"released": ref, "opd": new}, _env_fn, cache=cache,
+                           cached=["released"], **KW)  # fmt: skip
+    [f] = list((tmp_path / "cache" / "PushCube-v1").glob("*.json"))
+    data = json.loads(f.read_text())
+    for v in data.values():
+        v["first_obs_sha256"] = "0" * 64
+    f.write_text(json.dumps(data))
+    with pytest.raises(ValueError, match="another first observation"):
+        cached_paired_evaluate({"released": ref, "opd": new}, _env_fn,
+                               cache=OutcomeCache(tmp_path / "cache"), cached=["released"],
+                               **KW)  # fmt: skip
+
+
+def test_bad_cached_names():
+    with pytest.raises(KeyError, match="teacher"):
+        cached_paired_evaluate({"released": _policy(0)}, _env_fn, cache=OutcomeCache("/tmp/x"),
+                               cached=["teacher"], **KW)  # fmt: skip
+
+
+def test_eval_cli_reuses_the_reference_outcomes(tmp_path):
+    """`wamopd eval --cache DIR`: the second run takes teacher and released from DIR."""
+    from torchrl_wamopd.cli import main
+
+    argv = ["eval", "--task", "PushCube-v1", "--seeds", "1", "--banks", "0",
+            "--max-macro-steps", "2", "--cache", str(tmp_path / "cache")]  # fmt: skip
+    assert main([*argv, "--out", str(tmp_path / "a")]) == 0
+    assert main([*argv, "--out", str(tmp_path / "b")]) == 0
+    a, b = (json.loads((tmp_path / d / "paired.json").read_text()) for d in "ab")
+    assert a["config"]["cached"] == [] and b["config"]["cached"] == ["teacher", "released"]
+    assert a["units"] == b["units"]

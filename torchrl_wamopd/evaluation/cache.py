@@ -1,0 +1,209 @@
+"""Reuse the per-unit outcomes of policies that do not change across evaluations.
+
+A unit's outcome depends only on the policy's weights, the unit (task, scene seed,
+noise bank) and the evaluation settings (episode cap, noise role, fresh scene, thread
+count) on one machine: the teacher and the released student of a task give the same
+160 outcomes in every comparison of OPD variants. :class:`OutcomeCache` stores them
+per ``(task, policy fingerprint)``; :func:`cached_paired_evaluate` runs only the
+policies (and units) it lacks and merges the rest into one
+:class:`~torchrl_wamopd.evaluation.result.PairedResult`.
+
+A cached outcome is used only where its key matches exactly, and, whenever another
+policy runs on the same unit, only if its first-observation hash equals that run's:
+a cache filled from another env (codec, camera, task version) is refused, naming the
+unit. Float kernels differ between machines, so keep one cache per machine.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Callable, Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+from torchrl_wamopd.evaluation.paired import paired_evaluate
+from torchrl_wamopd.evaluation.result import PairedResult
+from torchrl_wamopd.evaluation.runner import policy_fingerprint
+from torchrl_wamopd.utils.io import atomic_write_json, read_json
+
+__all__ = ["OutcomeCache", "cached_paired_evaluate"]
+
+#: ``paired_evaluate`` settings a unit's outcome depends on (with their defaults).
+_SETTINGS = {"max_macro_steps": None, "noise_role": None, "fresh_scene": True, "num_threads": 1}
+
+
+class OutcomeCache:
+    """Per-unit outcomes keyed by task, policy fingerprint, unit and settings.
+
+    One JSON file per ``(task, fingerprint)`` under ``root``, replaced atomically.
+
+    Args:
+        root: the cache folder (created on first write).
+
+    Keyword Args:
+        env_key: names the env the outcomes come from (e.g. the release folder); part
+            of every key, so two envs of one task never share outcomes.
+
+    Examples:
+        >>> import tempfile
+        >>> cache = OutcomeCache(tempfile.mkdtemp(), env_key="packaged")
+        >>> key = cache.unit_key(1000000, 0, {"max_macro_steps": 20})
+        >>> cache.put("PushCube-v1", "abc", {key: {"success": True}})
+        >>> cache.get("PushCube-v1", "abc", key)
+        {'success': True}
+        >>> cache.get("PushCube-v1", "abc", cache.unit_key(1000001, 0, {})) is None
+        True
+    """
+
+    def __init__(self, root: str | Path, *, env_key: str = "default"):
+        self.root = Path(root)
+        self.env_key = str(env_key)
+        self._loaded: dict[tuple[str, str], dict] = {}
+
+    def unit_key(self, seed: int, bank: Any, settings: Mapping[str, Any]) -> str:
+        """The key of one unit under ``settings`` (missing ones take their defaults)."""
+        s = {k: settings.get(k, v) for k, v in _SETTINGS.items()}
+        return json.dumps([int(seed), str(bank), s, self.env_key], sort_keys=True)
+
+    def _file(self, task: str, fingerprint: str) -> Path:
+        return self.root / str(task) / f"{fingerprint}.json"
+
+    def _entries(self, task: str, fingerprint: str) -> dict:
+        k = (task, fingerprint)
+        if k not in self._loaded:
+            f = self._file(task, fingerprint)
+            data = read_json(f, what="outcome cache") if f.is_file() else {}
+            if not isinstance(data, dict):
+                raise ValueError(f"outcome cache {f} must hold a JSON object")
+            self._loaded[k] = data
+        return self._loaded[k]
+
+    def get(self, task: str, fingerprint: str, key: str) -> dict | None:
+        """The stored outcome, or ``None``."""
+        return self._entries(task, fingerprint).get(key)
+
+    def put(self, task: str, fingerprint: str, outcomes: Mapping[str, dict]) -> None:
+        """Store ``key -> outcome`` entries (merged with what is there)."""
+        entries = self._entries(task, fingerprint)
+        entries.update({k: dict(v) for k, v in outcomes.items()})
+        atomic_write_json(self._file(task, fingerprint), entries)
+
+
+def cached_paired_evaluate(
+    policies: Mapping[str, Any],
+    env_fn: Callable[[], Any],
+    *,
+    cache: OutcomeCache,
+    cached: Sequence[str],
+    task: str,
+    seeds: Sequence[int],
+    noise_banks: Sequence[Any],
+    reference: str | None = None,
+    **kwargs,
+) -> PairedResult:
+    """:func:`paired_evaluate` that reuses the cached outcomes of the ``cached`` policies.
+
+    Policies named in ``cached`` are run only on units the cache lacks, and their
+    outcomes are stored afterwards; every other policy always runs. The merged result
+    lists all policies in the given order, with their fingerprints, and
+    ``config["cached"]`` names the policies whose outcomes came from the cache.
+
+    Args:
+        policies: ``name -> policy`` as for :func:`paired_evaluate`.
+        env_fn: one env factory (a single task).
+
+    Keyword Args:
+        cache: the :class:`OutcomeCache`.
+        cached: names of deterministic policies worth caching (e.g. the teacher and
+            the released student).
+        task: the task name (the cache is per task).
+        seeds, noise_banks, reference: as for :func:`paired_evaluate`.
+        **kwargs: the other :func:`paired_evaluate` arguments (``max_macro_steps``,
+            ``backend``, ``num_workers``, ...; not ``out_path`` or ``policy_ids``).
+
+    Returns:
+        The merged :class:`PairedResult`.
+
+    Raises:
+        KeyError: a ``cached`` name is not a policy.
+        ValueError: a cached outcome's first observation differs from the one the
+            running policies saw on that unit.
+
+    Examples:
+        >>> res = cached_paired_evaluate({"teacher": t, "released": s, "opd": o}, env_fn,
+        ...     cache=OutcomeCache("outputs/cache"), cached=["teacher", "released"],
+        ...     task="PullCube-v1", seeds=range(1000000, 1000080),
+        ...     noise_banks=[0, 1])  # doctest: +SKIP
+    """
+    for bad in ("out_path", "policy_ids", "on_step"):
+        if bad in kwargs:
+            raise ValueError(f"cached_paired_evaluate does not take {bad}=")
+    names = list(policies)
+    missing = [c for c in cached if c not in policies]
+    if missing:
+        raise KeyError(f"cached policies {missing} are not among the policies {names}")
+    reference = names[0] if reference is None else reference
+    if reference not in policies:
+        raise KeyError(f"reference {reference!r} is not among the policies {names}")
+    seeds = [int(s) for s in seeds]
+    banks = list(noise_banks)
+    settings = {k: kwargs.get(k, v) for k, v in _SETTINGS.items()}
+    prints = {n: policy_fingerprint(p) for n, p in policies.items()}
+    keys = {(s, str(b)): cache.unit_key(s, b, settings) for s in seeds for b in banks}
+    hits = {
+        n: {u: cache.get(task, prints[n], k) for u, k in keys.items()} for n in names if n in cached
+    }
+    from_cache = [n for n, h in hits.items() if all(v is not None for v in h.values())]
+    to_run = [n for n in names if n not in from_cache]
+    units: dict[tuple[int, str], dict] = {
+        (s, str(b)): {"task": task, "seed": s, "bank": b, "outcomes": {}}
+        for s in seeds
+        for b in banks
+    }
+    config: dict[str, Any] = {}
+    if to_run:
+        run = paired_evaluate(
+            {n: policies[n] for n in to_run},
+            env_fn,
+            task=task,
+            seeds=seeds,
+            noise_banks=banks,
+            reference=reference if reference in to_run else to_run[0],
+            **kwargs,
+        )
+        config = dict(run.config)
+        for u in run.units:
+            units[(int(u["seed"]), str(u["bank"]))]["outcomes"].update(u["outcomes"])
+        for n in to_run:
+            if n in cached:
+                cache.put(
+                    task,
+                    prints[n],
+                    {keys[u]: units[u]["outcomes"][n] for u in keys},
+                )
+    for n in from_cache:
+        for u, outcome in hits[n].items():
+            ran = [o.get("first_obs_sha256") for o in units[u]["outcomes"].values()]
+            mine = outcome.get("first_obs_sha256")
+            if ran and mine is not None and ran[0] is not None and mine != ran[0]:
+                raise ValueError(
+                    f"cached outcome of {n!r} on unit (task {task}, seed {u[0]}, bank {u[1]}) "
+                    f"started from another first observation than this run's ({mine[:12]} vs "
+                    f"{ran[0][:12]}): the cache {cache.root} was filled from another env; "
+                    "clear it or use another env_key"
+                )
+            units[u]["outcomes"][n] = outcome
+    config.update(
+        {
+            "tasks": [task],
+            "policies": names,
+            "reference": reference,
+            "seeds": seeds,
+            "banks": config.get("banks", [str(b) for b in banks]),
+            "policy_fingerprints": prints,
+            "cached": from_cache,
+            **settings,
+        }
+    )
+    ordered = [{**units[u], "outcomes": {n: units[u]["outcomes"][n] for n in names}} for u in keys]
+    return PairedResult(config, ordered)
