@@ -122,13 +122,21 @@ def _cmd_demos(args) -> int:
     return 0
 
 
-def _cmd_train_codec(args) -> int:
-    from torchrl_wamopd.trainers.release import load_demo_data, train_codec
+def _stage_inputs(args):
+    """A release stage's config, output folder (its config written) and demos."""
+    from torchrl_wamopd.trainers.release import load_demo_data
 
     cfg = _release_config(args)
     out = Path(args.out)
     _write_config(out, args, release_config=cfg.to_dict())
     demos, _ = load_demo_data(cfg, args.demos)
+    return cfg, out, demos
+
+
+def _cmd_train_codec(args) -> int:
+    from torchrl_wamopd.trainers.release import train_codec
+
+    cfg, out, demos = _stage_inputs(args)
     codec, curve = train_codec(cfg, demos)
     codec.save_pretrained(out / "codec")
     _print({"codec": str(out / "codec"), "mse_per_epoch": curve})
@@ -137,12 +145,9 @@ def _cmd_train_codec(args) -> int:
 
 def _cmd_train_teacher(args) -> int:
     from torchrl_wamopd.models import FrameAutoencoder
-    from torchrl_wamopd.trainers.release import demo_contexts, load_demo_data, train_teacher
+    from torchrl_wamopd.trainers.release import demo_contexts, train_teacher
 
-    cfg = _release_config(args)
-    out = Path(args.out)
-    _write_config(out, args, release_config=cfg.to_dict())
-    demos, _ = load_demo_data(cfg, args.demos)
+    cfg, out, demos = _stage_inputs(args)
     codec = FrameAutoencoder.from_pretrained(args.codec)
     teacher, curve = train_teacher(cfg, demo_contexts(cfg, demos, codec))
     teacher.save_pretrained(out / "teacher")
@@ -153,12 +158,9 @@ def _cmd_train_teacher(args) -> int:
 def _cmd_distill_student(args) -> int:
     from torchrl_wamopd.models import FrameAutoencoder
     from torchrl_wamopd.modules import WorldActionModel
-    from torchrl_wamopd.trainers.release import demo_contexts, load_demo_data, train_student
+    from torchrl_wamopd.trainers.release import demo_contexts, train_student
 
-    cfg = _release_config(args)
-    out = Path(args.out)
-    _write_config(out, args, release_config=cfg.to_dict())
-    demos, _ = load_demo_data(cfg, args.demos)
+    cfg, out, demos = _stage_inputs(args)
     codec = FrameAutoencoder.from_pretrained(args.codec)
     teacher = WorldActionModel.from_pretrained(args.teacher)
     student, curve = train_student(cfg, teacher, demo_contexts(cfg, demos, codec))
