@@ -89,6 +89,38 @@ class OutcomeCache:
         atomic_write_json(self._file(task, fingerprint), entries)
 
 
+    def add_result(self, result: PairedResult, policies: Sequence[str]) -> int:
+        """Store the outcomes of ``policies`` from an earlier ``PairedResult`` (e.g. a file).
+
+        Its config must name the policies' fingerprints and the settings it ran with
+        (every ``paired_evaluate`` file does); returns the number of outcomes stored.
+
+        Examples:
+            >>> import tempfile
+            >>> r = PairedResult({"reference": "r", "policy_fingerprints": {"r": "f0"},
+            ...     "max_macro_steps": 4}, [{"task": "T", "seed": 5, "bank": 0,
+            ...     "outcomes": {"r": {"success": True}}}])
+            >>> cache = OutcomeCache(tempfile.mkdtemp())
+            >>> cache.add_result(r, ["r"])
+            1
+            >>> cache.get("T", "f0", cache.unit_key(5, 0, {"max_macro_steps": 4}))
+            {'success': True}
+        """
+        prints = result.config.get("policy_fingerprints") or {}
+        missing = [p for p in policies if p not in prints]
+        if missing:
+            raise KeyError(f"the result names no fingerprint for {missing}")
+        settings = {k: result.config.get(k, v) for k, v in _SETTINGS.items()}
+        per: dict[tuple[str, str], dict] = {}
+        for u in result.units:
+            for p in policies:
+                key = self.unit_key(u["seed"], u["bank"], settings)
+                per.setdefault((u["task"], prints[p]), {})[key] = u["outcomes"][p]
+        for (task, fp), outcomes in per.items():
+            self.put(task, fp, outcomes)
+        return sum(len(v) for v in per.values())
+
+
 def cached_paired_evaluate(
     policies: Mapping[str, Any],
     env_fn: Callable[[], Any],

@@ -82,7 +82,9 @@ def main() -> None:
     }  # fmt: skip
     Path(a.out).write_text(json.dumps(out, indent=1))
     print(f"units {n}; teacher {t_succ}/{n} ({teacher_note}); released {r_succ}/{n}")
-    print("| policy | success | vs released | won / lost | exact McNemar p | 95 % CI | gap recovery |")
+    print(
+        "| policy | success | vs released | won / lost | exact McNemar p | 95 % CI | gap recovery |"
+    )
     print("|---|---|---|---|---|---|---|")
     for r in rows:
         rec = "n/a" if r["gap_recovery"] is None else f"{100 * r['gap_recovery']:.0f} %"

@@ -32,20 +32,24 @@ def main() -> None:
         d = [x["selected"]["action_disagreement"] for x in sels]
         p = [x["selected"]["plan_disagreement"] for x in sels]
         succ = [x["selected"]["success"] for x in sels]
-        rows.append({
-            "candidate": c,
-            "seeds": seeds,
-            "selected_iteration": [x["selected"]["iteration"] for x in sels],
-            "action_disagreement": d,
-            "mean_action_disagreement": statistics.mean(d),
-            "plan_disagreement": p,
-            "screening_success": succ,
-            "mean_screening_success": statistics.mean(succ),
-            "wall_s": [x["selected"]["wall_s"] for x in sels],
-        })
+        rows.append(
+            {
+                "candidate": c,
+                "seeds": seeds,
+                "selected_iteration": [x["selected"]["iteration"] for x in sels],
+                "action_disagreement": d,
+                "mean_action_disagreement": statistics.mean(d),
+                "plan_disagreement": p,
+                "screening_success": succ,
+                "mean_screening_success": statistics.mean(succ),
+                "wall_s": [x["selected"]["wall_s"] for x in sels],
+            }
+        )
     best = min(r["mean_action_disagreement"] for r in rows)
     tied = [r for r in rows if r["mean_action_disagreement"] <= best * (1 + BAND)]
-    order = sorted(tied, key=lambda r: (-r["mean_screening_success"], r["mean_action_disagreement"]))
+    order = sorted(
+        tied, key=lambda r: (-r["mean_screening_success"], r["mean_action_disagreement"])
+    )
     winner = order[0]["candidate"]
     out = {"seeds": seeds, "before": {k: before[k] for k in ("action_disagreement",
            "plan_disagreement", "success")}, "rows": rows,

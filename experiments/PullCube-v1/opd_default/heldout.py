@@ -22,21 +22,42 @@ from torchrl_wamopd.workflows import evaluate_models, load_adapted
 def main() -> None:
     p = argparse.ArgumentParser()
     p.add_argument("--task", required=True)
-    p.add_argument("--recipe", required=True)
+    p.add_argument("--recipe", required=True, nargs="+")
     p.add_argument("--runs", required=True, help="folder with <recipe>_s<seed>/selected/")
     p.add_argument("--out", required=True)
     p.add_argument("--seeds", type=int, default=80)
     p.add_argument("--train-seeds", type=int, nargs="+", default=[0, 1, 2])
     p.add_argument("--no-teacher", action="store_true")
     p.add_argument("--workers", type=int, default=2)
+    p.add_argument("--cache", default=None, help="OutcomeCache folder for teacher / released")
+    p.add_argument(
+        "--seed-cache-from",
+        nargs="*",
+        default=[],
+        help="earlier paired.json files whose teacher / released outcomes seed it",
+    )
     a = p.parse_args()
     torch.set_num_threads(1)
     rel = Release.load(a.task)
     models = {} if a.no_teacher else {"teacher": rel.teacher}
     models["released"] = rel.student
-    for s in a.train_seeds:
-        path = Path(a.runs) / f"{a.recipe}_s{s}" / "selected" / "adapters.safetensors"
-        models[f"{a.recipe}_s{s}"] = load_adapted(a.task, path)
+    for r in a.recipe:
+        for s in a.train_seeds:
+            path = Path(a.runs) / f"{r}_s{s}" / "selected" / "adapters.safetensors"
+            models[f"{r}_s{s}"] = load_adapted(a.task, path)
+    if a.cache:
+        from torchrl_wamopd.evaluation import PairedResult, policy_fingerprint
+        from torchrl_wamopd.evaluation.cache import OutcomeCache
+
+        cache = OutcomeCache(a.cache, env_key=f"codec:{policy_fingerprint(rel.codec)}")
+        for f in a.seed_cache_from:
+            res = PairedResult.from_json(f)
+            print(
+                f,
+                "->",
+                cache.add_result(res, [q for q in ("teacher", "released") if q in res.policies]),
+                "outcomes cached",
+            )
     first = HELD_OUT_SEEDS.start
     evaluate_models(
         a.task,
@@ -48,8 +69,9 @@ def main() -> None:
         max_macro_steps=rel.horizon,
         reference="released",
         teacher=rel.teacher,
-        plan_policy=f"{a.recipe}_s{a.train_seeds[0]}",
+        plan_policy=f"{a.recipe[0]}_s{a.train_seeds[0]}",
         workers=a.workers,
+        cache_dir=a.cache,
     )
 
 
