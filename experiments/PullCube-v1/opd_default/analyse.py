@@ -39,6 +39,8 @@ def main() -> None:
     teacher_note = "evaluated in this run"
     if "teacher" in res.policies:
         t_succ = sum(res.outcomes("teacher"))
+        if "teacher" in res.config.get("cached", []):
+            teacher_note = "from the outcome cache (same units, this machine)"
     else:
         old = {_key(u): u for u in PairedResult.from_json(a.teacher_from).to_dict()["units"]}
         bad = [k for k in map(_key, units) if k not in old
