@@ -16,7 +16,8 @@ import pytest
 import torch
 from tensordict import TensorDict
 
-import torchrl_wamopd.trainers.opd as opd_module
+import torchrl_wamopd.trainers.opd_checkpoint as ckpt_module
+import torchrl_wamopd.trainers.opd_screening as screening_module
 import torchrl_wamopd.utils.io as io_module
 from torchrl_wamopd.models import WAMConfig
 from torchrl_wamopd.models._checkpoint import load_tensors
@@ -155,18 +156,18 @@ def _kill_at(monkeypatch, target, attr, match, nth=2):
 
 #: checkpoint step -> (where the kill is injected, the iteration a resume restarts from)
 POINTS = {
-    "adapters": ((opd_module, "save_lora_adapters", lambda p: p.name == "adapters.safetensors"), 1),
+    "adapters": ((ckpt_module, "save_lora_adapters", lambda p: p.name == "adapters.safetensors"), 1),
     "optimizer": ((torch, "save", lambda p: p.name == "optimizer.pt"), 1),
     "rng": ((torch, "save", lambda p: p.name == "rng.pt"), 1),
     "buffer": ((TensorDict, "memmap", lambda p: p.name == "buffer"), 1),
-    "state": ((opd_module, "atomic_write_json", lambda p: p.name == "state.json"), 1),
+    "state": ((ckpt_module, "atomic_write_json", lambda p: p.name == "state.json"), 1),
     "rename": ((io_module.os, "replace", lambda p: p.name.startswith("iter_")), 1),
     # the pointer names the checkpoint to resume: a complete iter_002 it does not name yet
     # is redone (and replaced) exactly
-    "pointer": ((opd_module, "atomic_write_json", lambda p: p.name == "latest.json"), 1),
-    "selected_adapters": ((opd_module.os, "replace", lambda p: p.parent.name == "selected"
+    "pointer": ((ckpt_module, "atomic_write_json", lambda p: p.name == "latest.json"), 1),
+    "selected_adapters": ((screening_module.os, "replace", lambda p: p.parent.name == "selected"
                            and p.name == "adapters.safetensors"), 2),
-    "selection": ((opd_module, "atomic_write_json", lambda p: p.name == "selection.json"), 2),
+    "selection": ((screening_module, "atomic_write_json", lambda p: p.name == "selection.json"), 2),
 }  # fmt: skip
 
 
@@ -209,12 +210,12 @@ def test_kill_at_each_checkpoint_step_resumes_to_identical_adapters(
 
 def test_resume_after_a_kill_and_then_a_second_kill(models, reference, tmp_path, monkeypatch):
     out = tmp_path / "run"
-    _kill_at(monkeypatch, opd_module, "atomic_write_json", lambda p: p.name == "state.json")
+    _kill_at(monkeypatch, ckpt_module, "atomic_write_json", lambda p: p.name == "state.json")
     with pytest.raises(Killed):
         _run(_trainer(models, out))
     monkeypatch.undo()
     # the redo of iteration 2 dies too, this time between the rename and the pointer
-    _kill_at(monkeypatch, opd_module, "atomic_write_json", lambda p: p.name == "latest.json", 1)
+    _kill_at(monkeypatch, ckpt_module, "atomic_write_json", lambda p: p.name == "latest.json", 1)
     with pytest.raises(Killed):
         _run(_trainer(models, out, resume=True))
     monkeypatch.undo()
