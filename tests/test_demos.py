@@ -114,7 +114,10 @@ def test_other_tasks_demos(task, tmp_path):
 
 @pytest.mark.parametrize(
     "task, max_steps",
-    [("DrawTriangle-v1", 400), pytest.param("DrawSVG-v1", 600, marks=pytest.mark.slow)],
+    [
+        pytest.param("DrawTriangle-v1", 400, marks=pytest.mark.slow),
+        pytest.param("DrawSVG-v1", 600, marks=pytest.mark.slow),
+    ],
 )
 def test_drawing_tasks_demos(task, max_steps, tmp_path):
     """The stick planner (broken in ManiSkill 3.0.1) plans; progress = outline drawn."""

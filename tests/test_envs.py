@@ -51,7 +51,9 @@ def test_check_env_specs_state(chunk):
     env.close()
 
 
-@pytest.mark.parametrize("obs_mode, chunk", [("state", 1), ("rgb", 8)])
+@pytest.mark.parametrize(
+    "obs_mode, chunk", [("state", 1), pytest.param("rgb", 8, marks=pytest.mark.slow)]
+)
 def test_task_info_false_drops_task_cond_and_progress(obs_mode, chunk):
     env = ManiSkillEnv(TASK, obs_mode=obs_mode, image_size=32, action_chunk=chunk, task_info=False)
     check_env_specs(env, seed=0)

@@ -197,6 +197,7 @@ class _PlanPolicy(torch.nn.Module):
         return td
 
 
+@pytest.mark.slow
 def test_evaluate_and_report_with_plan_strips(tmp_path):
     from torchrl_wamopd.evaluation import PlanStripRecorder, evaluate_and_report
 

@@ -68,6 +68,7 @@ def test_labelling_throughput_smallest(capsys):
     assert 0 < res["teacher_share"] < 1 and math.isnan(res["collect_s"])
 
 
+@pytest.mark.slow
 def test_bc_ceiling_trains_and_evaluates_on_real_demos(tmp_path, capsys):
     from torchrl_wamopd.envs import generate_demos
 

@@ -3,6 +3,7 @@
 import json
 
 import numpy as np
+import pytest
 
 import torchrl_wamopd
 from torchrl_wamopd.cli import main
@@ -49,6 +50,7 @@ def test_pickcube_cpu_render_not_blank():
     assert len(np.unique(rgb.reshape(-1, 3), axis=0)) > 50
 
 
+@pytest.mark.slow
 def test_cli_smoke_writes_frame(tmp_out):
     assert main(["smoke", "--steps", "3", "--out", str(tmp_out)]) == 0
     summary = json.loads((tmp_out / "summary.json").read_text())

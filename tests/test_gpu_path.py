@@ -74,6 +74,7 @@ def test_done_sub_envs_are_reset_in_a_rollout(setup):
     env.close()
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("setup", SETUPS)
 def test_rgb_renders_once_per_macro_step_for_the_batch(setup):
     env = make(setup, obs_mode="rgb", image_size=32, action_chunk=4)
@@ -155,6 +156,7 @@ def test_finished_envs_hold_their_action_and_stop_counting():
     single.close()
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("setup", SETUPS)
 def test_wam_env_history_stays_on_the_env_device(setup):
     from torchrl_wamopd.models import FrameAutoencoder, WAMConfig

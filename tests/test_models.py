@@ -134,6 +134,7 @@ def test_history_actions_off_masks_executed_chunks():
         )
 
 
+@pytest.mark.slow
 def test_foreground_weight_keeps_small_objects():
     """A 2x2 square on a static background survives a foreground-weighted codec better."""
     g = torch.Generator().manual_seed(0)

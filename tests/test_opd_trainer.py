@@ -232,6 +232,7 @@ def test_interaction_every_n_steps_need_not_divide_an_epoch(models, tmp_path):
     assert len(logs["train/loss_video"]) == 6
 
 
+@pytest.mark.slow
 def test_disagreement_is_logged_before_and_after_and_selects(models, tmp_path):
     """Fast lane: the default rule measures disagreement at iteration 0 and after each
     iteration, on the screening roll-outs, and selects the lowest one."""

@@ -93,6 +93,7 @@ def test_bad_cached_names():
                                cached=["teacher"], **KW)  # fmt: skip
 
 
+@pytest.mark.slow
 def test_eval_cli_reuses_the_reference_outcomes(tmp_path):
     """`wamopd eval --cache DIR`: the second run takes teacher and released from DIR."""
     from torchrl_wamopd.cli import main

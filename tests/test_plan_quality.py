@@ -171,6 +171,7 @@ def test_plan_recorder_needs_its_keys():
         rec.tensors()
 
 
+@pytest.mark.slow
 def test_plan_quality_closed_loop_copy_model_has_ratio_one():
     """On the real simulator: an untrained residual WAM plans the latest frame (ratio 1)."""
     cfg = WAMConfig(num_blocks=1, width=32, num_heads=2, history=2, chunk=4, action_dim=8,

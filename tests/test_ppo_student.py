@@ -60,6 +60,7 @@ def _tiny(**kw):
     return StudentPPOConfig(**base)
 
 
+@pytest.mark.slow
 def test_gradients_reach_only_lora_log_std_and_critic():
     student, codec = _student()
     cfg = _tiny()

@@ -174,6 +174,7 @@ def test_as_env_transform_labels_reset_and_step_observations():
         env.close()
 
 
+@pytest.mark.slow
 def test_make_wam_env_renders_with_the_codec_camera():
     """The env built for a codec renders with the camera the codec was fitted on."""
     from torchrl_wamopd.models import FrameAutoencoder
