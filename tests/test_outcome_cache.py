@@ -105,3 +105,6 @@ def test_eval_cli_reuses_the_reference_outcomes(tmp_path):
     a, b = (json.loads((tmp_path / d / "paired.json").read_text()) for d in "ab")
     assert a["config"]["cached"] == [] and b["config"]["cached"] == ["teacher", "released"]
     assert a["units"] == b["units"]
+    # the models that ran wrote a resumable file; the all-cached second run ran nothing
+    assert (tmp_path / "a" / "paired_run.json").is_file()
+    assert not (tmp_path / "b" / "paired_run.json").exists()

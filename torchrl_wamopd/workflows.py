@@ -244,6 +244,7 @@ def _evaluate_cached(task, models, env_fn, codec, *, seeds, banks, out_dir, max_
         max_macro_steps=max_macro_steps,
         reference=reference,
         progress_bar=progress,
+        run_path=Path(out_dir) / "paired_run.json",
         **parallel,
     )
     write_report(result, out_dir)

@@ -88,7 +88,6 @@ class OutcomeCache:
         entries.update({k: dict(v) for k, v in outcomes.items()})
         atomic_write_json(self._file(task, fingerprint), entries)
 
-
     def add_result(self, result: PairedResult, policies: Sequence[str]) -> int:
         """Store the outcomes of ``policies`` from an earlier ``PairedResult`` (e.g. a file).
 
@@ -131,6 +130,7 @@ def cached_paired_evaluate(
     seeds: Sequence[int],
     noise_banks: Sequence[Any],
     reference: str | None = None,
+    run_path: str | Path | None = None,
     **kwargs,
 ) -> PairedResult:
     """:func:`paired_evaluate` that reuses the cached outcomes of the ``cached`` policies.
@@ -150,6 +150,8 @@ def cached_paired_evaluate(
             the released student).
         task: the task name (the cache is per task).
         seeds, noise_banks, reference: as for :func:`paired_evaluate`.
+        run_path: the ``out_path`` of the policies that run (resumable: a rerun after
+            an interruption evaluates only their unfinished units).
         **kwargs: the other :func:`paired_evaluate` arguments (``max_macro_steps``,
             ``backend``, ``num_workers``, ...; not ``out_path`` or ``policy_ids``).
 
@@ -201,6 +203,7 @@ def cached_paired_evaluate(
             seeds=seeds,
             noise_banks=banks,
             reference=reference if reference in to_run else to_run[0],
+            out_path=run_path,
             **kwargs,
         )
         config = dict(run.config)
