@@ -98,11 +98,9 @@ def default_reset(env: Any, seed: int) -> TensorDictBase:
 
 def _maniskill_env(env: Any) -> Any | None:
     """The ManiSkill ``BaseEnv`` under a TorchRL env (``TransformedEnv`` layers included)."""
-    for obj in (env, getattr(env, "base_env", None)):
-        inner = getattr(obj, "unwrapped", None) if obj is not None else None
-        if inner is not None and hasattr(inner, "_reconfigure") and hasattr(inner, "reset"):
-            return inner
-    return None
+    from torchrl_wamopd.envs.compat import maniskill_base
+
+    return maniskill_base(env)
 
 
 def rebuild_scene(env: Any, seed: int) -> bool:
