@@ -12,6 +12,7 @@ outcomes (success, macro-steps, first-observation hash) match that run's exactly
 import argparse
 import json
 import random
+import re
 from pathlib import Path
 
 from torchrl_wamopd.evaluation import PairedResult
@@ -35,7 +36,7 @@ def main() -> None:
     res = PairedResult.from_json(a.paired)
     units = res.to_dict()["units"]
     n = len(units)
-    names = [q for q in res.policies if q.startswith(a.recipe + "_s")]
+    names = [q for q in res.policies if re.fullmatch(re.escape(a.recipe) + r"_s\d+", q)]
     teacher_note = "evaluated in this run"
     if "teacher" in res.policies:
         t_succ = sum(res.outcomes("teacher"))
