@@ -298,6 +298,7 @@ def test_bad_construction():
             ManiSkillEnv(TASK, num_envs=4)
 
 
+@pytest.mark.slow
 def test_missing_assets_raise_without_prompt():
     """A YCB task must raise naming the asset group, never wait on stdin."""
     from mani_skill.utils import assets

@@ -72,6 +72,7 @@ def _run(env, policies, **kw):
     )
 
 
+@pytest.mark.slow
 def test_repeatable_and_initial_states_paired(env):
     pols = {"released": _policy(env, 0), "adapted": _policy(env, 1)}
     a = _run(env, pols)

@@ -114,6 +114,7 @@ def test_process_backend_equals_serial(serial):
     assert par.summary() == serial.summary()
 
 
+@pytest.mark.slow
 def test_a_worker_told_to_stop_while_another_runs_is_not_a_death():
     """3 equal units on 2 workers: one worker is out of work while the last unit runs."""
     slow = {"slow": TensorDictModule(_Slow(0.5), ["observation"], ["action"])}

@@ -63,6 +63,7 @@ def test_short_run_logs_finite_losses_and_checkpoints(tmp_path):
     assert all(torch.isfinite(v).all() for v in ckpt["actor"].values())
 
 
+@pytest.mark.slow
 def test_resume_continues_from_checkpoint(tmp_path):
     out = tmp_path / "run"
     first = train_ppo(_tiny(total_frames=400), out_dir=out, progress=False)
@@ -131,6 +132,7 @@ def test_success_flag_is_a_snapshot_not_a_view_of_env_state():
     env.close()
 
 
+@pytest.mark.slow
 def test_same_seed_same_run(tmp_path):
     cfg = _tiny(total_frames=400, eval_every=0, eval_episodes=0)
     a = train_ppo(cfg, out_dir=tmp_path / "a", progress=False)["history"][0]

@@ -146,6 +146,7 @@ def test_teacher_is_frozen(teacher):
         assert torch.equal(v, before[k])
 
 
+@pytest.mark.slow
 def test_as_env_transform_labels_reset_and_step_observations():
     from torchrl_wamopd.models import FrameAutoencoder
     from torchrl_wamopd.transforms import make_wam_env
