@@ -282,3 +282,51 @@ def test_consistency_loss_hand_computation_soft_update_and_frozen_teacher():
     assert all(torch.equal(t_before[n], p) for n, p in teacher.state_dict().items())
     with pytest.raises(ValueError, match="consistency"):
         WAMConsistencyLoss(teacher, teacher)
+
+
+def _three_losses():
+    torch.manual_seed(0)
+    teacher = WorldActionModel(CFG, video_steps=2, action_steps=2)
+    student = WorldActionModel(CFG, sampler="consistency")
+    student.load_state_dict(teacher.state_dict())
+    return {
+        "opd": OPDLoss(student_model()),
+        "fm": WAMFlowMatchingLoss(teacher),
+        "cd": WAMConsistencyLoss(student, teacher),
+    }
+
+
+@pytest.mark.parametrize("name", ["opd", "fm", "cd"])
+def test_in_keys_are_derived_and_out_keys_are_what_forward_writes(name):
+    loss = _three_losses()[name]
+    td = data()
+    assert set(loss.in_keys) <= set(td.keys(include_nested=True, leaves_only=True))
+    # in_keys follow a rename, and holds only required keys: dropping one breaks forward
+    required = loss.in_keys[-1]
+    loss.set_keys(**{f: ("moved", f) for f in loss._AcceptedKeys.__dataclass_fields__
+                     if getattr(loss.tensor_keys, f) == required})  # fmt: skip
+    assert required not in loss.in_keys and any(k[0] == "moved" for k in loss.in_keys)
+    loss.set_keys(**{f: None for f in loss._AcceptedKeys.__dataclass_fields__})
+    assert set(loss(td).keys()) == set(loss.out_keys)
+    with pytest.raises(KeyError):
+        loss(td.exclude(required))
+    # a model without proprio / task_cond does not ask for them
+    bare = WAMConfig(**{**CFG.__dict__, "proprio_dim": 0, "task_cond_dim": 0})
+    keys = OPDLoss(WorldActionModel(bare, sampler="consistency")).in_keys
+    assert "proprio" not in keys and "task_cond" not in keys
+
+
+@pytest.mark.parametrize("name", ["opd", "fm", "cd"])
+def test_coefficients_are_schedulable_buffers(name):
+    loss = _three_losses()[name]
+    td = data()
+    term = {"opd": "loss_action", "fm": "loss_action_fm", "cd": "loss_action_cd"}[name]
+    gen = lambda: torch.Generator().manual_seed(0)  # noqa: E731
+    loss.generator = gen()
+    before = loss(td)[term]
+    buf = loss.action_coeff
+    loss.action_coeff = 0.5  # a float assignment copies into the registered buffer
+    assert loss.action_coeff is buf and float(buf) == 0.5
+    assert "action_coeff" in dict(loss.named_buffers())
+    loss.generator = gen()
+    assert torch.allclose(loss(td)[term], 0.5 * before)

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from dataclasses import fields
+
 import torch
 from tensordict import TensorDict, TensorDictBase
 from tensordict.utils import NestedKey
@@ -81,3 +83,26 @@ def sample_weight(td: TensorDictBase, keys, batch: int, device) -> torch.Tensor:
 def shift_sigma(u: torch.Tensor, shift: float) -> torch.Tensor:
     """Flow schedule shift ``shift * u / (1 + (shift - 1) u)``."""
     return shift * u / (1 + (shift - 1) * u)
+
+
+# the coefficients every WAM loss registers as buffers, assignable as plain floats
+# (``loss.video_coeff = 0.5`` copies in place: TorchRL's schedulable-buffer protocol)
+COEFF_BUFFERS = frozenset({"video_coeff", "action_coeff", "flow_coeff"})
+
+
+def required_in_keys(keys, optional: frozenset[str], model) -> list[NestedKey]:
+    """The keys a loss must find: every ``_AcceptedKeys`` field less ``optional``.
+
+    ``proprio`` / ``task_cond`` are required only when ``model`` has them (a
+    ``WAMConfig`` with ``proprio_dim`` / ``task_cond_dim`` > 0), so ``in_keys``
+    follows both ``set_keys`` renames and the model.
+    """
+    c = model.config
+    unused = {"proprio"} if c.proprio_dim == 0 else set()
+    if c.task_cond_dim == 0:
+        unused.add("task_cond")
+    return [
+        getattr(keys, f.name)
+        for f in fields(keys)
+        if f.name not in optional and f.name not in unused
+    ]

@@ -11,11 +11,13 @@ from torchrl.objectives import LossModule
 
 from torchrl_wamopd.modules.world_action_model import WorldActionModel, shifted_sigmas
 from torchrl_wamopd.objectives._common import (
+    COEFF_BUFFERS,
     PENALTIES,
     get_key,
     masked_reduce,
     model_view,
     penalty,
+    required_in_keys,
     sample_weight,
 )
 
@@ -107,6 +109,17 @@ class WAMConsistencyLoss(LossModule):
     target_student_network_params: TensorDictParams
     tensor_keys: _AcceptedKeys
     default_keys = _AcceptedKeys
+    _optional_keys = frozenset(
+        {
+            "noise_video",
+            "noise_action",
+            "index_video",
+            "index_action",
+            "collector_mask",
+            "action_mask",
+        }
+    )
+    _schedulable_buffers = COEFF_BUFFERS
     out_keys = ["loss_video_cd", "loss_action_cd", "loss_action_fm", "video_cd_error",
                 "action_cd_error"]  # fmt: skip
 
@@ -155,10 +168,9 @@ class WAMConsistencyLoss(LossModule):
         pass
 
     @property
-    def in_keys(self):
-        k = self.tensor_keys
-        return [k.hist_latents, k.hist_actions, k.hist_mask, k.proprio, k.task_cond,
-                k.target_video, k.target_action]  # fmt: skip
+    def in_keys(self) -> list[NestedKey]:
+        """The keys read, derived from ``_AcceptedKeys`` (renames and the model's inputs)."""
+        return required_in_keys(self.tensor_keys, self._optional_keys, self.student_network)
 
     def _rand(self, td, key, shape, device, *, index=False):
         value = td.get(key, None)

@@ -14,6 +14,7 @@ from torchrl_wamopd.objectives._common import (
     get_key,
     masked_reduce,
     model_view,
+    required_in_keys,
     sample_weight,
     shift_sigma,
 )
@@ -113,6 +114,19 @@ class WAMFlowMatchingLoss(LossModule):
     target_model_network_params: TensorDictParams
     tensor_keys: _AcceptedKeys
     default_keys = _AcceptedKeys
+    _optional_keys = frozenset(
+        {
+            "sigma_video",
+            "noise_video",
+            "sigma_action",
+            "noise_action",
+            "plan_draw",
+            "proprio_draw",
+            "collector_mask",
+            "action_mask",
+        }
+    )
+    _schedulable_buffers = frozenset({"video_coeff", "action_coeff"})
     out_keys = ["loss_video_fm", "loss_action_fm", "video_fm_mse", "action_fm_mse"]
 
     def __init__(
@@ -152,10 +166,9 @@ class WAMFlowMatchingLoss(LossModule):
         pass
 
     @property
-    def in_keys(self):
-        k = self.tensor_keys
-        return [k.hist_latents, k.hist_actions, k.hist_mask, k.proprio, k.task_cond,
-                k.target_video, k.target_action]  # fmt: skip
+    def in_keys(self) -> list[NestedKey]:
+        """The keys read, derived from ``_AcceptedKeys`` (renames and the model's inputs)."""
+        return required_in_keys(self.tensor_keys, self._optional_keys, self.model_network)
 
     def _draw(self, td, key, shape, device):
         value = td.get(key, None)

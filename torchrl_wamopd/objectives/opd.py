@@ -11,11 +11,13 @@ from torchrl.objectives import LossModule
 
 from torchrl_wamopd.modules.world_action_model import WorldActionModel
 from torchrl_wamopd.objectives._common import (
+    COEFF_BUFFERS,
     PENALTIES,
     get_key,
     masked_reduce,
     model_view,
     penalty,
+    required_in_keys,
     sample_weight,
 )
 from torchrl_wamopd.utils.checks import check_bool, check_choice, check_float
@@ -129,6 +131,10 @@ class OPDLoss(LossModule):
     target_student_network_params: TensorDictParams
     tensor_keys: _AcceptedKeys
     default_keys = _AcceptedKeys
+    _optional_keys = frozenset(
+        {"noise_video", "noise_action", "noise_flow", "collector_mask", "action_mask"}
+    )
+    _schedulable_buffers = COEFF_BUFFERS
     out_keys = ["loss_video", "loss_action", "loss_flow", "video_error", "action_error",
                 "action_error_env", "flow_error"]  # fmt: skip
 
@@ -170,10 +176,9 @@ class OPDLoss(LossModule):
         pass
 
     @property
-    def in_keys(self):
-        k = self.tensor_keys
-        return [k.hist_latents, k.hist_actions, k.hist_mask, k.proprio, k.task_cond,
-                k.teacher_video, k.teacher_action]  # fmt: skip
+    def in_keys(self) -> list[NestedKey]:
+        """The keys read, derived from ``_AcceptedKeys`` (renames and the model's inputs)."""
+        return required_in_keys(self.tensor_keys, self._optional_keys, self.student_network)
 
     def _noise(self, td, key, shape, device):
         value = td.get(key, None)
