@@ -28,12 +28,8 @@ from __future__ import annotations
 import argparse
 import sys
 
-from torchrl_wamopd.compare import (
-    add_compare_arguments,
-    compare_config_from_args,
-    print_summary,
-    run_comparison,
-)
+from torchrl_wamopd.cli.flags import add_compare_arguments, compare_config_from_args
+from torchrl_wamopd.compare import print_summary, run_comparison
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -7,13 +7,8 @@ import math
 import pytest
 import torch
 
-from torchrl_wamopd.baselines.ppo import (
-    PPOConfig,
-    add_ppo_arguments,
-    config_from_args,
-    load_ppo_checkpoint,
-    train_ppo,
-)
+from torchrl_wamopd.baselines.ppo import PPOConfig, load_ppo_checkpoint, train_ppo
+from torchrl_wamopd.cli.flags import add_ppo_arguments, ppo_config_from_args
 
 
 def _tiny(**kw) -> PPOConfig:
@@ -102,7 +97,7 @@ def test_sparse_reward_is_success(tmp_path):
 def test_cli_helpers_round_trip():
     parser = add_ppo_arguments(argparse.ArgumentParser())
     args = parser.parse_args(["--task", "PickCube-v1", "--frames", "1234", "--reward", "sparse"])
-    cfg = config_from_args(args)
+    cfg = ppo_config_from_args(args)
     assert (cfg.task, cfg.total_frames, cfg.reward) == ("PickCube-v1", 1234, "sparse")
     assert cfg.gamma == 0.8 and cfg.gae_lambda == 0.9 and cfg.control_mode == "pd_joint_delta_pos"
 

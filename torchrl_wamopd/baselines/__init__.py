@@ -11,7 +11,8 @@ control steps:
   student through the same JointLoRA adapters as OPD (networks in
   :mod:`~torchrl_wamopd.baselines.ppo_student_modules`).
 * :mod:`~torchrl_wamopd.baselines.ppo_parts`: the shared pieces (update step,
-  evaluation, collector); :mod:`~torchrl_wamopd.baselines.ppo_cli`: the command flags.
+  evaluation, collector). Their command-line options are in
+  :mod:`torchrl_wamopd.cli.flags`.
 
 Examples:
     >>> from torchrl_wamopd.baselines import PPOConfig, StudentPPOConfig
@@ -23,15 +24,12 @@ from torchrl_wamopd.baselines.ppo import (
     PPOConfig,
     SnapshotKeys,
     StatePPOTrainer,
-    add_ppo_arguments,
-    config_from_args,
     evaluate_policy,
     load_ppo_actor,
     load_ppo_checkpoint,
     make_ppo_env,
     make_ppo_modules,
     ppo_update,
-    run_from_args,
     train_ppo,
 )
 from torchrl_wamopd.baselines.ppo_runner import PPOTrainer
@@ -40,11 +38,8 @@ from torchrl_wamopd.baselines.ppo_student import (
     HistoryCritic,
     StudentPPOConfig,
     StudentPPOTrainer,
-    add_student_ppo_arguments,
     make_student_env,
     make_student_ppo_modules,
-    run_student_from_args,
-    student_config_from_args,
     train_student_ppo,
 )
 
@@ -57,9 +52,6 @@ __all__ = [
     "StatePPOTrainer",
     "StudentPPOConfig",
     "StudentPPOTrainer",
-    "add_ppo_arguments",
-    "add_student_ppo_arguments",
-    "config_from_args",
     "evaluate_policy",
     "load_ppo_actor",
     "load_ppo_checkpoint",
@@ -68,9 +60,6 @@ __all__ = [
     "make_student_env",
     "make_student_ppo_modules",
     "ppo_update",
-    "run_from_args",
-    "run_student_from_args",
-    "student_config_from_args",
     "train_ppo",
     "train_student_ppo",
 ]

@@ -58,12 +58,6 @@ from torchrl.envs import (
 )
 from torchrl.modules import ProbabilisticActor
 
-from torchrl_wamopd.baselines.ppo_cli import (
-    PPO_FLAGS,
-    add_ppo_arguments,
-    config_from_args,
-    run_from_args,
-)
 from torchrl_wamopd.baselines.ppo_modules import _action_bounds, make_ppo_modules
 from torchrl_wamopd.baselines.ppo_parts import (
     REWARD_MODES,
@@ -79,20 +73,16 @@ from torchrl_wamopd.utils.checks import check_bool, check_int, check_seed
 
 __all__ = [
     "PPOConfig",
-    "PPO_FLAGS",
     "REWARD_MODES",
     "SUCCESS_KEY",
     "SnapshotKeys",
     "StatePPOTrainer",
-    "add_ppo_arguments",
-    "config_from_args",
     "evaluate_policy",
     "load_ppo_actor",
     "load_ppo_checkpoint",
     "make_ppo_env",
     "make_ppo_modules",
     "ppo_update",
-    "run_from_args",
     "train_ppo",
 ]
 

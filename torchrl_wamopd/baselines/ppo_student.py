@@ -48,12 +48,6 @@ from typing import Any
 import torch
 from torchrl.envs import EnvBase, RewardScaling, RewardSum, TransformedEnv
 
-from torchrl_wamopd.baselines.ppo_cli import (
-    STUDENT_PPO_FLAGS,
-    add_student_ppo_arguments,
-    run_student_from_args,
-    student_config_from_args,
-)
 from torchrl_wamopd.baselines.ppo_parts import (
     REWARD_MODES,
     SnapshotKeys,
@@ -73,14 +67,10 @@ from torchrl_wamopd.utils.checks import check_bool, check_float, check_int, chec
 __all__ = [
     "ChunkGaussianScale",
     "HistoryCritic",
-    "STUDENT_PPO_FLAGS",
     "StudentPPOConfig",
     "StudentPPOTrainer",
-    "add_student_ppo_arguments",
     "make_student_env",
     "make_student_ppo_modules",
-    "run_student_from_args",
-    "student_config_from_args",
     "train_student_ppo",
 ]
 

@@ -48,8 +48,8 @@ The package, one concept per module: :mod:`~torchrl_wamopd.compare.config`
 (:func:`run_comparison` and the record), :mod:`~torchrl_wamopd.compare.points` (the
 training runs and their points, one loop for every method),
 :mod:`~torchrl_wamopd.compare.summary` (statistics and pairing checks),
-:mod:`~torchrl_wamopd.compare.report` (Markdown and plot) and
-:mod:`~torchrl_wamopd.compare.args` (command-line options).
+:mod:`~torchrl_wamopd.compare.report` (Markdown and plot); its command-line
+options are in :mod:`torchrl_wamopd.cli.flags`.
 
 Examples:
     >>> from torchrl_wamopd.compare import CompareConfig, log_budgets
@@ -57,7 +57,6 @@ Examples:
     [2000, 8000, 20000]
 """
 
-from torchrl_wamopd.compare.args import add_compare_arguments, compare_config_from_args
 from torchrl_wamopd.compare.config import METHODS, CompareConfig, log_budgets
 from torchrl_wamopd.compare.report import LABELS, print_summary, write_compare_report
 from torchrl_wamopd.compare.runner import SCHEMA, run_comparison
@@ -68,8 +67,6 @@ __all__ = [
     "METHODS",
     "SCHEMA",
     "CompareConfig",
-    "add_compare_arguments",
-    "compare_config_from_args",
     "log_budgets",
     "print_summary",
     "run_comparison",

@@ -32,7 +32,7 @@ import json
 import sys
 from pathlib import Path
 
-from torchrl_wamopd.cli_commands import (
+from torchrl_wamopd.cli.commands import (
     _NOT_CONFIG,
     _check_banks,
     _check_max_macro_steps,
@@ -48,9 +48,19 @@ from torchrl_wamopd.cli_commands import (
     _cmd_smoke,
     _cmd_train_codec,
     _cmd_train_teacher,
-    _opd_config,
     _print,
-    _release_config,
+)
+from torchrl_wamopd.cli.flags import (
+    add_compare_arguments,
+    add_opd_arguments,
+    add_ppo_arguments,
+    add_release_arguments,
+    add_student_ppo_arguments,
+    compare_config_from_args,
+    opd_config_from_args,
+    ppo_config_from_args,
+    release_config_from_args,
+    student_ppo_config_from_args,
 )
 from torchrl_wamopd.utils.checks import check_int, check_seed, check_seeds
 from torchrl_wamopd.utils.cliargs import explicit_dests
@@ -124,48 +134,7 @@ def _guard_out(args: argparse.Namespace, resolved: dict) -> None:
 # ---------------------------------------------------------------------- release stages
 
 
-def _add_release_flags(p: argparse.ArgumentParser, *, demos: bool = True) -> None:
-    p.add_argument("--task", default=None, help="ManiSkill task (default PushCube-v1)")
-    p.add_argument("--config", default=None, help="ReleaseConfig JSON")
-    p.add_argument("--num-demos", dest="num_demos", type=int, default=None)
-    p.add_argument("--teacher-steps", dest="teacher_steps", type=int, default=None)
-    p.add_argument("--student-steps", dest="student_steps", type=int, default=None)
-    p.add_argument("--seed", type=int, default=None)
-    if demos:
-        p.add_argument("--demos", default=None, help="folder of demonstrations")
-
-
 # ---------------------------------------------------------------------- OPD / eval
-
-
-def _add_opd_flags(p: argparse.ArgumentParser) -> None:
-    from torchrl_wamopd.trainers.config import DEFAULT_RECIPE, OPD_RECIPES
-
-    p.add_argument("--task", default="PushCube-v1")
-    p.add_argument("--config", default=None, help="OPDConfig JSON")
-    p.add_argument("--recipe", default=DEFAULT_RECIPE, choices=sorted(OPD_RECIPES),
-                   help=f"named OPD recipe under --config and the flags (default: {DEFAULT_RECIPE})")  # fmt: skip
-    p.add_argument("--release", default=None, help="release folder (default: the packaged one)")
-    p.add_argument("--mode", default=None, choices=["fixed_package", "iterative"],
-                   help="OPD mode (default: the recipe's)")  # fmt: skip
-    p.add_argument("--trajectories", type=int, default=None)
-    p.add_argument("--contexts", type=int, default=None)
-    p.add_argument("--epochs", type=int, default=None)
-    p.add_argument("--batch-size", dest="batch_size", type=int, default=None)
-    p.add_argument("--lr", type=float, default=None)
-    p.add_argument("--rounds", type=int, default=None)
-    p.add_argument(
-        "--beta-schedule",
-        dest="beta_schedule",
-        default=None,
-        choices=["none", "constant", "linear", "exponential"],
-    )
-    p.add_argument("--beta0", type=float, default=None)
-    p.add_argument(
-        "--label-mode", dest="label_mode", default=None, choices=["coherent", "exact_condition"]
-    )
-    p.add_argument("--seed", type=int, default=None)
-    p.add_argument("--logger", default=None, choices=["csv", "tensorboard", "wandb"])
 
 
 # ---------------------------------------------------------------------- resolved configs
@@ -199,12 +168,12 @@ def _check_inputs(args) -> None:
 
 def _resolve_release(args) -> dict:
     _check_inputs(args)
-    return _release_config(args).to_dict()
+    return release_config_from_args(args).to_dict()
 
 
 def _resolve_opd(args) -> dict:
     _check_inputs(args)
-    return _opd_config(args).to_dict()
+    return opd_config_from_args(args).to_dict()
 
 
 def _resolve_eval(args) -> dict:
@@ -241,21 +210,15 @@ def _resolve_quickstart(args) -> dict:
 
 
 def _resolve_ppo(args) -> dict:
-    from torchrl_wamopd.baselines import config_from_args
-
-    return config_from_args(args).to_dict()
+    return ppo_config_from_args(args).to_dict()
 
 
 def _resolve_ppo_student(args) -> dict:
-    from torchrl_wamopd.baselines import student_config_from_args
-
     _check_inputs(args)
-    return student_config_from_args(args).to_dict()
+    return student_ppo_config_from_args(args).to_dict()
 
 
 def _resolve_compare(args) -> dict:
-    from torchrl_wamopd.compare import compare_config_from_args
-
     return compare_config_from_args(args).to_dict()
 
 
@@ -304,37 +267,35 @@ def build_parser() -> argparse.ArgumentParser:
     smoke.set_defaults(func=_cmd_smoke)
 
     p = sub.add_parser("demos", help="generate motion-planner demonstrations")
-    _add_release_flags(p, demos=False)
+    add_release_arguments(p, demos=False)
     p.add_argument("--out", required=True)
     p.set_defaults(func=_cmd_demos)
 
     p = sub.add_parser("train-codec", help="fit the frame codec on demonstrations")
-    _add_release_flags(p)
+    add_release_arguments(p)
     p.add_argument("--out", required=True)
     p.set_defaults(func=_cmd_train_codec)
 
     p = sub.add_parser("train-teacher", help="flow-matching teacher on demonstrations")
-    _add_release_flags(p)
+    add_release_arguments(p)
     p.add_argument("--codec", required=True, help="codec folder (train-codec's out/codec)")
     p.add_argument("--out", required=True)
     p.set_defaults(func=_cmd_train_teacher)
 
     p = sub.add_parser("distill-student", help="consistency-distil the one-step student")
-    _add_release_flags(p)
+    add_release_arguments(p)
     p.add_argument("--codec", required=True)
     p.add_argument("--teacher", required=True, help="teacher folder")
     p.add_argument("--out", required=True)
     p.set_defaults(func=_cmd_distill_student)
 
     p = sub.add_parser("release", help="demos -> codec -> teacher -> student -> model card")
-    _add_release_flags(p)
+    add_release_arguments(p)
     p.add_argument("--out", required=True)
     p.set_defaults(func=_cmd_release)
 
     p = sub.add_parser("opd", help="on-policy distillation of a released student")
-    _add_opd_flags(p)
-    p.add_argument("--resume", action="store_true")
-    p.add_argument("--out", required=True)
+    add_opd_arguments(p)
     p.set_defaults(func=_cmd_opd)
 
     p = sub.add_parser("eval", help="exact-paired evaluation on held-out seeds x noise banks")
@@ -375,23 +336,16 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--workers", type=int, default=1, help="evaluation worker processes")
     p.set_defaults(func=_cmd_quickstart)
 
-    from torchrl_wamopd.compare import add_compare_arguments
-
     p = sub.add_parser("compare", help="OPD vs PPO at matched env-step budgets (paired eval)")
     add_compare_arguments(p)
     p.set_defaults(func=_cmd_compare)
 
-    try:
-        from torchrl_wamopd.baselines import add_ppo_arguments, add_student_ppo_arguments
-    except ImportError:  # pragma: no cover - baselines always ship with the package
-        add_ppo_arguments = add_student_ppo_arguments = None
-    if add_ppo_arguments is not None:
-        p = sub.add_parser("ppo", help="PPO from scratch on state observations")
-        add_ppo_arguments(p)
-        p.set_defaults(func=_cmd_ppo)
-        p = sub.add_parser("ppo-student", help="PPO post-training of a released student")
-        add_student_ppo_arguments(p)
-        p.set_defaults(func=_cmd_ppo_student)
+    p = sub.add_parser("ppo", help="PPO from scratch on state observations")
+    add_ppo_arguments(p)
+    p.set_defaults(func=_cmd_ppo)
+    p = sub.add_parser("ppo-student", help="PPO post-training of a released student")
+    add_student_ppo_arguments(p)
+    p.set_defaults(func=_cmd_ppo_student)
     for name, p in sub.choices.items():
         p.add_argument(
             "--print-config",

@@ -1,5 +1,7 @@
 """The ``wamopd`` sub-commands' bodies; :mod:`torchrl_wamopd.cli` parses and dispatches.
 
+Their options are in :mod:`torchrl_wamopd.cli.flags`.
+
 Each ``_cmd_*`` receives the parsed, validated arguments (see
 :func:`torchrl_wamopd.cli.resolve_config`) and returns the exit status.
 """
@@ -12,18 +14,19 @@ import sys
 import time
 from pathlib import Path
 
+from torchrl_wamopd.cli.flags import (
+    compare_config_from_args,
+    opd_config_from_args,
+    ppo_config_from_args,
+    release_config_from_args,
+    student_ppo_config_from_args,
+)
 from torchrl_wamopd.utils.checks import check_int
-from torchrl_wamopd.utils.cliargs import layered_config
 from torchrl_wamopd.utils.io import atomic_write_json
 
 #: ``args`` entries that are not part of a command's config (run control, plumbing).
 _NOT_CONFIG = ("command", "func", "resolve", "config", "out", "resume", "overwrite",
                "print_config", "no_progress", "argv", "workers", "video", "cache")  # fmt: skip
-
-
-def _dataclass_from(cls, args: argparse.Namespace, names: dict[str, str]):
-    """Build ``cls`` from flag defaults < ``--config`` JSON < the flags the user passed."""
-    return layered_config(cls, args, names)
 
 
 def _write_config(out: Path, args: argparse.Namespace, **extra) -> None:
@@ -90,25 +93,10 @@ def _cmd_smoke(args: argparse.Namespace) -> int:
     return 0
 
 
-_RELEASE_FLAGS = {
-    "task": "task",
-    "num_demos": "num_demos",
-    "teacher_steps": "teacher_steps",
-    "student_steps": "student_steps",
-    "seed": "seed",
-}
-
-
-def _release_config(args):
-    from torchrl_wamopd.trainers.release import ReleaseConfig
-
-    return _dataclass_from(ReleaseConfig, args, _RELEASE_FLAGS)
-
-
 def _cmd_demos(args) -> int:
     from torchrl_wamopd.envs.demos import generate_demos, read_demo_metadata
 
-    cfg = _release_config(args)
+    cfg = release_config_from_args(args)
     out = Path(args.out)
     generate_demos(
         cfg.task,
@@ -126,7 +114,7 @@ def _stage_inputs(args):
     """A release stage's config, output folder (its config written) and demos."""
     from torchrl_wamopd.trainers.release import load_demo_data
 
-    cfg = _release_config(args)
+    cfg = release_config_from_args(args)
     out = Path(args.out)
     _write_config(out, args, release_config=cfg.to_dict())
     demos, _ = load_demo_data(cfg, args.demos)
@@ -172,33 +160,16 @@ def _cmd_distill_student(args) -> int:
 def _cmd_release(args) -> int:
     from torchrl_wamopd.trainers.release import release
 
-    cfg = _release_config(args)
+    cfg = release_config_from_args(args)
     card = release(cfg, out_dir=args.out, demos_dir=args.demos, command=" ".join(sys.argv))
     _print(card["screening"])
     return 0
 
 
-_OPD_FLAGS = {
-    "task": "task",
-    "mode": "mode",
-    "trajectories": "num_trajectories",
-    "contexts": "contexts",
-    "epochs": "epochs",
-    "batch_size": "batch_size",
-    "lr": "lr",
-    "rounds": "rounds",
-    "beta_schedule": "beta_schedule",
-    "beta0": "beta0",
-    "label_mode": "label_mode",
-    "seed": "seed",
-    "logger": "logger",
-}
-
-
 def _cmd_opd(args) -> int:
     from torchrl_wamopd.workflows import opd_from_release
 
-    cfg = _opd_config(args)
+    cfg = opd_config_from_args(args)
     out = Path(args.out)
     _write_config(out, args, opd_config=cfg.to_dict())
     _, summary = opd_from_release(cfg, out_dir=out, release_path=args.release, resume=args.resume)
@@ -287,20 +258,46 @@ def _cmd_quickstart(args) -> int:
     return 0
 
 
-def _cmd_ppo(args) -> int:
-    from torchrl_wamopd.baselines import run_from_args
+def _print_ppo_summary(summary: dict) -> None:
+    _print({k: v for k, v in summary.items() if k != "history"})
 
-    return int(run_from_args(args) or 0)
+
+def _cmd_ppo(args) -> int:
+    """Trains PPO from scratch; prints the summary (without its history)."""
+    from torchrl_wamopd.baselines.ppo import train_ppo
+
+    summary = train_ppo(
+        ppo_config_from_args(args),
+        out_dir=args.out,
+        resume=args.resume,
+        progress=not args.no_progress,
+    )
+    _print_ppo_summary(summary)
+    return 0
 
 
 def _cmd_ppo_student(args) -> int:
-    from torchrl_wamopd.baselines import run_student_from_args
+    """PPO post-training of the released student (budgets in env control steps)."""
+    from torchrl_wamopd.baselines.ppo_student import train_student_ppo
+    from torchrl_wamopd.releases import Release
 
-    return int(run_student_from_args(args) or 0)
+    cfg = student_ppo_config_from_args(args)
+    rel = Release.load(cfg.task, path=args.release)
+    summary = train_student_ppo(
+        cfg,
+        student=rel.student,
+        codec=rel.codec,
+        out_dir=args.out,
+        resume=args.resume,
+        progress=not args.no_progress,
+        budget_unit="env_steps",
+    )
+    _print_ppo_summary(summary)
+    return 0
 
 
 def _cmd_compare(args) -> int:
-    from torchrl_wamopd.compare import compare_config_from_args, print_summary, run_comparison
+    from torchrl_wamopd.compare import print_summary, run_comparison
 
     out = Path(args.out)
     record = run_comparison(
@@ -326,11 +323,3 @@ def _check_banks(banks, name: str = "--banks") -> None:
 def _check_max_macro_steps(value) -> None:
     if value is not None:
         check_int(value, "--max-macro-steps", low=1)
-
-
-def _opd_config(args):
-    """The OPD config: flag defaults < ``--recipe`` < ``--config`` < the flags passed."""
-    from torchrl_wamopd.trainers import OPDConfig
-    from torchrl_wamopd.trainers.config import OPD_RECIPES
-
-    return layered_config(OPDConfig, args, _OPD_FLAGS, base=OPD_RECIPES[args.recipe])

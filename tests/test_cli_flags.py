@@ -1,0 +1,97 @@
+"""The command options derived from the config dataclasses (``torchrl_wamopd.cli.flags``)."""
+
+import argparse
+import dataclasses
+import json
+
+import pytest
+
+from torchrl_wamopd.baselines import PPOConfig, StudentPPOConfig
+from torchrl_wamopd.cli import build_parser, resolve_config
+from torchrl_wamopd.cli import flags as cli_flags
+from torchrl_wamopd.compare import CompareConfig
+from torchrl_wamopd.trainers.release_config import ReleaseConfig
+from torchrl_wamopd.utils.cliargs import Flag, add_config_flags, explicit_dests, field_docs
+
+COMMANDS = {
+    "compare": (CompareConfig, cli_flags.COMPARE_FLAGS),
+    "ppo": (PPOConfig, cli_flags.PPO_FLAGS),
+    "ppo-student": (StudentPPOConfig, cli_flags.STUDENT_PPO_FLAGS),
+    "release": (ReleaseConfig, cli_flags.RELEASE_FLAGS),
+}
+
+
+def _resolved(argv):
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    args._explicit = explicit_dests(parser, argv)
+    return resolve_config(args)
+
+
+@pytest.mark.parametrize("command", sorted(COMMANDS))
+def test_no_flags_resolve_to_the_dataclass_defaults(command, tmp_path):
+    cls, _ = COMMANDS[command]
+    cfg = _resolved([command, "--out", str(tmp_path / "o")])
+    assert cfg == json.loads(json.dumps(cls().to_dict()))
+
+
+@pytest.mark.parametrize("command", sorted(COMMANDS))
+def test_every_flag_sets_its_field_with_the_field_type(command, tmp_path):
+    cls, table = COMMANDS[command]
+    default = cls()
+    parser = build_parser()
+    sub = parser._subparsers._group_actions[0].choices[command]
+    options = {a.dest: a for a in sub._actions}
+    for flag in table:
+        action = options[flag.dest]
+        assert flag.option_string in action.option_strings
+        value = getattr(default, flag.field)
+        if flag.negate:
+            assert action.const is False and value is True
+        elif isinstance(value, bool):
+            assert isinstance(action, argparse.BooleanOptionalAction)
+        elif isinstance(value, tuple):
+            assert action.nargs in ("+", "*")
+        elif value is not None:
+            assert action.type is type(value), (flag, action.type)
+        # the help names the dataclass default
+        assert (
+            flag.negate
+            or f"(default: {list(value) if isinstance(value, tuple) else value})" in action.help
+        )
+
+
+def test_compare_config_file_wins_over_flags_not_given(tmp_path):
+    path = tmp_path / "compare.json"
+    path.write_text(json.dumps({"num_seeds": 7, "banks": [2], "opd_screen": False}))
+    cfg = _resolved(["compare", "--config", str(path), "--out", str(tmp_path / "o")])
+    assert (cfg["num_seeds"], cfg["banks"], cfg["opd_screen"]) == (7, [2], False)
+    cfg = _resolved(["compare", "--config", str(path), "--seeds", "3", "--out", "x"])
+    assert (cfg["num_seeds"], cfg["banks"]) == (3, [2])
+    # the config is a real CompareConfig: tuples stay tuples
+    args = build_parser().parse_args(["compare", "--banks", "0", "3", "--out", "x"])
+    assert cli_flags.compare_config_from_args(args).banks == (0, 3)
+
+
+def test_bad_flag_tables_and_values_are_refused():
+    @dataclasses.dataclass
+    class Cfg:
+        screen: bool = False
+        n: int = 1
+
+    with pytest.raises(KeyError, match="Cfg has no field 'nope'"):
+        add_config_flags(argparse.ArgumentParser(), Cfg, ["nope"])
+    with pytest.raises(ValueError, match="negate needs a bool default True"):
+        add_config_flags(
+            argparse.ArgumentParser(), Cfg, [Flag("screen", "--no-screen", negate=True)]
+        )
+    p = argparse.ArgumentParser()
+    add_config_flags(p, Cfg, ["n"])
+    with pytest.raises(SystemExit):
+        p.parse_args(["--n", "one"])
+
+
+def test_field_docs_read_every_compare_field():
+    docs = field_docs(CompareConfig)
+    assert {f.name for f in dataclasses.fields(CompareConfig)} <= set(docs)
+    assert docs["num_seeds"].startswith("held-out scene seeds")

@@ -1,0 +1,281 @@
+"""The options of every ``wamopd`` command that has a config, derived from its dataclass.
+
+One table per command lists which config fields are flags (and under which option
+name); :func:`~torchrl_wamopd.utils.cliargs.add_config_flags` takes each option's
+type, arity and help from the dataclass, and
+:func:`~torchrl_wamopd.utils.cliargs.layered_config` builds the config: the
+dataclass defaults, then ``--config FILE.json``, then the flags given on the
+command line. Options that are not config fields (``--out``, ``--resume``, ...) are
+added here by hand.
+
+Examples:
+    >>> import argparse
+    >>> from torchrl_wamopd.cli.flags import add_compare_arguments, compare_config_from_args
+    >>> args = add_compare_arguments(argparse.ArgumentParser()).parse_args(["--seeds", "3"])
+    >>> compare_config_from_args(args).num_seeds
+    3
+"""
+
+from __future__ import annotations
+
+import argparse
+
+from torchrl_wamopd.compare.config import METHODS
+from torchrl_wamopd.utils.cliargs import Flag, add_config_flags, layered_config
+
+__all__ = [
+    "add_compare_arguments",
+    "add_opd_arguments",
+    "add_ppo_arguments",
+    "add_release_arguments",
+    "add_student_ppo_arguments",
+    "compare_config_from_args",
+    "opd_config_from_args",
+    "ppo_config_from_args",
+    "release_config_from_args",
+    "student_ppo_config_from_args",
+]
+
+_LOGGERS = ("csv", "tensorboard", "wandb")
+
+# ---------------------------------------------------------------------- flag tables
+#: ``wamopd release`` and its stages -> :class:`~torchrl_wamopd.trainers.ReleaseConfig`.
+RELEASE_FLAGS = (
+    Flag("task", help="ManiSkill task"),
+    Flag("num_demos", help="motion-planner demonstrations"),
+    Flag("teacher_steps", help="flow-matching teacher optimiser steps"),
+    Flag("student_steps", help="consistency-distillation steps (the fixed student budget)"),
+    Flag("seed", help="seeds demos order, codec, teacher and student training"),
+)
+
+#: ``wamopd opd`` -> :class:`~torchrl_wamopd.trainers.OPDConfig` (under ``--recipe``).
+OPD_FLAGS = (
+    Flag("task", default="PushCube-v1"),
+    Flag("mode", choices=("fixed_package", "iterative"), help="OPD mode (default: the recipe's)"),
+    Flag("num_trajectories", "--trajectories"),
+    Flag("contexts"),
+    Flag("epochs"),
+    Flag("batch_size"),
+    Flag("lr"),
+    Flag("rounds"),
+    Flag("beta_schedule", choices=("none", "constant", "linear", "exponential")),
+    Flag("beta0"),
+    Flag("label_mode", choices=("coherent", "exact_condition")),
+    Flag("seed"),
+    Flag("logger", choices=_LOGGERS),
+)
+
+#: ``wamopd compare`` -> :class:`~torchrl_wamopd.compare.CompareConfig`.
+COMPARE_FLAGS = (
+    Flag("task"),
+    Flag("release"),
+    Flag("num_seeds", "--seeds"),
+    Flag("first_seed"),
+    Flag("banks"),
+    Flag("max_macro_steps"),
+    Flag("methods", choices=METHODS),
+    Flag("wam_budgets"),
+    Flag("opd_trajectories"),
+    Flag("opd_contexts"),
+    Flag("opd_epochs"),
+    Flag("opd_batch_size"),
+    Flag("opd_lr"),
+    Flag("opd_calibration_trajectories", "--opd-calibration"),
+    Flag("opd_screen", "--no-opd-screen", negate=True, help="OPD without screening selection"),
+    Flag("iterative_beta_schedule", "--beta-schedule", choices=("none", "constant", "exponential")),
+    Flag("iterative_beta0", "--beta0"),
+    Flag("ppo_student_reward", choices=("dense", "sparse")),
+    Flag("ppo_student_lr"),
+    Flag("ppo_budgets"),
+    Flag("ppo_frames"),
+    Flag("ppo_points"),
+    Flag("ppo_frames_per_batch"),
+    Flag("ppo_num_minibatches", "--ppo-minibatches"),
+    Flag("seed"),
+    Flag("num_threads", "--threads"),
+)
+
+#: ``wamopd ppo`` -> :class:`~torchrl_wamopd.baselines.PPOConfig`.
+PPO_FLAGS = (
+    Flag("task"),
+    Flag("total_frames", "--frames"),
+    Flag("frames_per_batch"),
+    Flag("num_workers", "--workers"),
+    Flag("reward", choices=("dense", "sparse")),
+    Flag("max_episode_steps"),
+    Flag("lr"),
+    Flag("gamma"),
+    Flag("gae_lambda"),
+    Flag("update_epochs"),
+    Flag("num_minibatches"),
+    Flag("eval_every"),
+    Flag("eval_episodes"),
+    Flag("seed"),
+    Flag("logger"),
+)
+
+#: ``wamopd ppo-student`` -> :class:`~torchrl_wamopd.baselines.StudentPPOConfig`.
+STUDENT_PPO_FLAGS = (
+    Flag("task"),
+    Flag("total_frames", "--frames"),
+    Flag("frames_per_batch"),
+    Flag("reward", choices=("dense", "sparse")),
+    Flag("max_macro_steps"),
+    Flag("lr"),
+    Flag("lora_rank"),
+    Flag("eval_every"),
+    Flag("eval_episodes"),
+    Flag("seed"),
+    Flag("logger"),
+)
+
+
+def _config_option(parser: argparse.ArgumentParser, cls_name: str) -> None:
+    parser.add_argument(
+        "--config", default=None, help=f"{cls_name} JSON (flags given on the command line win)"
+    )
+
+
+def _run_control(parser: argparse.ArgumentParser, out: str | None, *, resume: str | None) -> None:
+    if out is None:
+        parser.add_argument("--out", required=True, help="output folder")
+    else:
+        parser.add_argument("--out", default=out, help="output folder")
+    if resume is not None:
+        parser.add_argument("--resume", action="store_true", help=resume)
+    parser.add_argument("--no-progress", action="store_true", help="hide progress bars")
+
+
+def _names(flags) -> dict[str, str]:
+    return {f.dest: f.field for f in flags}
+
+
+# ---------------------------------------------------------------------- release
+def add_release_arguments(parser: argparse.ArgumentParser, *, demos: bool = True):
+    """The ``ReleaseConfig`` options of ``wamopd release`` and its stages (``--out`` aside)."""
+    from torchrl_wamopd.trainers.release_config import ReleaseConfig
+
+    _config_option(parser, "ReleaseConfig")
+    add_config_flags(parser, ReleaseConfig, RELEASE_FLAGS)
+    if demos:
+        parser.add_argument("--demos", default=None, help="folder of demonstrations")
+    return parser
+
+
+def release_config_from_args(args: argparse.Namespace):
+    """The :class:`~torchrl_wamopd.trainers.ReleaseConfig` of parsed release options."""
+    from torchrl_wamopd.trainers.release_config import ReleaseConfig
+
+    return layered_config(ReleaseConfig, args, _names(RELEASE_FLAGS))
+
+
+# ---------------------------------------------------------------------- OPD
+def add_opd_arguments(parser: argparse.ArgumentParser):
+    """The ``wamopd opd`` options (``--out`` and ``--resume`` included).
+
+    Examples:
+        >>> import argparse
+        >>> args = add_opd_arguments(argparse.ArgumentParser()).parse_args(
+        ...     ["--out", "/tmp/o", "--recipe", "paper"])
+        >>> cfg = opd_config_from_args(args)
+        >>> cfg.task, cfg.mode, cfg.lr
+        ('PushCube-v1', 'fixed_package', 2e-05)
+    """
+    from torchrl_wamopd.trainers.config import DEFAULT_RECIPE, OPD_RECIPES, OPDConfig
+
+    _config_option(parser, "OPDConfig")
+    parser.add_argument("--recipe", default=DEFAULT_RECIPE, choices=sorted(OPD_RECIPES),
+                        help=f"named OPD recipe under --config and the flags (default: "
+                             f"{DEFAULT_RECIPE})")  # fmt: skip
+    parser.add_argument("--release", default=None, help="release folder (default: packaged)")
+    add_config_flags(parser, OPDConfig, OPD_FLAGS)
+    parser.add_argument("--resume", action="store_true", help="continue the run in --out")
+    parser.add_argument("--out", required=True, help="output folder")
+    return parser
+
+
+def opd_config_from_args(args: argparse.Namespace):
+    """The OPD config: flag defaults < ``--recipe`` < ``--config`` < the flags passed."""
+    from torchrl_wamopd.trainers.config import OPD_RECIPES, OPDConfig
+
+    return layered_config(OPDConfig, args, _names(OPD_FLAGS), base=OPD_RECIPES[args.recipe])
+
+
+# ---------------------------------------------------------------------- compare
+def add_compare_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
+    """The options of ``wamopd compare`` / ``examples/compare_opd_vs_ppo.py``.
+
+    Examples:
+        >>> import argparse
+        >>> from torchrl_wamopd.compare import METHODS
+        >>> p = add_compare_arguments(argparse.ArgumentParser())
+        >>> args = p.parse_args(["--seeds", "2", "--wam-budgets", "1280", "--ppo-frames", "4000"])
+        >>> cfg = compare_config_from_args(args)
+        >>> cfg.num_seeds, cfg.wam_budgets, cfg.ppo_frames, cfg.methods == METHODS
+        (2, (1280,), 4000, True)
+    """
+    from torchrl_wamopd.compare.config import CompareConfig
+
+    _config_option(parser, "CompareConfig")
+    add_config_flags(parser, CompareConfig, COMPARE_FLAGS)
+    _run_control(parser, "outputs/compare", resume=None)
+    return parser
+
+
+def compare_config_from_args(args: argparse.Namespace):
+    """The :class:`~torchrl_wamopd.compare.CompareConfig` of :func:`add_compare_arguments`."""
+    from torchrl_wamopd.compare.config import CompareConfig
+
+    return layered_config(CompareConfig, args, _names(COMPARE_FLAGS))
+
+
+# ---------------------------------------------------------------------- PPO
+def add_ppo_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
+    """The ``wamopd ppo`` options (budgets in env control steps).
+
+    Examples:
+        >>> import argparse
+        >>> p = add_ppo_arguments(argparse.ArgumentParser())
+        >>> args = p.parse_args(["--task", "PushCube-v1", "--frames", "5000", "--workers", "1"])
+        >>> ppo_config_from_args(args).total_frames, ppo_config_from_args(args).num_workers
+        (5000, 1)
+    """
+    from torchrl_wamopd.baselines.ppo import PPOConfig
+
+    _config_option(parser, "PPOConfig")
+    add_config_flags(parser, PPOConfig, PPO_FLAGS)
+    _run_control(parser, "outputs/ppo", resume="continue from OUT/checkpoint.pt")
+    return parser
+
+
+def ppo_config_from_args(args: argparse.Namespace):
+    """The :class:`~torchrl_wamopd.baselines.PPOConfig` of :func:`add_ppo_arguments`."""
+    from torchrl_wamopd.baselines.ppo import PPOConfig
+
+    return layered_config(PPOConfig, args, _names(PPO_FLAGS))
+
+
+def add_student_ppo_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
+    """The ``wamopd ppo-student`` options (budgets: env control steps, multiples of the chunk).
+
+    Examples:
+        >>> import argparse
+        >>> p = add_student_ppo_arguments(argparse.ArgumentParser())
+        >>> args = p.parse_args(["--task", "PushCube-v1", "--frames", "400"])
+        >>> student_ppo_config_from_args(args).total_frames, args.release
+        (400, None)
+    """
+    from torchrl_wamopd.baselines.ppo_student import StudentPPOConfig
+
+    _config_option(parser, "StudentPPOConfig")
+    parser.add_argument("--release", default=None, help="release folder (default: packaged)")
+    add_config_flags(parser, StudentPPOConfig, STUDENT_PPO_FLAGS)
+    _run_control(parser, "outputs/ppo_student", resume="continue from OUT")
+    return parser
+
+
+def student_ppo_config_from_args(args: argparse.Namespace):
+    """The :class:`~torchrl_wamopd.baselines.StudentPPOConfig` of the ``ppo-student`` options."""
+    from torchrl_wamopd.baselines.ppo_student import StudentPPOConfig
+
+    return layered_config(StudentPPOConfig, args, _names(STUDENT_PPO_FLAGS))
