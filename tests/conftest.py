@@ -2,12 +2,16 @@
 
 import os
 
-os.environ.setdefault("OMP_NUM_THREADS", "2")
+# Under pytest-xdist (`make test` runs one worker per core) each worker gets one thread:
+# two workers x two threads on two cores slowed torch ~10x here (oversubscription).
+_THREADS = "1" if os.environ.get("PYTEST_XDIST_WORKER") else "2"
+if not os.environ.get("OMP_NUM_THREADS"):
+    os.environ["OMP_NUM_THREADS"] = _THREADS
 
 import pytest  # noqa: E402
 import torch  # noqa: E402
 
-torch.set_num_threads(2)
+torch.set_num_threads(int(_THREADS))
 
 
 @pytest.fixture
