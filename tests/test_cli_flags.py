@@ -95,3 +95,11 @@ def test_field_docs_read_every_compare_field():
     docs = field_docs(CompareConfig)
     assert {f.name for f in dataclasses.fields(CompareConfig)} <= set(docs)
     assert docs["num_seeds"].startswith("held-out scene seeds")
+
+
+def test_literal_fields_give_their_choices(capsys):
+    with pytest.raises(SystemExit):
+        build_parser().parse_args(["opd", "--out", "x", "--label-mode", "bogus"])
+    assert "exact_condition" in capsys.readouterr().err
+    args = build_parser().parse_args(["opd", "--out", "x", "--label-mode", "exact_condition"])
+    assert args.label_mode == "exact_condition"

@@ -36,8 +36,6 @@ __all__ = [
     "student_ppo_config_from_args",
 ]
 
-_LOGGERS = ("csv", "tensorboard", "wandb")
-
 # ---------------------------------------------------------------------- flag tables
 #: ``wamopd release`` and its stages -> :class:`~torchrl_wamopd.trainers.ReleaseConfig`.
 RELEASE_FLAGS = (
@@ -51,18 +49,18 @@ RELEASE_FLAGS = (
 #: ``wamopd opd`` -> :class:`~torchrl_wamopd.trainers.OPDConfig` (under ``--recipe``).
 OPD_FLAGS = (
     Flag("task", default="PushCube-v1"),
-    Flag("mode", choices=("fixed_package", "iterative"), help="OPD mode (default: the recipe's)"),
+    Flag("mode", help="OPD mode (default: the recipe's)"),
     Flag("num_trajectories", "--trajectories"),
     Flag("contexts"),
     Flag("epochs"),
     Flag("batch_size"),
     Flag("lr"),
     Flag("rounds"),
-    Flag("beta_schedule", choices=("none", "constant", "linear", "exponential")),
+    Flag("beta_schedule"),
     Flag("beta0"),
-    Flag("label_mode", choices=("coherent", "exact_condition")),
+    Flag("label_mode"),
     Flag("seed"),
-    Flag("logger", choices=_LOGGERS),
+    Flag("logger"),
 )
 
 #: ``wamopd compare`` -> :class:`~torchrl_wamopd.compare.CompareConfig`.

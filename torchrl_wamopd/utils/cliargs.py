@@ -195,7 +195,7 @@ def field_docs(cls: type) -> dict[str, str]:
 
     def flush():
         for n in names:
-            out[n] = " ".join(text).strip()
+            out[n] = " ".join(text).replace("``", "").strip()
 
     for line in doc.splitlines():
         if re.match(r"^\S.*:$", line):  # a section header ("Attributes:", "Examples:")
@@ -223,11 +223,24 @@ def _is_tuple(hint) -> bool:
     return any(typing.get_origin(h) is tuple for h in (hint, *typing.get_args(hint)))
 
 
+def _literal_choices(hint) -> tuple | None:
+    """The values of a ``Literal[...]`` annotation (or ``Literal[...] | None``)."""
+    import typing
+
+    for h in (hint, *typing.get_args(hint)):
+        if typing.get_origin(h) is typing.Literal:
+            return typing.get_args(h)
+    return None
+
+
 def _field_type(hint) -> tuple[type, bool, bool]:
     """``(element type, is_sequence, optional)`` of a field annotation."""
     import types
     import typing
 
+    literal = _literal_choices(hint)
+    if literal is not None:
+        return type(literal[0]), False, type(None) in typing.get_args(hint)
     optional = False
     args = typing.get_args(hint)
     if typing.get_origin(hint) in (typing.Union, types.UnionType):
@@ -245,9 +258,9 @@ def add_config_flags(
 ) -> dict[str, str]:
     """Adds one option per ``Flag`` of dataclass ``cls``; returns ``dest -> field``.
 
-    Each option's type, arity and help come from the field: ``int`` / ``float`` /
-    ``str`` take one value, a ``tuple[...]`` field takes one or more, a ``bool``
-    field gets ``--x`` / ``--no-x``. Every option defaults to ``None`` ("not
+    Each option's type, arity, choices and help come from the field: ``int`` /
+    ``float`` / ``str`` take one value, a ``Literal[...]`` one of its values, a
+    ``tuple[...]`` field one or more, a ``bool`` field gets ``--x`` / ``--no-x``. Every option defaults to ``None`` ("not
     given"), so :func:`layered_config` can put the ``--config`` file under the flags
     the user passed; the help shows the dataclass default.
 
@@ -297,9 +310,12 @@ def add_config_flags(
                 kw["type"] = elem
                 if seq:
                     kw["nargs"] = "*" if default == () else "+"
-            if spec.choices is not None:
-                kw["choices"] = list(spec.choices)
+            choices = spec.choices or _literal_choices(hints[spec.field])
+            if choices is not None:
+                kw["choices"] = list(choices)
             shown = list(default) if isinstance(default, tuple) else default
-            parser.add_argument(option, help=f"{text} (default: {shown})".strip(), **kw)
+            if "default" not in text:
+                text = f"{text} (default: {shown})".strip()
+            parser.add_argument(option, help=text, **kw)
         names[dest] = spec.field
     return names
