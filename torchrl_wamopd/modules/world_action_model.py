@@ -357,24 +357,39 @@ class WorldActionModel(TensorDictModuleBase):
         return x_action - s.view(-1, 1, 1) * v
 
     # -- samplers (differentiable; model space) --------------------------------------------
+    def _solve(self, noise: torch.Tensor, steps: int, shift: float, endpoint, velocity):
+        """Integrate a flow from ``noise`` (sigma = 1) to sigma = 0 in ``steps`` steps.
+
+        Consistency sampler: jump to the endpoint ``endpoint(x, sigma)`` and re-noise
+        with the same ``noise`` at the next sigma (linear grid). Flow sampler: Euler on
+        ``velocity(x, sigma)`` over the shifted grid.
+        """
+        n = noise.shape[0]
+        x = noise
+        if self.sampler == "consistency":
+            sig = torch.linspace(1.0, 0.0, steps + 1, device=noise.device)
+            for i in range(steps):
+                x0 = endpoint(x, sig[i].expand(n))
+                x = (1 - sig[i + 1]) * x0 + sig[i + 1] * noise
+            return x0
+        sig = shifted_sigmas(steps, shift, device=noise.device)
+        for i in range(steps):
+            x = x + (sig[i + 1] - sig[i]) * velocity(x, sig[i].expand(n))
+        return x
+
     def sample_video(
         self, td, noise: torch.Tensor, *, num_steps: int | None = None
     ) -> torch.Tensor:
         """Video plan ``z`` ``[N, F, C, h, w]`` (latent space) from flow-space ``noise``."""
         ctx = self.context(td)
         steps = num_steps if num_steps is not None else self.video_steps
-        n = noise.shape[0]
-        if self.sampler == "consistency":
-            sig = torch.linspace(1.0, 0.0, steps + 1, device=noise.device)
-            x = noise
-            for i in range(steps):
-                z = self.video_endpoint(ctx, x, sig[i].expand(n))
-                x = (1 - sig[i + 1]) * z + sig[i + 1] * noise
-            return self.from_flow(ctx, z)
-        sig = shifted_sigmas(steps, self.video_shift, device=noise.device)
-        x = noise
-        for i in range(steps):
-            x = x + (sig[i + 1] - sig[i]) * self.video_velocity(ctx, x, sig[i].expand(n))
+        x = self._solve(
+            noise,
+            steps,
+            self.video_shift,
+            lambda x, s: self.video_endpoint(ctx, x, s),
+            lambda x, s: self.video_velocity(ctx, x, s),
+        )
         return self.from_flow(ctx, x)
 
     def sample_action(
@@ -383,19 +398,13 @@ class WorldActionModel(TensorDictModuleBase):
         """Normalised action chunk ``[N, H, A]`` from ``noise`` given ``plan`` (used as given)."""
         ctx = self.context(td)
         steps = num_steps if num_steps is not None else self.action_steps
-        n = noise.shape[0]
-        if self.sampler == "consistency":
-            sig = torch.linspace(1.0, 0.0, steps + 1, device=noise.device)
-            x = noise
-            for i in range(steps):
-                a = self.action_endpoint(ctx, plan, x, sig[i].expand(n))
-                x = (1 - sig[i + 1]) * a + sig[i + 1] * noise
-            return a
-        sig = shifted_sigmas(steps, self.action_shift, device=noise.device)
-        x = noise
-        for i in range(steps):
-            x = x + (sig[i + 1] - sig[i]) * self.action_velocity(ctx, plan, x, sig[i].expand(n))
-        return x
+        return self._solve(
+            noise,
+            steps,
+            self.action_shift,
+            lambda x, s: self.action_endpoint(ctx, plan, x, s),
+            lambda x, s: self.action_velocity(ctx, plan, x, s),
+        )
 
     # -- TensorDict API --------------------------------------------------------------------
     def _noise(self, td, key, noise, generator) -> torch.Tensor:
