@@ -2,13 +2,33 @@
 
 from __future__ import annotations
 
-from dataclasses import fields
+from dataclasses import dataclass, fields
 
 import torch
 from tensordict import TensorDict, TensorDictBase
 from tensordict.utils import NestedKey
 
 PENALTIES = ("pseudo_huber", "huber", "l2")
+
+
+@dataclass
+class ContextKeys:
+    """The keys of a WAM context every loss reads (each loss's ``_AcceptedKeys`` adds its own).
+
+    Attributes:
+        hist_latents, hist_actions, hist_mask: the history window.
+        proprio, task_cond: robot state and task conditioning (read when the model has them).
+        collector_mask: ``[B]`` padding mask (optional, True = real).
+        action_mask: ``[H]`` / ``[B, H]`` real-action mask (optional).
+    """
+
+    hist_latents: NestedKey = ("history", "latents")
+    hist_actions: NestedKey = ("history", "actions")
+    hist_mask: NestedKey = ("history", "mask")
+    proprio: NestedKey = "proprio"
+    task_cond: NestedKey = "task_cond"
+    collector_mask: NestedKey = ("collector", "mask")
+    action_mask: NestedKey = "action_mask"
 
 
 def get_key(td: TensorDictBase, key: NestedKey, owner: str) -> torch.Tensor:
@@ -90,8 +110,13 @@ def shift_sigma(u: torch.Tensor, shift: float) -> torch.Tensor:
 COEFF_BUFFERS = frozenset({"video_coeff", "action_coeff", "flow_coeff"})
 
 
+_OPTIONAL_MASKS = frozenset({"collector_mask", "action_mask"})
+
+
 def required_in_keys(keys, optional: frozenset[str], model) -> list[NestedKey]:
     """The keys a loss must find: every ``_AcceptedKeys`` field less ``optional``.
+
+    The masks of :class:`ContextKeys` are always optional.
 
     ``proprio`` / ``task_cond`` are required only when ``model`` has them (a
     ``WAMConfig`` with ``proprio_dim`` / ``task_cond_dim`` > 0), so ``in_keys``
@@ -104,5 +129,5 @@ def required_in_keys(keys, optional: frozenset[str], model) -> list[NestedKey]:
     return [
         getattr(keys, f.name)
         for f in fields(keys)
-        if f.name not in optional and f.name not in unused
+        if f.name not in optional and f.name not in unused and f.name not in _OPTIONAL_MASKS
     ]

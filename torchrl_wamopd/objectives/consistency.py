@@ -13,6 +13,7 @@ from torchrl_wamopd.modules.world_action_model import WorldActionModel, shifted_
 from torchrl_wamopd.objectives._common import (
     COEFF_BUFFERS,
     PENALTIES,
+    ContextKeys,
     get_key,
     masked_reduce,
     model_view,
@@ -79,7 +80,7 @@ class WAMConsistencyLoss(LossModule):
     """
 
     @dataclass
-    class _AcceptedKeys:
+    class _AcceptedKeys(ContextKeys):
         """Keys read by the loss (all renamable with :meth:`set_keys`).
 
         Attributes:
@@ -90,19 +91,12 @@ class WAMConsistencyLoss(LossModule):
             collector_mask, action_mask: optional masks.
         """
 
-        hist_latents: NestedKey = ("history", "latents")
-        hist_actions: NestedKey = ("history", "actions")
-        hist_mask: NestedKey = ("history", "mask")
-        proprio: NestedKey = "proprio"
-        task_cond: NestedKey = "task_cond"
         target_video: NestedKey = ("target", "video_plan")
         target_action: NestedKey = ("target", "action_chunk")
         noise_video: NestedKey = ("cd", "noise_video")
         noise_action: NestedKey = ("cd", "noise_action")
         index_video: NestedKey = ("cd", "index_video")
         index_action: NestedKey = ("cd", "index_action")
-        collector_mask: NestedKey = ("collector", "mask")
-        action_mask: NestedKey = "action_mask"
 
     student_network: WorldActionModel
     student_network_params: TensorDictParams

@@ -11,6 +11,7 @@ from torchrl.objectives import LossModule
 
 from torchrl_wamopd.modules.world_action_model import WorldActionModel
 from torchrl_wamopd.objectives._common import (
+    ContextKeys,
     get_key,
     masked_reduce,
     model_view,
@@ -79,7 +80,7 @@ class WAMFlowMatchingLoss(LossModule):
     """
 
     @dataclass
-    class _AcceptedKeys:
+    class _AcceptedKeys(ContextKeys):
         """Keys read by the loss (all renamable with :meth:`set_keys`).
 
         Attributes:
@@ -93,11 +94,6 @@ class WAMFlowMatchingLoss(LossModule):
             action_mask: optional ``[H]`` / ``[B, H]`` mask of real actions.
         """
 
-        hist_latents: NestedKey = ("history", "latents")
-        hist_actions: NestedKey = ("history", "actions")
-        hist_mask: NestedKey = ("history", "mask")
-        proprio: NestedKey = "proprio"
-        task_cond: NestedKey = "task_cond"
         target_video: NestedKey = ("target", "video_plan")
         target_action: NestedKey = ("target", "action_chunk")
         sigma_video: NestedKey = ("fm", "sigma_video")
@@ -106,8 +102,6 @@ class WAMFlowMatchingLoss(LossModule):
         noise_action: NestedKey = ("fm", "noise_action")
         plan_draw: NestedKey = ("fm", "plan_draw")
         proprio_draw: NestedKey = ("fm", "proprio_draw")
-        collector_mask: NestedKey = ("collector", "mask")
-        action_mask: NestedKey = "action_mask"
 
     model_network: WorldActionModel
     model_network_params: TensorDictParams

@@ -13,6 +13,7 @@ from torchrl_wamopd.modules.world_action_model import WorldActionModel
 from torchrl_wamopd.objectives._common import (
     COEFF_BUFFERS,
     PENALTIES,
+    ContextKeys,
     get_key,
     masked_reduce,
     model_view,
@@ -100,7 +101,7 @@ class OPDLoss(LossModule):
     """
 
     @dataclass
-    class _AcceptedKeys:
+    class _AcceptedKeys(ContextKeys):
         """Keys read by the loss (all renamable with :meth:`set_keys`).
 
         Attributes:
@@ -113,27 +114,18 @@ class OPDLoss(LossModule):
             action_mask: ``[H]`` / ``[B, H]`` real-action mask (optional).
         """
 
-        hist_latents: NestedKey = ("history", "latents")
-        hist_actions: NestedKey = ("history", "actions")
-        hist_mask: NestedKey = ("history", "mask")
-        proprio: NestedKey = "proprio"
-        task_cond: NestedKey = "task_cond"
         teacher_video: NestedKey = ("teacher", "video_plan")
         teacher_action: NestedKey = ("teacher", "action_chunk")
         noise_video: NestedKey = ("noise", "video")
         noise_action: NestedKey = ("noise", "action")
         noise_flow: NestedKey = ("noise", "flow")
-        collector_mask: NestedKey = ("collector", "mask")
-        action_mask: NestedKey = "action_mask"
 
     student_network: WorldActionModel
     student_network_params: TensorDictParams
     target_student_network_params: TensorDictParams
     tensor_keys: _AcceptedKeys
     default_keys = _AcceptedKeys
-    _optional_keys = frozenset(
-        {"noise_video", "noise_action", "noise_flow", "collector_mask", "action_mask"}
-    )
+    _optional_keys = frozenset({"noise_video", "noise_action", "noise_flow"})
     _schedulable_buffers = COEFF_BUFFERS
     out_keys = ["loss_video", "loss_action", "loss_flow", "video_error", "action_error",
                 "action_error_env", "flow_error"]  # fmt: skip
