@@ -7,6 +7,7 @@ from dataclasses import dataclass, fields
 import torch
 from tensordict import TensorDict, TensorDictBase
 from tensordict.utils import NestedKey
+from torchrl.objectives import LossModule
 
 PENALTIES = ("pseudo_huber", "huber", "l2")
 
@@ -131,3 +132,29 @@ def required_in_keys(keys, optional: frozenset[str], model) -> list[NestedKey]:
         for f in fields(keys)
         if f.name not in optional and f.name not in unused and f.name not in _OPTIONAL_MASKS
     ]
+
+
+class WAMLoss(LossModule):
+    """What the WAM losses share: derived ``in_keys``, no value estimator, input-or-drawn noise.
+
+    Subclasses set ``_network`` (the attribute holding the trained WAM) and
+    ``_optional_keys`` (the ``_AcceptedKeys`` fields they read only when present).
+    """
+
+    _network: str = "student_network"
+    _optional_keys: frozenset[str] = frozenset()
+
+    def _forward_value_estimator_keys(self, **kwargs) -> None:
+        pass
+
+    @property
+    def in_keys(self) -> list[NestedKey]:
+        """The keys read, derived from ``_AcceptedKeys`` (renames and the model's inputs)."""
+        return required_in_keys(self.tensor_keys, self._optional_keys, getattr(self, self._network))
+
+    def _draw(self, td: TensorDictBase, key: NestedKey, shape, device) -> torch.Tensor:
+        """``td[key]`` reshaped to ``shape`` when present, else standard normal noise."""
+        value = td.get(key, None)
+        if value is not None:
+            return value.reshape(shape).to(device)
+        return torch.randn(shape, generator=self.generator).to(device)

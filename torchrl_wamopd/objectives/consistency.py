@@ -7,25 +7,24 @@ from dataclasses import dataclass
 import torch
 from tensordict import TensorDict, TensorDictBase, TensorDictParams
 from tensordict.utils import NestedKey
-from torchrl.objectives import LossModule
 
 from torchrl_wamopd.modules.world_action_model import WorldActionModel, shifted_sigmas
 from torchrl_wamopd.objectives._common import (
     COEFF_BUFFERS,
     PENALTIES,
     ContextKeys,
+    WAMLoss,
     get_key,
     masked_reduce,
     model_view,
     penalty,
-    required_in_keys,
     sample_weight,
 )
 
 __all__ = ["WAMConsistencyLoss"]
 
 
-class WAMConsistencyLoss(LossModule):
+class WAMConsistencyLoss(WAMLoss):
     """Consistency distillation of a many-step teacher into a one-step student.
 
     Per modality, on the teacher's (shifted) Euler grid ``sigma_0 = 1 > ... > sigma_N = 0``
@@ -158,21 +157,11 @@ class WAMConsistencyLoss(LossModule):
         self.delta, self.penalty, self.reduction = float(delta), penalty, reduction
         self.generator = generator
 
-    def _forward_value_estimator_keys(self, **kwargs) -> None:
-        pass
-
-    @property
-    def in_keys(self) -> list[NestedKey]:
-        """The keys read, derived from ``_AcceptedKeys`` (renames and the model's inputs)."""
-        return required_in_keys(self.tensor_keys, self._optional_keys, self.student_network)
-
-    def _rand(self, td, key, shape, device, *, index=False):
+    def _index(self, td, key, shape, device) -> torch.Tensor:
         value = td.get(key, None)
         if value is not None:
             return value.reshape(shape).to(device)
-        if index:
-            return torch.randint(0, self.num_steps, shape, generator=self.generator).to(device)
-        return torch.randn(shape, generator=self.generator).to(device)
+        return torch.randint(0, self.num_steps, shape, generator=self.generator).to(device)
 
     def forward(self, tensordict: TensorDictBase) -> TensorDict:
         k, student, teacher, name = (
@@ -191,10 +180,10 @@ class WAMConsistencyLoss(LossModule):
         amask = td.get(k.action_mask, None)
         if amask is not None:
             aw = aw * amask.reshape(-1, x0_a.shape[1], 1).to(w)
-        n_v = self._rand(td, k.index_video, (b,), dev, index=True).long()
-        n_a = self._rand(td, k.index_action, (b,), dev, index=True).long()
-        e_v = self._rand(td, k.noise_video, x0_v.shape, dev)
-        e_a = self._rand(td, k.noise_action, x0_a.shape, dev)
+        n_v = self._index(td, k.index_video, (b,), dev).long()
+        n_a = self._index(td, k.index_action, (b,), dev).long()
+        e_v = self._draw(td, k.noise_video, x0_v.shape, dev)
+        e_a = self._draw(td, k.noise_action, x0_a.shape, dev)
         grid_v = shifted_sigmas(self.num_steps, teacher.video_shift, device=dev)
         grid_a = shifted_sigmas(self.num_steps, teacher.action_shift, device=dev)
         s_v, s_v1 = grid_v[n_v], grid_v[n_v + 1]

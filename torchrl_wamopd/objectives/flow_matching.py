@@ -7,15 +7,14 @@ from dataclasses import dataclass
 import torch
 from tensordict import TensorDict, TensorDictBase, TensorDictParams
 from tensordict.utils import NestedKey
-from torchrl.objectives import LossModule
 
 from torchrl_wamopd.modules.world_action_model import WorldActionModel
 from torchrl_wamopd.objectives._common import (
     ContextKeys,
+    WAMLoss,
     get_key,
     masked_reduce,
     model_view,
-    required_in_keys,
     sample_weight,
     shift_sigma,
 )
@@ -23,7 +22,7 @@ from torchrl_wamopd.objectives._common import (
 __all__ = ["WAMFlowMatchingLoss"]
 
 
-class WAMFlowMatchingLoss(LossModule):
+class WAMFlowMatchingLoss(WAMLoss):
     """Conditional flow matching on the next video latent and on the action chunk.
 
     ``x_sigma = (1 - sigma) x0 + sigma eps``, target velocity ``eps - x0`` (paper eqs.
@@ -108,6 +107,7 @@ class WAMFlowMatchingLoss(LossModule):
     target_model_network_params: TensorDictParams
     tensor_keys: _AcceptedKeys
     default_keys = _AcceptedKeys
+    _network = "model_network"
     _optional_keys = frozenset(
         {
             "sigma_video",
@@ -155,20 +155,6 @@ class WAMFlowMatchingLoss(LossModule):
         self.action_shift = model.action_shift if action_shift is None else float(action_shift)
         self.reduction = reduction
         self.generator = generator
-
-    def _forward_value_estimator_keys(self, **kwargs) -> None:
-        pass
-
-    @property
-    def in_keys(self) -> list[NestedKey]:
-        """The keys read, derived from ``_AcceptedKeys`` (renames and the model's inputs)."""
-        return required_in_keys(self.tensor_keys, self._optional_keys, self.model_network)
-
-    def _draw(self, td, key, shape, device):
-        value = td.get(key, None)
-        if value is not None:
-            return value.reshape(shape).to(device)
-        return torch.randn(shape, generator=self.generator).to(device)
 
     def _sigma(self, td, key, batch, shift, device):
         """Explicit sigma ``[B]`` from ``td`` (used as given), else a shifted uniform draw."""

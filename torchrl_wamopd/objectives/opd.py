@@ -7,18 +7,17 @@ from dataclasses import dataclass
 import torch
 from tensordict import TensorDict, TensorDictBase, TensorDictParams
 from tensordict.utils import NestedKey
-from torchrl.objectives import LossModule
 
 from torchrl_wamopd.modules.world_action_model import WorldActionModel
 from torchrl_wamopd.objectives._common import (
     COEFF_BUFFERS,
     PENALTIES,
     ContextKeys,
+    WAMLoss,
     get_key,
     masked_reduce,
     model_view,
     penalty,
-    required_in_keys,
     sample_weight,
 )
 from torchrl_wamopd.utils.checks import check_bool, check_choice, check_float
@@ -45,7 +44,7 @@ def _check_label(value: torch.Tensor, key: NestedKey, shape: tuple[int, ...]) ->
     return value
 
 
-class OPDLoss(LossModule):
+class OPDLoss(WAMLoss):
     """On-policy distillation of a one-step WAM student (paper eq. objective).
 
     On the stored student history ``h_S`` the student runs its deployment graph (paper
@@ -163,14 +162,6 @@ class OPDLoss(LossModule):
         self.delta, self.penalty, self.action_only = float(delta), penalty, bool(action_only)
         self.reduction = reduction
         self.generator = generator
-
-    def _forward_value_estimator_keys(self, **kwargs) -> None:
-        pass
-
-    @property
-    def in_keys(self) -> list[NestedKey]:
-        """The keys read, derived from ``_AcceptedKeys`` (renames and the model's inputs)."""
-        return required_in_keys(self.tensor_keys, self._optional_keys, self.student_network)
 
     def _noise(self, td, key, shape, device):
         value = td.get(key, None)
