@@ -155,7 +155,7 @@ def _horizon_text(record: dict[str, Any]) -> str:
 
 
 def _plot_curves(record: dict[str, Any], path: Path) -> Path:
-    from torchrl_wamopd.evaluation.plots import _pyplot
+    from torchrl_wamopd.evaluation.plots import _pyplot, save_figure
 
     plt = _pyplot()
     refs, points = record["references"], record["points"]
@@ -187,11 +187,7 @@ def _plot_curves(record: dict[str, Any], path: Path) -> Path:
     ax.set_title(f"{record['config']['task']}: success vs env steps ({n} paired units, 95% CIs)")
     ax.grid(True, which="both", alpha=0.3)
     ax.legend(fontsize=8, loc="best")
-    fig.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return path
+    return save_figure(fig, path)
 
 
 def print_summary(record: dict[str, Any], out_dir: str | Path) -> None:
