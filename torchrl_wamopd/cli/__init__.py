@@ -378,7 +378,3 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     _guard_out(args, args._resolved)
     return int(args.func(args) or 0)
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())
