@@ -124,14 +124,12 @@ def required_in_keys(keys, optional: frozenset[str], model) -> list[NestedKey]:
     follows both ``set_keys`` renames and the model.
     """
     c = model.config
-    unused = {"proprio"} if c.proprio_dim == 0 else set()
+    skip = optional | _OPTIONAL_MASKS
+    if c.proprio_dim == 0:
+        skip |= {"proprio"}
     if c.task_cond_dim == 0:
-        unused.add("task_cond")
-    return [
-        getattr(keys, f.name)
-        for f in fields(keys)
-        if f.name not in optional and f.name not in unused and f.name not in _OPTIONAL_MASKS
-    ]
+        skip |= {"task_cond"}
+    return [getattr(keys, f.name) for f in fields(keys) if f.name not in skip]
 
 
 class WAMLoss(LossModule):

@@ -10,6 +10,10 @@ from __future__ import annotations
 import argparse
 import copy
 import dataclasses
+import inspect
+import re
+import types
+import typing
 from collections.abc import Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -116,8 +120,6 @@ def layered_config(
     if path:
         data.update(read_config_file(path, cls))
     data.update(given)
-    import typing
-
     hints = typing.get_type_hints(cls)
     for name, value in data.items():
         if isinstance(value, list) and name in hints and _is_tuple(hints[name]):
@@ -186,9 +188,6 @@ def field_docs(cls: type) -> dict[str, str]:
         >>> field_docs(Cfg)["wd"], field_docs(Cfg)["seed"]
         ('optimiser settings, both floats.', 'the seed.')
     """
-    import inspect
-    import re
-
     doc = inspect.cleandoc(cls.__doc__ or "")
     out: dict[str, str] = {}
     section, names, text = False, [], []
@@ -218,39 +217,29 @@ def field_docs(cls: type) -> dict[str, str]:
 
 def _is_tuple(hint) -> bool:
     """Whether a field annotation is ``tuple[...]`` (or ``tuple[...] | None``)."""
-    import typing
-
     return any(typing.get_origin(h) is tuple for h in (hint, *typing.get_args(hint)))
 
 
 def _literal_choices(hint) -> tuple | None:
     """The values of a ``Literal[...]`` annotation (or ``Literal[...] | None``)."""
-    import typing
-
     for h in (hint, *typing.get_args(hint)):
         if typing.get_origin(h) is typing.Literal:
             return typing.get_args(h)
     return None
 
 
-def _field_type(hint) -> tuple[type, bool, bool]:
-    """``(element type, is_sequence, optional)`` of a field annotation."""
-    import types
-    import typing
-
+def _field_type(hint) -> tuple[type, bool]:
+    """``(element type, is_sequence)`` of a field annotation (``X | None`` read as ``X``)."""
     literal = _literal_choices(hint)
     if literal is not None:
-        return type(literal[0]), False, type(None) in typing.get_args(hint)
-    optional = False
-    args = typing.get_args(hint)
+        return type(literal[0]), False
     if typing.get_origin(hint) in (typing.Union, types.UnionType):
-        rest = [a for a in args if a is not type(None)]
-        optional = len(rest) < len(args)
+        rest = [a for a in typing.get_args(hint) if a is not type(None)]
         hint = rest[0] if len(rest) == 1 else str
-        args = typing.get_args(hint)
     if typing.get_origin(hint) in (tuple, list):
-        return (args[0] if args else str), True, optional
-    return (hint if hint in (bool, int, float, str) else str), False, optional
+        args = typing.get_args(hint)
+        return (args[0] if args else str), True
+    return (hint if hint in (bool, int, float, str) else str), False
 
 
 def add_config_flags(
@@ -260,9 +249,10 @@ def add_config_flags(
 
     Each option's type, arity, choices and help come from the field: ``int`` /
     ``float`` / ``str`` take one value, a ``Literal[...]`` one of its values, a
-    ``tuple[...]`` field one or more, a ``bool`` field gets ``--x`` / ``--no-x``. Every option defaults to ``None`` ("not
-    given"), so :func:`layered_config` can put the ``--config`` file under the flags
-    the user passed; the help shows the dataclass default.
+    ``tuple[...]`` field one or more, a ``bool`` field gets ``--x`` / ``--no-x``.
+    Every option defaults to ``None`` ("not given"), so :func:`layered_config` can
+    put the ``--config`` file under the flags the user passed; the help shows the
+    dataclass default.
 
     Examples:
         >>> @dataclasses.dataclass
@@ -280,8 +270,6 @@ def add_config_flags(
         >>> layered_config(Cfg, ns, names)
         Cfg(banks=(3, 4), screen=False)
     """
-    import typing
-
     hints = typing.get_type_hints(cls)
     docs = field_docs(cls)
     defaults = {f.name: f for f in dataclasses.fields(cls)}
@@ -289,13 +277,15 @@ def add_config_flags(
     for spec in flags:
         spec = Flag(spec) if isinstance(spec, str) else spec
         if spec.field not in defaults:
-            raise KeyError(f"{cls.__name__} has no field {spec.field!r} (flag {spec.option})")
+            raise KeyError(
+                f"{cls.__name__} has no field {spec.field!r} (flag {spec.option_string})"
+            )
         f = defaults[spec.field]
         default = f.default if f.default is not dataclasses.MISSING else None
         if spec.default is not None:
             default = spec.default
         option, dest = spec.option_string, spec.dest
-        elem, seq, _ = _field_type(hints[spec.field])
+        elem, seq = _field_type(hints[spec.field])
         text = spec.help if spec.help is not None else docs.get(spec.field, "")
         if spec.negate:
             if elem is not bool or default is not True:
