@@ -30,11 +30,13 @@ import sys
 
 from torchrl_wamopd.cli.flags import add_compare_arguments, compare_config_from_args
 from torchrl_wamopd.compare import print_summary, run_comparison
+from torchrl_wamopd.utils.gc_freeze import freeze_long_lived
 
 
 def main(argv: list[str] | None = None) -> int:
     parser = add_compare_arguments(argparse.ArgumentParser(description=__doc__.splitlines()[0]))
     args = parser.parse_args(argv)
+    freeze_long_lived()  # ManiSkill's gc.collect() at each scene build then skips the imports
     record = run_comparison(
         compare_config_from_args(args),
         out_dir=args.out,

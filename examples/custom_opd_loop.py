@@ -31,6 +31,7 @@ from torchrl_wamopd.modules import (
 from torchrl_wamopd.objectives import OPDLoss
 from torchrl_wamopd.releases import Release
 from torchrl_wamopd.transforms.teacher_labeler import TeacherLabeler
+from torchrl_wamopd.utils.gc_freeze import freeze_long_lived
 
 # Entries of a collected step that OPD reads; pixels and the "next" sub-TensorDict are dropped.
 CONTEXT_KEYS = [("history", "latents"), ("history", "actions"), ("history", "mask"), "proprio",
@@ -49,6 +50,7 @@ parser.add_argument("--lr", type=float, default=2e-5)
 parser.add_argument("--seed", type=int, default=0)
 parser.add_argument("--out", type=Path, default=Path("runs/custom_opd"))
 args = parser.parse_args()
+freeze_long_lived()  # ManiSkill's gc.collect() at each scene build then skips the imports
 torch.manual_seed(args.seed)  # the buffer's sampler draws its permutations from the global RNG
 
 # -- build: models, env factory, labeller, buffer, loss, optimiser ----------------------------

@@ -13,6 +13,12 @@ import torch  # noqa: E402
 
 torch.set_num_threads(int(_THREADS))
 
+# ManiSkill runs a full gc.collect() at every env build, close and scene rebuild; with
+# the imports frozen first each one walks only the objects the tests made (as the CLI).
+from torchrl_wamopd.utils.gc_freeze import freeze_long_lived  # noqa: E402
+
+freeze_long_lived()
+
 
 @pytest.fixture
 def tmp_out(tmp_path):

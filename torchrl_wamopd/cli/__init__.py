@@ -64,6 +64,7 @@ from torchrl_wamopd.cli.flags import (
 )
 from torchrl_wamopd.utils.checks import check_int, check_seed, check_seeds
 from torchrl_wamopd.utils.cliargs import explicit_dests
+from torchrl_wamopd.utils.gc_freeze import freeze_long_lived
 from torchrl_wamopd.utils.io import read_json
 
 # ---------------------------------------------------------------------- helpers
@@ -377,4 +378,5 @@ def main(argv: list[str] | None = None) -> int:
         _print(args._resolved)
         return 0
     _guard_out(args, args._resolved)
+    freeze_long_lived()  # ManiSkill's per-scene gc.collect() then skips the imports
     return int(args.func(args) or 0)

@@ -88,6 +88,9 @@ def _worker_main(
     import cloudpickle
 
     from torchrl_wamopd.evaluation.runner import UnitRunner
+    from torchrl_wamopd.utils.gc_freeze import freeze_long_lived
+
+    freeze_long_lived()
 
     index = None
     runner = None
@@ -350,8 +353,10 @@ def _run_on_actors(ray, payload: bytes, units: list, *, n: int, on_unit, num_thr
             import cloudpickle
 
             from torchrl_wamopd.evaluation.runner import UnitRunner
+            from torchrl_wamopd.utils.gc_freeze import freeze_long_lived
 
             _single_thread(threads)
+            freeze_long_lived()
             self.runner = UnitRunner(**cloudpickle.loads(blob))
 
         def pid(self) -> int:
