@@ -9,7 +9,7 @@ from torchrl_wamopd.compare import CompareConfig, log_budgets, run_comparison, s
 from torchrl_wamopd.workflows import EVAL_SEED_BASE
 
 # 2 held-out seeds x 1 bank, 2-macro-step episodes; OPD rounds of 4 contexts
-# (32 env steps at H = 8), PPO from scratch at 200 and 400 env steps.
+# (32 env steps at H = 8) screened on 2 scenes, PPO from scratch at 200 and 400 env steps.
 TINY = dict(
     task="PushCube-v1",
     num_seeds=2,
@@ -21,6 +21,7 @@ TINY = dict(
     opd_epochs=1,
     opd_batch_size=2,
     opd_calibration_trajectories=0,
+    opd_screening_scenes=2,
     ppo_budgets=(200, 400),
     ppo_frames_per_batch=200,
     ppo_num_minibatches=4,
@@ -112,5 +113,12 @@ def test_budget_helpers():
     assert steps_to_reach(pts, 0.5) == {"reached": True, "env_steps": 5, "max_env_steps": 5}
     with pytest.raises(ValueError, match="linear"):
         CompareConfig(iterative_beta_schedule="linear")
+    cfg = CompareConfig(opd_trajectories=2, opd_screening_scenes=2)
+    assert cfg.opd_config("fixed_package").screening_seeds == (900_000, 900_001)
+    assert CompareConfig(opd_trajectories=2).opd_config("iterative").screening_seeds == tuple(
+        range(900_000, 900_010)
+    )  # the default: OPDConfig's 10 screening scenes
+    with pytest.raises(ValueError, match="opd_screening_scenes"):
+        CompareConfig(opd_screening_scenes=0)
     with pytest.raises(ValueError, match="unknown methods"):
         CompareConfig(methods=("dagger",))

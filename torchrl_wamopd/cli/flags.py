@@ -80,6 +80,7 @@ COMPARE_FLAGS = (
     Flag("opd_lr"),
     Flag("opd_calibration_trajectories", "--opd-calibration"),
     Flag("opd_screen", "--no-opd-screen", negate=True, help="OPD without screening selection"),
+    Flag("opd_screening_scenes", "--opd-screening-scenes"),
     Flag("iterative_beta_schedule", "--beta-schedule", choices=("none", "constant", "exponential")),
     Flag("iterative_beta0", "--beta0"),
     Flag("ppo_student_reward", choices=("dense", "sparse")),

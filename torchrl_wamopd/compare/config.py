@@ -16,6 +16,7 @@ import math
 from dataclasses import dataclass, replace
 
 from torchrl_wamopd.trainers.config import JsonConfig
+from torchrl_wamopd.utils.checks import SCREENING_SEEDS
 
 __all__ = ["METHODS", "CompareConfig", "log_budgets"]
 
@@ -78,6 +79,9 @@ class CompareConfig(JsonConfig):
             :func:`~torchrl_wamopd.workflows.quickstart` does.
         opd_screen: select OPD checkpoints on the screening seeds (paper recipe);
             the screening roll-outs count as env steps.
+        opd_screening_scenes: screening scenes per OPD run (the first of
+            ``OPDConfig``'s screening seeds, 900000 + i; each on OPD's screening
+            banks). Below 10 the selection rule ranks by disagreement alone.
         opd_calibration_trajectories: OPD calibration trajectories (selection tie-break).
         iterative_epochs, iterative_beta_schedule, iterative_beta0, iterative_beta_decay:
             per-round epochs and DAgger mixing of ``opd_iterative``.
@@ -113,6 +117,7 @@ class CompareConfig(JsonConfig):
     opd_batch_size: int = 4
     opd_lr: float = 2e-5
     opd_screen: bool = True
+    opd_screening_scenes: int = 10
     opd_calibration_trajectories: int = 2
     iterative_epochs: int = 1
     iterative_beta_schedule: str = "exponential"
@@ -136,6 +141,8 @@ class CompareConfig(JsonConfig):
         unknown = [m for m in self.methods if m not in METHODS]
         if unknown:
             raise ValueError(f"unknown methods {unknown}; known: {list(METHODS)}")
+        if self.opd_screening_scenes < 1:
+            raise ValueError(f"opd_screening_scenes must be >= 1, got {self.opd_screening_scenes}")
         if self.num_seeds < 1 or not self.banks:
             raise ValueError("need num_seeds >= 1 and at least one bank")
         if self.max_macro_steps is not None and self.max_macro_steps < 1:
@@ -207,6 +214,9 @@ class CompareConfig(JsonConfig):
         )
         if not self.opd_screen:
             common["screening_seeds"] = ()
+        else:
+            first = SCREENING_SEEDS.start
+            common["screening_seeds"] = tuple(range(first, first + self.opd_screening_scenes))
         if mode == "fixed_package":
             return OPDConfig(mode="fixed_package", epochs=self.opd_epochs, **common)
         return OPDConfig(
