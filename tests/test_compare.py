@@ -95,7 +95,7 @@ def test_tiny_comparison_writes_complete_consistent_report(tmp_path):
         assert label in md
     assert "ratio opd_fixed / ppo_scratch" in md
 
-    # a rerun skips every finished point (and holds no renderer for it)
+    # a rerun skips every finished point (and builds no env for it)
     t0 = time.time()
     again = run_comparison(cfg, out_dir=tmp_path, progress=False)
     assert time.time() - t0 < 20

@@ -23,3 +23,15 @@ def test_scenes_built_after_the_freeze_are_still_freed_at_each_rebuild():
         assert env.unwrapped.scene is not None
     finally:
         env.close()
+
+
+def test_the_render_device_stays_up_after_the_last_rgb_env_closes():
+    from torchrl_wamopd.envs import compat
+
+    env = ManiSkillEnv("PushCube-v1", obs_mode="rgb", image_size=32)
+    env.close()
+    gc.collect()
+    assert "cpu" in compat.held_render_devices()
+    state = ManiSkillEnv("PushCube-v1")  # state mode renders nothing: nothing more is held
+    assert not compat.hold_render_device(state.unwrapped)
+    state.close()

@@ -12,7 +12,6 @@ Examples:
 
 from __future__ import annotations
 
-import contextlib
 import copy
 import json
 import time
@@ -34,25 +33,6 @@ __all__ = ["SCHEMA", "run_comparison"]
 SCHEMA = "torchrl_wamopd.compare/v1"
 #: Config fields that may differ on a rerun of the same output folder.
 _FREE = ("methods", "num_threads")
-
-
-@contextlib.contextmanager
-def _renderer_kept_alive(task: str):
-    """Hold one small rgb env open for the block.
-
-    SAPIEN drops its render device once no rendering env is alive (closing one
-    and garbage collection do it), and the next rgb env then pays the whole
-    start-up again: about 15 s per env on a CPU (lavapipe) instead of 0.5 s. A
-    comparison builds dozens of short-lived envs (collectors, screening, every
-    evaluation), so one env held open saves minutes. It is never stepped.
-    """
-    from torchrl_wamopd.envs import ManiSkillEnv
-
-    env = ManiSkillEnv(task, obs_mode="rgb", image_size=64)
-    try:
-        yield env
-    finally:
-        env.close()
 
 
 class _Comparison:
@@ -234,13 +214,11 @@ def run_comparison(
     from torchrl_wamopd.modules import WAMPolicy
 
     t_start = time.time()
-    with num_threads(config.num_threads), contextlib.ExitStack() as stack:
+    with num_threads(config.num_threads):
         cmp = _Comparison(config, out_dir, progress)
         c = cmp.config
         keys = cmp.expected_keys()
         pending = [k for k in keys if not cmp.done(k)]
-        if pending or ("ppo_scratch" in c.methods and "scene_check" not in cmp.record):
-            stack.enter_context(_renderer_kept_alive(c.task))
         bar = tqdm(total=len(keys), desc="compare: points", unit="pt", disable=not progress)
         walls = cmp.record.setdefault("method_wall_s", {})
         try:

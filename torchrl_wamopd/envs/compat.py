@@ -3,8 +3,9 @@
 The wrapper needs a few things ManiSkill 3 does not expose publicly: its control step
 without the observation (``BaseEnv._step_action`` and the ``_elapsed_steps`` counter
 that ``BaseEnv.step`` advances), its state dict before flattening
-(``BaseEnv._get_obs_state_dict``), and, on the CPU sim, the SAPIEN entities behind an
-actor (``Actor._objs``, read for cheaper poses). They live here and nowhere else in
+(``BaseEnv._get_obs_state_dict``), its render device (``BaseEnv._render_device``, to
+keep SAPIEN's renderer up between envs), and, on the CPU sim, the SAPIEN entities
+behind an actor (``Actor._objs``, read for cheaper poses). They live here and nowhere else in
 the package, so a ManiSkill upgrade is checked in one file.
 
 :func:`check_maniskill` checks the installed version against the range this package
@@ -29,6 +30,8 @@ __all__ = [
     "check_wrappable",
     "control_step",
     "cpu_positions",
+    "held_render_devices",
+    "hold_render_device",
     "maniskill_base",
     "maniskill_version",
     "obs_state_dict",
@@ -40,7 +43,7 @@ TESTED_VERSIONS = ("3.0.1",)
 TESTED_RANGE = ("3.0.0", "3.1")
 """``[low, high)``: versions expected to keep the private members used here."""
 
-_BASE_ENV_MEMBERS = ("_step_action", "_get_obs_state_dict")
+_BASE_ENV_MEMBERS = ("_step_action", "_get_obs_state_dict", "_render_device")
 _ACTOR_MEMBERS = ("_objs",)
 
 
@@ -172,6 +175,46 @@ def cpu_positions(actor) -> np.ndarray:
         >>> env.close()
     """
     return np.array([obj.pose.p for obj in actor._objs], dtype=np.float32)
+
+
+_HELD_RENDER_SYSTEMS: dict[str, object] = {}
+
+
+def hold_render_device(base) -> bool:
+    """Keep the render device of ``base`` (a rendering ManiSkill env) up for the process.
+
+    SAPIEN drops its renderer once no render system is alive (closing the last rgb
+    env and a garbage collection do it), and the next rgb env then starts it again:
+    about 10 s on this project's CPU (lavapipe), against 0.3–0.5 s while it is up.
+    One scene-less ``sapien.render.RenderSystem`` per device, held here, keeps it up.
+    Renders are unchanged: the envs make their own render systems on the same device.
+
+    Returns:
+        ``True`` when ``base`` renders (its device is now held), else ``False``.
+
+    Examples:
+        >>> import gymnasium as gym, mani_skill.envs
+        >>> env = gym.make("PushCube-v1", obs_mode="rgb", render_backend="cpu")
+        >>> hold_render_device(env.unwrapped), "cpu" in held_render_devices()
+        (True, True)
+        >>> env.close()
+    """
+    from mani_skill.render.utils import can_render
+
+    device = getattr(base, "_render_device", None)
+    if not can_render(device):  # (ManiSkill's own test: a device is set)
+        return False
+    key = str(device.name)
+    if key not in _HELD_RENDER_SYSTEMS:
+        import sapien
+
+        _HELD_RENDER_SYSTEMS[key] = sapien.render.RenderSystem(device)
+    return True
+
+
+def held_render_devices() -> tuple[str, ...]:
+    """Names of the render devices :func:`hold_render_device` keeps up in this process."""
+    return tuple(_HELD_RENDER_SYSTEMS)
 
 
 def repair_stick_planner() -> None:

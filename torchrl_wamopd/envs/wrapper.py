@@ -146,6 +146,7 @@ class ManiSkillWrapper(EnvBase):
         self._tally = _Tally()
 
         if obs_mode == "rgb":
+            compat.hold_render_device(base)  # the next rgb env starts in 0.5 s, not 10
             sensors = list(base.scene.sensors)
             if camera is None:
                 camera = sensors[0]
