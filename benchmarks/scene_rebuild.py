@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import argparse
 import gc
-import importlib
 import statistics
 import time
 
@@ -34,10 +33,9 @@ def main() -> None:
 
     from torchrl_wamopd.evaluation.runner import default_reset, rebuild_scene
     from torchrl_wamopd.releases import Release
-    from torchrl_wamopd.utils.gc_freeze import LAZY_IMPORTS
+    from torchrl_wamopd.utils.gc_freeze import import_lazy
 
-    for name in LAZY_IMPORTS:
-        importlib.import_module(name)
+    import_lazy()
     release = Release.load(args.task)
     make_env = release.env_fn()
     env = make_env()

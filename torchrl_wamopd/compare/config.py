@@ -16,7 +16,7 @@ import math
 from dataclasses import dataclass, replace
 
 from torchrl_wamopd.trainers.config import JsonConfig
-from torchrl_wamopd.utils.checks import SCREENING_SEEDS
+from torchrl_wamopd.utils.checks import screening_seeds
 
 __all__ = ["METHODS", "CompareConfig", "log_budgets"]
 
@@ -215,8 +215,7 @@ class CompareConfig(JsonConfig):
         if not self.opd_screen:
             common["screening_seeds"] = ()
         else:
-            first = SCREENING_SEEDS.start
-            common["screening_seeds"] = tuple(range(first, first + self.opd_screening_scenes))
+            common["screening_seeds"] = screening_seeds(self.opd_screening_scenes)
         if mode == "fixed_package":
             return OPDConfig(mode="fixed_package", epochs=self.opd_epochs, **common)
         return OPDConfig(

@@ -80,17 +80,22 @@ def _single_thread(num_threads: int = 1) -> None:
         pass
 
 
+def _start_worker(num_threads: int) -> None:
+    """A worker process's set-up: one torch thread, then the imports frozen."""
+    from torchrl_wamopd.utils.gc_freeze import freeze_long_lived
+
+    _single_thread(num_threads)
+    freeze_long_lived()  # ManiSkill's gc.collect() at each scene rebuild skips them
+
+
 def _worker_main(
     worker_id: int, payload: bytes, inbox: Any, outbox: Any, num_threads: int = 1
 ) -> None:
     """Worker loop: build the runner, then run ``(index, unit)`` items until ``None``."""
-    _single_thread(num_threads)
+    _start_worker(num_threads)
     import cloudpickle
 
     from torchrl_wamopd.evaluation.runner import UnitRunner
-    from torchrl_wamopd.utils.gc_freeze import freeze_long_lived
-
-    freeze_long_lived()
 
     index = None
     runner = None
@@ -353,10 +358,8 @@ def _run_on_actors(ray, payload: bytes, units: list, *, n: int, on_unit, num_thr
             import cloudpickle
 
             from torchrl_wamopd.evaluation.runner import UnitRunner
-            from torchrl_wamopd.utils.gc_freeze import freeze_long_lived
 
-            _single_thread(threads)
-            freeze_long_lived()
+            _start_worker(threads)
             self.runner = UnitRunner(**cloudpickle.loads(blob))
 
         def pid(self) -> int:

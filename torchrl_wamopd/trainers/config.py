@@ -16,6 +16,7 @@ from torchrl_wamopd.utils.checks import (
     check_int,
     check_seed,
     check_seeds,
+    screening_seeds,
 )
 from torchrl_wamopd.utils.io import atomic_write_json, read_json
 
@@ -174,7 +175,7 @@ class OPDConfig(JsonConfig):
     beta_schedule: Literal["none", "constant", "linear", "exponential"] = "none"
     beta0: float = 0.5
     beta_decay: float = 0.5
-    screening_seeds: tuple[int, ...] = field(default_factory=lambda: tuple(range(900_000, 900_010)))
+    screening_seeds: tuple[int, ...] = field(default_factory=screening_seeds)
     screening_banks: tuple[int, ...] = (0, 1)
     selection: Literal["disagreement", "screening"] = "disagreement"
     disagreement_draws: int = 2

@@ -14,6 +14,7 @@ from torchrl_wamopd.utils.checks import (
     check_int,
     check_seed,
     check_seeds,
+    screening_seeds,
 )
 
 __all__ = ["ReleaseConfig"]
@@ -88,7 +89,7 @@ class ReleaseConfig(JsonConfig):
     student_batch_size: int = 32
     student_lr: float = 1e-4
     # screening
-    screening_seeds: tuple[int, ...] = field(default_factory=lambda: tuple(range(900_000, 900_010)))
+    screening_seeds: tuple[int, ...] = field(default_factory=screening_seeds)
     screening_banks: tuple[int, ...] = (0,)
     max_macro_steps: int = 20
     seed: int = 0

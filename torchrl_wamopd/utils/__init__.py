@@ -17,6 +17,7 @@ from torchrl_wamopd.utils.checks import (
     check_int,
     check_seed,
     check_seeds,
+    screening_seeds,
 )
 from torchrl_wamopd.utils.io import atomic_dir, atomic_write_json, read_json
 
@@ -34,4 +35,5 @@ __all__ = [
     "check_seed",
     "check_seeds",
     "read_json",
+    "screening_seeds",
 ]

@@ -22,6 +22,7 @@ __all__ = [
     "check_int",
     "check_seed",
     "check_seeds",
+    "screening_seeds",
 ]
 
 #: Seeds live in ``[0, SEED_HIGH)``: what numpy's and ManiSkill's generators accept.
@@ -32,6 +33,16 @@ SEED_HIGH = 2**32
 DEMO_SEEDS = range(0, 900_000)
 SCREENING_SEEDS = range(900_000, 1_000_000)
 HELD_OUT_SEEDS = range(1_000_000, SEED_HIGH)
+
+
+def screening_seeds(n: int = 10) -> tuple[int, ...]:
+    """The first ``n`` seeds of :data:`SCREENING_SEEDS` (the configs' default is 10).
+
+    Examples:
+        >>> screening_seeds(2)
+        (900000, 900001)
+    """
+    return tuple(SCREENING_SEEDS[: check_int(n, "screening scenes", low=1)])
 
 
 def check_int(value: Any, name: str, *, low: int | None = None, high: int | None = None) -> int:

@@ -22,7 +22,7 @@ from __future__ import annotations
 import gc
 import importlib
 
-__all__ = ["LAZY_IMPORTS", "freeze_long_lived"]
+__all__ = ["LAZY_IMPORTS", "freeze_long_lived", "import_lazy"]
 
 LAZY_IMPORTS = (
     "torch",
@@ -46,6 +46,16 @@ LAZY_IMPORTS = (
 imports inside functions (ManiSkill's task registry, peft)."""
 
 _FROZEN = False
+
+
+def import_lazy(imports: tuple[str, ...] = LAZY_IMPORTS) -> None:
+    """Import ``imports`` (by default :data:`LAZY_IMPORTS`), so their objects exist now.
+
+    Examples:
+        >>> import_lazy(("json",))
+    """
+    for name in imports:
+        importlib.import_module(name)
 
 
 def freeze_long_lived(*, imports: tuple[str, ...] = LAZY_IMPORTS) -> int:
@@ -72,8 +82,7 @@ def freeze_long_lived(*, imports: tuple[str, ...] = LAZY_IMPORTS) -> int:
     global _FROZEN
     if _FROZEN:
         return 0
-    for name in imports:
-        importlib.import_module(name)
+    import_lazy(imports)
     gc.collect()
     before = gc.get_freeze_count()
     gc.freeze()
