@@ -22,11 +22,11 @@ from torchrl_wamopd.workflows import evaluate_models, load_adapted
 def main() -> None:
     p = argparse.ArgumentParser()
     p.add_argument("--task", required=True)
-    p.add_argument("--recipe", required=True, nargs="+")
+    p.add_argument("--recipe", required=True, nargs="*")
     p.add_argument("--runs", required=True, help="folder with <recipe>_s<seed>/selected/")
     p.add_argument("--out", required=True)
     p.add_argument("--seeds", type=int, default=80)
-    p.add_argument("--train-seeds", type=int, nargs="+", default=[0, 1, 2])
+    p.add_argument("--train-seeds", type=int, nargs="*", default=[0, 1, 2])
     p.add_argument("--no-teacher", action="store_true")
     p.add_argument("--workers", type=int, default=2)
     p.add_argument("--cache", default=None, help="OutcomeCache folder for teacher / released")
@@ -69,7 +69,7 @@ def main() -> None:
         max_macro_steps=rel.horizon,
         reference="released",
         teacher=rel.teacher,
-        plan_policy=f"{a.recipe[0]}_s{a.train_seeds[0]}",
+        plan_policy=next((m for m in models if m not in ("teacher", "released")), "released"),
         workers=a.workers,
         cache_dir=a.cache,
     )
