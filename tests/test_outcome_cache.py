@@ -71,6 +71,28 @@ def test_cached_policies_are_not_rerun_and_give_the_full_run(tmp_path):
     assert third.config["cached"] == []
 
 
+def test_a_partly_cached_baseline_runs_only_on_the_scenes_it_lacks(tmp_path):
+    ref, teacher = _policy(0), _policy(3)
+    full = paired_evaluate({"teacher": teacher, "released": ref}, _env_fn, **KW)
+    full_calls = ref.module.calls  # both scenes
+    cache = OutcomeCache(tmp_path / "cache")
+    both = {"teacher": teacher, "released": ref}
+    cached_paired_evaluate(both, _env_fn, cache=cache, cached=["teacher", "released"],
+                           **{**KW, "seeds": SEEDS[:1]})  # fmt: skip
+    first_scene = ref.module.calls - full_calls
+    calls = ref.module.calls
+    extended = cached_paired_evaluate(both, _env_fn, cache=OutcomeCache(tmp_path / "cache"),
+                                      cached=["teacher", "released"], **KW)  # fmt: skip
+    # only the second scene ran
+    assert 0 < ref.module.calls - calls == full_calls - first_scene
+    calls = ref.module.calls
+    assert _strip(extended) == _strip(full)
+    # now the whole grid is cached: nothing runs
+    again = cached_paired_evaluate(both, _env_fn, cache=OutcomeCache(tmp_path / "cache"),
+                                   cached=["teacher", "released"], **KW)  # fmt: skip
+    assert ref.module.calls == calls and again.config["cached"] == ["teacher", "released"]
+
+
 def test_a_cache_from_another_env_is_refused(tmp_path):
     ref, new = _policy(0), _policy(1)
     cache = OutcomeCache(tmp_path / "cache")

@@ -135,8 +135,11 @@ def cached_paired_evaluate(
 ) -> PairedResult:
     """:func:`paired_evaluate` that reuses the cached outcomes of the ``cached`` policies.
 
-    Policies named in ``cached`` are run only on units the cache lacks, and their
-    outcomes are stored afterwards; every other policy always runs. The merged result
+    Policies named in ``cached`` run only where the cache lacks one of their units, and
+    their outcomes are stored afterwards; every other policy always runs. Where only
+    partly cached policies run (a cached baseline extended to more units), they run on
+    just the scenes with a missing unit; where another policy runs too, they run
+    beside it on every unit. The merged result
     lists all policies in the given order, with their fingerprints, and
     ``config["cached"]`` names the policies whose outcomes came from the cache.
 
@@ -194,30 +197,34 @@ def cached_paired_evaluate(
         for s in seeds
         for b in banks
     }
+    run_seeds = seeds
+    if to_run and all(n in cached for n in to_run):
+        # only partly cached policies run: on the scenes where one of them lacks a unit
+        lacking = {u[0] for n in to_run for u, v in hits[n].items() if v is None}
+        run_seeds = [s for s in seeds if s in lacking]
     config: dict[str, Any] = {}
     if to_run:
         run = paired_evaluate(
             {n: policies[n] for n in to_run},
             env_fn,
             task=task,
-            seeds=seeds,
+            seeds=run_seeds,
             noise_banks=banks,
             reference=reference if reference in to_run else to_run[0],
             out_path=run_path,
             **kwargs,
         )
         config = dict(run.config)
+        ran = {(int(u["seed"]), str(u["bank"])) for u in run.units}
         for u in run.units:
             units[(int(u["seed"]), str(u["bank"]))]["outcomes"].update(u["outcomes"])
         for n in to_run:
             if n in cached:
-                cache.put(
-                    task,
-                    prints[n],
-                    {keys[u]: units[u]["outcomes"][n] for u in keys},
-                )
-    for n in from_cache:
+                cache.put(task, prints[n], {keys[u]: units[u]["outcomes"][n] for u in ran})
+    for n in hits:
         for u, outcome in hits[n].items():
+            if n in units[u]["outcomes"]:
+                continue  # it ran on this unit
             ran = [o.get("first_obs_sha256") for o in units[u]["outcomes"].values()]
             mine = outcome.get("first_obs_sha256")
             if ran and mine is not None and ran[0] is not None and mine != ran[0]:
