@@ -66,8 +66,11 @@ def opd_from_release(
     The returned student carries the *selected* checkpoint's adapters.
     """
     rel = _load(config.task, release_path)
+    if config.screening_macro_steps is None:  # screen on whole episodes of the release
+        config = replace(config, screening_macro_steps=rel.horizon)
+    cap = max(config.macro_steps_per_trajectory, config.screening_episode_steps)
     # config.task, not the card's: the trainer keys its noise banks by it as well
-    env_fn = rel.env_fn(task=config.task, max_macro_steps=config.macro_steps_per_trajectory)
+    env_fn = rel.env_fn(task=config.task, max_macro_steps=cap)
     trainer = OPDTrainer(
         rel.student,
         rel.teacher,
@@ -255,28 +258,26 @@ def _evaluate_cached(task, models, env_fn, codec, *, seeds, banks, out_dir, max_
 
 
 def opd_trajectories(horizon: int, *, contexts: int | None = None) -> dict:
-    """OPD trajectories (and contexts) for episodes of ``horizon`` macro-steps.
+    """OPD trajectories (and contexts) of whole episodes of ``horizon`` macro-steps.
 
     The paper's package is 8 trajectories x 20 macro-steps = 160 contexts. For another
     horizon it becomes ``round(160 / horizon)`` whole trajectories; a given
-    ``contexts`` is kept and shared by the fewest trajectories of at most ``horizon``
-    macro-steps each.
+    ``contexts`` becomes the fewest whole trajectories that hold it (rounded up), so
+    no trajectory is cut before the task's horizon: one cut at 53 of DrawSVG-v1's 62
+    macro-steps would never show OPD the end of the drawing.
 
     Examples:
         >>> opd_trajectories(20), opd_trajectories(32), opd_trajectories(62)
         ({'num_trajectories': 8, 'contexts': 160}, {'num_trajectories': 5, 'contexts': 160}, {'num_trajectories': 3, 'contexts': 186})
-        >>> opd_trajectories(62, contexts=124), opd_trajectories(62, contexts=160)
-        ({'num_trajectories': 2, 'contexts': 124}, {'num_trajectories': 3, 'contexts': 160})
-        >>> opd_trajectories(62, contexts=200)  # (4 x 50, not 3 x 66 > 62)
-        {'num_trajectories': 4, 'contexts': 200}
+        >>> opd_trajectories(20, contexts=480), opd_trajectories(62, contexts=160)
+        ({'num_trajectories': 24, 'contexts': 480}, {'num_trajectories': 3, 'contexts': 186})
     """
+    horizon = int(horizon)
     if contexts is not None:
-        return {
-            "num_trajectories": max(1, -(-int(contexts) // int(horizon))),  # ceil
-            "contexts": int(contexts),
-        }
-    n = max(1, round(OPDConfig().contexts / int(horizon)))
-    return {"num_trajectories": n, "contexts": n * int(horizon)}
+        n = max(1, -(-int(contexts) // horizon))  # ceil
+        return {"num_trajectories": n, "contexts": n * horizon}
+    n = max(1, round(OPDConfig().contexts / horizon))
+    return {"num_trajectories": n, "contexts": n * horizon}
 
 
 #: OPDConfig fields that only an iterative run has.
@@ -328,6 +329,7 @@ def quickstart(
     if max_macro_steps is None:
         max_macro_steps = rel.horizon
     overrides = dict(opd_overrides or {})
+    overrides.setdefault("screening_macro_steps", max_macro_steps)
     if "num_trajectories" not in overrides:
         overrides.update(opd_trajectories(max_macro_steps, contexts=overrides.get("contexts")))
     models: dict[str, WorldActionModel] = {"teacher": teacher, "released": student}

@@ -224,7 +224,8 @@ def _cmd_quickstart(args) -> int:
     from torchrl_wamopd.trainers.config import OPD_RECIPES
     from torchrl_wamopd.workflows import quickstart
 
-    overrides = dict(OPD_RECIPES[args.recipe])
+    # the recipe's trajectory count is for 20-step episodes: quickstart fits it to the horizon
+    overrides = {k: v for k, v in OPD_RECIPES[args.recipe].items() if k != "num_trajectories"}
     mode = args.mode or overrides.get("mode", "fixed_package")  # the recipe's, unless passed
     modes = ["fixed_package", "iterative"] if mode == "both" else [mode]
     for flag, field in (("contexts", "contexts"), ("trajectories", "num_trajectories"),

@@ -194,10 +194,33 @@ def add_opd_arguments(parser: argparse.ArgumentParser):
 
 
 def opd_config_from_args(args: argparse.Namespace):
-    """The OPD config: flag defaults < ``--recipe`` < ``--config`` < the flags passed."""
-    from torchrl_wamopd.trainers.config import OPD_RECIPES, OPDConfig
+    """The OPD config: flag defaults < ``--recipe`` < ``--config`` < the flags passed.
 
-    return layered_config(OPDConfig, args, _names(OPD_FLAGS), base=OPD_RECIPES[args.recipe])
+    A recipe's trajectory count is for 20-step episodes. Unless ``--trajectories`` or the
+    ``--config`` file sets ``num_trajectories``, the trajectories become whole episodes
+    of the release's horizon (:func:`~torchrl_wamopd.workflows.opd_trajectories`; the
+    same at 20 macro-steps), e.g. 3 x 62 = 186 contexts per round on DrawSVG-v1.
+    """
+    from dataclasses import replace
+
+    from torchrl_wamopd.trainers.config import OPD_RECIPES, OPDConfig
+    from torchrl_wamopd.utils.cliargs import read_config_file
+
+    cfg = layered_config(OPDConfig, args, _names(OPD_FLAGS), base=OPD_RECIPES[args.recipe])
+    explicit = getattr(args, "_explicit", None)
+    typed = args.trajectories is not None and (explicit is None or "trajectories" in explicit)
+    path = getattr(args, "config", None)
+    if typed or (path and "num_trajectories" in read_config_file(path, OPDConfig)):
+        return cfg
+    from torchrl_wamopd.releases import _release_folder, release_horizon
+    from torchrl_wamopd.utils.io import read_json
+    from torchrl_wamopd.workflows import opd_trajectories
+
+    card = _release_folder(cfg.task, getattr(args, "release", None)) / "card.json"
+    if not card.is_file():  # no release to read a horizon from: OPD itself says so
+        return cfg
+    horizon = release_horizon(read_json(card, what="model card"))
+    return replace(cfg, **opd_trajectories(horizon, contexts=cfg.contexts))
 
 
 # ---------------------------------------------------------------------- compare

@@ -119,6 +119,11 @@ class OPDConfig(JsonConfig):
         screening_seeds, screening_banks: the screening split (disjoint from
             evaluation seeds) the student is rolled out on after every iteration
             (default 10 scenes x 2 banks).
+        screening_macro_steps: episode length of the screening roll-outs (``None``:
+            the trajectory length, ``contexts // num_trajectories``).
+            :func:`~torchrl_wamopd.workflows.opd_from_release` sets ``None`` to the
+            release's horizon, so a task whose episodes outlast one collection
+            trajectory is screened on whole episodes.
         selection: the predeclared checkpoint rule. ``"disagreement"``
             (:func:`~torchrl_wamopd.evaluation.select_checkpoint`): lowest on-policy
             action disagreement with the teacher on the screening roll-outs, ties
@@ -177,6 +182,7 @@ class OPDConfig(JsonConfig):
     beta_decay: float = 0.5
     screening_seeds: tuple[int, ...] = field(default_factory=screening_seeds)
     screening_banks: tuple[int, ...] = (0, 1)
+    screening_macro_steps: int | None = None
     selection: Literal["disagreement", "screening"] = "disagreement"
     disagreement_draws: int = 2
     label_noise: Literal["independent", "shared"] = "independent"
@@ -229,6 +235,10 @@ class OPDConfig(JsonConfig):
         )
         if len(set(self.screening_banks)) != len(self.screening_banks):
             raise ValueError(f"{n}.screening_banks has repeats: {self.screening_banks}")
+        if self.screening_macro_steps is not None:
+            self.screening_macro_steps = check_int(
+                self.screening_macro_steps, f"{n}.screening_macro_steps", low=1
+            )
         if self.screening_seeds and not self.screening_banks:
             raise ValueError(f"{n}.screening_banks is empty but screening_seeds is not")
         check_choice(self.selection, f"{n}.selection", ("disagreement", "screening"))
@@ -244,6 +254,11 @@ class OPDConfig(JsonConfig):
     def macro_steps_per_trajectory(self) -> int:
         """Episode length (macro-steps) so that trajectories x length = contexts."""
         return self.contexts // self.num_trajectories
+
+    @property
+    def screening_episode_steps(self) -> int:
+        """Screening episode length: ``screening_macro_steps``, else the trajectory length."""
+        return self.screening_macro_steps or self.macro_steps_per_trajectory
 
     @property
     def optim_steps_per_epoch(self) -> int:

@@ -71,7 +71,7 @@ class ScreeningMixin:
         if self.screen_enabled and c.screening_seeds:
             common = dict(
                 seeds=list(c.screening_seeds),
-                max_macro_steps=c.macro_steps_per_trajectory,
+                max_macro_steps=c.screening_episode_steps,
                 task=c.task,
             )
             if c.selection == "disagreement":
