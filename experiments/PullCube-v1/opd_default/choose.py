@@ -1,9 +1,11 @@
 """Apply PROTOCOL.md's recipe rule to the finished runs under runs/opd_default/.
 
 Usage: .venv/bin/python experiments/PullCube-v1/opd_default/choose.py
-Writes choice.json and choice.md next to this file.
+           [--runs DIR] [--candidates A B ...] [--out-dir DIR]
+Writes choice.json and choice.md next to this file (or in --out-dir).
 """
 
+import argparse
 import json
 import statistics
 from pathlib import Path
@@ -15,6 +17,13 @@ BAND = 0.05
 
 
 def main() -> None:
+    global RUNS, CANDIDATES, HERE
+    p = argparse.ArgumentParser()
+    p.add_argument("--runs", default=str(RUNS))
+    p.add_argument("--candidates", nargs="+", default=CANDIDATES)
+    p.add_argument("--out-dir", default=str(HERE))
+    a = p.parse_args()
+    RUNS, CANDIDATES, HERE = Path(a.runs), a.candidates, Path(a.out_dir)
     per = {}
     for c in CANDIDATES:
         for s in (0, 1, 2):
