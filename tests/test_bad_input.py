@@ -660,7 +660,8 @@ def test_opd_recipe_layers_under_config_file_and_typed_flags(tmp_path, capsys):
     assert cli_main(argv) == 0
     out = _json.loads(capsys.readouterr().out)
     out = out.get("opd_config", out)
-    assert (out["contexts"], out["num_trajectories"], out["lr"]) == (240, 24, 1e-4)
+    # the recipe's trajectories become whole episodes of PullCube's 20-step horizon
+    assert (out["contexts"], out["num_trajectories"], out["lr"]) == (240, 12, 1e-4)
     assert not (tmp_path / "o").exists()
     with pytest.raises(SystemExit):
         cli_main(["opd", "--recipe", "fast", "--print-config", "--out", str(tmp_path / "o")])

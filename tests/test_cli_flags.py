@@ -103,3 +103,31 @@ def test_literal_fields_give_their_choices(capsys):
     assert "exact_condition" in capsys.readouterr().err
     args = build_parser().parse_args(["opd", "--out", "x", "--label-mode", "exact_condition"])
     assert args.label_mode == "exact_condition"
+
+
+def test_opd_trajectories_are_whole_episodes_of_the_release_horizon(tmp_path, capsys):
+    """DrawSVG-v1 (62 macro-steps): 3 whole episodes, unless trajectories are given."""
+    import json
+
+    from torchrl_wamopd.cli import main
+
+    def resolved(*extra):
+        assert main(["opd", "--task", "DrawSVG-v1", "--print-config", "--out",
+                     str(tmp_path / "o"), *extra]) == 0  # fmt: skip
+        out = json.loads(capsys.readouterr().out)
+        return out["num_trajectories"], out["contexts"]
+
+    assert resolved() == (3, 186)
+    assert resolved("--trajectories", "5") == (5, 160)
+    cfg = tmp_path / "c.json"
+    cfg.write_text(json.dumps({"num_trajectories": 4}))
+    assert resolved("--config", str(cfg)) == (4, 160)
+
+
+def test_screening_episode_length_defaults_to_the_trajectory():
+    from torchrl_wamopd.trainers.config import OPDConfig
+
+    assert OPDConfig().screening_episode_steps == 20
+    assert OPDConfig(screening_macro_steps=62).screening_episode_steps == 62
+    with pytest.raises(ValueError, match="screening_macro_steps"):
+        OPDConfig(screening_macro_steps=0)
