@@ -24,8 +24,10 @@ train)
   done ;;
 heldout)
   shift
-  OMP_NUM_THREADS=1 .venv/bin/python $P/heldout.py --task DrawSVG-v1 --recipe "$@" --runs "$O" \
-    --out "$O/heldout" --workers 2 --cache "$C"
+  W=${WORKERS:-2}
+  if [ "$W" = 1 ]; then PY="run python"; else PY="env OMP_NUM_THREADS=1 .venv/bin/python"; fi
+  $PY $P/heldout.py --task DrawSVG-v1 --recipe "$@" --runs "$O" \
+    --out "$O/heldout" --workers "$W" --cache "$C"
   for r in "$@"; do
     .venv/bin/python $P/analyse.py "$O/heldout/paired.json" --recipe "$r" \
       --out "$D/table_$r.json" | tee "$D/table_$r.md"
