@@ -20,8 +20,10 @@ train)
 choose)
   .venv/bin/python $P/choose.py --runs "$O" --candidates scaled_iter long_iter --out-dir $D ;;
 heldout)
-  OMP_NUM_THREADS=1 .venv/bin/python $P/heldout.py --task PullCube-v1 \
-    --recipe scaled_iter long_iter --runs "$O" --out "$O/heldout" --workers "${WORKERS:-2}" \
+  W=${WORKERS:-2}
+  if [ "$W" = 1 ]; then PY="run python"; else PY="env OMP_NUM_THREADS=1 .venv/bin/python"; fi
+  $PY $P/heldout.py --task PullCube-v1 \
+    --recipe scaled_iter long_iter --runs "$O" --out "$O/heldout" --workers "$W" \
     --cache runs/outcome_cache
   for r in scaled_iter long_iter; do
     .venv/bin/python $P/analyse.py "$O/heldout/paired.json" --recipe "$r" \
