@@ -22,7 +22,7 @@ Examples:
     >>> build_parser().parse_args(["smoke", "--out", "/tmp/x"]).command
     'smoke'
     >>> build_parser().parse_args(["opd", "--task", "PushCube-v1", "--out", "/tmp/o"]).recipe
-    'scaled_iter'
+    'long_iter'
 """
 
 from __future__ import annotations

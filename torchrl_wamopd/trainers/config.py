@@ -286,10 +286,15 @@ class OPDConfig(JsonConfig):
 #:   action term only.
 #: * ``"scaled_iter"``: iterative aggregate, 3 rounds x 160 contexts (the same 480
 #:   collected contexts as ``scaled``), lr 3e-4, 3 epochs per round.
+#: * ``"long_iter"``: ``scaled_iter`` for 6 rounds, with DAgger mixing (the teacher
+#:   acts with probability 0.5, 0.25, ... : exponential, beta0 0.5, decay 0.5).
 #:
 #: :data:`DEFAULT_RECIPE` is the one a predeclared protocol chose on screening seeds
-#: only (experiments/PullCube-v1/opd_default/PROTOCOL.md): the lowest mean on-policy
-#: action disagreement over 3 training seeds on the packaged PullCube-v1 pair.
+#: only: the lowest mean on-policy action disagreement over 3 training seeds on the
+#: packaged PullCube-v1 pair. ``scaled_iter`` won among the first five
+#: (experiments/PullCube-v1/opd_default/PROTOCOL.md, round 10) and ``long_iter`` won
+#: against it (experiments/PullCube-v1/opd_long/PROTOCOL.md, round 13: 0.42x against
+#: 0.53x the released student's disagreement).
 OPD_RECIPES: dict[str, dict] = {
     "paper": {},
     "scaled": {"contexts": 480, "num_trajectories": 24, "lr": 3e-4},
@@ -303,12 +308,24 @@ OPD_RECIPES: dict[str, dict] = {
         "lr": 3e-4,
         "aggregate": True,
         "epochs": 3,
-    },  # fmt: skip
-}
+    },
+    "long_iter": {
+        "mode": "iterative",
+        "rounds": 6,
+        "contexts": 160,
+        "num_trajectories": 8,
+        "lr": 3e-4,
+        "aggregate": True,
+        "epochs": 3,
+        "beta_schedule": "exponential",
+        "beta0": 0.5,
+        "beta_decay": 0.5,
+    },
+}  # fmt: skip
 
 #: The recipe ``wamopd opd`` and ``wamopd quickstart`` run unless ``--recipe`` says
 #: otherwise (``OPDConfig()`` itself stays the paper's recipe).
-DEFAULT_RECIPE = "scaled_iter"
+DEFAULT_RECIPE = "long_iter"
 
 
 def opd_recipe(name: str, **overrides) -> OPDConfig:
@@ -320,11 +337,11 @@ def opd_recipe(name: str, **overrides) -> OPDConfig:
         >>> opd_recipe("paper").total_optim_steps
         120
         >>> opd_recipe(DEFAULT_RECIPE).mode, opd_recipe(DEFAULT_RECIPE).rounds
-        ('iterative', 3)
+        ('iterative', 6)
         >>> opd_recipe("fast")
         Traceback (most recent call last):
         ...
-        ValueError: unknown OPD recipe 'fast'; choose one of ['paper', 'scaled', 'scaled_action', 'scaled_iter', 'scaled_shared']
+        ValueError: unknown OPD recipe 'fast'; choose one of ['long_iter', 'paper', 'scaled', 'scaled_action', 'scaled_iter', 'scaled_shared']
     """
     if name not in OPD_RECIPES:
         raise ValueError(f"unknown OPD recipe {name!r}; choose one of {sorted(OPD_RECIPES)}")
