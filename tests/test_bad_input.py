@@ -477,7 +477,7 @@ def test_cli_config_file_wins_over_flags_not_given(tmp_path):
     assert (cfg["task"], cfg["mode"]) == ("PushCube-v1", "iterative")
     # without a file the flags' defaults and the default recipe (iterative) apply
     cfg = _resolved(["opd", "--out", "x"])
-    assert (cfg["task"], cfg["mode"], cfg["rounds"]) == ("PushCube-v1", "iterative", 3)
+    assert (cfg["task"], cfg["mode"], cfg["rounds"]) == ("PushCube-v1", "iterative", 6)
     cfg = _resolved(["opd", "--out", "x", "--recipe", "paper"])
     assert (cfg["mode"], cfg["rounds"], cfg["contexts"]) == ("fixed_package", 1, 160)
 
