@@ -22,7 +22,14 @@ from torchrl_wamopd.modules import WorldActionModel
 from torchrl_wamopd.transforms.wam_env import WAMEnv, make_wam_env
 from torchrl_wamopd.utils.io import read_json
 
-__all__ = ["RELEASED_ROOT", "Release", "load_released", "release_horizon", "released_dir"]
+__all__ = [
+    "RELEASED_ROOT",
+    "Release",
+    "load_released",
+    "release_card",
+    "release_horizon",
+    "released_dir",
+]
 
 #: Where released checkpoints live inside the package (``torchrl_wamopd/released/<task>``).
 RELEASED_ROOT = Path(__file__).resolve().parent / "released"
@@ -55,6 +62,28 @@ def release_horizon(card: dict) -> int:
         20
     """
     return int(card.get("release_config", {}).get("max_macro_steps", DEFAULT_HORIZON))
+
+
+def release_card(task_or_dir: str | Path | None, *, path: str | Path | None = None) -> dict:
+    """The model card of a release, without loading its models.
+
+    ``task_or_dir`` and ``path`` are read as by :meth:`Release.load`.
+
+    Raises:
+        FileNotFoundError: no ``card.json`` in the folder (names it and the packaged tasks).
+
+    Examples:
+        >>> release_horizon(release_card("DrawSVG-v1"))
+        62
+    """
+    folder = _release_folder(task_or_dir, path)
+    card_path = folder / "card.json"
+    if not card_path.is_file():
+        available = sorted(p.name for p in RELEASED_ROOT.glob("*") if (p / "card.json").exists())
+        raise FileNotFoundError(
+            f"no released checkpoint at {folder} (missing card.json); released tasks: {available}"
+        )
+    return read_json(card_path)
 
 
 def _with_defaults(config_cls, values: dict) -> dict:
@@ -167,15 +196,7 @@ class Release:
         """
         folder = _release_folder(task_or_dir, path)
         card_path = folder / "card.json"
-        if not card_path.is_file():
-            available = sorted(
-                p.name for p in RELEASED_ROOT.glob("*") if (p / "card.json").exists()
-            )
-            raise FileNotFoundError(
-                f"no released checkpoint at {folder} (missing card.json); "
-                f"released tasks: {available}"
-            )
-        card = read_json(card_path)
+        card = release_card(task_or_dir, path=path)
         if "task" not in card:
             raise ValueError(f"{card_path}: the card has no 'task' entry")
         codec = FrameAutoencoder.from_pretrained(folder / "codec")

@@ -212,15 +212,14 @@ def opd_config_from_args(args: argparse.Namespace):
     path = getattr(args, "config", None)
     if typed or (path and "num_trajectories" in read_config_file(path, OPDConfig)):
         return cfg
-    from torchrl_wamopd.releases import _release_folder, release_horizon
-    from torchrl_wamopd.utils.io import read_json
+    from torchrl_wamopd.releases import release_card, release_horizon
     from torchrl_wamopd.workflows import opd_trajectories
 
-    card = _release_folder(cfg.task, getattr(args, "release", None)) / "card.json"
-    if not card.is_file():  # no release to read a horizon from: OPD itself says so
+    try:
+        card = release_card(cfg.task, path=getattr(args, "release", None))
+    except FileNotFoundError:  # no release to read a horizon from: OPD itself says so
         return cfg
-    horizon = release_horizon(read_json(card, what="model card"))
-    return replace(cfg, **opd_trajectories(horizon, contexts=cfg.contexts))
+    return replace(cfg, **opd_trajectories(release_horizon(card), contexts=cfg.contexts))
 
 
 # ---------------------------------------------------------------------- compare

@@ -295,32 +295,23 @@ class OPDConfig(JsonConfig):
 #: (experiments/PullCube-v1/opd_default/PROTOCOL.md, round 10) and ``long_iter`` won
 #: against it (experiments/PullCube-v1/opd_long/PROTOCOL.md, round 13: 0.42x against
 #: 0.53x the released student's disagreement).
+_SCALED_ITER = {
+    "mode": "iterative",
+    "rounds": 3,
+    "contexts": 160,
+    "num_trajectories": 8,
+    "lr": 3e-4,
+    "aggregate": True,
+    "epochs": 3,
+}
 OPD_RECIPES: dict[str, dict] = {
     "paper": {},
     "scaled": {"contexts": 480, "num_trajectories": 24, "lr": 3e-4},
     "scaled_shared": {"contexts": 480, "num_trajectories": 24, "lr": 3e-4, "label_noise": "shared"},
     "scaled_action": {"contexts": 480, "num_trajectories": 24, "lr": 3e-4, "action_only": True},
-    "scaled_iter": {
-        "mode": "iterative",
-        "rounds": 3,
-        "contexts": 160,
-        "num_trajectories": 8,
-        "lr": 3e-4,
-        "aggregate": True,
-        "epochs": 3,
-    },
-    "long_iter": {
-        "mode": "iterative",
-        "rounds": 6,
-        "contexts": 160,
-        "num_trajectories": 8,
-        "lr": 3e-4,
-        "aggregate": True,
-        "epochs": 3,
-        "beta_schedule": "exponential",
-        "beta0": 0.5,
-        "beta_decay": 0.5,
-    },
+    "scaled_iter": _SCALED_ITER,
+    "long_iter": {**_SCALED_ITER, "rounds": 6, "beta_schedule": "exponential", "beta0": 0.5,
+                  "beta_decay": 0.5},
 }  # fmt: skip
 
 #: The recipe ``wamopd opd`` and ``wamopd quickstart`` run unless ``--recipe`` says
