@@ -6,11 +6,14 @@ cd "$(dirname "$0")/../../.."
 source experiments/opd_lib.sh
 D=experiments/DrawSVG-v1/opd_default
 O=runs/opd_drawsvg; C=runs/outcome_cache; mkdir -p "$O"
+# SEED_CACHE: a paired.json to seed the cache from (same host only; amendment 3 sets none)
+SEED_CACHE=${SEED_CACHE-experiments/DrawSVG-v1/video_first_20k_teacher/heldout/paired.json}
+[ "$SEED_CACHE" = none ] && SEED_CACHE=
 case "$1" in
 precache)  # teacher and released on the 160 units, into the cache
   run python $P/heldout.py --task DrawSVG-v1 --recipe --train-seeds --runs "$O" \
     --out "$O/precache" --workers 1 --cache "$C" \
-    --seed-cache-from experiments/DrawSVG-v1/video_first_20k_teacher/heldout/paired.json ;;
+    ${SEED_CACHE:+--seed-cache-from "$SEED_CACHE"} ;;
 train) train_seeds $D $O "$2" ;;
 heldout)
   shift
