@@ -128,9 +128,9 @@ def test_fixed_package_trains_only_lora_and_logs(models, tmp_path):
     assert [h["iteration"] for h in summary["history"]] == [0, 1, 2]
     assert summary["before"] == summary["history"][0]
     # one screening unit per iteration: each success is 0 or 1, and the selected entry
-    # is the best trained iteration by the predeclared key
+    # is the best entry (the released student included) by the predeclared key
     assert all(h["success"] in (0.0, 1.0) for h in summary["history"])
-    assert summary["selected"] == max(summary["history"][1:], key=OPDTrainer.selection_key)
+    assert summary["selected"] == max(summary["history"], key=OPDTrainer.selection_key)
     assert math.isfinite(summary["selected"]["calibration_loss"])
     # each term of the calibration loss is kept apart, and they sum to it
     sel = summary["selected"]
@@ -254,13 +254,57 @@ def test_disagreement_is_logged_before_and_after_and_selects(models, tmp_path):
         assert math.isfinite(h["action_disagreement"]) and h["action_disagreement"] >= 0
         assert math.isfinite(h["plan_disagreement"]) and h["disagreement_contexts"] >= 1
         assert h["screening_scenes"] == 1 and h["screening_banks"] == 1
-    # one screening scene is below the rule's 10 x 2: disagreement alone decides
-    best = min(hist[1:], key=lambda h: h["action_disagreement"])
+    # one screening scene is below the rule's 10 x 2: disagreement alone decides, and
+    # the released student (iteration 0) is a candidate too
+    best = min(hist, key=lambda h: h["action_disagreement"])
     assert summary["selected"]["iteration"] == best["iteration"]
     assert summary["before"]["iteration"] == 0
     logs = _scalars(tmp_path / "run")
     assert len(logs["before/action_disagreement"]) == 1
     assert len(logs["screen/action_disagreement"]) == 2
+
+
+def _entry(iteration, disagreement, successes):
+    return {"iteration": iteration, "action_disagreement": disagreement,
+            "screening_successes": successes, "screening_scenes": 10, "screening_banks": 2}  # fmt: skip
+
+
+@pytest.mark.parametrize("includes_start", [True, False])
+def test_selection_keeps_the_released_student_when_every_update_is_worse(
+    models, tmp_path, includes_start
+):
+    """The rule's candidates include the released student (iteration 0): when both
+    trained iterations measure worse, ``selected/`` holds the start's adapters; with
+    ``selection_includes_start=False`` the better of the two updates is kept."""
+    from safetensors.torch import load_file
+
+    from torchrl_wamopd.modules import save_lora_adapters
+
+    trainer = _trainer(models, tmp_path / "run", selection_includes_start=includes_start)
+    save_lora_adapters(trainer.student, trainer.start_adapters_path)
+    start = lora_state_dict(trainer.student)
+    for it, shift in ((1, 0.1), (2, 0.2)):
+        with torch.no_grad():
+            for name, p in trainer.student.named_parameters():
+                if "lora_B" in name:
+                    p.add_(shift)
+        save_lora_adapters(
+            trainer.student, trainer.checkpoint_dir / f"iter_{it:03d}" / "adapters.safetensors"
+        )
+    trainer.history = [_entry(0, 0.010, 9), _entry(1, 0.013, 12), _entry(2, 0.012, 11)]
+    trainer._write_selection()
+    sel = json.loads((tmp_path / "run" / "selected" / "selection.json").read_text())
+    chosen = load_file(str(tmp_path / "run" / "selected" / "adapters.safetensors"))
+    if includes_start:
+        assert sel["selected"]["iteration"] == 0
+        assert chosen.keys() == start.keys()
+        assert all(torch.equal(chosen[k], start[k]) for k in start)
+    else:
+        assert sel["selected"]["iteration"] == 2
+        assert not all(torch.equal(chosen[k], start[k]) for k in start)
+    # a start within the 5 % band loses the tie to the higher screening success
+    trainer.history = [_entry(0, 0.0102, 9), _entry(1, 0.0100, 12)]
+    assert trainer.select()["selected"]["iteration"] == 1
 
 
 def test_shared_label_noise_labels_with_the_stored_student_noise(models, tmp_path):

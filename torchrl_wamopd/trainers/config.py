@@ -130,6 +130,9 @@ class OPDConfig(JsonConfig):
             (within 5 %) broken by screening success; ``"screening"``: the round-1
             order (success, then progress, then calibration loss). Without
             screening seeds the rule has no data and the last iteration is selected.
+        selection_includes_start: the released student (its screening before the
+            first update) is a candidate of the rule too, so a run whose every update
+            measures worse keeps it (``False``: round 13's rule, trained iterations only).
         disagreement_draws: teacher draws ``K`` per screening context whose mean the
             student's executed chunk is compared with.
         label_noise: ``"independent"`` (the teacher labels with its own locked noise)
@@ -184,6 +187,7 @@ class OPDConfig(JsonConfig):
     screening_banks: tuple[int, ...] = (0, 1)
     screening_macro_steps: int | None = None
     selection: Literal["disagreement", "screening"] = "disagreement"
+    selection_includes_start: bool = True
     disagreement_draws: int = 2
     label_noise: Literal["independent", "shared"] = "independent"
     calibration_trajectories: int = 2
@@ -242,6 +246,9 @@ class OPDConfig(JsonConfig):
         if self.screening_seeds and not self.screening_banks:
             raise ValueError(f"{n}.screening_banks is empty but screening_seeds is not")
         check_choice(self.selection, f"{n}.selection", ("disagreement", "screening"))
+        self.selection_includes_start = check_bool(
+            self.selection_includes_start, f"{n}.selection_includes_start"
+        )
         self.disagreement_draws = check_int(
             self.disagreement_draws, f"{n}.disagreement_draws", low=1
         )

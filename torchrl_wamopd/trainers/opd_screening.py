@@ -6,7 +6,11 @@ both measurements: screening success / progress, and the on-policy disagreement 
 the student's executed chunks with the teacher's mean of ``K`` draws on exactly the
 contexts the student visited (:func:`~torchrl_wamopd.evaluation.on_policy_disagreement`).
 The released student is measured the same way before the first update (history
-entry ``iteration = 0``, never a candidate), so every run reports before and after.
+entry ``iteration = 0``), so every run reports before and after. Its adapters are
+kept in ``checkpoints/start/`` and, with ``OPDConfig.selection_includes_start``
+(the default), it is a candidate of the rule like every trained iteration: when no
+update measures better on the screening roll-outs, the run selects the released
+student rather than the least bad change.
 
 The checkpoint is then chosen by the predeclared rule named by ``OPDConfig.selection``:
 ``"disagreement"`` applies :func:`~torchrl_wamopd.evaluation.select_checkpoint`
@@ -27,7 +31,7 @@ from typing import Any
 import torch
 
 from torchrl_wamopd.evaluation.selection import Candidate, SelectionRule, select_checkpoint
-from torchrl_wamopd.modules import WAMPolicy
+from torchrl_wamopd.modules import WAMPolicy, save_lora_adapters
 from torchrl_wamopd.utils.io import atomic_write_json
 
 __all__ = ["ScreeningMixin"]
@@ -124,6 +128,7 @@ class ScreeningMixin:
             or not (self.screen_enabled and self.config.screening_seeds)
         ):
             return
+        save_lora_adapters(self.student, self.start_adapters_path)
         screen = self.screen()
         entry = {"iteration": 0, "optim_steps": 0, "env_steps": int(self.env_steps),
                  "screen_env_steps": int(self.screen_env_steps), "wall_s": 0.0, **screen}  # fmt: skip
@@ -149,20 +154,36 @@ class ScreeningMixin:
         self.save_checkpoint()
         self._write_selection()
 
+    @property
+    def start_adapters_path(self):
+        """The released student's adapters, saved before the first update."""
+        return self.checkpoint_dir / "start" / "adapters.safetensors"
+
+    def _adapters_of(self, iteration: int):
+        if iteration == 0:
+            return self.start_adapters_path
+        return self.checkpoint_dir / f"iter_{iteration:03d}" / "adapters.safetensors"
+
     def select(self) -> dict[str, Any]:
         """Apply the configured rule to the iterations so far.
+
+        The candidates are the trained iterations and, with
+        ``config.selection_includes_start`` (and its adapters on disk), the released
+        student's screening entry (``iteration = 0``).
 
         Returns ``{"selected": history entry, "rule": ..., "reason": ...}`` (plus the
         ranking for the disagreement rule).
         """
-        cands = [e for e in self.history if e["iteration"] >= 1]
-        if not cands:
+        if not any(e["iteration"] >= 1 for e in self.history):
             raise ValueError("no trained iteration to select from yet")
+        first = 0 if self._start_is_candidate() else 1
+        cands = [e for e in self.history if e["iteration"] >= first]
         if self.config.selection == "screening":
             best = max(cands, key=self.selection_key)
             return {"selected": best, "rule": "screening: success, progress, calibration loss",
                     "reason": f"iteration {best['iteration']} is first by that order"}  # fmt: skip
         if any(e.get("action_disagreement") is None for e in cands):
+            cands = [e for e in cands if e["iteration"] >= 1]
             return {"selected": cands[-1], "rule": "disagreement",
                     "reason": "no screening roll-outs: the last iteration"}  # fmt: skip
         rule = self.selection_rule
@@ -189,6 +210,9 @@ class ScreeningMixin:
         best = next(e for e in cands if f"iter_{e['iteration']:03d}" == pick["selected"])
         return {"selected": best, **{k: v for k, v in pick.items() if k != "selected"}}
 
+    def _start_is_candidate(self) -> bool:
+        return bool(self.config.selection_includes_start) and self.start_adapters_path.is_file()
+
     def _write_selection(self) -> None:
         """Copy the selected checkpoint's adapters to ``selected/`` (each file atomically)."""
         if not any(e["iteration"] >= 1 for e in self.history):
@@ -197,7 +221,7 @@ class ScreeningMixin:
         best = choice["selected"]
         sel = self.out_dir / "selected"
         sel.mkdir(exist_ok=True)
-        src = self.checkpoint_dir / f"iter_{best['iteration']:03d}" / "adapters.safetensors"
+        src = self._adapters_of(best["iteration"])
         if not src.is_file():
             warnings.warn(f"cannot select iteration {best['iteration']}: no {src}", stacklevel=2)
             return
