@@ -6,6 +6,14 @@ to the teacher's mean of K draws (and the plan MSE), via
 :func:`torchrl_wamopd.evaluation.on_policy_disagreement`. Prints each student's value
 and its ratio to the released student's, measured in the same run.
 
+``--teacher-row`` adds the teacher itself as a "student" (its own many-step sampler
+rolled out on the same units, its chunk against the mean of K *other* draws): the
+disagreement of a policy that acts exactly like the teacher. A student at that level
+differs from the teacher only by the teacher's own spread across noise draws
+(``spread`` = the per-context variance across the K draws, ``floor`` = spread / K);
+where the released student is already near it, no student that keeps sampling like
+the teacher can cut the number much further.
+
 Usage::
 
     python benchmarks/opd_disagreement.py --task PullCube-v1 --seeds 10 \\
@@ -35,6 +43,7 @@ def main(argv=None) -> int:
     p.add_argument("--first-seed", type=int, default=0, help="offset from EVAL_SEED_BASE")
     p.add_argument("--banks", type=int, nargs="+", default=[0])
     p.add_argument("--draws", type=int, default=4, help="teacher draws per context")
+    p.add_argument("--teacher-row", action="store_true", help="add the teacher as a student")
     p.add_argument("--json", default=None)
     args = p.parse_args(argv)
     torch.set_num_threads(1)
@@ -46,6 +55,8 @@ def main(argv=None) -> int:
         if not path:
             p.error(f"--adapters wants NAME=PATH, got {spec!r}")
         students[name] = load_adapted(args.task, path, release_path=args.release)
+    if args.teacher_row:
+        students["teacher"] = release.teacher
     base = EVAL_SEED_BASE + args.first_seed
     seeds = list(range(base, base + args.seeds))
     env_fn = release.env_fn(task=args.task)  # args.task: the task= of every roll-out below
@@ -57,12 +68,14 @@ def main(argv=None) -> int:
                                    num_teacher_draws=args.draws, max_macro_steps=horizon,
                                    task=args.task)  # fmt: skip
         ref = d.action if ref is None else ref
+        spread = None if d.action_floor is None else d.action_floor * args.draws
         out[name] = {"action": d.action, "plan": d.plan, "contexts": d.num_contexts,
-                     "action_floor": d.action_floor, "success_rate": d.success_rate,
-                     "vs_released": d.action / ref, "wall_s": round(time.time() - t0, 1)}  # fmt: skip
+                     "action_floor": d.action_floor, "action_spread": spread,
+                     "success_rate": d.success_rate, "vs_released": d.action / ref,
+                     "wall_s": round(time.time() - t0, 1)}  # fmt: skip
         print(f"{args.task} {name:12s} action={d.action:.5f} plan={d.plan:.5f} "
-              f"floor={d.action_floor} contexts={d.num_contexts} success={d.success_rate:.2f} "
-              f"vs released={d.action / ref:.3f}", flush=True)  # fmt: skip
+              f"floor={d.action_floor} spread={spread} contexts={d.num_contexts} "
+              f"success={d.success_rate:.2f} vs released={d.action / ref:.3f}", flush=True)  # fmt: skip
     if args.json:
         Path(args.json).write_text(json.dumps(out, indent=2))
     return 0
