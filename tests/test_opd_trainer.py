@@ -253,6 +253,8 @@ def test_disagreement_is_logged_before_and_after_and_selects(models, tmp_path):
     for h in hist:
         assert math.isfinite(h["action_disagreement"]) and h["action_disagreement"] >= 0
         assert math.isfinite(h["plan_disagreement"]) and h["disagreement_contexts"] >= 1
+        # K = 2 draws: the averaging floor (teacher spread / K) is logged beside it
+        assert math.isfinite(h["action_floor"]) and h["action_floor"] >= 0
         assert h["screening_scenes"] == 1 and h["screening_banks"] == 1
     # one screening scene is below the rule's 10 x 2: disagreement alone decides, and
     # the released student (iteration 0) is a candidate too

@@ -64,7 +64,8 @@ class ScreeningMixin:
         """Screening success / progress, on-policy disagreement and calibration terms.
 
         Returns a flat dict of numbers (``None`` where not measured): ``success``,
-        ``progress``, ``action_disagreement``, ``plan_disagreement``,
+        ``progress``, ``action_disagreement``, ``plan_disagreement``, ``action_floor``
+        (the teacher's spread across its ``K`` draws divided by ``K``; ``None`` at ``K = 1``),
         ``screening_successes`` / ``_scenes`` / ``_banks``, ``calibration_loss`` and
         ``calibration_loss_*`` per term.
         """
@@ -86,6 +87,8 @@ class ScreeningMixin:
                 result = d.result
                 res["action_disagreement"] = d.action
                 res["plan_disagreement"] = d.plan
+                # the part of the action number that averaging K teacher draws leaves
+                res["action_floor"] = d.action_floor
                 res["disagreement_contexts"] = d.num_contexts
             else:
                 result = paired_evaluate(

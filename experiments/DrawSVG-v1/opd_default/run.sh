@@ -18,10 +18,13 @@ train) train_seeds $D $O "$2" ;;
 heldout)
   shift
   W=${WORKERS:-2}
+  # SCENES: held-out scenes (default 80, i.e. 160 units); other counts get their own
+  # output folder and tables (amendment 4: 40 scenes = 80 units)
+  S=${SCENES:-80}; X=$([ "$S" = 80 ] || echo "_$((2 * S))u")
   $(python_for "$W") $P/heldout.py --task DrawSVG-v1 --recipe "$@" --runs "$O" \
-    --out "$O/heldout" --workers "$W" --cache "$C"
+    --seeds "$S" --out "$O/heldout$X" --workers "$W" --cache "$C"
   for r in "$@"; do
-    .venv/bin/python $P/analyse.py "$O/heldout/paired.json" --recipe "$r" \
-      --out "$D/table_$r.json" | tee "$D/table_$r.md"
+    .venv/bin/python $P/analyse.py "$O/heldout$X/paired.json" --recipe "$r" \
+      --out "$D/table_$r$X.json" | tee "$D/table_$r$X.md"
   done ;;
 esac
