@@ -6,6 +6,10 @@ to the teacher's mean of K draws (and the plan MSE), via
 :func:`torchrl_wamopd.evaluation.on_policy_disagreement`. Prints each student's value
 and its ratio to the released student's, measured in the same run.
 
+``--teacher-noise shared`` compares each chunk with the teacher's solve from the very
+noise the student consumed (one draw): zero for the teacher against itself, and a
+measure of how far the student's noise-to-action map is from the teacher's.
+
 ``--teacher-row`` adds the teacher itself as a "student" (its own many-step sampler
 rolled out on the same units, its chunk against the mean of K *other* draws): the
 disagreement of a policy that acts exactly like the teacher. A student at that level
@@ -44,6 +48,12 @@ def main(argv=None) -> int:
     p.add_argument("--banks", type=int, nargs="+", default=[0])
     p.add_argument("--draws", type=int, default=4, help="teacher draws per context")
     p.add_argument("--teacher-row", action="store_true", help="add the teacher as a student")
+    p.add_argument(
+        "--teacher-noise",
+        choices=("independent", "shared"),
+        default="independent",
+        help="shared: the teacher solves from the noise each student consumed (K = 1)",
+    )
     p.add_argument("--json", default=None)
     args = p.parse_args(argv)
     torch.set_num_threads(1)
@@ -61,14 +71,16 @@ def main(argv=None) -> int:
     seeds = list(range(base, base + args.seeds))
     env_fn = release.env_fn(task=args.task)  # args.task: the task= of every roll-out below
 
+    draws = 1 if args.teacher_noise == "shared" else args.draws
     out, ref = {}, None
     for name, model in students.items():
         t0 = time.time()
         d = on_policy_disagreement(model, release.teacher, env_fn, seeds, banks=args.banks,
-                                   num_teacher_draws=args.draws, max_macro_steps=horizon,
+                                   num_teacher_draws=draws, teacher_noise=args.teacher_noise,
+                                   max_macro_steps=horizon,
                                    task=args.task)  # fmt: skip
         ref = d.action if ref is None else ref
-        spread = None if d.action_floor is None else d.action_floor * args.draws
+        spread = None if d.action_floor is None else d.action_floor * draws
         out[name] = {"action": d.action, "plan": d.plan, "contexts": d.num_contexts,
                      "action_floor": d.action_floor, "action_spread": spread,
                      "success_rate": d.success_rate, "vs_released": d.action / ref,
