@@ -80,9 +80,10 @@ def main(argv=None) -> int:
                                    max_macro_steps=horizon,
                                    task=args.task)  # fmt: skip
         ref = d.action if ref is None else ref
-        spread = None if d.action_floor is None else d.action_floor * draws
+        spread = d.action_spread
         out[name] = {"action": d.action, "plan": d.plan, "contexts": d.num_contexts,
                      "action_floor": d.action_floor, "action_spread": spread,
+                     "teacher_level": d.teacher_level,
                      "success_rate": d.success_rate, "vs_released": d.action / ref,
                      "wall_s": round(time.time() - t0, 1)}  # fmt: skip
         print(f"{args.task} {name:12s} action={d.action:.5f} plan={d.plan:.5f} "

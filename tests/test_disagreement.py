@@ -61,6 +61,10 @@ def test_perturbed_student_disagrees_more(env, teacher):
     # the K-draw floor (teacher spread / K) says how much of that no student can remove
     indep = _measure(teacher, teacher, env, num_teacher_draws=2, banks=[0])
     assert indep.action > 0 and indep.action_floor is not None and indep.action_floor > 0
+    # the spread is K x the floor, and a teacher-like sampler's level is spread x (1 + 1/K)
+    assert indep.action_spread == pytest.approx(2 * indep.action_floor)
+    assert indep.teacher_level == pytest.approx(1.5 * indep.action_spread)
+    assert d.action_spread is None and d.teacher_level is None
 
 
 def test_bad_arguments_are_named(env, teacher):

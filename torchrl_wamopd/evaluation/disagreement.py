@@ -19,6 +19,12 @@ directly (issue 20, item 1):
 With ``teacher_noise="independent"`` the ``K`` draws are the teacher's own locked
 noise; their mean still carries ``1/K`` of the teacher's spread, which is reported
 (``action_floor``) so a reader can see how much of the MSE no student can remove.
+The spread itself (``action_spread``) sets the level of a student that draws exactly
+like the teacher: ``spread x (1 + 1/K)`` (:attr:`OnPolicyDisagreement.teacher_level`).
+Where the teacher's draws differ a lot (a plan-reading, video-first teacher), that level
+can sit above the released student's number, and the metric then rewards a student
+that collapses to the teacher's mean, not one that acts like it; compare with
+``teacher_noise="shared"`` there.
 With ``teacher_noise="shared"`` the teacher starts from the very noise the student
 consumed (``K = 1``); the teacher against itself then disagrees by exactly zero.
 """
@@ -54,6 +60,8 @@ class OnPolicyDisagreement:
         action_floor: mean over contexts of the teacher's per-dimension variance across
             draws divided by ``K`` (the part of ``action`` due to averaging only ``K``
             draws); ``None`` when ``K = 1``.
+        action_spread: mean over contexts of the teacher's per-dimension variance across
+            its ``K`` draws (unbiased; ``K x action_floor``); ``None`` when ``K = 1``.
         success_rate: the student's success over the roll-out units.
         num_teacher_draws: ``K``.
         teacher_noise: ``"independent"`` or ``"shared"``.
@@ -74,10 +82,27 @@ class OnPolicyDisagreement:
     per_context_plan: list[float] = field(default_factory=list)
     contexts: list[tuple[int, Any, int]] = field(default_factory=list)
     action_floor: float | None = None
+    action_spread: float | None = None
     success_rate: float | None = None
     num_teacher_draws: int = 1
     teacher_noise: str = "independent"
     result: Any = field(default=None, repr=False, compare=False)
+
+    @property
+    def teacher_level(self) -> float | None:
+        """The ``action`` expected of a student that draws exactly like the teacher.
+
+        ``action_spread x (1 + 1/K)`` on these contexts (``None`` when ``K = 1``): an
+        independent draw's spread plus what the ``K``-draw mean leaves.
+
+        Examples:
+            >>> OnPolicyDisagreement(action=0.01, plan=0.0, num_contexts=1,
+            ...                      action_spread=0.008, num_teacher_draws=4).teacher_level
+            0.01
+        """
+        if self.action_spread is None:
+            return None
+        return self.action_spread * (1 + 1 / self.num_teacher_draws)
 
     def to_dict(self) -> dict[str, Any]:
         """The fields as a dict (contexts as lists; without ``result``)."""
@@ -127,7 +152,8 @@ def disagreement_from_contexts(
             :class:`~torchrl_wamopd.transforms.TeacherLabeler`.
 
     Returns:
-        ``{"action": [N], "plan": [N], "action_floor": [N] or None}`` tensors.
+        ``{"action": [N], "plan": [N], "action_floor": [N] or None,
+        "action_spread": [N] or None}`` tensors.
 
     Examples:
         >>> from tensordict import TensorDict
@@ -184,10 +210,11 @@ def disagreement_from_contexts(
     n = a_s.shape[0]
     action = (a_s - a_t.mean(0)).pow(2).reshape(n, -1).mean(1)
     plan = (z_s - z_t.mean(0)).pow(2).reshape(n, -1).mean(1)
-    floor = None
+    floor = spread = None
     if num_teacher_draws > 1:
-        floor = a_t.var(0, unbiased=True).reshape(n, -1).mean(1) / num_teacher_draws
-    return {"action": action, "plan": plan, "action_floor": floor}
+        spread = a_t.var(0, unbiased=True).reshape(n, -1).mean(1)
+        floor = spread / num_teacher_draws
+    return {"action": action, "plan": plan, "action_floor": floor, "action_spread": spread}
 
 
 def on_policy_disagreement(
@@ -305,6 +332,7 @@ def on_policy_disagreement(
         per_context_plan=d["plan"].tolist(),
         contexts=ids,
         action_floor=None if d["action_floor"] is None else float(d["action_floor"].mean()),
+        action_spread=None if d["action_spread"] is None else float(d["action_spread"].mean()),
         success_rate=result.success_rate("student"),
         num_teacher_draws=int(num_teacher_draws),
         teacher_noise=teacher_noise,
