@@ -266,6 +266,30 @@ def test_disagreement_is_logged_before_and_after_and_selects(models, tmp_path):
     assert len(logs["screen/action_disagreement"]) == 2
 
 
+def test_shared_disagreement_noise_screens_with_the_students_own_noise(models, tmp_path):
+    """disagreement_noise='shared': the screening number is the teacher's solve from the
+    noise the student consumed (one draw, no floor), exactly what
+    ``on_policy_disagreement(..., teacher_noise="shared")`` gives for the start."""
+    from torchrl_wamopd.evaluation import on_policy_disagreement
+
+    codec, teacher, student = models
+    trainer = _trainer(
+        models, tmp_path / "run", num_trajectories=1, contexts=2, epochs=1,
+        screening_seeds=(900_000,), screening_banks=(0,), disagreement_noise="shared",
+    )  # fmt: skip
+    start = copy.deepcopy(trainer.student)
+    hist = trainer.train()["history"]
+    assert [h["iteration"] for h in hist] == [0, 1]
+    assert all(h["action_floor"] is None for h in hist)
+    ref = on_policy_disagreement(
+        start, teacher, trainer.env_fn, [900_000], banks=[0], num_teacher_draws=1,
+        teacher_noise="shared", max_macro_steps=2, task=TASK,
+    )  # fmt: skip
+    assert hist[0]["action_disagreement"] == pytest.approx(ref.action, rel=1e-6)
+    with pytest.raises(ValueError, match="disagreement_noise"):
+        OPDConfig(task=TASK, disagreement_noise="paired")
+
+
 def _entry(iteration, disagreement, successes):
     return {"iteration": iteration, "action_disagreement": disagreement,
             "screening_successes": successes, "screening_scenes": 10, "screening_banks": 2}  # fmt: skip

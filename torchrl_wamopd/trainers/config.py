@@ -135,6 +135,11 @@ class OPDConfig(JsonConfig):
             measures worse keeps it (``False``: round 13's rule, trained iterations only).
         disagreement_draws: teacher draws ``K`` per screening context whose mean the
             student's executed chunk is compared with.
+        disagreement_noise: ``"independent"`` (the teacher's ``K`` draws use its own
+            noise) or ``"shared"`` (one draw, solved from the very noise the student
+            consumed; ``disagreement_draws`` is then unused). Shared is the yardstick
+            where the teacher's own draws differ more than the student does from their
+            mean (a plan-reading teacher; ``OnPolicyDisagreement.teacher_level``).
         label_noise: ``"independent"`` (the teacher labels with its own locked noise)
             or ``"shared"`` (the teacher's solve starts from the noise the student
             consumed; see :class:`~torchrl_wamopd.transforms.TeacherLabeler`).
@@ -189,6 +194,7 @@ class OPDConfig(JsonConfig):
     selection: Literal["disagreement", "screening"] = "disagreement"
     selection_includes_start: bool = True
     disagreement_draws: int = 2
+    disagreement_noise: Literal["independent", "shared"] = "independent"
     label_noise: Literal["independent", "shared"] = "independent"
     calibration_trajectories: int = 2
     seed: int = 0
@@ -252,6 +258,7 @@ class OPDConfig(JsonConfig):
         self.disagreement_draws = check_int(
             self.disagreement_draws, f"{n}.disagreement_draws", low=1
         )
+        check_choice(self.disagreement_noise, f"{n}.disagreement_noise", ("independent", "shared"))
         check_choice(self.label_noise, f"{n}.label_noise", ("independent", "shared"))
         self.seed = check_seed(self.seed, f"{n}.seed")
         check_choice(self.logger, f"{n}.logger", _LOGGERS)

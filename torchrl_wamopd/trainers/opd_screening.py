@@ -80,9 +80,11 @@ class ScreeningMixin:
                 task=c.task,
             )
             if c.selection == "disagreement":
+                shared = c.disagreement_noise == "shared"
                 d = on_policy_disagreement(
                     self.student, self.teacher, self.env_fn, banks=list(c.screening_banks),
-                    num_teacher_draws=c.disagreement_draws, teacher_seed=c.seed, **common,
+                    num_teacher_draws=1 if shared else c.disagreement_draws,
+                    teacher_noise=c.disagreement_noise, teacher_seed=c.seed, **common,
                 )  # fmt: skip
                 result = d.result
                 res["action_disagreement"] = d.action
