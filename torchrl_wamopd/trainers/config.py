@@ -327,6 +327,12 @@ OPD_RECIPES: dict[str, dict] = {
     "long_iter": {**_SCALED_ITER, "rounds": 6, "beta_schedule": "exponential", "beta0": 0.5,
                   "beta_decay": 0.5},
 }  # fmt: skip
+#: ``long_iter`` with the labels and the screening disagreement both solved from the
+#: noise the student consumed: for plan-reading (video-first) pairs, whose teacher's own
+#: draws differ more than the released student does from their mean (round 14,
+#: docs/experiments.md). Available by name; not chosen by a protocol yet.
+OPD_RECIPES["shared_long"] = {**OPD_RECIPES["long_iter"], "label_noise": "shared",
+                              "disagreement_noise": "shared"}  # fmt: skip
 
 #: The recipe ``wamopd opd`` and ``wamopd quickstart`` run unless ``--recipe`` says
 #: otherwise (``OPDConfig()`` itself stays the paper's recipe).
@@ -343,10 +349,13 @@ def opd_recipe(name: str, **overrides) -> OPDConfig:
         120
         >>> opd_recipe(DEFAULT_RECIPE).mode, opd_recipe(DEFAULT_RECIPE).rounds
         ('iterative', 6)
+        >>> c = opd_recipe("shared_long")
+        >>> c.rounds, c.beta_schedule, c.label_noise, c.disagreement_noise
+        (6, 'exponential', 'shared', 'shared')
         >>> opd_recipe("fast")
         Traceback (most recent call last):
         ...
-        ValueError: unknown OPD recipe 'fast'; choose one of ['long_iter', 'paper', 'scaled', 'scaled_action', 'scaled_iter', 'scaled_shared']
+        ValueError: unknown OPD recipe 'fast'; choose one of ['long_iter', 'paper', 'scaled', 'scaled_action', 'scaled_iter', 'scaled_shared', 'shared_long']
     """
     if name not in OPD_RECIPES:
         raise ValueError(f"unknown OPD recipe {name!r}; choose one of {sorted(OPD_RECIPES)}")
