@@ -26,6 +26,7 @@ def main() -> None:
     p.add_argument("--runs", required=True, help="folder with <recipe>_s<seed>/selected/")
     p.add_argument("--out", required=True)
     p.add_argument("--seeds", type=int, default=80)
+    p.add_argument("--first-seed", type=int, default=0, help="offset into the held-out seeds")
     p.add_argument("--train-seeds", type=int, nargs="*", default=[0, 1, 2])
     p.add_argument("--no-teacher", action="store_true")
     p.add_argument("--workers", type=int, default=2)
@@ -58,7 +59,7 @@ def main() -> None:
                 cache.add_result(res, [q for q in ("teacher", "released") if q in res.policies]),
                 "outcomes cached",
             )
-    first = HELD_OUT_SEEDS.start
+    first = HELD_OUT_SEEDS.start + a.first_seed
     evaluate_models(
         a.task,
         models,
