@@ -80,14 +80,13 @@ def main(argv=None) -> int:
                                    max_macro_steps=horizon,
                                    task=args.task)  # fmt: skip
         ref = d.action if ref is None else ref
-        spread = d.action_spread
         out[name] = {"action": d.action, "plan": d.plan, "contexts": d.num_contexts,
-                     "action_floor": d.action_floor, "action_spread": spread,
+                     "action_floor": d.action_floor, "action_spread": d.action_spread,
                      "teacher_level": d.teacher_level,
                      "success_rate": d.success_rate, "vs_released": d.action / ref,
                      "wall_s": round(time.time() - t0, 1)}  # fmt: skip
         print(f"{args.task} {name:12s} action={d.action:.5f} plan={d.plan:.5f} "
-              f"floor={d.action_floor} spread={spread} contexts={d.num_contexts} "
+              f"floor={d.action_floor} spread={d.action_spread} contexts={d.num_contexts} "
               f"success={d.success_rate:.2f} vs released={d.action / ref:.3f}", flush=True)  # fmt: skip
     if args.json:
         Path(args.json).write_text(json.dumps(out, indent=2))

@@ -20,3 +20,24 @@ train_seeds() {
 }
 # python_for WORKERS: one pinned worker, or unpinned for the process backend
 python_for() { if [ "$1" = 1 ]; then echo "run python"; else echo "env OMP_NUM_THREADS=1 .venv/bin/python"; fi; }
+# heldout_tables TASK RUNS_DIR TABLE_DIR RECIPE...: the recipes' selected checkpoints
+# (training seeds 0 1 2) beside the cached teacher / released on the held-out units,
+# WORKERS processes (default 2), then one table per recipe in TABLE_DIR. SCENES: held-out
+# scenes (default 80 = 160 units); another count suffixes the folder and tables (_80u).
+heldout_tables() {
+  local task=$1 runs=$2 tables=$3 w=${WORKERS:-2} s=${SCENES:-80} x r; shift 3
+  x=$([ "$s" = 80 ] || echo "_$((2 * s))u")
+  $(python_for "$w") $P/heldout.py --task "$task" --recipe "$@" --runs "$runs" \
+    --seeds "$s" --out "$runs/heldout$x" --workers "$w" --cache runs/outcome_cache
+  for r in "$@"; do
+    .venv/bin/python $P/analyse.py "$runs/heldout$x/paired.json" --recipe "$r" \
+      --out "$tables/table_$r$x.json" | tee "$tables/table_$r$x.md"
+  done
+}
+# precache_baselines TASK RUNS_DIR [SEED_FILE]: teacher and released on the 160 held-out
+# units into runs/outcome_cache, one pinned process (SEED_FILE: an earlier paired.json of
+# this host whose outcomes seed the cache)
+precache_baselines() {
+  run python $P/heldout.py --task "$1" --recipe --train-seeds --runs "$2" \
+    --out "$2/precache" --workers 1 --cache runs/outcome_cache ${3:+--seed-cache-from "$3"}
+}

@@ -5,18 +5,12 @@ set -euo pipefail
 cd "$(dirname "$0")/../../.."
 source experiments/opd_lib.sh
 D=experiments/DrawSVG-v1/opd_shared
-O=runs/opd_drawsvg_shared; C=runs/outcome_cache; mkdir -p "$O"
+O=runs/opd_drawsvg_shared; mkdir -p "$O"
 case "$1" in
-precache)  # teacher and released on the 160 units, into this host's cache
-  run python $P/heldout.py --task DrawSVG-v1 --recipe --train-seeds --runs "$O" \
-    --out "$O/precache" --workers 1 --cache "$C" ;;
+precache) precache_baselines DrawSVG-v1 $O ;;  # this host's cache
 train) train_seeds $D $O shared_long ;;
 heldout)
-  W=${WORKERS:-2}
-  $(python_for "$W") $P/heldout.py --task DrawSVG-v1 --recipe shared_long --runs "$O" \
-    --out "$O/heldout" --workers "$W" --cache "$C"
-  .venv/bin/python $P/analyse.py "$O/heldout/paired.json" --recipe shared_long \
-    --out "$D/table_shared_long.json" | tee "$D/table_shared_long.md"
+  heldout_tables DrawSVG-v1 $O $D shared_long
   A=""; for s in 0 1 2; do A="$A shared_long_s$s=$O/shared_long_s$s/selected/adapters.safetensors"; done
   for noise in shared independent; do
     X=$([ $noise = independent ] && echo "--teacher-row --draws 4" || echo "--teacher-noise shared")
