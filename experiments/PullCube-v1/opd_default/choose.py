@@ -1,8 +1,16 @@
 """Apply PROTOCOL.md's recipe rule to the finished runs under runs/opd_default/.
 
 Usage: .venv/bin/python experiments/PullCube-v1/opd_default/choose.py
-           [--runs DIR] [--candidates A B ...] [--out-dir DIR]
-Writes choice.json and choice.md next to this file (or in --out-dir).
+           [--runs DIR ...] [--candidates A B ...] [--out-dir DIR]
+           [--rule disagreement|success --incumbent NAME --margin M]
+Writes choice.json and choice.md next to this file (or in --out-dir). Each candidate's
+runs are read from the first --runs folder that has them.
+
+Rules: ``disagreement`` (this protocol's): the lowest mean selected-checkpoint action
+disagreement wins, candidates within 5 % of it ordered by mean screening success.
+``success`` (../../DrawSVG-v1/recipe_choice/PROTOCOL.md): a challenger wins only if its
+mean screening success is at least MARGIN above the incumbent's (the best such one);
+otherwise the incumbent stays.
 """
 
 import argparse
@@ -17,18 +25,26 @@ BAND = 0.05
 
 
 def main() -> None:
-    global RUNS, CANDIDATES, HERE
+    global CANDIDATES, HERE
     p = argparse.ArgumentParser()
-    p.add_argument("--runs", default=str(RUNS))
+    p.add_argument("--runs", nargs="+", default=[str(RUNS)])
     p.add_argument("--candidates", nargs="+", default=CANDIDATES)
     p.add_argument("--out-dir", default=str(HERE))
+    p.add_argument("--rule", choices=("disagreement", "success"), default="disagreement")
+    p.add_argument("--incumbent", help="--rule success: the candidate that stays unless beaten")
+    p.add_argument("--margin", type=float, default=0.05, help="--rule success: in success units")
     a = p.parse_args()
-    RUNS, CANDIDATES, HERE = Path(a.runs), a.candidates, Path(a.out_dir)
+    CANDIDATES, HERE = a.candidates, Path(a.out_dir)
+    if a.rule == "success" and a.incumbent not in CANDIDATES:
+        raise SystemExit(f"--rule success needs --incumbent, one of {CANDIDATES}")
     per = {}
     for c in CANDIDATES:
         for s in (0, 1, 2):
-            f = RUNS / f"{c}_s{s}" / "selected" / "selection.json"
-            if (RUNS / f"{c}_s{s}" / ".done").exists() and f.exists():
+            run = next(
+                (Path(r) / f"{c}_s{s}" for r in a.runs if (Path(r) / f"{c}_s{s}").exists()), None
+            )
+            f = run / "selected" / "selection.json" if run else None
+            if run and (run / ".done").exists() and f.exists():
                 sel = json.loads(f.read_text())
                 per.setdefault(c, {})[s] = sel
     seeds = sorted(set.intersection(*(set(per.get(c, {})) for c in CANDIDATES)))
@@ -54,13 +70,19 @@ def main() -> None:
                 "wall_s": [x["selected"]["wall_s"] for x in sels],
             }
         )
-    best = min(r["mean_action_disagreement"] for r in rows)
-    tied = [r for r in rows if r["mean_action_disagreement"] <= best * (1 + BAND)]
-    order = sorted(
-        tied, key=lambda r: (-r["mean_screening_success"], r["mean_action_disagreement"])
-    )
-    winner = order[0]["candidate"]
-    out = {"seeds": seeds, "before": {k: before[k] for k in ("action_disagreement",
+    if a.rule == "success":
+        inc = next(r for r in rows if r["candidate"] == a.incumbent)
+        bar = inc["mean_screening_success"] + a.margin - 1e-9
+        tied = [r for r in rows if r is inc or r["mean_screening_success"] >= bar]
+        winner = max(tied, key=lambda r: (r is not inc, r["mean_screening_success"]))["candidate"]
+    else:
+        best = min(r["mean_action_disagreement"] for r in rows)
+        tied = [r for r in rows if r["mean_action_disagreement"] <= best * (1 + BAND)]
+        order = sorted(
+            tied, key=lambda r: (-r["mean_screening_success"], r["mean_action_disagreement"])
+        )
+        winner = order[0]["candidate"]
+    out = {"rule": a.rule, "seeds": seeds, "before": {k: before[k] for k in ("action_disagreement",
            "plan_disagreement", "success")}, "rows": rows,
            "tied": [r["candidate"] for r in tied], "winner": winner}  # fmt: skip
     (HERE / "choice.json").write_text(json.dumps(out, indent=1))
@@ -83,7 +105,14 @@ def main() -> None:
             + ", ".join(f"{100 * x:.0f} %" for x in r["screening_success"])
             + f" | {100 * r['mean_screening_success']:.1f} % |"
         )
-    lines += ["", f"Tie band (5 % of the lowest mean): {out['tied']}. Winner: **{winner}**."]
+    if a.rule == "success":
+        lines += [
+            "",
+            f"Rule: a challenger needs mean screening success >= {a.incumbent}'s "
+            f"+ {100 * a.margin:g} pp; at or above it: {out['tied']}. Winner: **{winner}**.",
+        ]
+    else:
+        lines += ["", f"Tie band (5 % of the lowest mean): {out['tied']}. Winner: **{winner}**."]
     (HERE / "choice.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
 
