@@ -68,6 +68,8 @@ def main() -> None:
                 "screening_success": succ,
                 "mean_screening_success": statistics.mean(succ),
                 "wall_s": [x["selected"]["wall_s"] for x in sels],
+                # the start on this candidate's own yardstick (its disagreement noise)
+                "start_action_disagreement": sels[0]["before"]["action_disagreement"],
             }
         )
     if a.rule == "success":
@@ -93,6 +95,7 @@ def main() -> None:
         f"success {100 * b['success']:.0f} % (20 units).",
         "",
         "| candidate | selected iteration per seed | action disagreement per seed | mean | vs released "
+        "(its own yardstick) "
         "| screening success per seed (20 units) | mean |",
         "|---|---|---|---|---|---|---|",
     ]
@@ -101,7 +104,7 @@ def main() -> None:
             f"| {r['candidate']} | {r['selected_iteration']} | "
             + ", ".join(f"{x:.4f}" for x in r["action_disagreement"])
             + f" | {r['mean_action_disagreement']:.4f} | "
-            f"{r['mean_action_disagreement'] / b['action_disagreement']:.2f}x | "
+            f"{r['mean_action_disagreement'] / r['start_action_disagreement']:.2f}x | "
             + ", ".join(f"{100 * x:.0f} %" for x in r["screening_success"])
             + f" | {100 * r['mean_screening_success']:.1f} % |"
         )
