@@ -482,6 +482,24 @@ def test_cli_config_file_wins_over_flags_not_given(tmp_path):
     assert (cfg["mode"], cfg["rounds"], cfg["contexts"]) == ("fixed_package", 1, 160)
 
 
+def test_cli_opd_default_recipe_is_the_tasks(tmp_path):
+    """Without --recipe, a task TASK_RECIPES names gets its own recipe; --recipe still wins."""
+    from torchrl_wamopd.trainers import TASK_RECIPES
+
+    assert TASK_RECIPES == {"DrawSVG-v1": "shared_long"}
+    cfg = _resolved(["opd", "--task", "DrawSVG-v1", "--out", "x"])
+    assert (cfg["label_noise"], cfg["disagreement_noise"], cfg["rounds"]) == ("shared", "shared", 6)
+    cfg = _resolved(["opd", "--task", "PullCube-v1", "--out", "x"])
+    assert (cfg["label_noise"], cfg["disagreement_noise"]) == ("independent", "independent")
+    cfg = _resolved(["opd", "--task", "DrawSVG-v1", "--recipe", "long_iter", "--out", "x"])
+    assert (cfg["label_noise"], cfg["rounds"]) == ("independent", 6)
+    # the task may come from a --config file: its recipe is then the file's task's
+    path = tmp_path / "opd.json"
+    path.write_text(json.dumps({"task": "DrawSVG-v1", "lr": 1e-4}))
+    cfg = _resolved(["opd", "--config", str(path), "--out", "x"])
+    assert (cfg["task"], cfg["label_noise"], cfg["lr"]) == ("DrawSVG-v1", "shared", 1e-4)
+
+
 def test_cli_ppo_config_file(tmp_path):
     path = tmp_path / "ppo.json"
     path.write_text(json.dumps({"total_frames": 4000, "gamma": 0.9, "num_workers": 1}))

@@ -21,8 +21,8 @@ Examples:
     >>> from torchrl_wamopd.cli import build_parser
     >>> build_parser().parse_args(["smoke", "--out", "/tmp/x"]).command
     'smoke'
-    >>> build_parser().parse_args(["opd", "--task", "PushCube-v1", "--out", "/tmp/o"]).recipe
-    'long_iter'
+    >>> build_parser().parse_args(["opd", "--task", "PushCube-v1", "--out", "/tmp/o"]).recipe is None
+    True
 """
 
 from __future__ import annotations
@@ -325,8 +325,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="OPD mode (default: the recipe's)")  # fmt: skip
     p.add_argument("--seeds", type=int, default=10, help="held-out scene seeds (x banks)")
     p.add_argument("--banks", type=int, nargs="+", default=[0, 1])
-    p.add_argument("--recipe", default=DEFAULT_RECIPE, choices=sorted(OPD_RECIPES),
-                   help=f"named OPD recipe (default: {DEFAULT_RECIPE})")  # fmt: skip
+    p.add_argument("--recipe", default=None, choices=sorted(OPD_RECIPES),
+                   help=f"named OPD recipe (default: the task's, {DEFAULT_RECIPE} unless "
+                        f"TASK_RECIPES names one)")  # fmt: skip
     p.add_argument("--contexts", type=int, default=None)
     p.add_argument("--trajectories", type=int, default=None)
     p.add_argument("--epochs", type=int, default=None)

@@ -221,9 +221,10 @@ def _cmd_eval(args) -> int:
 
 
 def _cmd_quickstart(args) -> int:
-    from torchrl_wamopd.trainers.config import OPD_RECIPES
+    from torchrl_wamopd.trainers.config import OPD_RECIPES, default_recipe
     from torchrl_wamopd.workflows import quickstart
 
+    args.recipe = args.recipe or default_recipe(args.task)
     # the recipe's trajectory count is for 20-step episodes: quickstart fits it to the horizon
     overrides = {k: v for k, v in OPD_RECIPES[args.recipe].items() if k != "num_trajectories"}
     mode = args.mode or overrides.get("mode", "fixed_package")  # the recipe's, unless passed

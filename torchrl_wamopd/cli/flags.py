@@ -179,13 +179,18 @@ def add_opd_arguments(parser: argparse.ArgumentParser):
         >>> cfg = opd_config_from_args(args)
         >>> cfg.task, cfg.mode, cfg.lr
         ('PushCube-v1', 'fixed_package', 2e-05)
+        >>> args = add_opd_arguments(argparse.ArgumentParser()).parse_args(
+        ...     ["--out", "/tmp/o", "--task", "DrawSVG-v1"])
+        >>> opd_config_from_args(args).label_noise, args.recipe
+        ('shared', 'shared_long')
     """
-    from torchrl_wamopd.trainers.config import DEFAULT_RECIPE, OPD_RECIPES, OPDConfig
+    from torchrl_wamopd.trainers.config import DEFAULT_RECIPE, OPD_RECIPES, TASK_RECIPES, OPDConfig
 
     _config_option(parser, "OPDConfig")
-    parser.add_argument("--recipe", default=DEFAULT_RECIPE, choices=sorted(OPD_RECIPES),
-                        help=f"named OPD recipe under --config and the flags (default: "
-                             f"{DEFAULT_RECIPE})")  # fmt: skip
+    own = ", ".join(f"{r} on {t}" for t, r in sorted(TASK_RECIPES.items()))
+    parser.add_argument("--recipe", default=None, choices=sorted(OPD_RECIPES),
+                        help=f"named OPD recipe under --config and the flags (default: the "
+                             f"task's: {DEFAULT_RECIPE}; {own})")  # fmt: skip
     parser.add_argument("--release", default=None, help="release folder (default: packaged)")
     add_config_flags(parser, OPDConfig, OPD_FLAGS)
     parser.add_argument("--resume", action="store_true", help="continue the run in --out")
@@ -203,9 +208,11 @@ def opd_config_from_args(args: argparse.Namespace):
     """
     from dataclasses import replace
 
-    from torchrl_wamopd.trainers.config import OPD_RECIPES, OPDConfig
+    from torchrl_wamopd.trainers.config import OPD_RECIPES, OPDConfig, default_recipe
     from torchrl_wamopd.utils.cliargs import read_config_file
 
+    if args.recipe is None:  # the task's own default: the task as the flags / --config give it
+        args.recipe = default_recipe(layered_config(OPDConfig, args, _names(OPD_FLAGS)).task)
     cfg = layered_config(OPDConfig, args, _names(OPD_FLAGS), base=OPD_RECIPES[args.recipe])
     explicit = getattr(args, "_explicit", None)
     typed = args.trajectories is not None and (explicit is None or "trajectories" in explicit)

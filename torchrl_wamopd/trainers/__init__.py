@@ -3,8 +3,10 @@
 from torchrl_wamopd.trainers.config import (
     DEFAULT_RECIPE,
     OPD_RECIPES,
+    TASK_RECIPES,
     OPDConfig,
     beta_at,
+    default_recipe,
     opd_recipe,
 )
 from torchrl_wamopd.trainers.mixing import BetaMixingPolicy
@@ -19,7 +21,9 @@ __all__ = [
     "OPDOptimizationStepper",
     "OPDTrainer",
     "ReleaseConfig",
+    "TASK_RECIPES",
     "beta_at",
+    "default_recipe",
     "load_released",
     "make_logger",
     "opd_recipe",

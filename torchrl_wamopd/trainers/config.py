@@ -20,7 +20,16 @@ from torchrl_wamopd.utils.checks import (
 )
 from torchrl_wamopd.utils.io import atomic_write_json, read_json
 
-__all__ = ["DEFAULT_RECIPE", "OPD_RECIPES", "JsonConfig", "OPDConfig", "beta_at", "opd_recipe"]
+__all__ = [
+    "DEFAULT_RECIPE",
+    "OPD_RECIPES",
+    "TASK_RECIPES",
+    "JsonConfig",
+    "OPDConfig",
+    "beta_at",
+    "default_recipe",
+    "opd_recipe",
+]
 
 _MODES = ("fixed_package", "iterative")
 _BETA = ("none", "constant", "linear", "exponential")
@@ -330,13 +339,30 @@ OPD_RECIPES: dict[str, dict] = {
 #: ``long_iter`` with the labels and the screening disagreement both solved from the
 #: noise the student consumed: for plan-reading (video-first) pairs, whose teacher's own
 #: draws differ more than the released student does from their mean (round 14,
-#: docs/experiments.md). Available by name; not chosen by a protocol yet.
+#: docs/experiments.md). DrawSVG-v1's default (:data:`TASK_RECIPES`), chosen there on
+#: screening seeds only (round 15).
 OPD_RECIPES["shared_long"] = {**OPD_RECIPES["long_iter"], "label_noise": "shared",
                               "disagreement_noise": "shared"}  # fmt: skip
 
 #: The recipe ``wamopd opd`` and ``wamopd quickstart`` run unless ``--recipe`` says
-#: otherwise (``OPDConfig()`` itself stays the paper's recipe).
+#: otherwise or :data:`TASK_RECIPES` names one for the task (``OPDConfig()`` itself
+#: stays the paper's recipe).
 DEFAULT_RECIPE = "long_iter"
+
+#: A packaged release's own default, where a predeclared protocol chose it on that
+#: release's screening seeds only. DrawSVG-v1 (the video-first pair): ``shared_long``
+#: against ``long_iter`` on screening success (experiments/DrawSVG-v1/recipe_choice/).
+TASK_RECIPES: dict[str, str] = {"DrawSVG-v1": "shared_long"}
+
+
+def default_recipe(task: str | None = None) -> str:
+    """The recipe ``wamopd opd`` / ``quickstart`` run for ``task`` without ``--recipe``.
+
+    Examples:
+        >>> default_recipe("PushCube-v1"), default_recipe("DrawSVG-v1"), default_recipe()
+        ('long_iter', 'shared_long', 'long_iter')
+    """
+    return TASK_RECIPES.get(task, DEFAULT_RECIPE)
 
 
 def opd_recipe(name: str, **overrides) -> OPDConfig:
