@@ -14,7 +14,8 @@ spot) run python $P/heldout.py --task PushCube-v1 --recipe --train-seeds --runs 
 choose) .venv/bin/python $P/choose.py --rule success --incumbent long_iter --margin 0.05 \
           --runs $O --candidates long_iter shared_long --out-dir $D ;;
 heldout)
-  precache_baselines PushCube-v1 $O docs/results/pushcube_opd_long/paired.json
+  # spot check failed (2/20 outcomes equal round 13's): teacher and released are
+  # evaluated here, with the students, and stored in the cache
   heldout_tables PushCube-v1 $O $D "$2"
   A=""; for s in 0 1 2; do A="$A $2_s$s=$O/$2_s$s/selected/adapters.safetensors"; done
   for noise in shared independent; do
