@@ -1,5 +1,5 @@
 #!/bin/bash
-# PROTOCOL.md. Usage: run.sh train RECIPE | spot | choose | heldout RECIPE
+# PROTOCOL.md. Usage: run.sh train RECIPE | spot | choose | heldout WINNER [OTHER]
 # CORE picks the core (default 1). Outputs under runs/opd_push_choice/.
 set -euo pipefail
 cd "$(dirname "$0")/../../.."
@@ -16,7 +16,7 @@ choose) .venv/bin/python $P/choose.py --rule success --incumbent long_iter --mar
 heldout)
   # spot check failed (2/20 outcomes equal round 13's): teacher and released are
   # evaluated here, with the students, and stored in the cache
-  heldout_tables PushCube-v1 $O $D "$2"
+  heldout_tables PushCube-v1 $O $D "${@:2}"
   A=""; for s in 0 1 2; do A="$A $2_s$s=$O/$2_s$s/selected/adapters.safetensors"; done
   for noise in shared independent; do
     X=$([ $noise = independent ] && echo "--teacher-row --draws 4" || echo "--teacher-noise shared")
