@@ -4,12 +4,13 @@ CORE=${CORE:-1}
 P=experiments/PullCube-v1/opd_default  # heldout.py, choose.py, analyse.py
 # one pinned single-threaded process
 run() { OMP_NUM_THREADS=1 MKL_NUM_THREADS=1 taskset -c "$CORE" .venv/bin/"$@"; }
-# train_seeds CONFIG_DIR OUT_DIR RECIPE...: wamopd opd for seeds 0 1 2 (seed-major),
-# skipping finished runs, with one wall-time line per run in OUT_DIR/driver.log
+# train_seeds CONFIG_DIR OUT_DIR RECIPE...: wamopd opd for seeds $SEEDS (default 0 1 2;
+# seed-major), skipping finished runs, with one wall-time line per run in
+# OUT_DIR/driver.log. Two cores: CORE=0 SEEDS="0 2" ... & CORE=1 SEEDS=1 ...
 train_seeds() {
   local cfgs=$1 out_root=$2; shift 2
   mkdir -p "$out_root"
-  for s in 0 1 2; do for r in "$@"; do
+  for s in ${SEEDS:-0 1 2}; do for r in "$@"; do
     local out=$out_root/${r}_s$s start
     [ -f "$out/.done" ] && continue
     start=$(date +%s)
