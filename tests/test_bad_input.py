@@ -486,9 +486,10 @@ def test_cli_opd_default_recipe_is_the_tasks(tmp_path):
     """Without --recipe, a task TASK_RECIPES names gets its own recipe; --recipe still wins."""
     from torchrl_wamopd.trainers import TASK_RECIPES
 
-    assert TASK_RECIPES == {"DrawSVG-v1": "shared_long"}
+    assert TASK_RECIPES == {"DrawSVG-v1": "shared_iter"}
     cfg = _resolved(["opd", "--task", "DrawSVG-v1", "--out", "x"])
-    assert (cfg["label_noise"], cfg["disagreement_noise"], cfg["rounds"]) == ("shared", "shared", 6)
+    assert (cfg["label_noise"], cfg["disagreement_noise"], cfg["rounds"]) == ("shared", "shared", 3)
+    assert cfg["beta_schedule"] == "none"
     cfg = _resolved(["opd", "--task", "PullCube-v1", "--out", "x"])
     assert (cfg["label_noise"], cfg["disagreement_noise"]) == ("independent", "independent")
     cfg = _resolved(["opd", "--task", "DrawSVG-v1", "--recipe", "long_iter", "--out", "x"])

@@ -182,7 +182,7 @@ def add_opd_arguments(parser: argparse.ArgumentParser):
         >>> args = add_opd_arguments(argparse.ArgumentParser()).parse_args(
         ...     ["--out", "/tmp/o", "--task", "DrawSVG-v1"])
         >>> opd_config_from_args(args).label_noise, args.recipe
-        ('shared', 'shared_long')
+        ('shared', 'shared_iter')
     """
     from torchrl_wamopd.trainers.config import DEFAULT_RECIPE, OPD_RECIPES, TASK_RECIPES, OPDConfig
 

@@ -339,9 +339,15 @@ OPD_RECIPES: dict[str, dict] = {
 #: ``long_iter`` with the labels and the screening disagreement both solved from the
 #: noise the student consumed: for plan-reading (video-first) pairs, whose teacher's own
 #: draws differ more than the released student does from their mean (round 14,
-#: docs/experiments.md). DrawSVG-v1's default (:data:`TASK_RECIPES`), chosen there on
-#: screening seeds only (round 15).
+#: docs/experiments.md). DrawSVG-v1's default in round 15, chosen there on screening
+#: seeds only.
 OPD_RECIPES["shared_long"] = {**OPD_RECIPES["long_iter"], "label_noise": "shared",
+                              "disagreement_noise": "shared"}  # fmt: skip
+#: ``scaled_iter`` (3 rounds, the student acting in every round) with the labels and the
+#: screening disagreement both solved from the noise the student consumed. DrawSVG-v1's
+#: default (:data:`TASK_RECIPES`), chosen against ``shared_long`` on screening seeds only
+#: (round 16).
+OPD_RECIPES["shared_iter"] = {**_SCALED_ITER, "label_noise": "shared",
                               "disagreement_noise": "shared"}  # fmt: skip
 
 #: The recipe ``wamopd opd`` and ``wamopd quickstart`` run unless ``--recipe`` says
@@ -351,8 +357,11 @@ DEFAULT_RECIPE = "long_iter"
 
 #: A packaged release's own default, where a predeclared protocol chose it on that
 #: release's screening seeds only. DrawSVG-v1 (the video-first pair): ``shared_long``
-#: against ``long_iter`` on screening success (experiments/DrawSVG-v1/recipe_choice/).
-TASK_RECIPES: dict[str, str] = {"DrawSVG-v1": "shared_long"}
+#: against ``long_iter`` (experiments/DrawSVG-v1/recipe_choice/), then ``shared_iter``
+#: against ``shared_long`` (experiments/DrawSVG-v1/shared_iter_choice/), each on
+#: screening success by a 5 pp margin. PushCube-v1 kept ``long_iter`` against
+#: ``shared_long`` by the same rule (experiments/PushCube-v1/recipe_choice/).
+TASK_RECIPES: dict[str, str] = {"DrawSVG-v1": "shared_iter"}
 
 
 def default_recipe(task: str | None = None) -> str:
@@ -360,7 +369,7 @@ def default_recipe(task: str | None = None) -> str:
 
     Examples:
         >>> default_recipe("PushCube-v1"), default_recipe("DrawSVG-v1"), default_recipe()
-        ('long_iter', 'shared_long', 'long_iter')
+        ('long_iter', 'shared_iter', 'long_iter')
     """
     return TASK_RECIPES.get(task, DEFAULT_RECIPE)
 
@@ -378,10 +387,13 @@ def opd_recipe(name: str, **overrides) -> OPDConfig:
         >>> c = opd_recipe("shared_long")
         >>> c.rounds, c.beta_schedule, c.label_noise, c.disagreement_noise
         (6, 'exponential', 'shared', 'shared')
+        >>> c = opd_recipe("shared_iter")
+        >>> c.rounds, c.beta_schedule, c.label_noise, c.disagreement_noise
+        (3, 'none', 'shared', 'shared')
         >>> opd_recipe("fast")
         Traceback (most recent call last):
         ...
-        ValueError: unknown OPD recipe 'fast'; choose one of ['long_iter', 'paper', 'scaled', 'scaled_action', 'scaled_iter', 'scaled_shared', 'shared_long']
+        ValueError: unknown OPD recipe 'fast'; choose one of ['long_iter', 'paper', 'scaled', 'scaled_action', 'scaled_iter', 'scaled_shared', 'shared_iter', 'shared_long']
     """
     if name not in OPD_RECIPES:
         raise ValueError(f"unknown OPD recipe {name!r}; choose one of {sorted(OPD_RECIPES)}")
