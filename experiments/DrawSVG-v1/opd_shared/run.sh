@@ -11,10 +11,5 @@ precache) precache_baselines DrawSVG-v1 $O ;;  # this host's cache
 train) train_seeds $D $O shared_long ;;
 heldout)
   heldout_tables DrawSVG-v1 $O $D shared_long
-  A=""; for s in 0 1 2; do A="$A shared_long_s$s=$O/shared_long_s$s/selected/adapters.safetensors"; done
-  for noise in shared independent; do
-    X=$([ $noise = independent ] && echo "--teacher-row --draws 4" || echo "--teacher-noise shared")
-    run python benchmarks/opd_disagreement.py --task DrawSVG-v1 --seeds 10 $X --adapters $A \
-      --json "$D/disagreement_$noise.json" | tee "$D/disagreement_$noise.md"
-  done ;;
+  heldout_disagreement DrawSVG-v1 $O $D shared_long ;;
 esac

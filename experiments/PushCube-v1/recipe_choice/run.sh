@@ -17,10 +17,5 @@ heldout)
   # spot check failed (2/20 outcomes equal round 13's): teacher and released are
   # evaluated here, with the students, and stored in the cache
   heldout_tables PushCube-v1 $O $D "${@:2}"
-  A=""; for s in 0 1 2; do A="$A $2_s$s=$O/$2_s$s/selected/adapters.safetensors"; done
-  for noise in shared independent; do
-    X=$([ $noise = independent ] && echo "--teacher-row --draws 4" || echo "--teacher-noise shared")
-    run python benchmarks/opd_disagreement.py --task PushCube-v1 --seeds 10 $X --adapters $A \
-      --json "$D/disagreement_$noise.json" | tee "$D/disagreement_$noise.md"
-  done ;;
+  heldout_disagreement PushCube-v1 $O $D "$2" ;;
 esac
