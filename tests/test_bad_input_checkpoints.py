@@ -224,6 +224,32 @@ def test_resume_after_a_kill_and_then_a_second_kill(models, reference, tmp_path,
     _check_finish(resumed, reference, out)
 
 
+def test_more_rounds_extend_a_finished_run_as_a_longer_run_would_go(models, reference, tmp_path):
+    out = tmp_path / "run"
+    short = OPDConfig(**{**OPD.to_dict(), "rounds": 2})
+    _run(_trainer(models, out, config=short), until=2)
+    resumed = _trainer(models, out, resume=True, config=short)  # nothing left to do
+    assert resumed.iteration == 2 and resumed.stop_after == 2
+    extended = _trainer(models, out, resume=True, config=OPD)  # rounds 2 -> 3
+    assert extended.iteration == 2 and extended.stop_after == 3
+    assert read_json(out / "extensions.json")[0]["from_rounds"] == 2
+    assert OPDConfig.load(out / "config.json") == OPD
+    _check_finish(extended, reference, out)
+
+
+@pytest.mark.parametrize(
+    "change", [{"rounds": 2}, {"rounds": 4, "lr": 1e-3}, {"rounds": 4, "beta_schedule": "linear"}]
+)
+def test_resume_refuses_fewer_rounds_or_any_other_change(change, models, tmp_path):
+    out = tmp_path / "run"
+    _run(_trainer(models, out), until=1)
+    other = OPDConfig(**{**OPD.to_dict(), **change})
+    with pytest.raises(ValueError, match="config differs from the stored one.*rounds"):
+        _trainer(models, out, resume=True, config=other)
+    assert not (out / "extensions.json").exists()
+    assert OPDConfig.load(out / "config.json") == OPD
+
+
 @pytest.mark.parametrize("torn", ["iter_002/state.json", "latest.json"])
 def test_torn_json_is_named_and_falls_back(torn, models, reference, tmp_path):
     out = tmp_path / "run"

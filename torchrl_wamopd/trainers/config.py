@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass, field, fields
+from dataclasses import asdict, dataclass, field, fields, replace
 from pathlib import Path
 from typing import Literal
 
@@ -28,6 +28,7 @@ __all__ = [
     "OPDConfig",
     "beta_at",
     "default_recipe",
+    "extends_rounds",
     "opd_recipe",
 ]
 
@@ -64,6 +65,28 @@ def beta_at(schedule: str, round_index: int, *, beta0: float, rounds: int, decay
     if schedule == "linear":
         return float(beta0) * (1.0 - round_index / max(rounds - 1, 1))
     return float(beta0) * float(decay) ** round_index
+
+
+def extends_rounds(stored: OPDConfig, config: OPDConfig) -> bool:
+    """Whether ``config`` is ``stored`` with more rounds, and rounds 1..stored.rounds of
+    a fresh ``config`` run would be exactly those of the stored run (iterative mode, a
+    beta schedule that ignores the round count).
+
+    Examples:
+        >>> a = OPDConfig(mode="iterative", rounds=3)
+        >>> extends_rounds(a, replace(a, rounds=6)), extends_rounds(replace(a, rounds=6), a)
+        (True, False)
+        >>> extends_rounds(a, replace(a, rounds=6, lr=1e-3))
+        False
+        >>> lin = replace(a, beta_schedule="linear")
+        >>> extends_rounds(lin, replace(lin, rounds=6))
+        False
+    """
+    if config.mode != "iterative" or config.rounds <= stored.rounds:
+        return False
+    if config.beta_schedule == "linear":  # beta of every round depends on the count
+        return False
+    return replace(stored, rounds=config.rounds) == config
 
 
 class JsonConfig:

@@ -38,13 +38,13 @@ from torchrl_wamopd.modules import (
     lora_parameters,
 )
 from torchrl_wamopd.objectives import OPDLoss
-from torchrl_wamopd.trainers.config import OPDConfig, beta_at
+from torchrl_wamopd.trainers.config import OPDConfig, beta_at, extends_rounds
 from torchrl_wamopd.trainers.mixing import BetaMixingPolicy
 from torchrl_wamopd.trainers.opd_checkpoint import CheckpointMixin
 from torchrl_wamopd.trainers.opd_screening import ScreeningMixin
 from torchrl_wamopd.trainers.opd_stepper import OPDOptimizationStepper, make_logger, mix_seed
 from torchrl_wamopd.transforms.teacher_labeler import TeacherLabeler
-from torchrl_wamopd.utils.io import read_json
+from torchrl_wamopd.utils.io import atomic_write_json, read_json
 
 __all__ = ["OPDOptimizationStepper", "OPDTrainer", "make_logger"]
 
@@ -105,6 +105,14 @@ class _OPDSource:
         return None
 
 
+def _record_extension(out_dir: Path, old: int, new: int) -> None:
+    """Append the extension to ``out_dir/extensions.json`` (what ``config.json`` no longer says)."""
+    path = out_dir / "extensions.json"
+    done = read_json(path) if path.exists() else []
+    done.append({"from_rounds": old, "to_rounds": new, "time": time.strftime("%Y-%m-%d %H:%M:%S")})
+    atomic_write_json(path, done)
+
+
 class OPDTrainer(CheckpointMixin, ScreeningMixin, Trainer):
     """On-policy distillation of a one-step WAM student from a frozen many-step teacher.
 
@@ -138,7 +146,11 @@ class OPDTrainer(CheckpointMixin, ScreeningMixin, Trainer):
     Keyword Args:
         config: the :class:`OPDConfig`.
         out_dir: run folder (config, logs, checkpoints, buffer, screening results).
-        resume: continue from the last checkpoint in ``out_dir``.
+        resume: continue from the last checkpoint in ``out_dir``. The config must be
+            the stored one, or the stored one with more ``rounds`` (iterative mode, a
+            beta schedule other than ``linear``): that extends a finished run exactly
+            as a fresh run with those rounds would have gone on, and is logged in
+            ``out_dir/extensions.json``.
         progress: tqdm progress bars.
         logger: a TorchRL logger (default: ``make_logger(config.logger, out_dir)``).
         screen: run the screening evaluation each iteration (disable for speed).
@@ -181,7 +193,7 @@ class OPDTrainer(CheckpointMixin, ScreeningMixin, Trainer):
         cfg_path = out_dir / "config.json"
         if resume and cfg_path.exists():
             stored = OPDConfig.load(cfg_path)
-            if stored != config:
+            if stored != config and not extends_rounds(stored, config):
                 diff = {
                     k: (v, getattr(config, k))
                     for k, v in stored.to_dict().items()
@@ -189,7 +201,11 @@ class OPDTrainer(CheckpointMixin, ScreeningMixin, Trainer):
                 }
                 raise ValueError(
                     f"cannot resume {out_dir}: config differs from the stored one {diff}"
+                    " (only more rounds of an iterative run whose beta schedule does not"
+                    " depend on the round count may be added)"
                 )
+            if stored != config:
+                _record_extension(out_dir, stored.rounds, config.rounds)
         config.save(cfg_path)
 
         if not has_lora(student):

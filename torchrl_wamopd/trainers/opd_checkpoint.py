@@ -19,6 +19,7 @@ import torch
 from tensordict import TensorDict, TensorDictBase
 
 from torchrl_wamopd.modules import load_lora_adapters, save_lora_adapters
+from torchrl_wamopd.trainers.config import OPDConfig, extends_rounds
 from torchrl_wamopd.utils.io import atomic_dir, atomic_write_json, read_json
 
 __all__ = ["CheckpointMixin"]
@@ -113,7 +114,11 @@ class CheckpointMixin:
         if missing:
             raise ValueError(f"checkpoint state {path} lacks {missing}")
         stored = state.get("config")
-        if stored is not None and stored != self.config.to_dict():
+        if (
+            stored is not None
+            and stored != self.config.to_dict()
+            and not extends_rounds(OPDConfig.from_dict(stored), self.config)
+        ):
             raise ValueError(f"checkpoint {d} was written by another config")
         for f in ("adapters.safetensors", "optimizer.pt", "rng.pt"):
             if not (d / f).is_file():
