@@ -7,6 +7,7 @@ from torchrl_wamopd.trainers.config import (
     OPDConfig,
     beta_at,
     default_recipe,
+    extends_rounds,
     opd_recipe,
 )
 from torchrl_wamopd.trainers.mixing import BetaMixingPolicy
@@ -24,6 +25,7 @@ __all__ = [
     "TASK_RECIPES",
     "beta_at",
     "default_recipe",
+    "extends_rounds",
     "load_released",
     "make_logger",
     "opd_recipe",
