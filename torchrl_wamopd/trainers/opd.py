@@ -193,18 +193,15 @@ class OPDTrainer(CheckpointMixin, ScreeningMixin, Trainer):
         cfg_path = out_dir / "config.json"
         if resume and cfg_path.exists():
             stored = OPDConfig.load(cfg_path)
-            if stored != config and not extends_rounds(stored, config):
-                diff = {
-                    k: (v, getattr(config, k))
-                    for k, v in stored.to_dict().items()
-                    if config.to_dict()[k] != v
-                }
-                raise ValueError(
-                    f"cannot resume {out_dir}: config differs from the stored one {diff}"
-                    " (only more rounds of an iterative run whose beta schedule does not"
-                    " depend on the round count may be added)"
-                )
             if stored != config:
+                if not extends_rounds(stored, config):
+                    now = config.to_dict()
+                    diff = {k: (v, now[k]) for k, v in stored.to_dict().items() if now[k] != v}
+                    raise ValueError(
+                        f"cannot resume {out_dir}: config differs from the stored one {diff}"
+                        " (only more rounds of an iterative run whose beta schedule does not"
+                        " depend on the round count may be added)"
+                    )
                 _record_extension(out_dir, stored.rounds, config.rounds)
         config.save(cfg_path)
 
