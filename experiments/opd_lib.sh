@@ -42,14 +42,16 @@ precache_baselines() {
   run python $P/heldout.py --task "$1" --recipe --train-seeds --runs "$2" \
     --out "$2/precache" --workers 1 --cache runs/outcome_cache ${3:+--seed-cache-from "$3"}
 }
-# heldout_disagreement TASK RUNS_DIR TABLE_DIR RECIPE: the recipe's selected checkpoints
-# (training seeds 0 1 2) on benchmarks/opd_disagreement.py, 10 held-out scenes, both
-# yardsticks: shared noise, then independent with K = 4 and the teacher as its own
-# student; disagreement_{shared,independent}.{md,json} in TABLE_DIR
+# heldout_disagreement TASK RUNS_DIR TABLE_DIR RECIPE...: the recipes' selected
+# checkpoints (training seeds 0 1 2) on benchmarks/opd_disagreement.py, 10 held-out scenes,
+# each yardstick of NOISES (default both): shared noise, then independent with K = 4 and
+# the teacher as its own student; disagreement_{shared,independent}.{md,json} in TABLE_DIR
 heldout_disagreement() {
-  local task=$1 runs=$2 tables=$3 r=$4 a="" s noise x
-  for s in 0 1 2; do a="$a ${r}_s$s=$runs/${r}_s$s/selected/adapters.safetensors"; done
-  for noise in shared independent; do
+  local task=$1 runs=$2 tables=$3 a="" r s noise x; shift 3
+  for r in "$@"; do for s in 0 1 2; do
+    a="$a ${r}_s$s=$runs/${r}_s$s/selected/adapters.safetensors"
+  done; done
+  for noise in ${NOISES:-shared independent}; do
     x=$([ $noise = independent ] && echo "--teacher-row --draws 4" || echo "--teacher-noise shared")
     # shellcheck disable=SC2086  # $x and $a are word lists
     run python benchmarks/opd_disagreement.py --task "$task" --seeds 10 $x --adapters $a \

@@ -9,8 +9,8 @@ runs are read from the first --runs folder that has them.
 Rules: ``disagreement`` (this protocol's): the lowest mean selected-checkpoint action
 disagreement wins, candidates within 5 % of it ordered by mean screening success.
 ``success`` (../../DrawSVG-v1/recipe_choice/PROTOCOL.md): a challenger wins only if its
-mean screening success is at least MARGIN above the incumbent's (the best such one);
-otherwise the incumbent stays.
+mean screening success is at least MARGIN above the incumbent's (the best such one, a
+tie broken by the lower mean screening disagreement); otherwise the incumbent stays.
 """
 
 import argparse
@@ -76,7 +76,8 @@ def main() -> None:
         inc = next(r for r in rows if r["candidate"] == a.incumbent)
         bar = inc["mean_screening_success"] + a.margin - 1e-9
         tied = [r for r in rows if r is inc or r["mean_screening_success"] >= bar]
-        winner = max(tied, key=lambda r: (r is not inc, r["mean_screening_success"]))["candidate"]
+        key = lambda r: (r is not inc, r["mean_screening_success"], -r["mean_action_disagreement"])  # noqa: E731
+        winner = max(tied, key=key)["candidate"]
     else:
         best = min(r["mean_action_disagreement"] for r in rows)
         tied = [r for r in rows if r["mean_action_disagreement"] <= best * (1 + BAND)]
