@@ -45,7 +45,7 @@ precache_baselines() {
 # heldout_disagreement TASK RUNS_DIR TABLE_DIR RECIPE...: the recipes' selected
 # checkpoints (training seeds 0 1 2) on benchmarks/opd_disagreement.py, 10 held-out scenes,
 # each yardstick of NOISES (default both): shared noise, then independent with K = 4 and
-# the teacher as its own student; disagreement_{shared,independent}.{md,json} in TABLE_DIR
+# the teacher as its own student; disagreement_{shared,independent}TAG.{md,json} in TABLE_DIR
 heldout_disagreement() {
   local task=$1 runs=$2 tables=$3 a="" r s noise x; shift 3
   for r in "$@"; do for s in 0 1 2; do
@@ -55,6 +55,6 @@ heldout_disagreement() {
     x=$([ $noise = independent ] && echo "--teacher-row --draws 4" || echo "--teacher-noise shared")
     # shellcheck disable=SC2086  # $x and $a are word lists
     run python benchmarks/opd_disagreement.py --task "$task" --seeds 10 $x --adapters $a \
-      --json "$tables/disagreement_$noise.json" | tee "$tables/disagreement_$noise.md"
+      --json "$tables/disagreement_$noise${TAG:-}.json" | tee "$tables/disagreement_$noise${TAG:-}.md"
   done
 }
