@@ -18,6 +18,7 @@ from torchrl_wamopd.models import WAMConfig
 from torchrl_wamopd.modules import (
     LockedNoiseBank,
     WorldActionModel,
+    adapter_file_hparams,
     apply_joint_lora,
     load_lora_adapters,
     lora_state_dict,
@@ -271,6 +272,35 @@ def test_adapter_files_carry_rank_and_alpha(tmp_path):
     with pytest.raises(ValueError, match=r"alpha 4.0, the model has rank 2 / alpha 2.0"):
         load_lora_adapters(other, path)
     assert all(torch.equal(before[k], v) for k, v in lora_state_dict(other).items())
+
+
+def test_load_adapted_reads_the_rank_and_alpha_its_file_records(tmp_path):
+    # OPD runs with another rank (e.g. OPDConfig(lora_rank=32)) used to be refused by
+    # load_adapted (held-out evaluation, opd_disagreement), which assumed rank 8
+    import copy
+
+    from torchrl_wamopd.releases import Release
+    from torchrl_wamopd.workflows import load_adapted
+
+    student = copy.deepcopy(Release.load("PushCube-v1").student)
+    apply_joint_lora(student, rank=4, alpha=8.0)
+    with torch.no_grad():
+        for n, p in student.named_parameters():
+            if "lora_" in n:
+                p.add_(0.01)
+    path = save_lora_adapters(student, tmp_path / "adapters.safetensors")
+    assert adapter_file_hparams(path) == {"rank": 4, "alpha": 8.0}
+    loaded = load_adapted("PushCube-v1", path)
+    assert lora_hparams(loaded) == {"rank": 4, "alpha": 8.0}
+    theirs = lora_state_dict(student)
+    assert all(torch.equal(theirs[k], v) for k, v in lora_state_dict(loaded).items())
+    with pytest.raises(ValueError, match=r"adapters of rank 4 / alpha 8.0, the model has rank 8"):
+        load_adapted("PushCube-v1", path, rank=8, alpha=16.0)
+    with pytest.raises(FileNotFoundError, match="nothing.safetensors"):
+        load_adapted("PushCube-v1", tmp_path / "nothing.safetensors")
+    (tmp_path / "bad.safetensors").write_bytes(b"not a safetensors file")
+    with pytest.raises(ValueError, match="bad.safetensors"):
+        adapter_file_hparams(tmp_path / "bad.safetensors")
 
 
 def _rewrite(path, state, metadata=None):

@@ -25,6 +25,7 @@ from torchrl_wamopd.modules import (
     LockedNoiseBank,
     WAMPolicy,
     WorldActionModel,
+    adapter_file_hparams,
     apply_joint_lora,
     load_lora_adapters,
 )
@@ -386,10 +387,30 @@ def load_adapted(
     adapters: str | Path,
     *,
     release_path: str | Path | None = None,
-    rank: int = 8,
-    alpha: float = 16.0,
+    rank: int | None = None,
+    alpha: float | None = None,
 ) -> WorldActionModel:
-    """A released student with OPD adapters loaded from ``adapters`` (safetensors)."""
+    """A released student with OPD adapters loaded from ``adapters`` (safetensors).
+
+    Args:
+        task: the released task.
+        adapters: an adapter file written by ``save_lora_adapters`` (every OPD run's
+            ``selected/adapters.safetensors``).
+        release_path: a release folder instead of the packaged one.
+        rank, alpha: the adapters' LoRA rank and alpha; by default the ones the file
+            records (8 and 16, the paper's, for a file that records none). Given
+            ones must match the file's.
+
+    Raises:
+        FileNotFoundError: no file at ``adapters``.
+        ValueError: a given ``rank`` / ``alpha`` differs from the file's, or the file's
+            adapters do not fit the student (the key and the file are named).
+    """
+    recorded = adapter_file_hparams(adapters) or {"rank": 8, "alpha": 16.0}
     student = copy.deepcopy(_load(task, release_path).student)
-    apply_joint_lora(student, rank=rank, alpha=alpha)
+    apply_joint_lora(
+        student,
+        rank=recorded["rank"] if rank is None else rank,
+        alpha=recorded["alpha"] if alpha is None else alpha,
+    )
     return load_lora_adapters(student, adapters)

@@ -1,6 +1,7 @@
 """torchrl_wamopd.modules: TensorDict wrappers (WorldActionModel, WAMPolicy), noise, JointLoRA."""
 
 from torchrl_wamopd.modules.lora import (
+    adapter_file_hparams,
     apply_joint_lora,
     has_lora,
     load_lora_adapters,
@@ -19,6 +20,7 @@ __all__ = [
     "WAMKeys",
     "WAMPolicy",
     "WorldActionModel",
+    "adapter_file_hparams",
     "apply_joint_lora",
     "find_world_action_model",
     "has_lora",

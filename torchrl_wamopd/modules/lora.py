@@ -22,6 +22,7 @@ from torchrl_wamopd.utils.checks import check_float, check_int
 _FORMAT = "torchrl_wamopd.joint_lora"
 
 __all__ = [
+    "adapter_file_hparams",
     "apply_joint_lora",
     "has_lora",
     "load_lora_adapters",
@@ -193,6 +194,42 @@ def save_lora_adapters(model: nn.Module, path: str | Path) -> Path:
     return path
 
 
+def adapter_file_hparams(path: str | Path) -> dict[str, float | int] | None:
+    """``{"rank": r, "alpha": alpha}`` recorded in an adapter file, ``None`` if it has none.
+
+    Files written by :func:`save_lora_adapters` record them; older files do not.
+
+    Raises:
+        FileNotFoundError: no file at ``path``.
+        ValueError: the file is not a safetensors file, or its metadata is unreadable.
+
+    Examples:
+        >>> import tempfile
+        >>> from torchrl_wamopd.models import WAMConfig
+        >>> net = WorldActionTransformer(WAMConfig(num_blocks=1, width=32, num_heads=2))
+        >>> f = save_lora_adapters(apply_joint_lora(net, rank=4, alpha=8.0),
+        ...                        Path(tempfile.mkdtemp()) / "adapters.safetensors")
+        >>> adapter_file_hparams(f)
+        {'rank': 4, 'alpha': 8.0}
+    """
+    from safetensors import SafetensorError, safe_open
+
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"no adapter file at {path}")
+    try:
+        with safe_open(str(path), framework="pt") as f:
+            meta = f.metadata() or {}
+    except (SafetensorError, OSError) as err:
+        raise ValueError(f"{path}: not a readable safetensors adapter file ({err})") from err
+    if "rank" not in meta and "alpha" not in meta:
+        return None
+    try:
+        return {"rank": int(meta["rank"]), "alpha": float(meta["alpha"])}
+    except (KeyError, ValueError) as err:
+        raise ValueError(f"{path}: unreadable adapter metadata {meta}") from err
+
+
 def load_lora_adapters(model: nn.Module, path: str | Path) -> nn.Module:
     """Load adapters written by :func:`save_lora_adapters` into a JointLoRA'd ``model``.
 
@@ -201,8 +238,6 @@ def load_lora_adapters(model: nn.Module, path: str | Path) -> nn.Module:
     adapter of ``model`` must be in the file and vice versa; errors name the key and
     the file.
     """
-    from safetensors import safe_open
-
     from torchrl_wamopd.models._checkpoint import load_tensors
 
     path = Path(path)
@@ -210,14 +245,9 @@ def load_lora_adapters(model: nn.Module, path: str | Path) -> nn.Module:
     if not own:
         raise ValueError(f"apply_joint_lora to the model before loading adapters from {path}")
     state = load_tensors(path)
-    with safe_open(str(path), framework="pt") as f:
-        meta = f.metadata() or {}
-    if "rank" in meta or "alpha" in meta:
+    theirs = adapter_file_hparams(path)
+    if theirs is not None:
         mine = lora_hparams(model)
-        try:
-            theirs = {"rank": int(meta["rank"]), "alpha": float(meta["alpha"])}
-        except (KeyError, ValueError) as err:
-            raise ValueError(f"{path}: unreadable adapter metadata {meta}") from err
         if theirs != mine:
             raise ValueError(
                 f"{path}: adapters of rank {theirs['rank']} / alpha {theirs['alpha']}, the model "
