@@ -398,15 +398,18 @@ def load_adapted(
             ``selected/adapters.safetensors``).
         release_path: a release folder instead of the packaged one.
         rank, alpha: the adapters' LoRA rank and alpha; by default the ones the file
-            records (8 and 16, the paper's, for a file that records none). Given
-            ones must match the file's.
+            records (for a file that records none, ``OPDConfig``'s defaults: the
+            paper's 8 and 16). Given ones must match the file's.
 
     Raises:
         FileNotFoundError: no file at ``adapters``.
         ValueError: a given ``rank`` / ``alpha`` differs from the file's, or the file's
             adapters do not fit the student (the key and the file are named).
     """
-    recorded = adapter_file_hparams(adapters) or {"rank": 8, "alpha": 16.0}
+    recorded = adapter_file_hparams(adapters) or {
+        "rank": OPDConfig.lora_rank,
+        "alpha": OPDConfig.lora_alpha,
+    }
     student = copy.deepcopy(_load(task, release_path).student)
     apply_joint_lora(
         student,

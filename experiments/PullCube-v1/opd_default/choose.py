@@ -76,8 +76,14 @@ def main() -> None:
         inc = next(r for r in rows if r["candidate"] == a.incumbent)
         bar = inc["mean_screening_success"] + a.margin - 1e-9
         tied = [r for r in rows if r is inc or r["mean_screening_success"] >= bar]
-        key = lambda r: (r is not inc, r["mean_screening_success"], -r["mean_action_disagreement"])  # noqa: E731
-        winner = max(tied, key=key)["candidate"]
+        winner = max(
+            tied,
+            key=lambda r: (
+                r is not inc,
+                r["mean_screening_success"],
+                -r["mean_action_disagreement"],
+            ),
+        )["candidate"]
     else:
         best = min(r["mean_action_disagreement"] for r in rows)
         tied = [r for r in rows if r["mean_action_disagreement"] <= best * (1 + BAND)]
