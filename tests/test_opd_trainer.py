@@ -350,3 +350,37 @@ def test_shared_label_noise_labels_with_the_stored_student_noise(models, tmp_pat
         stored.exclude("teacher").clone()
     )
     assert not torch.equal(other["teacher", "action_chunk"], stored["teacher", "action_chunk"])
+
+
+def test_label_draws_add_relabelled_copies_with_fresh_student_noise(models, tmp_path):
+    """Fast lane: label_draws=3 stores each collected context three times: once with the
+    consumed noise, twice with fresh noise from which the (pre-update) student re-solved
+    its plan and chunk and the teacher its label; epochs grow to match."""
+    from torchrl_wamopd.modules import WAMPolicy
+
+    codec, teacher, student = models
+    trainer = _trainer(
+        models, tmp_path / "run", num_trajectories=1, contexts=2, epochs=1,
+        label_noise="shared", label_draws=3,
+    )  # fmt: skip
+    trainer.train()
+    stored = trainer.replay_buffer.storage[:]
+    assert stored.shape[0] == 6 and trainer.stepper.steps == 3
+    first, copies = stored[:2], (stored[2:4], stored[4:6])
+    for copy_ in copies:
+        assert torch.equal(copy_["history", "latents"], first["history", "latents"])
+        for key in (("noise", "video"), ("noise", "action"), ("noise", "flow")):
+            assert not torch.equal(copy_[key], first[key])
+        again = WAMPolicy(student)(copy_.select(*student.in_keys, ("noise", "video"),
+                                                ("noise", "action")).clone())  # fmt: skip
+        torch.testing.assert_close(again["action_chunk"], copy_["action_chunk"])
+        torch.testing.assert_close(again["video_plan"], copy_["video_plan"])
+        label = TeacherLabeler(teacher, noise="shared")(copy_.exclude("teacher").clone())
+        # labelled in one batch of 6 at write time, here in a batch of 2: float-close
+        torch.testing.assert_close(
+            label["teacher", "action_chunk"], copy_["teacher", "action_chunk"]
+        )
+    assert not torch.equal(copies[0]["noise", "action"], copies[1]["noise", "action"])
+    assert _scalars(tmp_path / "run")["collect/labelled_contexts"] == [6.0]
+    with pytest.raises(ValueError, match="label_draws = 2 > 1 needs label_noise='shared'"):
+        OPDConfig(label_draws=2)

@@ -59,6 +59,7 @@ OPD_FLAGS = (
     Flag("beta_schedule"),
     Flag("beta0"),
     Flag("label_mode"),
+    Flag("label_draws"),
     Flag("seed"),
     Flag("logger"),
 )

@@ -175,6 +175,13 @@ class OPDConfig(JsonConfig):
         label_noise: ``"independent"`` (the teacher labels with its own locked noise)
             or ``"shared"`` (the teacher's solve starts from the noise the student
             consumed; see :class:`~torchrl_wamopd.transforms.TeacherLabeler`).
+        label_draws: noise draws labelled per collected context (needs
+            ``label_noise="shared"``). ``1``: the consumed noise only. ``K > 1`` adds
+            ``K - 1`` copies of every collected context with fresh student noise (video,
+            action and flow-matching), the student's plan and chunk re-solved from it
+            and the teacher's label solved from the same noise, so the student learns
+            its noise-to-chunk map at ``K`` points per history for no extra env step.
+            The buffer holds ``K`` times the contexts; an epoch is ``K`` times longer.
         calibration_trajectories: disjoint student trajectories whose labelled OPD loss
             is the third selection criterion (0 disables it).
         seed: every random choice of the run derives from it.
@@ -228,6 +235,7 @@ class OPDConfig(JsonConfig):
     disagreement_draws: int = 2
     disagreement_noise: Literal["independent", "shared"] = "independent"
     label_noise: Literal["independent", "shared"] = "independent"
+    label_draws: int = 1
     calibration_trajectories: int = 2
     seed: int = 0
     logger: Literal["csv", "tensorboard", "wandb"] = "csv"
@@ -292,6 +300,12 @@ class OPDConfig(JsonConfig):
         )
         check_choice(self.disagreement_noise, f"{n}.disagreement_noise", ("independent", "shared"))
         check_choice(self.label_noise, f"{n}.label_noise", ("independent", "shared"))
+        self.label_draws = check_int(self.label_draws, f"{n}.label_draws", low=1)
+        if self.label_draws > 1 and self.label_noise != "shared":
+            raise ValueError(
+                f"{n}.label_draws = {self.label_draws} > 1 needs label_noise='shared' (the "
+                f"extra draws are labelled from their own noise), got {self.label_noise!r}"
+            )
         self.seed = check_seed(self.seed, f"{n}.seed")
         check_choice(self.logger, f"{n}.logger", _LOGGERS)
         check_choice(self.collector_backend, f"{n}.collector_backend", ("local", "ray"))
@@ -308,8 +322,8 @@ class OPDConfig(JsonConfig):
 
     @property
     def optim_steps_per_epoch(self) -> int:
-        """One pass over a package of ``contexts`` at ``batch_size``."""
-        return math.ceil(self.contexts / self.batch_size)
+        """One pass over a package of ``contexts`` (times ``label_draws``) at ``batch_size``."""
+        return math.ceil(self.contexts * self.label_draws / self.batch_size)
 
     @property
     def iterations(self) -> int:

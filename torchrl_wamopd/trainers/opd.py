@@ -244,7 +244,7 @@ class OPDTrainer(CheckpointMixin, ScreeningMixin, Trainer):
             noise_bank=None if shared else LockedNoiseBank(config.task, "teacher"),
             batch_size=config.label_batch_size,
         )
-        capacity = config.contexts * (config.rounds if config.aggregate else 1)
+        capacity = config.contexts * config.label_draws * (config.rounds if config.aggregate else 1)
         buffer = self._make_buffer(capacity)
         self.calibration: TensorDictBase | None = None
         # what the last checkpoint stored (see save_checkpoint)
@@ -410,6 +410,31 @@ class OPDTrainer(CheckpointMixin, ScreeningMixin, Trainer):
             frames=c.contexts, seed=mix_seed(c.seed, iteration), round_index=iteration
         )
 
+    @torch.no_grad()
+    def with_noise_draws(self, data: TensorDictBase) -> TensorDictBase:
+        """``data`` followed by ``label_draws - 1`` copies of it with fresh student noise.
+
+        Each copy draws new ``("noise", "video")``, ``("noise", "action")`` (from a
+        generator seeded by ``(seed, iteration)``) and ``("noise", "flow")``, and the
+        student re-solves its ``"video_plan"`` / ``"action_chunk"`` from them, so a copy
+        is what the student would have executed in that context with that noise; the
+        shared-noise labeller then solves the teacher from the same noise. Everything
+        else (history, success, episode, mixing flag) is the collected context's.
+        """
+        k = self.config.label_draws
+        if k == 1:
+            return data
+        gen = torch.Generator().manual_seed(mix_seed(self.config.seed, 11, self.iteration))
+        policy = WAMPolicy(self.student, generator=gen, fresh_noise=True)
+        c = self.student.config
+        keys = list(data.keys(True, True))
+        copies = [data]
+        for _ in range(k - 1):
+            copy = policy(data.clone()).select(*keys)
+            flow = torch.randn(copy.shape[0], c.chunk, c.action_dim, generator=gen)
+            copies.append(copy.set(("noise", "flow"), flow))
+        return torch.cat(copies)
+
     # ------------------------------------------------------------------ hooks
     def _write_batch(self, batch: TensorDictBase) -> TensorDictBase:
         if batch.get_non_tensor("fresh"):
@@ -418,10 +443,13 @@ class OPDTrainer(CheckpointMixin, ScreeningMixin, Trainer):
                 self._buffer_parts, self._saved_len = [], 0
             data = batch.exclude("fresh")
             n_traj = int(torch.unique(data["episode"]).numel()) if "episode" in data.keys() else -1
+            collected = data.shape[0]
+            data = self.with_noise_draws(data)
             self.replay_buffer.extend(data)  # TeacherLabeler labels on write
             self._log_scalars(
                 {
-                    "collect/contexts": data.shape[0],
+                    "collect/contexts": collected,
+                    "collect/labelled_contexts": data.shape[0],
                     "collect/trajectories": n_traj,
                     "collect/student_success_rate": float(data["success"].float().mean()),
                     "collect/beta": self._last_beta,
