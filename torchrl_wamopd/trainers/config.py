@@ -386,6 +386,12 @@ OPD_RECIPES["shared_long"] = {**OPD_RECIPES["long_iter"], "label_noise": "shared
 #: (round 16).
 OPD_RECIPES["shared_iter"] = {**_SCALED_ITER, "label_noise": "shared",
                               "disagreement_noise": "shared"}  # fmt: skip
+#: ``shared_iter`` with 16 noise draws labelled per collected context
+#: (``label_draws``): 16x the optimiser steps for no extra env step. On DrawSVG-v1 it
+#: lowers the screening disagreement to 0.46x the released student's (``shared_iter``:
+#: 0.80x) but did not pass the 5 pp screening-success bar against ``shared_iter``
+#: (experiments/DrawSVG-v1/noise_draws_choice/, round 20), so it is available by name only.
+OPD_RECIPES["shared_iter_k16"] = {**OPD_RECIPES["shared_iter"], "label_draws": 16}
 
 #: The recipe ``wamopd opd`` and ``wamopd quickstart`` run unless ``--recipe`` says
 #: otherwise or :data:`TASK_RECIPES` names one for the task (``OPDConfig()`` itself
@@ -427,10 +433,12 @@ def opd_recipe(name: str, **overrides) -> OPDConfig:
         >>> c = opd_recipe("shared_iter")
         >>> c.rounds, c.beta_schedule, c.label_noise, c.disagreement_noise
         (3, 'none', 'shared', 'shared')
+        >>> opd_recipe("shared_iter_k16").label_draws
+        16
         >>> opd_recipe("fast")
         Traceback (most recent call last):
         ...
-        ValueError: unknown OPD recipe 'fast'; choose one of ['long_iter', 'paper', 'scaled', 'scaled_action', 'scaled_iter', 'scaled_shared', 'shared_iter', 'shared_long']
+        ValueError: unknown OPD recipe 'fast'; choose one of ['long_iter', 'paper', 'scaled', 'scaled_action', 'scaled_iter', 'scaled_shared', 'shared_iter', 'shared_iter_k16', 'shared_long']
     """
     if name not in OPD_RECIPES:
         raise ValueError(f"unknown OPD recipe {name!r}; choose one of {sorted(OPD_RECIPES)}")

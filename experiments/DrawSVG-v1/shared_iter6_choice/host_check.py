@@ -4,11 +4,11 @@ Usage: .venv/bin/python experiments/DrawSVG-v1/shared_iter6_choice/host_check.py
            --runs runs/opd_drawsvg_shared_iter6 --recorded ../shared_iter_choice/selection
            --recorded-runs runs/opd_drawsvg_shared_iter_recorded
 
-For each training seed, iterations 0-3 of the 6-round run's history
-(``shared_iter6_s{s}/selected/selection.json``) are compared field by field (wall times and the
-run's own wall clock excepted) with round 16's recorded selection history. On a match,
-round 16's recorded incumbent selection is laid out as a finished run under
---recorded-runs (``shared_iter_s{s}/selected/selection.json`` and ``.done``) for
+For each training seed, iterations 0-3 of the run's history
+(``<run-name>_s{s}/selected/selection.json``, default ``shared_iter6``) are compared
+field by field (wall times and the run's own wall clock excepted) with round 16's
+recorded selection history. On a match, round 16's recorded incumbent selection is
+laid out as a finished run under --recorded-runs (``shared_iter_s{s}/selected/selection.json`` and ``.done``) for
 ``choose.py``; on a mismatch nothing is laid out and the differing fields are printed.
 """
 
@@ -31,13 +31,14 @@ def main() -> None:
     p.add_argument("--runs", required=True)
     p.add_argument("--recorded", required=True)
     p.add_argument("--recorded-runs", required=True)
+    p.add_argument("--run-name", default="shared_iter6", help="runs are <run-name>_s<seed>")
     a = p.parse_args()
     lines = ["| seed | iterations compared | fields compared | differing (iteration: field) |",
              "|---|---|---|---|"]  # fmt: skip
     all_match = True
     for s in (0, 1, 2):
         rec = json.loads((Path(a.recorded) / f"shared_iter_s{s}.json").read_text())
-        hist_f = Path(a.runs) / f"shared_iter6_s{s}" / "selected" / "selection.json"
+        hist_f = Path(a.runs) / f"{a.run_name}_s{s}" / "selected" / "selection.json"
         if not hist_f.exists():
             lines.append(f"| {s} | - | - | no history at {hist_f} |")
             all_match = False

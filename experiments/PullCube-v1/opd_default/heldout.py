@@ -5,8 +5,10 @@ Usage:
         --recipe scaled_iter --runs runs/opd_default --out runs/opd_default/heldout_PullCube \
         [--no-teacher] [--workers 2]
 
-Seeds 1000000-1000079 x banks 0, 1; the released student is always evaluated (its
-outcomes check the reuse of stored teacher outcomes, see analyse.py).
+Seeds 1000000-1000079 x banks 0, 1 (``--split screening``: 900000 + ``--first-seed`` on,
+for a rule that must not read held-out seeds); the released student is always evaluated
+(its outcomes check the reuse of stored teacher outcomes, see analyse.py). ``--runs`` may
+name several folders; each ``<recipe>_s<seed>`` is taken from the first that has it.
 """
 
 import argparse
@@ -15,7 +17,7 @@ from pathlib import Path
 import torch
 
 from torchrl_wamopd.releases import Release
-from torchrl_wamopd.utils.checks import HELD_OUT_SEEDS
+from torchrl_wamopd.utils.checks import HELD_OUT_SEEDS, SCREENING_SEEDS
 from torchrl_wamopd.workflows import evaluate_models, load_adapted
 
 
@@ -23,10 +25,13 @@ def main() -> None:
     p = argparse.ArgumentParser()
     p.add_argument("--task", required=True)
     p.add_argument("--recipe", required=True, nargs="*")
-    p.add_argument("--runs", required=True, help="folder with <recipe>_s<seed>/selected/")
+    p.add_argument(
+        "--runs", required=True, nargs="+", help="folders with <recipe>_s<seed>/selected/"
+    )
     p.add_argument("--out", required=True)
     p.add_argument("--seeds", type=int, default=80)
-    p.add_argument("--first-seed", type=int, default=0, help="offset into the held-out seeds")
+    p.add_argument("--first-seed", type=int, default=0, help="offset into the split's seeds")
+    p.add_argument("--split", choices=("heldout", "screening"), default="heldout")
     p.add_argument("--train-seeds", type=int, nargs="*", default=[0, 1, 2])
     p.add_argument("--no-teacher", action="store_true")
     p.add_argument("--workers", type=int, default=2)
@@ -44,8 +49,11 @@ def main() -> None:
     models["released"] = rel.student
     for r in a.recipe:
         for s in a.train_seeds:
-            path = Path(a.runs) / f"{r}_s{s}" / "selected" / "adapters.safetensors"
-            models[f"{r}_s{s}"] = load_adapted(a.task, path)
+            name = f"{r}_s{s}"
+            found = [Path(d) / name for d in a.runs if (Path(d) / name).is_dir()]
+            if not found:
+                raise SystemExit(f"no run folder {name} under any of --runs {a.runs}")
+            models[name] = load_adapted(a.task, found[0] / "selected" / "adapters.safetensors")
     if a.cache:
         from torchrl_wamopd.evaluation import PairedResult, policy_fingerprint
         from torchrl_wamopd.evaluation.cache import OutcomeCache
@@ -59,7 +67,8 @@ def main() -> None:
                 cache.add_result(res, [q for q in ("teacher", "released") if q in res.policies]),
                 "outcomes cached",
             )
-    first = HELD_OUT_SEEDS.start + a.first_seed
+    split = SCREENING_SEEDS if a.split == "screening" else HELD_OUT_SEEDS
+    first = split.start + a.first_seed
     evaluate_models(
         a.task,
         models,
