@@ -516,12 +516,13 @@ def test_cli_opd_default_recipe_is_the_tasks(tmp_path):
     """Without --recipe, a task TASK_RECIPES names gets its own recipe; --recipe still wins."""
     from torchrl_wamopd.trainers import TASK_RECIPES
 
-    assert TASK_RECIPES == {"DrawSVG-v1": "shared_iter"}
+    assert TASK_RECIPES == {"DrawSVG-v1": "shared_iter_k16"}
     cfg = _resolved(["opd", "--task", "DrawSVG-v1", "--out", "x"])
     assert (cfg["label_noise"], cfg["disagreement_noise"], cfg["rounds"]) == ("shared", "shared", 3)
-    assert cfg["beta_schedule"] == "none"
+    assert (cfg["beta_schedule"], cfg["label_draws"]) == ("none", 16)
     cfg = _resolved(["opd", "--task", "PullCube-v1", "--out", "x"])
     assert (cfg["label_noise"], cfg["disagreement_noise"]) == ("independent", "independent")
+    assert cfg["label_draws"] == 1
     cfg = _resolved(["opd", "--task", "DrawSVG-v1", "--recipe", "long_iter", "--out", "x"])
     assert (cfg["label_noise"], cfg["rounds"]) == ("independent", 6)
     # the task may come from a --config file: its recipe is then the file's task's

@@ -183,7 +183,7 @@ def add_opd_arguments(parser: argparse.ArgumentParser):
         >>> args = add_opd_arguments(argparse.ArgumentParser()).parse_args(
         ...     ["--out", "/tmp/o", "--task", "DrawSVG-v1"])
         >>> opd_config_from_args(args).label_noise, args.recipe
-        ('shared', 'shared_iter')
+        ('shared', 'shared_iter_k16')
     """
     from torchrl_wamopd.trainers.config import DEFAULT_RECIPE, OPD_RECIPES, TASK_RECIPES, OPDConfig
 

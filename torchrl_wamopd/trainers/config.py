@@ -387,10 +387,10 @@ OPD_RECIPES["shared_long"] = {**OPD_RECIPES["long_iter"], "label_noise": "shared
 OPD_RECIPES["shared_iter"] = {**_SCALED_ITER, "label_noise": "shared",
                               "disagreement_noise": "shared"}  # fmt: skip
 #: ``shared_iter`` with 16 noise draws labelled per collected context
-#: (``label_draws``): 16x the optimiser steps for no extra env step. On DrawSVG-v1 it
-#: lowers the screening disagreement to 0.46x the released student's (``shared_iter``:
-#: 0.80x) but did not pass the 5 pp screening-success bar against ``shared_iter``
-#: (experiments/DrawSVG-v1/noise_draws_choice/, round 20), so it is available by name only.
+#: (``label_draws``): 16x the optimiser steps for no extra env step. DrawSVG-v1's
+#: default (:data:`TASK_RECIPES`, round 20): its screening disagreement is 0.46x the
+#: released student's (``shared_iter``: 0.80x) and its success on fresh screening
+#: scenes is within 5 pp of ``shared_iter``'s (experiments/DrawSVG-v1/noise_draws_choice/).
 OPD_RECIPES["shared_iter_k16"] = {**OPD_RECIPES["shared_iter"], "label_draws": 16}
 
 #: The recipe ``wamopd opd`` and ``wamopd quickstart`` run unless ``--recipe`` says
@@ -402,9 +402,12 @@ DEFAULT_RECIPE = "long_iter"
 #: release's screening seeds only. DrawSVG-v1 (the video-first pair): ``shared_long``
 #: against ``long_iter`` (experiments/DrawSVG-v1/recipe_choice/), then ``shared_iter``
 #: against ``shared_long`` (experiments/DrawSVG-v1/shared_iter_choice/), each on
-#: screening success by a 5 pp margin. PushCube-v1 kept ``long_iter`` against
-#: ``shared_long`` by the same rule (experiments/PushCube-v1/recipe_choice/).
-TASK_RECIPES: dict[str, str] = {"DrawSVG-v1": "shared_iter"}
+#: screening success by a 5 pp margin, then ``shared_iter_k16`` against ``shared_iter``
+#: (experiments/DrawSVG-v1/noise_draws_choice/, amendment 1: lower screening
+#: disagreement, and screening success on fresh scenes no more than 5 pp lower).
+#: PushCube-v1 kept ``long_iter`` against ``shared_long`` by the success rule
+#: (experiments/PushCube-v1/recipe_choice/).
+TASK_RECIPES: dict[str, str] = {"DrawSVG-v1": "shared_iter_k16"}
 
 
 def default_recipe(task: str | None = None) -> str:
@@ -412,7 +415,7 @@ def default_recipe(task: str | None = None) -> str:
 
     Examples:
         >>> default_recipe("PushCube-v1"), default_recipe("DrawSVG-v1"), default_recipe()
-        ('long_iter', 'shared_iter', 'long_iter')
+        ('long_iter', 'shared_iter_k16', 'long_iter')
     """
     return TASK_RECIPES.get(task, DEFAULT_RECIPE)
 
