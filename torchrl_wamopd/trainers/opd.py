@@ -381,12 +381,8 @@ class OPDTrainer(CheckpointMixin, ScreeningMixin, Trainer):
         if traj is not None:
             out.set("episode", traj.reshape(-1).long())
         out.set("success", batch.get(("next", "info", "success")).reshape(-1))
-        # eps_a of the flow-matching term, stored with the context so training is replayable.
-        c = self.student.config
         flow_gen = torch.Generator().manual_seed(mix_seed(seed, 3))
-        out.set(
-            ("noise", "flow"), torch.randn(out.shape[0], c.chunk, c.action_dim, generator=flow_gen)
-        )
+        out.set(("noise", "flow"), self._flow_noise(out.shape[0], flow_gen))
         executed = batch.get(("mixing", "teacher_executed"), None)
         if executed is None:  # beta = 0: the student executed every chunk
             executed = torch.zeros(out.shape[0], dtype=torch.bool)
@@ -398,6 +394,12 @@ class OPDTrainer(CheckpointMixin, ScreeningMixin, Trainer):
     @property
     def _chunk(self) -> int:
         return self.student.config.chunk
+
+    def _flow_noise(self, n: int, generator: torch.Generator) -> torch.Tensor:
+        """``eps_a`` of the flow-matching term for ``n`` contexts, stored with them so
+        training is replayable."""
+        c = self.student.config
+        return torch.randn(n, c.chunk, c.action_dim, generator=generator)
 
     def collect(self, iteration: int) -> TensorDictBase:
         """The student contexts of one package (fixed) or round (iterative)."""
@@ -414,25 +416,21 @@ class OPDTrainer(CheckpointMixin, ScreeningMixin, Trainer):
     def with_noise_draws(self, data: TensorDictBase) -> TensorDictBase:
         """``data`` followed by ``label_draws - 1`` copies of it with fresh student noise.
 
-        Each copy draws new ``("noise", "video")``, ``("noise", "action")`` (from a
-        generator seeded by ``(seed, iteration)``) and ``("noise", "flow")``, and the
-        student re-solves its ``"video_plan"`` / ``"action_chunk"`` from them, so a copy
-        is what the student would have executed in that context with that noise; the
-        shared-noise labeller then solves the teacher from the same noise. Everything
-        else (history, success, episode, mixing flag) is the collected context's.
+        Each copy draws new video, action and flow noise (seeded by ``(seed, iteration)``)
+        and the student re-solves its ``"video_plan"`` / ``"action_chunk"`` from it: what
+        it would have executed there with that noise, which the shared-noise labeller
+        then solves the teacher from. All else is the collected context's.
         """
         k = self.config.label_draws
         if k == 1:
             return data
         gen = torch.Generator().manual_seed(mix_seed(self.config.seed, 11, self.iteration))
         policy = WAMPolicy(self.student, generator=gen, fresh_noise=True)
-        c = self.student.config
         keys = list(data.keys(True, True))
         copies = [data]
         for _ in range(k - 1):
             copy = policy(data.clone()).select(*keys)
-            flow = torch.randn(copy.shape[0], c.chunk, c.action_dim, generator=gen)
-            copies.append(copy.set(("noise", "flow"), flow))
+            copies.append(copy.set(("noise", "flow"), self._flow_noise(copy.shape[0], gen)))
         return torch.cat(copies)
 
     # ------------------------------------------------------------------ hooks
@@ -443,13 +441,12 @@ class OPDTrainer(CheckpointMixin, ScreeningMixin, Trainer):
                 self._buffer_parts, self._saved_len = [], 0
             data = batch.exclude("fresh")
             n_traj = int(torch.unique(data["episode"]).numel()) if "episode" in data.keys() else -1
-            collected = data.shape[0]
-            data = self.with_noise_draws(data)
-            self.replay_buffer.extend(data)  # TeacherLabeler labels on write
+            stored = self.with_noise_draws(data)
+            self.replay_buffer.extend(stored)  # TeacherLabeler labels on write
             self._log_scalars(
                 {
-                    "collect/contexts": collected,
-                    "collect/labelled_contexts": data.shape[0],
+                    "collect/contexts": data.shape[0],
+                    "collect/labelled_contexts": stored.shape[0],
                     "collect/trajectories": n_traj,
                     "collect/student_success_rate": float(data["success"].float().mean()),
                     "collect/beta": self._last_beta,

@@ -8,8 +8,9 @@ For each training seed, iterations 0-3 of the run's history
 (``<run-name>_s{s}/selected/selection.json``, default ``shared_iter6``) are compared
 field by field (wall times and the run's own wall clock excepted) with round 16's
 recorded selection history. On a match, round 16's recorded incumbent selection is
-laid out as a finished run under --recorded-runs (``shared_iter_s{s}/selected/selection.json`` and ``.done``) for
-``choose.py``; on a mismatch nothing is laid out and the differing fields are printed.
+laid out as a finished run under --recorded-runs
+(``shared_iter_s{s}/selected/selection.json`` and ``.done``) for ``choose.py``; on a
+mismatch nothing is laid out and the differing fields are printed.
 """
 
 import argparse
