@@ -122,3 +122,72 @@ def test_budget_helpers():
         CompareConfig(opd_screening_scenes=0)
     with pytest.raises(ValueError, match="unknown methods"):
         CompareConfig(methods=("dagger",))
+
+
+def test_opd_recipe_runs_what_wamopd_opd_runs():
+    """``opd_recipe`` gives the OPD methods the recipe ``wamopd opd --recipe`` trains."""
+    import argparse
+    from dataclasses import replace
+
+    from torchrl_wamopd.cli.flags import add_opd_arguments, opd_config_from_args
+    from torchrl_wamopd.releases import release_card
+
+    card = release_card("PushCube-v1")
+    cfg = CompareConfig(task="PushCube-v1", opd_recipe="default").resolved(card)
+    assert cfg.opd_recipe == "default" and cfg.opd_contexts == 160
+    args = add_opd_arguments(argparse.ArgumentParser()).parse_args(
+        ["--task", "PushCube-v1", "--out", "unused"]
+    )
+    opd = opd_config_from_args(args)  # the task's default recipe, long_iter (6 rounds)
+    assert args.recipe == "long_iter"
+    assert cfg.opd_config("iterative", rounds=opd.rounds) == opd
+    assert cfg.opd_config("iterative", rounds=2) == replace(opd, rounds=2)
+    fixed = cfg.opd_config("fixed_package")
+    assert (fixed.mode, fixed.rounds, fixed.beta_schedule, fixed.lr) == (
+        "fixed_package", 1, "none", opd.lr
+    )  # fmt: skip
+    # a recipe's own fields reach OPD: DrawSVG-v1's label draws and shared noise
+    draw = CompareConfig(task="DrawSVG-v1", opd_recipe="default")
+    draw = draw.resolved(release_card("DrawSVG-v1")).opd_config("iterative", 3)
+    assert (draw.label_draws, draw.label_noise, draw.rounds) == (16, "shared", 3)
+    assert (draw.num_trajectories, draw.contexts) == (3, 186)  # whole 62-step episodes
+    assert cfg.wam_rounds(8) == [1, 3, 10]  # budgets in rounds of the recipe's 160 contexts
+    with pytest.raises(ValueError, match=r"opd_recipe 'fast' is not a named recipe"):
+        CompareConfig(opd_recipe="fast")
+    with pytest.raises(ValueError, match=r"\['opd_lr', 'iterative_beta0'\] must stay"):
+        CompareConfig(opd_recipe="long_iter", opd_lr=1e-3, iterative_beta0=0.3)
+    with pytest.raises(ValueError, match="eval_workers"):
+        CompareConfig(eval_workers=0)
+
+
+@pytest.mark.slow
+def test_cached_references_and_parallel_evaluation_match_a_serial_run(tmp_path):
+    """References come from ``cache_dir`` in a second run; 2 workers give the serial units."""
+    cfg = CompareConfig(**{**TINY, "methods": ("ppo_scratch",), "ppo_budgets": (200,)})
+    cache_dir = tmp_path / "cache"
+    serial = run_comparison(
+        replace_cfg(cfg, cache_dir=str(cache_dir)), out_dir=tmp_path / "a", progress=False
+    )
+    stored = _cached_outcomes(cache_dir)
+    assert stored == 2 * 2  # teacher and released, 2 units each
+    par = run_comparison(
+        replace_cfg(cfg, cache_dir=str(cache_dir), eval_workers=2),
+        out_dir=tmp_path / "b",
+        progress=False,
+    )
+    assert _cached_outcomes(cache_dir) == stored
+    assert not (tmp_path / "b" / "eval" / "teacher.json").exists()  # nothing ran for them
+    for name in ("teacher", "released"):
+        assert par["references"][name]["units"] == serial["references"][name]["units"]
+    key = "ppo_scratch@200"
+    assert par["points"][key]["units"] == serial["points"][key]["units"]
+
+
+def _cached_outcomes(root):
+    return sum(len(json.loads(f.read_text())) for f in root.rglob("*.json"))
+
+
+def replace_cfg(cfg, **kw):
+    from dataclasses import replace
+
+    return replace(cfg, **kw)

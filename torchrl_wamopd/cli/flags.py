@@ -21,6 +21,7 @@ from __future__ import annotations
 import argparse
 
 from torchrl_wamopd.compare.config import METHODS
+from torchrl_wamopd.trainers.config import OPD_RECIPES
 from torchrl_wamopd.utils.cliargs import Flag, add_config_flags, layered_config
 
 __all__ = [
@@ -80,6 +81,7 @@ COMPARE_FLAGS = (
     Flag("opd_batch_size"),
     Flag("opd_lr"),
     Flag("opd_calibration_trajectories", "--opd-calibration"),
+    Flag("opd_recipe", choices=("default", *sorted(OPD_RECIPES))),
     Flag("opd_screen", "--no-opd-screen", negate=True, help="OPD without screening selection"),
     Flag("opd_screening_scenes", "--opd-screening-scenes"),
     Flag("iterative_beta_schedule", "--beta-schedule", choices=("none", "constant", "exponential")),
@@ -93,6 +95,8 @@ COMPARE_FLAGS = (
     Flag("ppo_num_minibatches", "--ppo-minibatches"),
     Flag("seed"),
     Flag("num_threads", "--threads"),
+    Flag("eval_workers", "--workers"),
+    Flag("cache_dir", "--cache"),
 )
 
 #: ``wamopd ppo`` -> :class:`~torchrl_wamopd.baselines.PPOConfig`.

@@ -22,6 +22,9 @@ __all__ = ["METHODS", "CompareConfig", "log_budgets"]
 
 #: The methods a comparison can run, in report order.
 METHODS = ("opd_fixed", "opd_iterative", "ppo_student", "ppo_scratch")
+#: The fields an ``opd_recipe`` replaces (they must stay at their defaults beside one).
+_RECIPE_FIELDS = ("opd_contexts", "opd_epochs", "opd_batch_size", "opd_lr", "iterative_epochs",
+                  "iterative_beta_schedule", "iterative_beta0", "iterative_beta_decay")  # fmt: skip
 
 
 def log_budgets(max_frames: int, points: int, *, step: int) -> list[int]:
@@ -77,6 +80,13 @@ class CompareConfig(JsonConfig):
             collection episode length in macro-steps. ``opd_trajectories=None``:
             ``opd_contexts // max_macro_steps`` (8 at the usual horizon of 20), as
             :func:`~torchrl_wamopd.workflows.quickstart` does.
+        opd_recipe: a named OPD recipe (:data:`~torchrl_wamopd.trainers.OPD_RECIPES`,
+            or ``"default"``: the task's, :func:`~torchrl_wamopd.trainers.default_recipe`)
+            instead of the ``opd_*`` / ``iterative_*`` fields, which must then stay at
+            their defaults. Its fields (contexts, lr, epochs, batch, DAgger beta,
+            label noise and draws, ...) drive both OPD methods; ``opd_fixed`` takes them
+            as one package without beta mixing, ``opd_iterative`` runs as many rounds as
+            the largest budget needs. ``None``: the ``opd_*`` fields.
         opd_screen: select OPD checkpoints on the screening seeds (paper recipe);
             the screening roll-outs count as env steps.
         opd_screening_scenes: screening scenes per OPD run (the first of
@@ -94,6 +104,12 @@ class CompareConfig(JsonConfig):
             (budgets are rounded up to whole batches).
         seed: seeds every training run.
         num_threads: torch intra-op threads during the run (``None``: leave).
+        eval_workers: evaluation worker processes (1: in this process); the per-unit
+            outcomes are the same for any number.
+        cache_dir: an :class:`~torchrl_wamopd.evaluation.cache.OutcomeCache` folder for
+            the teacher's and the released student's outcomes (shared with
+            ``wamopd quickstart --cache`` and with other comparisons, e.g. of other
+            training seeds); ``None``: evaluate them in every run.
 
     Examples:
         >>> cfg = CompareConfig(wam_budgets=(1000, 4000), ppo_frames=20_000, ppo_points=3)
@@ -116,6 +132,7 @@ class CompareConfig(JsonConfig):
     opd_epochs: int = 3
     opd_batch_size: int = 4
     opd_lr: float = 2e-5
+    opd_recipe: str | None = None
     opd_screen: bool = True
     opd_screening_scenes: int = 10
     opd_calibration_trajectories: int = 2
@@ -132,6 +149,8 @@ class CompareConfig(JsonConfig):
     ppo_num_minibatches: int = 32
     seed: int = 0
     num_threads: int | None = 1
+    eval_workers: int = 1
+    cache_dir: str | None = None
 
     def __post_init__(self) -> None:
         self.banks = tuple(int(b) for b in self.banks)
@@ -153,6 +172,10 @@ class CompareConfig(JsonConfig):
             raise ValueError(
                 f"ppo_student_reward must be 'dense' or 'sparse', got {self.ppo_student_reward!r}"
             )
+        if self.eval_workers < 1:
+            raise ValueError(f"eval_workers must be >= 1, got {self.eval_workers}")
+        if self.opd_recipe is not None:
+            self._check_recipe()
         if self.iterative_beta_schedule == "linear":
             # a prefix of a linear schedule depends on the total number of rounds
             raise ValueError(
@@ -160,6 +183,36 @@ class CompareConfig(JsonConfig):
                 "checkpoints of one run would not be the shorter runs; use 'exponential', "
                 "'constant' or 'none'"
             )
+
+    def _check_recipe(self) -> None:
+        from torchrl_wamopd.trainers.config import OPD_RECIPES
+
+        if self.opd_recipe != "default" and self.opd_recipe not in OPD_RECIPES:
+            raise ValueError(
+                f"opd_recipe {self.opd_recipe!r} is not a named recipe; known: "
+                f"{['default', *sorted(OPD_RECIPES)]}"
+            )
+        defaults = CompareConfig.__dataclass_fields__
+        clash = [f for f in _RECIPE_FIELDS if getattr(self, f) != defaults[f].default]
+        if clash:
+            raise ValueError(
+                f"opd_recipe={self.opd_recipe!r} sets the OPD recipe, so {clash} must stay "
+                "at their defaults; drop them or drop opd_recipe"
+            )
+
+    def recipe(self) -> dict | None:
+        """The ``OPDConfig`` fields of ``opd_recipe`` (``None`` without one).
+
+        Examples:
+            >>> CompareConfig(task="PushCube-v1", opd_recipe="default").recipe()["rounds"]
+            6
+        """
+        from torchrl_wamopd.trainers.config import OPD_RECIPES, default_recipe
+
+        if self.opd_recipe is None:
+            return None
+        name = default_recipe(self.task) if self.opd_recipe == "default" else self.opd_recipe
+        return dict(OPD_RECIPES[name])
 
     def resolved(self, card: dict) -> CompareConfig:
         """A copy with ``max_macro_steps`` / ``opd_trajectories`` filled in from a release card.
@@ -170,10 +223,22 @@ class CompareConfig(JsonConfig):
             (32, 5)
         """
         from torchrl_wamopd.releases import release_horizon
+        from torchrl_wamopd.trainers import OPDConfig
+        from torchrl_wamopd.workflows import opd_trajectories
 
-        horizon = self.max_macro_steps or release_horizon(card)
-        traj = self.opd_trajectories or max(1, self.opd_contexts // horizon)
-        return replace(self, max_macro_steps=int(horizon), opd_trajectories=int(traj))
+        horizon = int(self.max_macro_steps or release_horizon(card))
+        recipe = self.recipe()
+        if recipe is None:
+            contexts = self.opd_contexts
+            traj = self.opd_trajectories or max(1, contexts // horizon)
+        elif self.opd_trajectories is None:  # whole episodes, as ``wamopd opd`` collects
+            whole = opd_trajectories(horizon, contexts=recipe.get("contexts", OPDConfig.contexts))
+            traj, contexts = whole["num_trajectories"], whole["contexts"]
+        else:
+            traj, contexts = self.opd_trajectories, recipe.get("contexts", OPDConfig.contexts)
+        out = replace(self, max_macro_steps=horizon, opd_trajectories=int(traj))
+        out.opd_contexts = int(contexts)  # derived from the recipe: not a given field to check
+        return out
 
     @property
     def eval_seeds(self) -> list[int]:
@@ -216,6 +281,16 @@ class CompareConfig(JsonConfig):
             common["screening_seeds"] = ()
         else:
             common["screening_seeds"] = screening_seeds(self.opd_screening_scenes)
+        recipe = self.recipe()
+        if recipe is not None:
+            from torchrl_wamopd.workflows import _mode_overrides
+
+            # fixed_package: one package, no rounds to mix or aggregate over
+            fields = _mode_overrides(recipe, mode)
+            for k in ("rounds", "num_trajectories", "contexts"):  # the comparison's
+                fields.pop(k, None)
+            rounds = 1 if mode == "fixed_package" else int(rounds)
+            return OPDConfig(mode=mode, rounds=rounds, **{**common, **fields})
         if mode == "fixed_package":
             return OPDConfig(mode="fixed_package", epochs=self.opd_epochs, **common)
         return OPDConfig(

@@ -147,10 +147,23 @@ def _horizon_text(record: dict[str, Any]) -> str:
     if not res or not h:
         return ""
     t = int(res["max_macro_steps"])
+    lr, recipe = res["opd_lr"], ""
+    if res.get("opd_recipe"):
+        from torchrl_wamopd.compare.config import CompareConfig
+        from torchrl_wamopd.trainers.config import default_recipe
+
+        fields = CompareConfig.from_dict(record["config"]).recipe()
+        lr = fields.get("lr", lr)
+        own = ("mode", "rounds", "contexts", "num_trajectories", "lr")  # the comparison's
+        shown = ", ".join(f"{k} {v}" for k, v in fields.items() if k not in own)
+        name = f"`{res['opd_recipe']}`"
+        if res["opd_recipe"] == "default":
+            name = f"`{default_recipe(res['task'])}` (the task's default)"
+        recipe = f" Recipe {name}: {shown}; rounds from the budgets."
     return (
         f" Episodes: {t} macro-steps = {t * h} control steps (H = {h}) for every policy. "
         f"OPD: {res['opd_contexts']} contexts from {res['opd_trajectories']} trajectories per "
-        f"package / round, lr {res['opd_lr']:g}."
+        f"package / round, lr {lr:g}.{recipe}"
     )
 
 

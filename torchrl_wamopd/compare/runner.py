@@ -32,7 +32,7 @@ __all__ = ["SCHEMA", "run_comparison"]
 #: The ``schema`` of ``compare.json``.
 SCHEMA = "torchrl_wamopd.compare/v1"
 #: Config fields that may differ on a rerun of the same output folder.
-_FREE = ("methods", "num_threads")
+_FREE = ("methods", "num_threads", "eval_workers", "cache_dir")
 
 
 class _Comparison:
@@ -125,24 +125,39 @@ class _Comparison:
             reward_mode=REWARD_MODES[ppo.reward],
         )
 
-    def evaluate(self, key: str, policy, *, state_env: bool = False) -> dict[str, Any]:
-        """Paired evaluation of one point (resumable per unit); a summary with per-unit outcomes."""
-        from torchrl_wamopd.evaluation import paired_evaluate
+    def evaluate(
+        self, key: str, policy, *, state_env: bool = False, cached: bool = False
+    ) -> dict[str, Any]:
+        """Paired evaluation of one point (resumable per unit); a summary with per-unit outcomes.
+
+        ``cached``: a deterministic reference, read from (and added to) ``cache_dir``'s
+        :class:`~torchrl_wamopd.evaluation.cache.OutcomeCache` where one is configured.
+        """
+        from torchrl_wamopd.evaluation import paired_evaluate, policy_fingerprint
+        from torchrl_wamopd.evaluation.cache import OutcomeCache, cached_paired_evaluate
 
         c = self.config
         t0 = time.time()
         limit = c.max_macro_steps * (self.chunk if state_env else 1)
+        settings = dict(
+            seeds=c.eval_seeds,
+            noise_banks=list(c.banks),
+            max_macro_steps=limit,
+            task=c.task,
+            progress_bar=self.progress,
+        )
+        if c.eval_workers > 1:
+            settings.update(backend="process", num_workers=c.eval_workers)
+        env_fn = self.state_env_fn() if state_env else self.wam_env_fn()
+        run_path = self.out / "eval" / f"{key}.json"
         with torch.no_grad():
-            result = paired_evaluate(
-                {key: policy},
-                self.state_env_fn() if state_env else self.wam_env_fn(),
-                seeds=c.eval_seeds,
-                noise_banks=list(c.banks),
-                max_macro_steps=limit,
-                task=c.task,
-                out_path=self.out / "eval" / f"{key}.json",
-                progress_bar=self.progress,
-            )
+            if cached and c.cache_dir is not None:
+                cache = OutcomeCache(c.cache_dir, env_key=f"codec:{policy_fingerprint(self.codec)}")
+                result = cached_paired_evaluate(
+                    {key: policy}, env_fn, cache=cache, cached=[key], run_path=run_path, **settings
+                )
+            else:
+                result = paired_evaluate({key: policy}, env_fn, out_path=run_path, **settings)
         units = [
             {
                 "seed": u["seed"],
@@ -224,7 +239,7 @@ def run_comparison(
         try:
             for name, model in (("released", cmp.student), ("teacher", cmp.teacher)):
                 if not cmp.done(name):
-                    ev = cmp.evaluate(name, WAMPolicy(model))
+                    ev = cmp.evaluate(name, WAMPolicy(model), cached=True)
                     cmp.record["references"][name] = {"method": name, "env_steps": 0, **ev}
                     cmp.save()
                 bar.update(1)
