@@ -158,6 +158,14 @@ def test_opd_recipe_runs_what_wamopd_opd_runs():
         CompareConfig(opd_recipe="long_iter", opd_lr=1e-3, iterative_beta0=0.3)
     with pytest.raises(ValueError, match="eval_workers"):
         CompareConfig(eval_workers=0)
+    # --refs-only: the references alone (methods may differ on a rerun of a folder)
+    from torchrl_wamopd.cli.flags import add_compare_arguments, compare_config_from_args
+
+    ref = add_compare_arguments(argparse.ArgumentParser()).parse_args(
+        ["--refs-only", "--opd-recipe", "default", "--cache", "c", "--workers", "2"]
+    )
+    ref = compare_config_from_args(ref)
+    assert (ref.methods, ref.opd_recipe, ref.cache_dir, ref.eval_workers) == ((), "default", "c", 2)
 
 
 @pytest.mark.slow

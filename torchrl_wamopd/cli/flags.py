@@ -251,6 +251,9 @@ def add_compare_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentP
 
     _config_option(parser, "CompareConfig")
     add_config_flags(parser, CompareConfig, COMPARE_FLAGS)
+    parser.add_argument("--refs-only", action="store_true",
+                        help="evaluate only the teacher and the released student (e.g. to fill "
+                             "--cache before several comparisons run side by side)")  # fmt: skip
     _run_control(parser, "outputs/compare", resume=None)
     return parser
 
@@ -259,7 +262,12 @@ def compare_config_from_args(args: argparse.Namespace):
     """The :class:`~torchrl_wamopd.compare.CompareConfig` of :func:`add_compare_arguments`."""
     from torchrl_wamopd.compare.config import CompareConfig
 
-    return layered_config(CompareConfig, args, _names(COMPARE_FLAGS))
+    cfg = layered_config(CompareConfig, args, _names(COMPARE_FLAGS))
+    if getattr(args, "refs_only", False):
+        from dataclasses import replace
+
+        cfg = replace(cfg, methods=())  # ``methods`` may differ on a rerun of the folder
+    return cfg
 
 
 # ---------------------------------------------------------------------- PPO
