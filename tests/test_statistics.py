@@ -161,3 +161,29 @@ def test_plan_strip(tmp_path):
         plot_plan_strip({"a": frames.astype(np.float32)}, tmp_path / "x.png")
     with pytest.raises(ValueError, match="share"):
         plot_plan_strip({"a": frames, "b": frames[:3]}, tmp_path / "x.png")
+
+
+def test_seed_mean_difference_mean_ci_and_sign_flip():
+    from torchrl_wamopd.evaluation.statistics import seed_mean_difference
+
+    # 8 scenes x 2 banks; the reference fails everywhere, seed runs succeed on 3/4 and 1/2
+    clusters = [s for s in range(8) for _ in (0, 1)]
+    ref = [0] * 16
+    a = [1, 1, 1, 0] * 4
+    b = [1, 0] * 8
+    r = seed_mean_difference(ref, [a, b], clusters=clusters, num_resamples=2000, seed=3)
+    assert r["difference"] == pytest.approx((12 + 8) / 2 / 16)
+    assert r["mean_other"] == pytest.approx(0.625) and r["units"] == 16
+    assert r["ci_low"] <= r["difference"] <= r["ci_high"]
+    # every scene gains: only the all-plus sign pattern (and its mirror) is as extreme
+    assert r["sign_flip_p"] < 0.02
+    assert seed_mean_difference(ref, [a, b], clusters=clusters, num_resamples=2000, seed=3) == r
+    # no difference anywhere: p = 1 and a zero-width CI at 0
+    same = seed_mean_difference(a, [a, a], clusters=clusters, num_resamples=500)
+    assert (same["difference"], same["ci_low"], same["ci_high"], same["sign_flip_p"]) == (
+        0.0, 0.0, 0.0, 1.0
+    )  # fmt: skip
+    with pytest.raises(ValueError, match=r"others \[1\]"):
+        seed_mean_difference(ref, [a, b[:-1]], clusters=clusters)
+    with pytest.raises(ValueError, match="at least one run"):
+        seed_mean_difference(ref, [], clusters=clusters)

@@ -12,11 +12,14 @@ seed given by the caller:
 * :func:`paired_bootstrap_ci` -- percentile bootstrap of a paired difference in
   success rate, resampling whole clusters (scene seeds) so that the two
   noise-bank runs of one scene are not counted as independent scenes.
+* :func:`seed_mean_difference` -- the mean over training seeds of a paired
+  difference, with a scene-bootstrap CI and a sign-flip test over scenes.
 """
 
 from __future__ import annotations
 
 import math
+import random
 from collections.abc import Sequence
 from fractions import Fraction
 
@@ -29,6 +32,7 @@ __all__ = [
     "discordant_counts",
     "mcnemar_exact",
     "paired_bootstrap_ci",
+    "seed_mean_difference",
 ]
 
 
@@ -250,3 +254,78 @@ def paired_bootstrap_ci(
     alpha = 1.0 - confidence
     lo, hi = np.quantile(stats, [alpha / 2, 1.0 - alpha / 2])
     return float(lo), float(hi)
+
+
+def seed_mean_difference(
+    reference: Sequence,
+    others: Sequence[Sequence],
+    *,
+    clusters: Sequence,
+    num_resamples: int = 10_000,
+    seed: int = 0,
+) -> dict[str, float]:
+    """The mean over training seeds of the paired difference ``others - reference``.
+
+    Per unit, the difference is the mean outcome over ``others`` (one run per training
+    seed) minus the reference's. Its mean gets a percentile bootstrap CI that resamples
+    whole clusters (scene seeds) and a two-sided sign-flip randomisation p over the
+    clusters' sums. Both draw from one ``random.Random(seed)``, bootstrap first, so a
+    given seed repeats every number (the rounds-10-to-20 tables used seed 0).
+
+    Args:
+        reference: per-unit binary outcomes of the reference (e.g. the released student).
+        others: one sequence of per-unit outcomes per training seed, paired with it.
+
+    Keyword Args:
+        clusters: per-unit cluster labels (the scene seed).
+        num_resamples: resamples of the bootstrap and of the sign-flip test each.
+        seed: seed of the generator.
+
+    Returns:
+        ``difference`` (rate units), ``ci_low`` / ``ci_high`` (95 %), ``sign_flip_p``,
+        ``mean_other`` (the seeds' mean success rate) and ``units``.
+
+    Examples:
+        >>> r = seed_mean_difference([0, 0, 1, 1], [[1, 1, 1, 1], [1, 0, 1, 1]],
+        ...                          clusters=[7, 7, 8, 8], num_resamples=200)
+        >>> r["difference"], r["mean_other"]
+        (0.375, 0.875)
+        >>> 0 < r["sign_flip_p"] <= 1 and r["ci_low"] <= r["difference"] <= r["ci_high"]
+        True
+    """
+    ref = _as_bool_list(reference, "reference")
+    runs = [_as_bool_list(o, f"others[{i}]") for i, o in enumerate(others)]
+    if not runs:
+        raise ValueError("seed_mean_difference needs at least one run in others")
+    bad = [i for i, o in enumerate(runs) if len(o) != len(ref)]
+    if bad or len(clusters) != len(ref) or not ref:
+        raise ValueError(
+            f"paired outcomes must have one entry per unit ({len(ref)}): others {bad} and "
+            f"clusters ({len(clusters)}) must match, with at least one unit"
+        )
+    if num_resamples < 1:
+        raise ValueError(f"num_resamples must be >= 1, got {num_resamples}")
+    diffs = [sum(o[i] for o in runs) / len(runs) - ref[i] for i in range(len(ref))]
+    labels = sorted(set(clusters))
+    by_cluster = {c: [d for d, c2 in zip(diffs, clusters, strict=True) if c2 == c] for c in labels}
+    rng = random.Random(seed)
+    boots = []
+    for _ in range(num_resamples):
+        vals = [d for c in (rng.choice(labels) for _ in labels) for d in by_cluster[c]]
+        boots.append(sum(vals) / len(vals))
+    boots.sort()
+    obs = abs(sum(diffs))
+    sums = [sum(by_cluster[c]) for c in labels]
+    hits = sum(
+        abs(sum(x if rng.random() < 0.5 else -x for x in sums)) >= obs - 1e-12
+        for _ in range(num_resamples)
+    )
+    mean = sum(diffs) / len(diffs)
+    return {
+        "difference": mean,
+        "ci_low": boots[max(0, round(0.025 * num_resamples) - 1)],
+        "ci_high": boots[max(0, round(0.975 * num_resamples) - 1)],
+        "sign_flip_p": (hits + 1) / (num_resamples + 1),
+        "mean_other": sum(ref) / len(ref) + mean,
+        "units": len(ref),
+    }

@@ -11,11 +11,11 @@ outcomes (success, macro-steps, first-observation hash) match that run's exactly
 
 import argparse
 import json
-import random
 import re
 from pathlib import Path
 
 from torchrl_wamopd.evaluation import PairedResult
+from torchrl_wamopd.evaluation.statistics import seed_mean_difference
 
 
 def _key(u):
@@ -61,26 +61,16 @@ def main() -> None:
                      "difference_pp": 100 * c["difference"], "won": c["discordant_better"],
                      "lost": c["discordant_worse"], "mcnemar_p": c["mcnemar_p"],
                      "ci_pp": [100 * c["ci_low"], 100 * c["ci_high"]], "gap_recovery": rec})  # fmt: skip
-    diffs = [(u["seed"], sum(u["outcomes"][q]["success"] for q in names) / len(names)
-              - u["outcomes"]["released"]["success"]) for u in units]  # fmt: skip
-    mean = sum(d for _, d in diffs) / n
-    seeds = sorted({s for s, _ in diffs})
-    by_seed = {s: [d for t, d in diffs if t == s] for s in seeds}
-    rng = random.Random(0)
-    boots = sorted(
-        sum(v for s in (rng.choice(seeds) for _ in seeds) for v in by_seed[s])
-        / sum(len(by_seed[s]) for s in seeds)  # equal cluster sizes
-        for _ in range(10_000)
-    )
-    obs = abs(sum(d for _, d in diffs))
-    sums = [sum(by_seed[s]) for s in seeds]
-    hits = sum(abs(sum(x if rng.random() < 0.5 else -x for x in sums)) >= obs - 1e-12
-               for _ in range(10_000))  # fmt: skip
+    mean_diff = seed_mean_difference(
+        res.outcomes("released"), [res.outcomes(q) for q in names],
+        clusters=[u["seed"] for u in units], seed=0,
+    )  # fmt: skip
+    mean = mean_diff["difference"]
     out = {
         "units": n, "teacher": t_succ, "released": r_succ, "teacher_source": teacher_note,
         "rows": rows, "mean_difference_pp": 100 * mean,
-        "mean_ci_pp": [100 * boots[249], 100 * boots[9749]],
-        "mean_sign_flip_p": (hits + 1) / 10_001,
+        "mean_ci_pp": [100 * mean_diff["ci_low"], 100 * mean_diff["ci_high"]],
+        "mean_sign_flip_p": mean_diff["sign_flip_p"],
         "mean_gap_recovery": mean / gap if gap > 0 else None,
     }  # fmt: skip
     Path(a.out).write_text(json.dumps(out, indent=1))

@@ -6,11 +6,11 @@ Usage: python experiments/PullCube-v1/opd_recipes/analyse.py runs/opd/eval160/pa
 from __future__ import annotations
 
 import json
-import random
 import sys
 from pathlib import Path
 
 from torchrl_wamopd.evaluation import PairedResult
+from torchrl_wamopd.evaluation.statistics import seed_mean_difference
 
 
 def main(path: str) -> None:
@@ -27,29 +27,11 @@ def main(path: str) -> None:
         )
     # mean over training seeds: per unit, the seeds' mean success minus the released one
     units = res.to_dict()["units"]
-    diffs = [
-        (u["seed"], sum(u["outcomes"][p]["success"] for p in names) / len(names)
-         - u["outcomes"]["released"]["success"])
-        for u in units
-    ]  # fmt: skip
-    mean = sum(d for _, d in diffs) / len(diffs)
-    seeds = sorted({s for s, _ in diffs})
-    by_seed = {s: [d for t, d in diffs if t == s] for s in seeds}
-    rng = random.Random(0)
-    boots = []
-    for _ in range(10_000):
-        pick = [rng.choice(seeds) for _ in seeds]
-        vals = [d for s in pick for d in by_seed[s]]
-        boots.append(sum(vals) / len(vals))
-    boots.sort()
-    lo, hi = boots[249], boots[9749]
-    # sign-flip randomisation test over scene-seed clusters (two-sided)
-    obs = abs(sum(d for _, d in diffs))
-    sums = [sum(by_seed[s]) for s in seeds]
-    hits = sum(
-        abs(sum(x if rng.random() < 0.5 else -x for x in sums)) >= obs - 1e-12
-        for _ in range(10_000)
-    )
+    m = seed_mean_difference(
+        res.outcomes("released"), [res.outcomes(p) for p in names],
+        clusters=[u["seed"] for u in units], seed=0,
+    )  # fmt: skip
+    mean, lo, hi = m["difference"], m["ci_low"], m["ci_high"]
     released = sum(res.outcomes("released"))
     print(f"units: {n}; released {released}/{n}")
     print("| policy | success | vs released | discordant | exact McNemar p | 95% CI |")
@@ -58,7 +40,7 @@ def main(path: str) -> None:
     print(
         f"| scaled, mean of {len(names)} seeds | "
         f"{100 * (released / n + mean):.1f}% | {100 * mean:+.1f} pp | | "
-        f"{(hits + 1) / 10_001:.3g} (sign-flip over scenes) | [{100 * lo:+.1f}, {100 * hi:+.1f}] |"
+        f"{m['sign_flip_p']:.3g} (sign-flip over scenes) | [{100 * lo:+.1f}, {100 * hi:+.1f}] |"
     )
     out = Path(path).with_name("analysis.json")
     out.write_text(json.dumps({"rows": rows, "mean_diff": mean, "ci": [lo, hi]}, indent=2))
