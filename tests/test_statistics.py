@@ -183,6 +183,12 @@ def test_seed_mean_difference_mean_ci_and_sign_flip():
     assert (same["difference"], same["ci_low"], same["ci_high"], same["sign_flip_p"]) == (
         0.0, 0.0, 0.0, 1.0
     )  # fmt: skip
+    # a reference method with several seeds: its per-unit mean is the reference
+    two = seed_mean_difference([a, b], [ref], clusters=clusters, num_resamples=500)
+    assert two["difference"] == pytest.approx(-r["difference"])
+    assert two["mean_other"] == pytest.approx(0.0)
+    with pytest.raises(ValueError, match="reference runs differ in length"):
+        seed_mean_difference([a, b[:-1]], [ref], clusters=clusters)
     with pytest.raises(ValueError, match=r"others \[1\]"):
         seed_mean_difference(ref, [a, b[:-1]], clusters=clusters)
     with pytest.raises(ValueError, match="at least one run"):

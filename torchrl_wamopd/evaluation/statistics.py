@@ -273,7 +273,9 @@ def seed_mean_difference(
     given seed repeats every number (the rounds-10-to-20 tables used seed 0).
 
     Args:
-        reference: per-unit binary outcomes of the reference (e.g. the released student).
+        reference: per-unit binary outcomes of the reference (e.g. the released student),
+            or one such sequence per training seed of a reference method (averaged per
+            unit, e.g. PPO's seeds beside OPD's).
         others: one sequence of per-unit outcomes per training seed, paired with it.
 
     Keyword Args:
@@ -292,8 +294,17 @@ def seed_mean_difference(
         (0.375, 0.875)
         >>> 0 < r["sign_flip_p"] <= 1 and r["ci_low"] <= r["difference"] <= r["ci_high"]
         True
+        >>> seed_mean_difference([[0, 0, 1, 1], [0, 1, 1, 1]], [[1, 1, 1, 1]],
+        ...                      clusters=[7, 7, 8, 8], num_resamples=200)["difference"]
+        0.375
     """
-    ref = _as_bool_list(reference, "reference")
+    if len(reference) and hasattr(reference[0], "__len__"):  # one run per reference seed
+        ref_runs = [_as_bool_list(r, f"reference[{i}]") for i, r in enumerate(reference)]
+        if len({len(r) for r in ref_runs}) != 1:
+            raise ValueError(f"reference runs differ in length: {[len(r) for r in ref_runs]}")
+        ref = [sum(col) / len(ref_runs) for col in zip(*ref_runs, strict=True)]
+    else:
+        ref = [float(x) for x in _as_bool_list(reference, "reference")]
     runs = [_as_bool_list(o, f"others[{i}]") for i, o in enumerate(others)]
     if not runs:
         raise ValueError("seed_mean_difference needs at least one run in others")

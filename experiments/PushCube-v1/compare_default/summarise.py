@@ -101,7 +101,7 @@ def _plot(opd: list[dict], ppo: list[dict], t: float, r: float, path: Path) -> N
     ax.set_xlabel("env steps (ManiSkill control steps; OPD incl. calibration + screening)")
     ax.set_ylabel("held-out success, 160 units (%)")
     ax.set_title("PushCube-v1: OPD (default recipe) vs PPO from scratch, 3 training seeds each")
-    ax.legend(fontsize=7, loc="center right")
+    ax.legend(fontsize=7, loc="lower left")
     ax.grid(alpha=0.3)
     save_figure(fig, path)
 
@@ -176,6 +176,22 @@ def main() -> None:
         cells = [f"{p['successes']}/{n}" for p in row["points"]]
         lines.append(f"| {row['budget']:,} | " + " | ".join(cells)
                      + f" | {100 * row['success_rate']:.1f} % | {_diff(row['vs_teacher'])} |")  # fmt: skip
+    lines += ["", "## Matched env steps (descriptive)", "",
+              "Each OPD budget beside PPO's first budget with at least as many env steps "
+              "(OPD's mean, screening included); the difference is OPD's seed mean minus "
+              "PPO's, per unit.", "",
+              "| OPD rounds (env steps) | OPD mean | PPO budget | PPO mean | OPD − PPO |",
+              "|---|---|---|---|---|"]  # fmt: skip
+    matched = []
+    for row in opd:
+        q = next((x for x in ppo if x["budget"] >= row["env_steps"]), None)
+        if q is None:
+            continue
+        d = seed_mean_difference([_units(p) for p in q["points"]], [_units(p) for p in row["points"]],
+                                 clusters=_scenes(refs["teacher"]), seed=0)  # fmt: skip
+        matched.append({"opd_budget": row["budget"], "ppo_budget": q["budget"], **d})
+        lines.append(f"| {row['budget'] // 1280} ({row['env_steps']:,.0f}) | {100 * row['success_rate']:.1f} % | "
+                     f"{q['budget']:,} | {100 * q['success_rate']:.1f} % | {_diff(d)} |")  # fmt: skip
     fmt = lambda x: "not reached" if not x["reached"] else f"{x['env_steps']:,}"  # noqa: E731
     lines += [
         "", "## The rule (PROTOCOL.md)", "",
@@ -189,7 +205,7 @@ def main() -> None:
     lines += ["", f"- OPD on training env steps only (no screening roll-outs): {fmt(reach_train)}."]
     out = {"units": n, "teacher": t, "released": r, "opd": opd, "ppo": ppo,
            "reach": {"opd": reach_opd, "ppo": reach_ppo, "opd_train_only": reach_train, "per_seed": per_seed},
-           "ratio": ratio, "verdict": verdict}  # fmt: skip
+           "ratio": ratio, "verdict": verdict, "matched_env_steps": matched}  # fmt: skip
     for row in opd + ppo:
         row["points"] = [{k: v for k, v in p.items() if k != "units"} for p in row["points"]]
     a.out_dir.mkdir(parents=True, exist_ok=True)
