@@ -304,7 +304,7 @@ def add_config_flags(
             if choices is not None:
                 kw["choices"] = list(choices)
             shown = list(default) if isinstance(default, tuple) else default
-            if "default" not in text:
+            if "(default:" not in text:
                 text = f"{text} (default: {shown})".strip()
             parser.add_argument(option, help=text, **kw)
         names[dest] = spec.field
