@@ -233,10 +233,10 @@ def _plan_strips(recorder, model, name, env_fn, seeds, banks, plan_units, max_ma
 def _evaluate_cached(task, models, env_fn, codec, *, seeds, banks, out_dir, max_macro_steps,
                      reference, recorder, plan_policy, plan_units, progress, cache_dir,
                      **parallel) -> PairedResult:  # fmt: skip
-    from torchrl_wamopd.evaluation import policy_fingerprint, write_report
+    from torchrl_wamopd.evaluation import write_report
     from torchrl_wamopd.evaluation.cache import OutcomeCache, cached_paired_evaluate
 
-    cache = OutcomeCache(cache_dir, env_key=f"codec:{policy_fingerprint(codec)}")
+    cache = OutcomeCache.for_codec(cache_dir, codec)
     result = cached_paired_evaluate(
         {name: WAMPolicy(m) for name, m in models.items()},
         env_fn,

@@ -108,7 +108,7 @@ class CompareConfig(JsonConfig):
             outcomes are the same for any number.
         cache_dir: an :class:`~torchrl_wamopd.evaluation.cache.OutcomeCache` folder for
             the teacher's and the released student's outcomes (shared with
-            ``wamopd quickstart --cache`` and with other comparisons, e.g. of other
+            ``wamopd eval --cache`` and with other comparisons, e.g. of other
             training seeds); ``None``: evaluate them in every run.
 
     Examples:
@@ -200,6 +200,19 @@ class CompareConfig(JsonConfig):
                 "at their defaults; drop them or drop opd_recipe"
             )
 
+    def recipe_name(self) -> str | None:
+        """The name of ``opd_recipe``, ``"default"`` resolved for the task (``None`` without).
+
+        Examples:
+            >>> CompareConfig(task="DrawSVG-v1", opd_recipe="default").recipe_name()
+            'shared_iter_k16'
+        """
+        from torchrl_wamopd.trainers.config import default_recipe
+
+        if self.opd_recipe == "default":
+            return default_recipe(self.task)
+        return self.opd_recipe
+
     def recipe(self) -> dict | None:
         """The ``OPDConfig`` fields of ``opd_recipe`` (``None`` without one).
 
@@ -207,12 +220,10 @@ class CompareConfig(JsonConfig):
             >>> CompareConfig(task="PushCube-v1", opd_recipe="default").recipe()["rounds"]
             6
         """
-        from torchrl_wamopd.trainers.config import OPD_RECIPES, default_recipe
+        from torchrl_wamopd.trainers.config import OPD_RECIPES
 
-        if self.opd_recipe is None:
-            return None
-        name = default_recipe(self.task) if self.opd_recipe == "default" else self.opd_recipe
-        return dict(OPD_RECIPES[name])
+        name = self.recipe_name()
+        return None if name is None else dict(OPD_RECIPES[name])
 
     def resolved(self, card: dict) -> CompareConfig:
         """A copy with ``max_macro_steps`` / ``opd_trajectories`` filled in from a release card.

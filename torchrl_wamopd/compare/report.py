@@ -150,15 +150,15 @@ def _horizon_text(record: dict[str, Any]) -> str:
     lr, recipe = res["opd_lr"], ""
     if res.get("opd_recipe"):
         from torchrl_wamopd.compare.config import CompareConfig
-        from torchrl_wamopd.trainers.config import default_recipe
 
-        fields = CompareConfig.from_dict(record["config"]).recipe()
+        given = CompareConfig.from_dict(record["config"])
+        fields = given.recipe()
         lr = fields.get("lr", lr)
         own = ("mode", "rounds", "contexts", "num_trajectories", "lr")  # the comparison's
         shown = ", ".join(f"{k} {v}" for k, v in fields.items() if k not in own)
-        name = f"`{res['opd_recipe']}`"
-        if res["opd_recipe"] == "default":
-            name = f"`{default_recipe(res['task'])}` (the task's default)"
+        name = f"`{given.recipe_name()}`"
+        if given.opd_recipe == "default":
+            name += " (the task's default)"
         recipe = f" Recipe {name}: {shown}; rounds from the budgets."
     return (
         f" Episodes: {t} macro-steps = {t * h} control steps (H = {h}) for every policy. "

@@ -133,7 +133,7 @@ class _Comparison:
         ``cached``: a deterministic reference, read from (and added to) ``cache_dir``'s
         :class:`~torchrl_wamopd.evaluation.cache.OutcomeCache` where one is configured.
         """
-        from torchrl_wamopd.evaluation import paired_evaluate, policy_fingerprint
+        from torchrl_wamopd.evaluation import paired_evaluate
         from torchrl_wamopd.evaluation.cache import OutcomeCache, cached_paired_evaluate
 
         c = self.config
@@ -152,7 +152,7 @@ class _Comparison:
         run_path = self.out / "eval" / f"{key}.json"
         with torch.no_grad():
             if cached and c.cache_dir is not None:
-                cache = OutcomeCache(c.cache_dir, env_key=f"codec:{policy_fingerprint(self.codec)}")
+                cache = OutcomeCache.for_codec(c.cache_dir, self.codec)
                 result = cached_paired_evaluate(
                     {key: policy}, env_fn, cache=cache, cached=[key], run_path=run_path, **settings
                 )

@@ -60,6 +60,21 @@ class OutcomeCache:
         self.env_key = str(env_key)
         self._loaded: dict[tuple[str, str], dict] = {}
 
+    @classmethod
+    def for_codec(cls, root: str | Path, codec) -> OutcomeCache:
+        """The cache of a release's WAM env, keyed by its codec's weights.
+
+        ``wamopd eval --cache``, ``wamopd compare --cache`` and the protocol scripts all
+        open it this way, so they share the teacher's and the released student's
+        outcomes.
+
+        Examples:
+            >>> import tempfile, torch
+            >>> OutcomeCache.for_codec(tempfile.mkdtemp(), torch.nn.Linear(2, 2)).env_key[:6]
+            'codec:'
+        """
+        return cls(root, env_key=f"codec:{policy_fingerprint(codec)}")
+
     def unit_key(self, seed: int, bank: Any, settings: Mapping[str, Any]) -> str:
         """The key of one unit under ``settings`` (missing ones take their defaults)."""
         s = {k: settings.get(k, v) for k, v in _SETTINGS.items()}

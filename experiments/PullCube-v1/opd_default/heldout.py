@@ -55,10 +55,10 @@ def main() -> None:
                 raise SystemExit(f"no run folder {name} under any of --runs {a.runs}")
             models[name] = load_adapted(a.task, found[0] / "selected" / "adapters.safetensors")
     if a.cache:
-        from torchrl_wamopd.evaluation import PairedResult, policy_fingerprint
+        from torchrl_wamopd.evaluation import PairedResult
         from torchrl_wamopd.evaluation.cache import OutcomeCache
 
-        cache = OutcomeCache(a.cache, env_key=f"codec:{policy_fingerprint(rel.codec)}")
+        cache = OutcomeCache.for_codec(a.cache, rel.codec)
         for f in a.seed_cache_from:
             res = PairedResult.from_json(f)
             print(
