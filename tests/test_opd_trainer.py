@@ -384,3 +384,49 @@ def test_label_draws_add_relabelled_copies_with_fresh_student_noise(models, tmp_
     assert _scalars(tmp_path / "run")["collect/labelled_contexts"] == [6.0]
     with pytest.raises(ValueError, match="label_draws = 2 > 1 needs label_noise='shared'"):
         OPDConfig(label_draws=2)
+
+
+def test_ema_policy_collects_and_is_checkpointed_beside_the_raw_adapters(models, tmp_path):
+    """With ema_decay the average is the policy: round 2 is collected by the average of
+    round 1's optimiser steps (not by the raw adapters), the checkpoint's adapters are
+    that average and train_adapters.safetensors the raw weights the optimiser goes on from."""
+    from torchrl_wamopd.modules import WAMPolicy, load_lora_adapters
+    from torchrl_wamopd.trainers.opd_ema import TRAIN_ADAPTERS
+
+    trainer = _trainer(models, tmp_path / "run", mode="iterative", rounds=2, epochs=1,
+                       ema_decay=0.9)  # fmt: skip
+    trainer.train()
+    ema = trainer.ema
+    assert ema.in_model and ema.updates == trainer.stepper.steps == 9  # 3 + 6 (aggregate)
+    policy, raw = lora_state_dict(trainer.student), ema.raw_weights()
+    for k in policy:
+        assert torch.equal(policy[k], ema.shadow[k]), k
+    assert any(not torch.equal(policy[k], raw[k]) for k in policy)
+    it1 = trainer.checkpoint_dir / "iter_001"
+    round2 = trainer.replay_buffer.storage[6:12]
+    keys = (*trainer.student.in_keys, ("noise", "video"), ("noise", "action"))
+    chunks = {}
+    for name in ("adapters.safetensors", TRAIN_ADAPTERS):
+        student = load_lora_adapters(copy.deepcopy(trainer.student), it1 / name)
+        chunks[name] = WAMPolicy(student)(round2.select(*keys).clone())["action_chunk"]
+    torch.testing.assert_close(chunks["adapters.safetensors"], round2["action_chunk"])
+    assert not torch.allclose(chunks[TRAIN_ADAPTERS], round2["action_chunk"])
+    with pytest.raises(ValueError, match="ema_decay must be < 1"):
+        OPDConfig(ema_decay=1.0)
+
+
+@pytest.mark.slow
+def test_resume_with_ema_gives_identical_policy_and_raw_adapters(models, tmp_path):
+    kw = dict(mode="iterative", rounds=2, epochs=1, ema_decay=0.9)
+    full = _trainer(models, tmp_path / "full", **kw)
+    full.train()
+    part = _trainer(models, tmp_path / "part", **kw)
+    part.train(max_iterations=1)
+    resumed = _trainer(models, tmp_path / "part", resume=True, **kw)
+    assert resumed.ema.in_model and resumed.ema.updates == 3
+    resumed.train()
+    for a, b in ((lora_state_dict(full.student), lora_state_dict(resumed.student)),
+                 (full.ema.raw_weights(), resumed.ema.raw_weights())):  # fmt: skip
+        assert a and a.keys() == b.keys()
+        for k in a:
+            assert torch.equal(a[k], b[k]), k

@@ -61,6 +61,7 @@ OPD_FLAGS = (
     Flag("beta0"),
     Flag("label_mode"),
     Flag("label_draws"),
+    Flag("ema_decay"),
     Flag("seed"),
     Flag("logger"),
 )

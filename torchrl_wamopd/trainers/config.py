@@ -182,6 +182,12 @@ class OPDConfig(JsonConfig):
             and the teacher's label solved from the same noise, so the student learns
             its noise-to-chunk map at ``K`` points per history for no extra env step.
             The buffer holds ``K`` times the contexts; an epoch is ``K`` times longer.
+        ema_decay: Polyak averaging of the adapters (``0``: off). With ``d > 0`` the
+            policy (the student that collects, is screened, checkpointed and selected)
+            is an exponential moving average of the optimised adapters with decay
+            ``min(d, (1 + n) / (10 + n))`` after step ``n``
+            (:class:`~torchrl_wamopd.trainers.opd_ema.AdapterEMA`); the optimiser goes
+            on from the raw adapters. No extra env step.
         calibration_trajectories: disjoint student trajectories whose labelled OPD loss
             is the third selection criterion (0 disables it).
         seed: every random choice of the run derives from it.
@@ -236,6 +242,7 @@ class OPDConfig(JsonConfig):
     disagreement_noise: Literal["independent", "shared"] = "independent"
     label_noise: Literal["independent", "shared"] = "independent"
     label_draws: int = 1
+    ema_decay: float = 0.0
     calibration_trajectories: int = 2
     seed: int = 0
     logger: Literal["csv", "tensorboard", "wandb"] = "csv"
@@ -306,6 +313,9 @@ class OPDConfig(JsonConfig):
                 f"{n}.label_draws = {self.label_draws} > 1 needs label_noise='shared' (the "
                 f"extra draws are labelled from their own noise), got {self.label_noise!r}"
             )
+        self.ema_decay = check_float(self.ema_decay, f"{n}.ema_decay", low=0.0, high=1.0)
+        if self.ema_decay >= 1.0:
+            raise ValueError(f"{n}.ema_decay must be < 1 (1 would never move), got 1.0")
         self.seed = check_seed(self.seed, f"{n}.seed")
         check_choice(self.logger, f"{n}.logger", _LOGGERS)
         check_choice(self.collector_backend, f"{n}.collector_backend", ("local", "ray"))
@@ -392,6 +402,11 @@ OPD_RECIPES["shared_iter"] = {**_SCALED_ITER, "label_noise": "shared",
 #: released student's (``shared_iter``: 0.80x) and its success on fresh screening
 #: scenes is within 5 pp of ``shared_iter``'s (experiments/DrawSVG-v1/noise_draws_choice/).
 OPD_RECIPES["shared_iter_k16"] = {**OPD_RECIPES["shared_iter"], "label_draws": 16}
+#: ``long_iter`` whose policy is the Polyak average of the adapters (``ema_decay``
+#: 0.995 with warm-up): the student that collects, is screened and is selected
+#: averages over the optimiser's recent steps, at no extra env step
+#: (experiments/PushCube-v1/ema_choice/, round 22).
+OPD_RECIPES["long_iter_ema"] = {**OPD_RECIPES["long_iter"], "ema_decay": 0.995}
 
 #: The recipe ``wamopd opd`` and ``wamopd quickstart`` run unless ``--recipe`` says
 #: otherwise or :data:`TASK_RECIPES` names one for the task (``OPDConfig()`` itself
@@ -438,10 +453,12 @@ def opd_recipe(name: str, **overrides) -> OPDConfig:
         (3, 'none', 'shared', 'shared')
         >>> opd_recipe("shared_iter_k16").label_draws
         16
+        >>> opd_recipe("long_iter_ema").ema_decay, opd_recipe("long_iter_ema").rounds
+        (0.995, 6)
         >>> opd_recipe("fast")
         Traceback (most recent call last):
         ...
-        ValueError: unknown OPD recipe 'fast'; choose one of ['long_iter', 'paper', 'scaled', 'scaled_action', 'scaled_iter', 'scaled_shared', 'shared_iter', 'shared_iter_k16', 'shared_long']
+        ValueError: unknown OPD recipe 'fast'; choose one of ['long_iter', 'long_iter_ema', 'paper', 'scaled', 'scaled_action', 'scaled_iter', 'scaled_shared', 'shared_iter', 'shared_iter_k16', 'shared_long']
     """
     if name not in OPD_RECIPES:
         raise ValueError(f"unknown OPD recipe {name!r}; choose one of {sorted(OPD_RECIPES)}")

@@ -24,7 +24,7 @@ from pathlib import Path
 from typing import Any
 
 import torch
-from tensordict import TensorDict, TensorDictBase
+from tensordict import TensorDictBase
 from torchrl.collectors import Collector
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 from torchrl.trainers import Trainer
@@ -41,10 +41,12 @@ from torchrl_wamopd.objectives import OPDLoss
 from torchrl_wamopd.trainers.config import OPDConfig, beta_at, extends_rounds
 from torchrl_wamopd.trainers.mixing import BetaMixingPolicy
 from torchrl_wamopd.trainers.opd_checkpoint import CheckpointMixin
+from torchrl_wamopd.trainers.opd_ema import AdapterEMA
 from torchrl_wamopd.trainers.opd_screening import ScreeningMixin
+from torchrl_wamopd.trainers.opd_source import OPDSource, record_extension
 from torchrl_wamopd.trainers.opd_stepper import OPDOptimizationStepper, make_logger, mix_seed
 from torchrl_wamopd.transforms.teacher_labeler import TeacherLabeler
-from torchrl_wamopd.utils.io import atomic_write_json, read_json
+from torchrl_wamopd.utils.io import read_json
 
 __all__ = ["OPDOptimizationStepper", "OPDTrainer", "make_logger"]
 
@@ -63,54 +65,6 @@ _CONTEXT_KEYS = (
     "scene_seed",
     "macro_step",
 )
-
-
-class _OPDSource:
-    """The trainer's data source: one item per outer iteration (epoch or round).
-
-    A fresh item (``batch["fresh"]``) holds newly collected student contexts; a reused
-    one (later epochs of a fixed package) is an empty marker: the data is in the buffer.
-    """
-
-    init_random_frames = 0
-
-    def __init__(self, trainer: OPDTrainer):
-        self._trainer = trainer
-
-    def __iter__(self):
-        t = self._trainer
-        while t.iteration < min(t.config.iterations, t.stop_after):
-            fresh = t.config.mode == "iterative" or len(t.replay_buffer) == 0
-            if fresh:
-                batch = t.collect(t.iteration)
-            else:
-                batch = TensorDict({}, batch_size=[t.config.contexts])
-            batch.set_non_tensor("fresh", fresh)
-            yield batch
-
-    # The Trainer treats its collector as a TorchRL collector; these are all it needs.
-    def shutdown(self, *args, **kwargs) -> None:
-        return None
-
-    def set_seed(self, seed: int, static_seed: bool = False) -> int:
-        return seed
-
-    def update_policy_weights_(self, *args, **kwargs) -> None:
-        return None
-
-    def state_dict(self) -> dict:
-        return {}
-
-    def load_state_dict(self, state_dict: dict) -> None:
-        return None
-
-
-def _record_extension(out_dir: Path, old: int, new: int) -> None:
-    """Append the extension to ``out_dir/extensions.json`` (what ``config.json`` no longer says)."""
-    path = out_dir / "extensions.json"
-    done = read_json(path) if path.exists() else []
-    done.append({"from_rounds": old, "to_rounds": new, "time": time.strftime("%Y-%m-%d %H:%M:%S")})
-    atomic_write_json(path, done)
 
 
 class OPDTrainer(CheckpointMixin, ScreeningMixin, Trainer):
@@ -202,7 +156,7 @@ class OPDTrainer(CheckpointMixin, ScreeningMixin, Trainer):
                         " (only more rounds of an iterative run whose beta schedule does not"
                         " depend on the round count may be added)"
                     )
-                _record_extension(out_dir, stored.rounds, config.rounds)
+                record_extension(out_dir, stored.rounds, config.rounds)
         config.save(cfg_path)
 
         if not has_lora(student):
@@ -255,13 +209,20 @@ class OPDTrainer(CheckpointMixin, ScreeningMixin, Trainer):
         self._cursor = 0
         self._epoch = 0
         logger = logger if logger is not None else make_logger(config.logger, out_dir)
+        #: the adapters' moving average, the policy when ``config.ema_decay > 0``
+        self.ema = (
+            AdapterEMA(lora_parameters(student), decay=config.ema_decay)
+            if config.ema_decay > 0
+            else None
+        )
         stepper = OPDOptimizationStepper(
             params=params,
             grad_interaction_every=config.grad_interaction_every,
             clip_norm=config.grad_clip,
+            ema=self.ema,
         )
         super().__init__(
-            collector=_OPDSource(self),
+            collector=OPDSource(self),
             total_frames=config.iterations * config.contexts,
             frame_skip=1,
             optim_steps_per_batch=None,
@@ -456,6 +417,8 @@ class OPDTrainer(CheckpointMixin, ScreeningMixin, Trainer):
         return batch
 
     def _start_epoch(self, batch: TensorDictBase) -> TensorDictBase:
+        if self.ema is not None:  # the optimiser steps the raw adapters, not the average
+            self.ema.restore()
         n = len(self.replay_buffer)
         g = torch.Generator().manual_seed(
             mix_seed(self.config.seed, 7, self.iteration, self._epoch)

@@ -1,7 +1,8 @@
 """Atomic per-iteration checkpoints of :class:`OPDTrainer` and resuming from them.
 
 Each iteration writes ``checkpoints/iter_XXX/{adapters.safetensors, optimizer.pt,
-rng.pt, state.json}`` plus ``buffer/`` (the contexts added since the previous
+rng.pt, state.json}`` (and ``train_adapters.safetensors``, the raw adapters, when the
+policy is their moving average) plus ``buffer/`` (the contexts added since the previous
 checkpoint; ``state.json`` lists the parts that make the whole buffer), built in a
 temporary folder and renamed into place; then ``checkpoints/latest.json`` names it.
 A crash at any point leaves the previous checkpoint whole and in use. Nothing is
@@ -20,6 +21,7 @@ from tensordict import TensorDict, TensorDictBase
 
 from torchrl_wamopd.modules import load_lora_adapters, save_lora_adapters
 from torchrl_wamopd.trainers.config import OPDConfig, extends_rounds
+from torchrl_wamopd.trainers.opd_ema import TRAIN_ADAPTERS
 from torchrl_wamopd.utils.io import atomic_dir, atomic_write_json, read_json
 
 __all__ = ["CheckpointMixin"]
@@ -46,7 +48,9 @@ class CheckpointMixin:
         """
         d = self.checkpoint_dir / f"iter_{self.iteration:03d}"
         with atomic_dir(d) as tmp:
-            save_lora_adapters(self.student, tmp / "adapters.safetensors")
+            save_lora_adapters(self.student, tmp / "adapters.safetensors")  # the policy
+            if self.ema is not None:  # and the raw adapters the optimiser goes on from
+                self.ema.save_raw(tmp / TRAIN_ADAPTERS)
             torch.save(self.optimizer.state_dict(), tmp / "optimizer.pt")
             torch.save({"torch": torch.get_rng_state()}, tmp / "rng.pt")
             # Buffer and calibration set as memory-mapped TensorDicts (JSON + raw arrays, no
@@ -69,6 +73,7 @@ class CheckpointMixin:
                 "screen_env_steps": int(self.screen_env_steps),
                 "epoch_counter": self._epoch,
                 "stepper": self.stepper.state_dict(),
+                "ema_updates": None if self.ema is None else self.ema.updates,
                 "history": self.history,
                 "buffer_size": n,
                 "buffer_parts": parts,
@@ -120,7 +125,8 @@ class CheckpointMixin:
             and not extends_rounds(OPDConfig.from_dict(stored), self.config)
         ):
             raise ValueError(f"checkpoint {d} was written by another config")
-        for f in ("adapters.safetensors", "optimizer.pt", "rng.pt"):
+        needed = ("adapters.safetensors", "optimizer.pt", "rng.pt")
+        for f in needed + ((TRAIN_ADAPTERS,) if self.ema is not None else ()):
             if not (d / f).is_file():
                 raise ValueError(f"checkpoint {d} lacks {f}")
         parts = state.get("buffer_parts")
@@ -179,6 +185,8 @@ class CheckpointMixin:
 
     def _load_checkpoint(self, d: Path, state: dict, data, calibration) -> None:
         load_lora_adapters(self.student, d / "adapters.safetensors")
+        if self.ema is not None:  # the file above is the average; the raw adapters are here
+            self.ema.load(d / TRAIN_ADAPTERS, updates=int(state.get("ema_updates") or 0))
         self.optimizer.load_state_dict(torch.load(d / "optimizer.pt", weights_only=True))
         torch.set_rng_state(torch.load(d / "rng.pt", weights_only=True)["torch"])
         # Stored contexts carry their labels: the labeller passes them through unchanged.

@@ -141,6 +141,8 @@ class ScreeningMixin:
         self._log_scalars({f"before/{k}": v for k, v in screen.items() if v is not None}, step=0)
 
     def _end_iteration(self) -> None:
+        if self.ema is not None:  # the average is the policy: screened, saved, next to act
+            self.ema.to_model()
         self.iteration += 1
         screen = self.screen()
         entry = {

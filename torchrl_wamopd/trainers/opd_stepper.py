@@ -55,6 +55,8 @@ class OPDOptimizationStepper(OptimizationStepper):
         grad_interaction_every: compute the video/action gradient cosine every N steps
             (0 disables it).
         clip_norm: gradient-norm clipping (``None``: no clipping).
+        ema: an :class:`~torchrl_wamopd.trainers.opd_ema.AdapterEMA` updated after
+            every step (``None``: no averaging).
 
     A step whose loss or gradient norm is NaN / inf updates nothing; it is counted in
     ``skipped`` and logged as ``train/skipped_nonfinite``.
@@ -66,10 +68,12 @@ class OPDOptimizationStepper(OptimizationStepper):
         params: list[torch.nn.Parameter],
         grad_interaction_every: int = 10,
         clip_norm: float | None = 1.0,
+        ema=None,
     ):
         self.params = list(params)
         self.grad_interaction_every = int(grad_interaction_every)
         self.clip_norm = clip_norm
+        self.ema = ema
         self.steps = 0
         self.skipped = 0  # steps skipped for a non-finite loss or gradient
 
@@ -96,6 +100,8 @@ class OPDOptimizationStepper(OptimizationStepper):
             self.skipped += 1
             metrics["skipped_nonfinite"] = torch.as_tensor(float(self.skipped))
         trainer.optimizer.zero_grad(set_to_none=True)
+        if self.ema is not None:
+            self.ema.update()
         self.steps += 1
         out = losses.detach().clone()
         out.set("loss_total", total.detach())
