@@ -264,6 +264,14 @@ def test_disagreement_is_logged_before_and_after_and_selects(models, tmp_path):
     logs = _scalars(tmp_path / "run")
     assert len(logs["before/action_disagreement"]) == 1
     assert len(logs["screen/action_disagreement"]) == 2
+    # screening only reads: the same run without it trains the very same adapters, so a
+    # screening-free run's env steps are the collection's alone
+    bare = _trainer(models, tmp_path / "bare", num_trajectories=1, contexts=2, epochs=2)
+    bare.train()
+    a, b = lora_state_dict(trainer.student), lora_state_dict(bare.student)
+    assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
+    assert bare.env_steps == trainer.env_steps and bare.screen_env_steps == 0
+    assert trainer.screen_env_steps > 0
 
 
 def test_shared_disagreement_noise_screens_with_the_students_own_noise(models, tmp_path):

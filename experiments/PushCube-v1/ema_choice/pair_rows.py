@@ -1,0 +1,73 @@
+"""PROTOCOL.md's descriptive comparisons from the held-out run's paired.json.
+
+Usage: .venv/bin/python experiments/PushCube-v1/ema_choice/pair_rows.py \
+           runs/opd_push_ema/heldout/paired.json [--round16 docs/results/pushcube_recipe_choice/paired.json]
+
+Prints (and writes ema_vs_long_iter.{md,json} next to this file): each seed's
+long_iter_ema against long_iter's checkpoint of the same seed, the mean of three against
+the mean of three and against the teacher, and whether long_iter's per-unit outcomes
+equal round 16's.
+"""
+
+import argparse
+import json
+from pathlib import Path
+
+from torchrl_wamopd.evaluation import PairedResult
+from torchrl_wamopd.evaluation.statistics import seed_mean_difference
+
+HERE = Path(__file__).parent
+SEEDS = (0, 1, 2)
+
+
+def _pp(x):
+    return f"{100 * x:+.1f} pp"
+
+
+def main() -> None:
+    p = argparse.ArgumentParser()
+    p.add_argument("paired")
+    p.add_argument("--round16", default="docs/results/pushcube_recipe_choice/paired.json")
+    a = p.parse_args()
+    res = PairedResult.from_json(a.paired)
+    units = res.to_dict()["units"]
+    n, clusters = len(units), [u["seed"] for u in units]
+    lines, out = [], {"units": n, "seeds": {}}
+    old = {(u["seed"], str(u["bank"])): u["outcomes"] for u in json.load(open(a.round16))["units"]}
+    keys = ("success", "macro_steps", "first_obs_sha256")
+    for name in ("teacher", "released", *(f"long_iter_s{s}" for s in SEEDS)):
+        same = all(
+            all(u["outcomes"][name][k] == old[(u["seed"], str(u["bank"]))][name][k] for k in keys)
+            for u in units
+        )
+        out[f"{name}_equals_round16"] = same
+        lines.append(f"{name}: {sum(res.outcomes(name))}/{n}; per unit equal to round 16's: {same}")
+    for s in SEEDS:
+        c = res.compare(f"long_iter_ema_s{s}", reference=f"long_iter_s{s}")
+        out["seeds"][s] = {k: c[k] for k in ("difference", "discordant_better", "discordant_worse",
+                                             "mcnemar_p", "ci_low", "ci_high")}  # fmt: skip
+        lines.append(
+            f"seed {s}: long_iter {sum(res.outcomes(f'long_iter_s{s}'))}/{n}, long_iter_ema "
+            f"{sum(res.outcomes(f'long_iter_ema_s{s}'))}/{n}, {_pp(c['difference'])}, won/lost "
+            f"{c['discordant_better']}/{c['discordant_worse']}, exact McNemar p={c['mcnemar_p']:.3g}, "
+            f"95 % CI [{100 * c['ci_low']:+.1f}, {100 * c['ci_high']:+.1f}] pp"
+        )
+    ema = [res.outcomes(f"long_iter_ema_s{s}") for s in SEEDS]
+    for ref in ("long_iter", "teacher"):
+        refs = [res.outcomes(f"long_iter_s{s}") for s in SEEDS] if ref == "long_iter" else (
+            res.outcomes("teacher"))  # fmt: skip
+        m = seed_mean_difference(refs, ema, clusters=clusters, seed=0)
+        out[f"mean_vs_{ref}"] = m
+        lines.append(
+            f"mean of 3 seeds vs {ref}{' (mean of 3 seeds)' if ref == 'long_iter' else ''}: "
+            f"long_iter_ema {100 * m['mean_other']:.1f} %, {_pp(m['difference'])}, sign-flip "
+            f"p={m['sign_flip_p']:.3g}, 95 % CI [{100 * m['ci_low']:+.1f}, {100 * m['ci_high']:+.1f}] pp"
+        )
+    text = "\n".join(lines)
+    print(text)
+    (HERE / "ema_vs_long_iter.md").write_text(text + "\n")
+    (HERE / "ema_vs_long_iter.json").write_text(json.dumps(out, indent=1) + "\n")
+
+
+if __name__ == "__main__":
+    main()
