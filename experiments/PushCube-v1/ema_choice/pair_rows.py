@@ -2,9 +2,11 @@
 
 Usage: .venv/bin/python experiments/PushCube-v1/ema_choice/pair_rows.py \
            runs/opd_push_ema/heldout/paired.json [--round16 docs/results/pushcube_recipe_choice/paired.json]
+           [--challenger long_iter_ema --out-dir DIR]
 
-Prints (and writes ema_vs_long_iter.{md,json} next to this file): each seed's
-long_iter_ema against long_iter's checkpoint of the same seed, the mean of three against
+Prints (and writes CHALLENGER_vs_long_iter.{md,json} in --out-dir, default this folder;
+ema_vs_long_iter.* for long_iter_ema): each seed's challenger against long_iter's
+checkpoint of the same seed, the mean of three against
 the mean of three and against the teacher, and whether long_iter's per-unit outcomes
 equal round 16's.
 """
@@ -28,7 +30,10 @@ def main() -> None:
     p = argparse.ArgumentParser()
     p.add_argument("paired")
     p.add_argument("--round16", default="docs/results/pushcube_recipe_choice/paired.json")
+    p.add_argument("--challenger", default="long_iter_ema")
+    p.add_argument("--out-dir", default=str(HERE))
     a = p.parse_args()
+    ch = a.challenger
     res = PairedResult.from_json(a.paired)
     units = res.to_dict()["units"]
     n, clusters = len(units), [u["seed"] for u in units]
@@ -43,16 +48,16 @@ def main() -> None:
         out[f"{name}_equals_round16"] = same
         lines.append(f"{name}: {sum(res.outcomes(name))}/{n}; per unit equal to round 16's: {same}")
     for s in SEEDS:
-        c = res.compare(f"long_iter_ema_s{s}", reference=f"long_iter_s{s}")
+        c = res.compare(f"{ch}_s{s}", reference=f"long_iter_s{s}")
         out["seeds"][s] = {k: c[k] for k in ("difference", "discordant_better", "discordant_worse",
                                              "mcnemar_p", "ci_low", "ci_high")}  # fmt: skip
         lines.append(
-            f"seed {s}: long_iter {sum(res.outcomes(f'long_iter_s{s}'))}/{n}, long_iter_ema "
-            f"{sum(res.outcomes(f'long_iter_ema_s{s}'))}/{n}, {_pp(c['difference'])}, won/lost "
+            f"seed {s}: long_iter {sum(res.outcomes(f'long_iter_s{s}'))}/{n}, {ch} "
+            f"{sum(res.outcomes(f'{ch}_s{s}'))}/{n}, {_pp(c['difference'])}, won/lost "
             f"{c['discordant_better']}/{c['discordant_worse']}, exact McNemar p={c['mcnemar_p']:.3g}, "
             f"95 % CI [{100 * c['ci_low']:+.1f}, {100 * c['ci_high']:+.1f}] pp"
         )
-    ema = [res.outcomes(f"long_iter_ema_s{s}") for s in SEEDS]
+    ema = [res.outcomes(f"{ch}_s{s}") for s in SEEDS]
     for ref in ("long_iter", "teacher"):
         refs = [res.outcomes(f"long_iter_s{s}") for s in SEEDS] if ref == "long_iter" else (
             res.outcomes("teacher"))  # fmt: skip
@@ -60,13 +65,14 @@ def main() -> None:
         out[f"mean_vs_{ref}"] = m
         lines.append(
             f"mean of 3 seeds vs {ref}{' (mean of 3 seeds)' if ref == 'long_iter' else ''}: "
-            f"long_iter_ema {100 * m['mean_other']:.1f} %, {_pp(m['difference'])}, sign-flip "
+            f"{ch} {100 * m['mean_other']:.1f} %, {_pp(m['difference'])}, sign-flip "
             f"p={m['sign_flip_p']:.3g}, 95 % CI [{100 * m['ci_low']:+.1f}, {100 * m['ci_high']:+.1f}] pp"
         )
     text = "\n".join(lines)
     print(text)
-    (HERE / "ema_vs_long_iter.md").write_text(text + "\n")
-    (HERE / "ema_vs_long_iter.json").write_text(json.dumps(out, indent=1) + "\n")
+    stem = "ema" if ch == "long_iter_ema" else ch
+    (Path(a.out_dir) / f"{stem}_vs_long_iter.md").write_text(text + "\n")
+    (Path(a.out_dir) / f"{stem}_vs_long_iter.json").write_text(json.dumps(out, indent=1) + "\n")
 
 
 if __name__ == "__main__":

@@ -1,0 +1,19 @@
+#!/bin/bash
+# PROTOCOL.md. Usage: run.sh link | train RECIPE | choose | heldout | pairs
+# CORE picks the core (default 1); SEEDS the training seeds. Outputs under runs/opd_push_epochs/.
+set -euo pipefail
+cd "$(dirname "$0")/../../.."
+source experiments/opd_lib.sh
+D=experiments/PushCube-v1/epochs_choice
+O=runs/opd_push_epochs; mkdir -p "$O"
+case "$1" in
+# the incumbent's runs are ../ema_choice's (this host, this round)
+link) for s in 0 1 2; do ln -sfn ../opd_push_ema/long_iter_s$s $O/long_iter_s$s; done ;;
+train) train_seeds $D $O "$2" ;;
+choose) .venv/bin/python $P/choose.py --rule success --incumbent long_iter --margin 0.05 \
+          --runs $O --candidates long_iter long_iter_e6 --out-dir $D ;;
+# both recipes' selected checkpoints beside the cached teacher / released, 160 units
+heldout) heldout_tables PushCube-v1 $O $D long_iter_e6 long_iter ;;
+pairs) .venv/bin/python experiments/PushCube-v1/ema_choice/pair_rows.py $O/heldout/paired.json \
+         --challenger long_iter_e6 --out-dir $D ;;
+esac
