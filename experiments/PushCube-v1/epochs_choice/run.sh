@@ -1,5 +1,5 @@
 #!/bin/bash
-# PROTOCOL.md. Usage: run.sh link | train RECIPE | choose | heldout | pairs
+# PROTOCOL.md. Usage: run.sh link | train RECIPE | choose | heldout | pairs | extend | heldout8
 # CORE picks the core (default 1); SEEDS the training seeds. Outputs under runs/opd_push_epochs/.
 set -euo pipefail
 cd "$(dirname "$0")/../../.."
@@ -16,4 +16,14 @@ choose) .venv/bin/python $P/choose.py --rule success --incumbent long_iter --mar
 heldout) heldout_tables PushCube-v1 $O $D long_iter_e6 long_iter ;;
 pairs) .venv/bin/python experiments/PushCube-v1/ema_choice/pair_rows.py $O/heldout/paired.json \
          --challenger long_iter_e6 --out-dir $D ;;
+# amendment 1: copy each finished 6-round run and resume it with 8 rounds (SEEDS, CORE)
+extend) for s in ${SEEDS:-0 1 2}; do
+    src=$O/long_iter_e6_s$s dst=$O/long_iter_e6r8_s$s
+    [ -f "$dst/.done" ] && continue
+    rm -rf "$dst"; cp -r "$src" "$dst"; rm -f "$dst/.done"
+    start=$(date +%s)
+    run wamopd opd --config $D/long_iter_e6r8_s$s.json --out "$dst" --resume > "$dst.log" 2>&1
+    echo "long_iter_e6r8_s$s $(( $(date +%s) - start )) s" >> $O/driver.log; touch "$dst/.done"
+  done ;;
+heldout8) heldout_tables PushCube-v1 $O $D long_iter_e6r8 ;;
 esac
