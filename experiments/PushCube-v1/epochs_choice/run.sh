@@ -25,5 +25,9 @@ extend) for s in ${SEEDS:-0 1 2}; do
     run wamopd opd --config $D/long_iter_e6r8_s$s.json --out "$dst" --resume > "$dst.log" 2>&1
     echo "long_iter_e6r8_s$s $(( $(date +%s) - start )) s" >> $O/driver.log; touch "$dst/.done"
   done ;;
-heldout8) heldout_tables PushCube-v1 $O $D long_iter_e6r8 ;;
+# (its own runs folder: $O/heldout/ holds the 6-round evaluation, which paired_evaluate
+# refuses to overwrite with another config)
+heldout8) O8=runs/opd_push_e6r8; mkdir -p $O8
+  for s in 0 1 2; do ln -sfn ../opd_push_epochs/long_iter_e6r8_s$s $O8/long_iter_e6r8_s$s; done
+  heldout_tables PushCube-v1 $O8 $D long_iter_e6r8 ;;
 esac
