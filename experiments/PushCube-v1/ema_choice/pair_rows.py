@@ -8,7 +8,7 @@ Prints (and writes CHALLENGER_vs_long_iter.{md,json} in --out-dir, default this 
 ema_vs_long_iter.* for long_iter_ema): each seed's challenger against long_iter's
 checkpoint of the same seed, the mean of three against
 the mean of three and against the teacher, and whether long_iter's per-unit outcomes
-equal round 16's.
+equal round 16's. A file without long_iter's rows gets the teacher comparison only.
 """
 
 import argparse
@@ -40,14 +40,16 @@ def main() -> None:
     lines, out = [], {"units": n, "seeds": {}}
     old = {(u["seed"], str(u["bank"])): u["outcomes"] for u in json.load(open(a.round16))["units"]}
     keys = ("success", "macro_steps", "first_obs_sha256")
-    for name in ("teacher", "released", *(f"long_iter_s{s}" for s in SEEDS)):
+    incumbent = [f"long_iter_s{s}" for s in SEEDS]
+    paired_with_incumbent = all(q in res.policies for q in incumbent)  # else: vs teacher only
+    for name in ("teacher", "released", *(incumbent if paired_with_incumbent else ())):
         same = all(
             all(u["outcomes"][name][k] == old[(u["seed"], str(u["bank"]))][name][k] for k in keys)
             for u in units
         )
         out[f"{name}_equals_round16"] = same
         lines.append(f"{name}: {sum(res.outcomes(name))}/{n}; per unit equal to round 16's: {same}")
-    for s in SEEDS:
+    for s in SEEDS if paired_with_incumbent else ():
         c = res.compare(f"{ch}_s{s}", reference=f"long_iter_s{s}")
         out["seeds"][s] = {k: c[k] for k in ("difference", "discordant_better", "discordant_worse",
                                              "mcnemar_p", "ci_low", "ci_high")}  # fmt: skip
@@ -58,7 +60,7 @@ def main() -> None:
             f"95 % CI [{100 * c['ci_low']:+.1f}, {100 * c['ci_high']:+.1f}] pp"
         )
     ema = [res.outcomes(f"{ch}_s{s}") for s in SEEDS]
-    for ref in ("long_iter", "teacher"):
+    for ref in ("long_iter", "teacher") if paired_with_incumbent else ("teacher",):
         refs = [res.outcomes(f"long_iter_s{s}") for s in SEEDS] if ref == "long_iter" else (
             res.outcomes("teacher"))  # fmt: skip
         m = seed_mean_difference(refs, ema, clusters=clusters, seed=0)
