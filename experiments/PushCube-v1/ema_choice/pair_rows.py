@@ -8,7 +8,8 @@ Prints (and writes CHALLENGER_vs_long_iter.{md,json} in --out-dir, default this 
 ema_vs_long_iter.* for long_iter_ema): each seed's challenger against long_iter's
 checkpoint of the same seed, the mean of three against
 the mean of three and against the teacher, and whether long_iter's per-unit outcomes
-equal round 16's. A file without long_iter's rows gets the teacher comparison only.
+equal round 16's. A file without long_iter's rows gets the teacher comparison only
+(CHALLENGER_vs_teacher.*).
 """
 
 import argparse
@@ -73,8 +74,9 @@ def main() -> None:
     text = "\n".join(lines)
     print(text)
     stem = "ema" if ch == "long_iter_ema" else ch
-    (Path(a.out_dir) / f"{stem}_vs_long_iter.md").write_text(text + "\n")
-    (Path(a.out_dir) / f"{stem}_vs_long_iter.json").write_text(json.dumps(out, indent=1) + "\n")
+    stem += "_vs_long_iter" if paired_with_incumbent else "_vs_teacher"
+    (Path(a.out_dir) / f"{stem}.md").write_text(text + "\n")
+    (Path(a.out_dir) / f"{stem}.json").write_text(json.dumps(out, indent=1) + "\n")
 
 
 if __name__ == "__main__":

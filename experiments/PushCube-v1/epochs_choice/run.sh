@@ -29,5 +29,7 @@ extend) for s in ${SEEDS:-0 1 2}; do
 # refuses to overwrite with another config)
 heldout8) O8=runs/opd_push_e6r8; mkdir -p $O8
   for s in 0 1 2; do ln -sfn ../opd_push_epochs/long_iter_e6r8_s$s $O8/long_iter_e6r8_s$s; done
-  heldout_tables PushCube-v1 $O8 $D long_iter_e6r8 ;;
+  heldout_tables PushCube-v1 $O8 $D long_iter_e6r8
+  .venv/bin/python experiments/PushCube-v1/ema_choice/pair_rows.py $O8/heldout/paired.json \
+    --challenger long_iter_e6r8 --out-dir $D ;;
 esac
