@@ -33,7 +33,9 @@ def main() -> None:
     p.add_argument("--round16", default="docs/results/pushcube_recipe_choice/paired.json")
     p.add_argument("--challenger", default="long_iter_ema")
     p.add_argument("--out-dir", default=str(HERE))
+    p.add_argument("--seeds", type=int, nargs="+", default=list(SEEDS), help="training seeds")
     a = p.parse_args()
+    seeds = tuple(a.seeds)
     ch = a.challenger
     res = PairedResult.from_json(a.paired)
     units = res.to_dict()["units"]
@@ -41,7 +43,7 @@ def main() -> None:
     lines, out = [], {"units": n, "seeds": {}}
     old = {(u["seed"], str(u["bank"])): u["outcomes"] for u in json.load(open(a.round16))["units"]}
     keys = ("success", "macro_steps", "first_obs_sha256")
-    incumbent = [f"long_iter_s{s}" for s in SEEDS]
+    incumbent = [f"long_iter_s{s}" for s in seeds]
     paired_with_incumbent = all(q in res.policies for q in incumbent)  # else: vs teacher only
     for name in ("teacher", "released", *(incumbent if paired_with_incumbent else ())):
         same = all(
@@ -50,7 +52,7 @@ def main() -> None:
         )
         out[f"{name}_equals_round16"] = same
         lines.append(f"{name}: {sum(res.outcomes(name))}/{n}; per unit equal to round 16's: {same}")
-    for s in SEEDS if paired_with_incumbent else ():
+    for s in seeds if paired_with_incumbent else ():
         c = res.compare(f"{ch}_s{s}", reference=f"long_iter_s{s}")
         out["seeds"][s] = {k: c[k] for k in ("difference", "discordant_better", "discordant_worse",
                                              "mcnemar_p", "ci_low", "ci_high")}  # fmt: skip
@@ -60,14 +62,14 @@ def main() -> None:
             f"{c['discordant_better']}/{c['discordant_worse']}, exact McNemar p={c['mcnemar_p']:.3g}, "
             f"95 % CI [{100 * c['ci_low']:+.1f}, {100 * c['ci_high']:+.1f}] pp"
         )
-    ema = [res.outcomes(f"{ch}_s{s}") for s in SEEDS]
+    ema = [res.outcomes(f"{ch}_s{s}") for s in seeds]
     for ref in ("long_iter", "teacher") if paired_with_incumbent else ("teacher",):
-        refs = [res.outcomes(f"long_iter_s{s}") for s in SEEDS] if ref == "long_iter" else (
+        refs = [res.outcomes(f"long_iter_s{s}") for s in seeds] if ref == "long_iter" else (
             res.outcomes("teacher"))  # fmt: skip
         m = seed_mean_difference(refs, ema, clusters=clusters, seed=0)
         out[f"mean_vs_{ref}"] = m
         lines.append(
-            f"mean of 3 seeds vs {ref}{' (mean of 3 seeds)' if ref == 'long_iter' else ''}: "
+            f"mean of {len(seeds)} seeds vs {ref}{f' (mean of {len(seeds)} seeds)' if ref == 'long_iter' else ''}: "
             f"{ch} {100 * m['mean_other']:.1f} %, {_pp(m['difference'])}, sign-flip "
             f"p={m['sign_flip_p']:.3g}, 95 % CI [{100 * m['ci_low']:+.1f}, {100 * m['ci_high']:+.1f}] pp"
         )
