@@ -14,5 +14,6 @@ heldout) .venv/bin/python $P/heldout.py --task PushCube-v1 --recipe long_iter_e6
            --train-seeds 3 4 5 --runs $O --seeds 80 --out $O/heldout --workers 2 \
            --cache runs/outcome_cache
          .venv/bin/python experiments/PushCube-v1/ema_choice/pair_rows.py $O/heldout/paired.json \
-           --challenger long_iter_e6r8 --seeds 3 4 5 --out-dir $D ;;
+           --challenger long_iter_e6r8 --seeds 3 4 5 --out-dir $D
+         .venv/bin/python $D/six_seeds.py runs/opd_push_e6r8/heldout/paired.json $O/heldout/paired.json ;;
 esac
