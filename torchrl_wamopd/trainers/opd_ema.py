@@ -103,11 +103,12 @@ class AdapterEMA:
         return {n: t.contiguous().clone() for n, t in src.items()}
 
     def save_raw(self, path: str | Path) -> Path:
-        """Write the raw weights to a safetensors file (the average is the model's file)."""
+        """Write the raw weights to a safetensors file (the average is the model's file;
+        the update count is the caller's to keep, e.g. in a checkpoint's ``state.json``)."""
         from safetensors.torch import save_file
 
         path = Path(path)
-        save_file(self.raw_weights(), str(path), metadata={"ema_updates": str(self.updates)})
+        save_file(self.raw_weights(), str(path))
         return path
 
     @torch.no_grad()

@@ -62,11 +62,11 @@ def main() -> None:
             f"{c['discordant_better']}/{c['discordant_worse']}, exact McNemar p={c['mcnemar_p']:.3g}, "
             f"95 % CI [{100 * c['ci_low']:+.1f}, {100 * c['ci_high']:+.1f}] pp"
         )
-    ema = [res.outcomes(f"{ch}_s{s}") for s in seeds]
+    challenger = [res.outcomes(f"{ch}_s{s}") for s in seeds]
     for ref in ("long_iter", "teacher") if paired_with_incumbent else ("teacher",):
         refs = [res.outcomes(f"long_iter_s{s}") for s in seeds] if ref == "long_iter" else (
             res.outcomes("teacher"))  # fmt: skip
-        m = seed_mean_difference(refs, ema, clusters=clusters, seed=0)
+        m = seed_mean_difference(refs, challenger, clusters=clusters, seed=0)
         out[f"mean_vs_{ref}"] = m
         lines.append(
             f"mean of {len(seeds)} seeds vs {ref}{f' (mean of {len(seeds)} seeds)' if ref == 'long_iter' else ''}: "
