@@ -134,6 +134,39 @@ def test_policy_writes_action_and_uses_locked_noise():
     assert torch.equal(policy(td2)["action"], out["action"])
 
 
+@pytest.mark.parametrize("sampler", ["euler", "consistency"])
+def test_policy_noise_scale_is_the_model_on_scaled_noise(sampler):
+    from torchrl_wamopd.evaluation import policy_fingerprint
+
+    model = WorldActionModel(CFG, sampler=sampler, video_steps=3, action_steps=3)
+    bank = LockedNoiseBank("PickCube-v1", 0)
+    noise = bank.batch(seeds=[0, 1], chunk_index=0, shapes=model.noise_shapes)
+    half = WAMPolicy(model, noise_scale=0.5)
+    out = half(make_td().update(noise.clone()))
+    # the td holds the noise consumed, and replaying it through the plain policy is exact
+    for key in model.noise_shapes:
+        assert torch.equal(out[key], noise[key] * 0.5)
+    plain = WAMPolicy(model)(make_td().update({k: noise[k] * 0.5 for k in model.noise_shapes}))
+    assert torch.equal(out["action"], plain["action"])
+    assert not torch.equal(
+        out["action"], WAMPolicy(model)(make_td().update(noise.clone()))["action"]
+    )
+    # scale 0 is deterministic: any noise (or none) gives one chunk
+    cold = WAMPolicy(model, noise_scale=0.0)
+    a = cold(make_td().update(noise.clone()))["action"]
+    b = cold(make_td())["action"]
+    assert torch.equal(a, b)
+    # fingerprints: the scale is named, the default keeps the weights' fingerprint
+    assert policy_fingerprint(WAMPolicy(model, noise_scale=1.0)) == policy_fingerprint(
+        WAMPolicy(model)
+    )
+    prints = {policy_fingerprint(WAMPolicy(model, noise_scale=s)) for s in (1.0, 0.5, 0.0)}
+    assert len(prints) == 3
+    for bad in (-0.1, float("nan"), float("inf"), True, "1"):
+        with pytest.raises(ValueError, match="noise_scale"):
+            WAMPolicy(model, noise_scale=bad)
+
+
 def test_checkpoint_roundtrip_and_errors(tmp_path):
     model = WorldActionModel(CFG, sampler="consistency")
     model.set_normalization(action_mean=torch.arange(3.0), proprio_std=torch.full((5,), 2.0))

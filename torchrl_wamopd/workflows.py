@@ -125,7 +125,7 @@ def gap_recovery(teacher: float, student: float, opd: float) -> float | None:
 
 def evaluate_models(
     task: str,
-    models: dict[str, WorldActionModel],
+    models: dict[str, WorldActionModel | WAMPolicy],
     codec: FrameAutoencoder,
     *,
     seeds,
@@ -150,6 +150,9 @@ def evaluate_models(
     ``plan_policy`` names the model whose decoded plans are drawn next to the
     ``teacher``'s plan for the same history and the real next frame.
 
+    A ``models`` entry may also be a :class:`~torchrl_wamopd.modules.WAMPolicy` (e.g.
+    one with a ``noise_scale``), used as given; a model is wrapped in a default one.
+
     ``workers > 1`` shards the units over that many worker processes
     (``paired_evaluate(backend="process")``; the per-unit outcomes are those of one
     process). The plan strips then come from a short serial roll-out of
@@ -158,6 +161,8 @@ def evaluate_models(
     """
     if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
         raise ValueError(f"workers must be an int >= 1, got {workers!r}")
+    policies = {n: m if isinstance(m, WAMPolicy) else WAMPolicy(m) for n, m in models.items()}
+    models = {n: p.model for n, p in policies.items()}
     cfg = next(iter(models.values())).config
 
     def env_fn():
@@ -187,13 +192,13 @@ def evaluate_models(
     parallel = {"backend": "process", "num_workers": workers} if workers > 1 else {}
     with torch.no_grad():
         if cache_dir is not None:
-            return _evaluate_cached(task, models, env_fn, codec, seeds=seeds, banks=banks,
+            return _evaluate_cached(task, policies, env_fn, codec, seeds=seeds, banks=banks,
                                     out_dir=out_dir, max_macro_steps=max_macro_steps,
                                     reference=reference, recorder=recorder,
                                     plan_policy=plan_policy, plan_units=plan_units,
                                     progress=progress, cache_dir=cache_dir, **parallel)  # fmt: skip
         result = evaluate_and_report(
-            {name: WAMPolicy(m) for name, m in models.items()},
+            policies,
             env_fn,
             seeds=list(seeds),
             noise_banks=list(banks),
@@ -206,18 +211,18 @@ def evaluate_models(
             **parallel,
         )
         if parallel and recorder is not None:
-            _plan_strips(recorder, models[plan_policy], plan_policy, env_fn, seeds, banks,
+            _plan_strips(recorder, policies[plan_policy], plan_policy, env_fn, seeds, banks,
                          plan_units, max_macro_steps, task, out_dir)  # fmt: skip
     return result
 
 
-def _plan_strips(recorder, model, name, env_fn, seeds, banks, plan_units, max_macro_steps,
+def _plan_strips(recorder, policy, name, env_fn, seeds, banks, plan_units, max_macro_steps,
                  task, out_dir) -> None:  # fmt: skip
-    """Plan strips from a short serial roll-out of one model on the first units."""
+    """Plan strips from a short serial roll-out of one policy on the first units."""
     banks = list(banks)
     n_seeds = max(1, -(-int(plan_units) // len(banks)))  # ceil: enough for plan_units
     paired_evaluate(
-        {name: WAMPolicy(model)},
+        {name: policy},
         env_fn,
         seeds=list(seeds)[:n_seeds],
         noise_banks=banks,
@@ -230,7 +235,7 @@ def _plan_strips(recorder, model, name, env_fn, seeds, banks, plan_units, max_ma
     recorder.save(Path(out_dir) / "plan_strips")
 
 
-def _evaluate_cached(task, models, env_fn, codec, *, seeds, banks, out_dir, max_macro_steps,
+def _evaluate_cached(task, policies, env_fn, codec, *, seeds, banks, out_dir, max_macro_steps,
                      reference, recorder, plan_policy, plan_units, progress, cache_dir,
                      **parallel) -> PairedResult:  # fmt: skip
     from torchrl_wamopd.evaluation import write_report
@@ -238,10 +243,10 @@ def _evaluate_cached(task, models, env_fn, codec, *, seeds, banks, out_dir, max_
 
     cache = OutcomeCache.for_codec(cache_dir, codec)
     result = cached_paired_evaluate(
-        {name: WAMPolicy(m) for name, m in models.items()},
+        policies,
         env_fn,
         cache=cache,
-        cached=[n for n in ("teacher", "released") if n in models],
+        cached=[n for n in ("teacher", "released") if n in policies],
         task=task,
         seeds=list(seeds),
         noise_banks=list(banks),
@@ -253,7 +258,7 @@ def _evaluate_cached(task, models, env_fn, codec, *, seeds, banks, out_dir, max_
     )
     write_report(result, out_dir)
     if recorder is not None:
-        _plan_strips(recorder, models[plan_policy], plan_policy, env_fn, seeds, banks,
+        _plan_strips(recorder, policies[plan_policy], plan_policy, env_fn, seeds, banks,
                      plan_units, max_macro_steps, task, out_dir)  # fmt: skip
     return result
 

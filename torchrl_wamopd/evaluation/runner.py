@@ -14,6 +14,7 @@ makes policies exactly paired and lets units be sharded over workers.
 from __future__ import annotations
 
 import hashlib
+import json
 import math
 import time
 from collections.abc import Callable, Mapping, Sequence
@@ -42,7 +43,10 @@ def policy_fingerprint(policy: Any) -> str:
     """SHA-256 of a policy's class and ``state_dict`` (names, dtypes, shapes, values).
 
     Stored in the evaluation config so that resuming with different weights
-    under the same name is refused rather than silently mixed.
+    under the same name is refused rather than silently mixed. A policy whose actions
+    also depend on settings outside its weights names them in a ``fingerprint_extras()``
+    dict (e.g. :class:`~torchrl_wamopd.modules.WAMPolicy`'s ``noise_scale``); an empty
+    dict adds nothing, so such a policy at its defaults keeps its weights' fingerprint.
 
     Examples:
         >>> a, b = torch.nn.Linear(2, 2), torch.nn.Linear(2, 2)
@@ -55,6 +59,10 @@ def policy_fingerprint(policy: Any) -> str:
             t = t.detach().cpu().contiguous()
             h.update(f"{name}:{t.dtype}:{tuple(t.shape)}".encode())
             h.update(t.view(torch.uint8).numpy().tobytes() if t.numel() else b"")
+    extras = getattr(policy, "fingerprint_extras", None)
+    extras = extras() if callable(extras) else None
+    if extras:
+        h.update(json.dumps(extras, sort_keys=True).encode())
     return h.hexdigest()
 
 

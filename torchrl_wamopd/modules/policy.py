@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import torch
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
@@ -77,6 +79,14 @@ class WAMPolicy(TensorDictModuleBase):
             entries (noise included) into the next step, which would otherwise make
             every chunk of a trajectory reuse one draw. Keep ``False`` (default) where
             noise is fed explicitly, as in paired evaluation.
+        noise_scale: the sampler's temperature: the noise (fed or drawn) is multiplied
+            by it before the model consumes it, and the td holds the scaled noise (what
+            was consumed). ``1`` (default) is the trained sampler; ``0`` starts every
+            solve from zero, the deterministic policy. A scaled policy's
+            :meth:`fingerprint_extras` names the scale, so evaluation caches never mix
+            it with the unscaled one. Feed noise every call (paired evaluation) or use
+            ``fresh_noise=True``: noise carried over from the previous step would be
+            scaled again.
 
     Examples:
         >>> from tensordict import TensorDict
@@ -95,6 +105,9 @@ class WAMPolicy(TensorDictModuleBase):
         >>> first = fresh(td)["noise", "action"].clone()
         >>> bool((fresh(td)["noise", "action"] != first).all())  # a new draw every call
         True
+        >>> cold = WAMPolicy(policy.model, noise_scale=0.0)
+        >>> bool(cold(td.clone())["noise", "action"].abs().max() == 0), cold.fingerprint_extras()
+        (True, {'noise_scale': 0.0})
     """
 
     def __init__(
@@ -105,8 +118,17 @@ class WAMPolicy(TensorDictModuleBase):
         generator: torch.Generator | None = None,
         no_grad: bool = True,
         fresh_noise: bool = False,
+        noise_scale: float = 1.0,
     ):
         super().__init__()
+        if (
+            isinstance(noise_scale, bool)
+            or not isinstance(noise_scale, (int, float))
+            or not math.isfinite(noise_scale)
+            or noise_scale < 0
+        ):
+            raise ValueError(f"noise_scale must be a finite float >= 0, got {noise_scale!r}")
+        self.noise_scale = float(noise_scale)
         if not isinstance(model, torch.nn.Module):
             raise TypeError(f"model must be a WorldActionModel, got {type(model)}")
         wam = find_world_action_model(model)
@@ -130,6 +152,20 @@ class WAMPolicy(TensorDictModuleBase):
         """Shapes (without batch) of ``("noise", "video")`` and ``("noise", "action")``."""
         return self.model.noise_shapes
 
+    def fingerprint_extras(self) -> dict:
+        """Settings beyond the weights that change the actions: ``{"noise_scale": s}`` if scaled.
+
+        Empty for the unscaled sampler, so its
+        :func:`~torchrl_wamopd.evaluation.policy_fingerprint` stays that of its weights.
+        """
+        return {} if self.noise_scale == 1.0 else {"noise_scale": self.noise_scale}
+
+    def _scale_noise(self, tensordict: TensorDictBase) -> None:
+        if any(tensordict.get(k, None) is None for k in self.noise_shapes):
+            self.draw_noise(tensordict)
+        for key in self.noise_shapes:
+            tensordict.set(key, tensordict.get(key) * self.noise_scale)
+
     def draw_noise(self, tensordict: TensorDictBase) -> TensorDictBase:
         """Write new sampler noise from ``generator`` into ``tensordict`` (video, then action).
 
@@ -147,6 +183,8 @@ class WAMPolicy(TensorDictModuleBase):
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         if self.fresh_noise:
             self.draw_noise(tensordict)
+        if self.noise_scale != 1.0:
+            self._scale_noise(tensordict)
         with torch.set_grad_enabled(torch.is_grad_enabled() and not self.no_grad):
             if self.actor is not None:
                 return self.actor(tensordict)
