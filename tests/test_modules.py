@@ -163,7 +163,7 @@ def test_policy_noise_scale_is_the_model_on_scaled_noise(sampler):
     prints = {policy_fingerprint(WAMPolicy(model, noise_scale=s)) for s in (1.0, 0.5, 0.0)}
     assert len(prints) == 3
     for bad in (-0.1, float("nan"), float("inf"), True, "1"):
-        with pytest.raises(ValueError, match="noise_scale"):
+        with pytest.raises((ValueError, TypeError), match="noise_scale"):
             WAMPolicy(model, noise_scale=bad)
 
 

@@ -1,5 +1,6 @@
 """OPDTrainer on real ManiSkill: fixed package, iterative rounds with beta mixing, resume."""
 
+import argparse
 import copy
 import json
 import math
@@ -358,6 +359,33 @@ def test_shared_label_noise_labels_with_the_stored_student_noise(models, tmp_pat
         stored.exclude("teacher").clone()
     )
     assert not torch.equal(other["teacher", "action_chunk"], stored["teacher", "action_chunk"])
+
+
+def test_label_noise_scale_labels_with_the_cooler_teacher(models, tmp_path):
+    """Fast lane: label_noise_scale=0.5 stores the teacher's solve from half its locked
+    noise (and not the trained sampler's); the flag reaches the config; bad values name it."""
+    from torchrl_wamopd.cli.flags import add_opd_arguments, opd_config_from_args
+
+    codec, teacher, student = models
+    trainer = _trainer(
+        models, tmp_path / "run", num_trajectories=1, contexts=2, epochs=1, label_noise_scale=0.5
+    )
+    trainer.train()
+    stored = trainer.replay_buffer.storage[:2]
+
+    def relabel(scale):
+        labeler = TeacherLabeler(teacher, noise_bank=LockedNoiseBank(TASK, "teacher"),
+                                 noise_scale=scale)  # fmt: skip
+        return labeler(stored.exclude("teacher").clone())["teacher", "action_chunk"]
+
+    assert torch.equal(relabel(0.5), stored["teacher", "action_chunk"])
+    assert not torch.equal(relabel(1.0), stored["teacher", "action_chunk"])
+    p = argparse.ArgumentParser()
+    add_opd_arguments(p)
+    args = p.parse_args(["--out", "x", "--recipe", "long_iter", "--label-noise-scale", "0"])
+    assert opd_config_from_args(args).label_noise_scale == 0.0
+    with pytest.raises(ValueError, match="label_noise_scale"):
+        OPDConfig(label_noise_scale=-0.5)
 
 
 def test_label_draws_add_relabelled_copies_with_fresh_student_noise(models, tmp_path):

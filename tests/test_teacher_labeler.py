@@ -51,8 +51,8 @@ def teacher():
     return WorldActionModel(CFG, sampler="euler", video_steps=3, action_steps=3)
 
 
-def _expected(teacher, td, mode="coherent"):
-    """The teacher run by hand, context by context, on the bank's noise."""
+def _expected(teacher, td, mode="coherent", scale=1.0):
+    """The teacher run by hand, context by context, on the bank's noise (times ``scale``)."""
     bank = LockedNoiseBank("teacher", 0)
     plans, chunks = [], []
     for i in range(td.shape[0]):
@@ -61,10 +61,10 @@ def _expected(teacher, td, mode="coherent"):
         ev = bank.noise(seed=seed, role="teacher_video", chunk_index=idx, shape=(1, 2, 4, 4))
         ea = bank.noise(seed=seed, role="teacher_action", chunk_index=idx, shape=(2, 3))
         with torch.no_grad():
-            teacher.plan_video(one, noise=ev[None])
+            teacher.plan_video(one, noise=scale * ev[None])
             if mode == "exact_condition":
                 one["video_plan"] = td["video_plan"][i : i + 1]
-            teacher.act(one, noise=ea[None])
+            teacher.act(one, noise=scale * ea[None])
         plans.append(one["video_plan"])
         chunks.append(one["action_chunk"])
     return torch.cat(plans), torch.cat(chunks)
@@ -88,6 +88,28 @@ def test_labels_on_extend_are_teacher_outputs_and_stable(teacher):
             torch.testing.assert_close(sample["teacher", "action_chunk"], chunk[idx])
     # the student's entries are untouched
     torch.testing.assert_close(stored["video_plan"], td["video_plan"])
+
+
+@pytest.mark.parametrize("scale", [0.5, 0.0])
+def test_noise_scale_scales_the_teachers_starting_noise(teacher, scale):
+    td = _contexts(6)
+    out = TeacherLabeler(teacher, noise_scale=scale, batch_size=4)(td.clone())
+    plan, chunk = _expected(teacher, td, scale=scale)
+    torch.testing.assert_close(out["teacher", "video_plan"], plan, rtol=1e-5, atol=1e-5)
+    torch.testing.assert_close(out["teacher", "action_chunk"], chunk, rtol=1e-5, atol=1e-5)
+    hot = TeacherLabeler(teacher)(td.clone())["teacher", "action_chunk"]
+    assert not torch.allclose(out["teacher", "action_chunk"], hot)
+    if scale == 0.0:  # the deterministic solve: the noise bank no longer matters
+        other = TeacherLabeler(
+            teacher, noise_scale=0.0, noise_bank=LockedNoiseBank("x", 7), batch_size=4
+        )
+        assert torch.equal(
+            other(td.clone())["teacher", "action_chunk"], out["teacher", "action_chunk"]
+        )
+        shared = TeacherLabeler(teacher, noise="shared", noise_scale=0.0, batch_size=4)(td.clone())
+        assert torch.equal(shared["teacher", "action_chunk"], out["teacher", "action_chunk"])
+    with pytest.raises(ValueError, match="noise_scale"):
+        TeacherLabeler(teacher, noise_scale=-1.0)
 
 
 def test_exact_condition_uses_the_student_plan(teacher):

@@ -62,6 +62,7 @@ OPD_FLAGS = (
     Flag("label_mode"),
     Flag("label_draws"),
     Flag("ema_decay"),
+    Flag("label_noise_scale"),
     Flag("seed"),
     Flag("logger"),
 )

@@ -2,14 +2,13 @@
 
 from __future__ import annotations
 
-import math
-
 import torch
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 from tensordict.utils import NestedKey
 
 from torchrl_wamopd.modules.world_action_model import WorldActionModel
+from torchrl_wamopd.utils.checks import check_float
 
 __all__ = ["WAMPolicy", "find_world_action_model"]
 
@@ -121,14 +120,7 @@ class WAMPolicy(TensorDictModuleBase):
         noise_scale: float = 1.0,
     ):
         super().__init__()
-        if (
-            isinstance(noise_scale, bool)
-            or not isinstance(noise_scale, (int, float))
-            or not math.isfinite(noise_scale)
-            or noise_scale < 0
-        ):
-            raise ValueError(f"noise_scale must be a finite float >= 0, got {noise_scale!r}")
-        self.noise_scale = float(noise_scale)
+        self.noise_scale = check_float(noise_scale, "noise_scale", low=0.0)
         if not isinstance(model, torch.nn.Module):
             raise TypeError(f"model must be a WorldActionModel, got {type(model)}")
         wam = find_world_action_model(model)

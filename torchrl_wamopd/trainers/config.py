@@ -188,6 +188,11 @@ class OPDConfig(JsonConfig):
             ``min(d, (1 + n) / (10 + n))`` after step ``n``
             (:class:`~torchrl_wamopd.trainers.opd_ema.AdapterEMA`); the optimiser goes
             on from the raw adapters. No extra env step.
+        label_noise_scale: the teacher's temperature when it labels: its label solves
+            start from this multiple of their noise (``1``: the trained sampler; ``0``:
+            its deterministic solve; :class:`~torchrl_wamopd.transforms.TeacherLabeler`'s
+            ``noise_scale``). The teacher that acts (DAgger mixing) and the
+            disagreement yardstick keep scale 1.
         calibration_trajectories: disjoint student trajectories whose labelled OPD loss
             is the third selection criterion (0 disables it).
         seed: every random choice of the run derives from it.
@@ -243,6 +248,7 @@ class OPDConfig(JsonConfig):
     label_noise: Literal["independent", "shared"] = "independent"
     label_draws: int = 1
     ema_decay: float = 0.0
+    label_noise_scale: float = 1.0
     calibration_trajectories: int = 2
     seed: int = 0
     logger: Literal["csv", "tensorboard", "wandb"] = "csv"
@@ -316,6 +322,9 @@ class OPDConfig(JsonConfig):
         self.ema_decay = check_float(self.ema_decay, f"{n}.ema_decay", low=0.0, high=1.0)
         if self.ema_decay >= 1.0:
             raise ValueError(f"{n}.ema_decay must be < 1 (1 would never move), got 1.0")
+        self.label_noise_scale = check_float(
+            self.label_noise_scale, f"{n}.label_noise_scale", low=0.0
+        )
         self.seed = check_seed(self.seed, f"{n}.seed")
         check_choice(self.logger, f"{n}.logger", _LOGGERS)
         check_choice(self.collector_backend, f"{n}.collector_backend", ("local", "ray"))

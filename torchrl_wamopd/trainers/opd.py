@@ -196,6 +196,7 @@ class OPDTrainer(CheckpointMixin, ScreeningMixin, Trainer):
             mode=config.label_mode,
             noise=config.label_noise,
             noise_bank=None if shared else LockedNoiseBank(config.task, "teacher"),
+            noise_scale=config.label_noise_scale,
             batch_size=config.label_batch_size,
         )
         capacity = config.contexts * config.label_draws * (config.rounds if config.aggregate else 1)

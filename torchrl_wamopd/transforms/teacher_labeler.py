@@ -25,6 +25,9 @@ The teacher's noise is chosen by ``noise=``:
   :class:`~torchrl_wamopd.modules.WAMPolicy` writes (issue 20, "label noise
   pairing"); the paper's own code can share it.
 
+``noise_scale`` (default 1) multiplies that noise before the teacher's solves: the
+teacher's sampling temperature, ``0`` being its deterministic solve.
+
 It is a TorchRL :class:`~torchrl.envs.transforms.Transform`, usable
 
 * on a replay buffer, labelling on write: ``rb.append_transform(labeler, invert=True)``
@@ -46,6 +49,7 @@ from torchrl.data import Unbounded
 from torchrl.envs.transforms import Transform
 
 from torchrl_wamopd.modules import LockedNoiseBank, WorldActionModel
+from torchrl_wamopd.utils.checks import check_float
 
 __all__ = ["TeacherLabeler"]
 
@@ -67,6 +71,8 @@ class TeacherLabeler(Transform):
             student's consumed noise, read from ``video_noise_key`` / ``action_noise_key``).
         noise_bank: where the teacher's noise comes from with ``noise="independent"``;
             default ``LockedNoiseBank("teacher", 0)``. Not used with ``"shared"``.
+        noise_scale: the teacher's temperature: its solves start from this multiple of
+            the noise above (``1``: the trained sampler; ``0``: the deterministic solve).
         batch_size: contexts labelled per teacher call (internal batching).
         video_steps / action_steps: teacher sampler steps (``None``: the teacher's own).
         seed_key / index_key: entries that identify a context for its noise key.
@@ -98,6 +104,12 @@ class TeacherLabeler(Transform):
         >>> shared = TeacherLabeler(teacher, noise="shared")(td.exclude("teacher"))
         >>> bool((shared["teacher", "action_chunk"] != out["teacher", "action_chunk"]).any())
         True
+        >>> cold = TeacherLabeler(teacher, noise="shared", noise_scale=0.0)(td.exclude("teacher"))
+        >>> zero = td.exclude("teacher").clone()
+        >>> zero["noise"] = zero["noise"].apply(torch.zeros_like)  # the deterministic solve
+        >>> torch.equal(TeacherLabeler(teacher, noise="shared")(zero)["teacher", "action_chunk"],
+        ...             cold["teacher", "action_chunk"])
+        True
     """
 
     def __init__(
@@ -107,6 +119,7 @@ class TeacherLabeler(Transform):
         mode: Literal["coherent", "exact_condition"] = "coherent",
         noise: Literal["independent", "shared"] = "independent",
         noise_bank: LockedNoiseBank | None = None,
+        noise_scale: float = 1.0,
         batch_size: int = 64,
         video_steps: int | None = None,
         action_steps: int | None = None,
@@ -151,6 +164,7 @@ class TeacherLabeler(Transform):
         self.mode = mode
         self.noise = noise
         self.noise_bank = noise_bank if noise_bank is not None else LockedNoiseBank("teacher", 0)
+        self.noise_scale = check_float(noise_scale, "noise_scale", low=0.0)
         self.batch_size = int(batch_size)
         self.video_steps, self.action_steps = video_steps, action_steps
         self.seed_key, self.index_key = seed_key, index_key
@@ -265,6 +279,8 @@ class TeacherLabeler(Transform):
                 eps_a = part.get(self.action_noise_key).to(dev)
             else:
                 eps_v, eps_a = self.teacher_noise(part)
+            if self.noise_scale != 1.0:
+                eps_v, eps_a = eps_v * self.noise_scale, eps_a * self.noise_scale
             self.teacher.plan_video(ctx, num_steps=self.video_steps, noise=eps_v)
             plans.append(ctx.get(self.teacher.keys.video_plan))  # z_T, before any swap
             if self.mode == "exact_condition":
@@ -309,5 +325,6 @@ class TeacherLabeler(Transform):
     def __repr__(self) -> str:
         return (
             f"{type(self).__name__}(mode={self.mode!r}, noise={self.noise!r}, "
-            f"batch_size={self.batch_size}, noise_bank={self.noise_bank!r})"
+            f"batch_size={self.batch_size}, noise_bank={self.noise_bank!r}"
+            + (f", noise_scale={self.noise_scale:g})" if self.noise_scale != 1.0 else ")")
         )
