@@ -5,7 +5,9 @@ Usage (repository root):
         --out runs/temperature/diagnostic [--workers 2]
 
 Scenes 900100-900179 x banks 0, 1 of the screening split (160 units); the reference of
-every McNemar test is the teacher at its trained scale (``teacher_s1``).
+every McNemar test is the teacher at its trained scale (``teacher_s1``). Amendment 1:
+``--split heldout --teacher-only`` runs the teacher at scales 1 and 0 on the held-out
+units 1000000-1000079 x banks 0, 1 (descriptive).
 """
 
 import argparse
@@ -14,7 +16,7 @@ import torch
 
 from torchrl_wamopd.modules import WAMPolicy
 from torchrl_wamopd.releases import Release
-from torchrl_wamopd.utils.checks import SCREENING_SEEDS
+from torchrl_wamopd.utils.checks import HELD_OUT_SEEDS, SCREENING_SEEDS
 from torchrl_wamopd.workflows import evaluate_models
 
 TASK = "PushCube-v1"
@@ -26,16 +28,19 @@ def main() -> None:
     p = argparse.ArgumentParser()
     p.add_argument("--out", required=True)
     p.add_argument("--workers", type=int, default=2)
+    p.add_argument("--split", choices=("screening", "heldout"), default="screening")
+    p.add_argument("--teacher-only", action="store_true", help="the teacher at 1 and 0")
     a = p.parse_args()
     torch.set_num_threads(1)
     rel = Release.load(TASK)
     models = {"teacher": rel.teacher, "student": rel.student}
+    which = {"teacher": (1.0, 0.0)} if a.teacher_only else POLICIES
     policies = {
         f"{who}_s{s:g}": WAMPolicy(models[who], noise_scale=s)
-        for who, scales in POLICIES.items()
+        for who, scales in which.items()
         for s in scales
     }
-    first = SCREENING_SEEDS.start + FIRST
+    first = SCREENING_SEEDS.start + FIRST if a.split == "screening" else HELD_OUT_SEEDS.start
     evaluate_models(
         TASK,
         policies,

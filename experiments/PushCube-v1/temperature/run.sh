@@ -23,4 +23,7 @@ train) CORE=0 train_seeds $D $O long_iter_cool &
 heldout) heldout_tables PushCube-v1 $O $D long_iter_cool long_iter
          .venv/bin/python experiments/PushCube-v1/ema_choice/pair_rows.py $O/heldout/paired.json \
            --challenger long_iter_cool --out-dir $D ;;
+# amendment 1 (descriptive): the teacher at scales 1 and 0 on the held-out units
+teacher_heldout) env OMP_NUM_THREADS=1 .venv/bin/python $D/diagnostic.py --split heldout \
+                   --teacher-only --out $O/teacher_heldout --workers 2 ;;
 esac
