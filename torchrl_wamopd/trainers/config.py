@@ -416,6 +416,10 @@ OPD_RECIPES["shared_iter_k16"] = {**OPD_RECIPES["shared_iter"], "label_draws": 1
 #: averages over the optimiser's recent steps, at no extra env step
 #: (experiments/PushCube-v1/ema_choice/, round 22).
 OPD_RECIPES["long_iter_ema"] = {**OPD_RECIPES["long_iter"], "ema_decay": 0.995}
+#: ``long_iter`` labelled by the teacher's deterministic solve (``label_noise_scale``
+#: 0): on PushCube-v1's screening split the teacher at noise scale 0 succeeds on 130
+#: of 160 units against 114 at scale 1 (experiments/PushCube-v1/temperature/, round 23).
+OPD_RECIPES["long_iter_cool"] = {**OPD_RECIPES["long_iter"], "label_noise_scale": 0.0}
 
 #: The recipe ``wamopd opd`` and ``wamopd quickstart`` run unless ``--recipe`` says
 #: otherwise or :data:`TASK_RECIPES` names one for the task (``OPDConfig()`` itself
@@ -467,7 +471,7 @@ def opd_recipe(name: str, **overrides) -> OPDConfig:
         >>> opd_recipe("fast")
         Traceback (most recent call last):
         ...
-        ValueError: unknown OPD recipe 'fast'; choose one of ['long_iter', 'long_iter_ema', 'paper', 'scaled', 'scaled_action', 'scaled_iter', 'scaled_shared', 'shared_iter', 'shared_iter_k16', 'shared_long']
+        ValueError: unknown OPD recipe 'fast'; choose one of ['long_iter', 'long_iter_cool', 'long_iter_ema', 'paper', 'scaled', 'scaled_action', 'scaled_iter', 'scaled_shared', 'shared_iter', 'shared_iter_k16', 'shared_long']
     """
     if name not in OPD_RECIPES:
         raise ValueError(f"unknown OPD recipe {name!r}; choose one of {sorted(OPD_RECIPES)}")
