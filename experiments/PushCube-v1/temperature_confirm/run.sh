@@ -17,6 +17,8 @@ train) CORE=0 SEEDS=3 train_seeds $D $O long_iter_cool &
 heldout) .venv/bin/python $P/heldout.py --task PushCube-v1 --recipe long_iter_cool \
            --train-seeds 3 4 5 --runs $O --seeds 80 --out $O/heldout --workers 2 \
            --cache runs/outcome_cache
+         .venv/bin/python $P/analyse.py $O/heldout/paired.json --recipe long_iter_cool \
+           --out $D/table_long_iter_cool.json | tee $D/table_long_iter_cool.md
          .venv/bin/python experiments/PushCube-v1/ema_choice/pair_rows.py $O/heldout/paired.json \
            --challenger long_iter_cool --seeds 3 4 5 --out-dir $D
          .venv/bin/python experiments/PushCube-v1/epochs_confirm/six_seeds.py \
