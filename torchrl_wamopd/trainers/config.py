@@ -419,6 +419,8 @@ OPD_RECIPES["long_iter_ema"] = {**OPD_RECIPES["long_iter"], "ema_decay": 0.995}
 #: ``long_iter`` labelled by the teacher's deterministic solve (``label_noise_scale``
 #: 0): on PushCube-v1's screening split the teacher at noise scale 0 succeeds on 130
 #: of 160 units against 114 at scale 1 (experiments/PushCube-v1/temperature/, round 23).
+#: Its students are worse, not better: 61.2 % held-out on seeds 0-2 against
+#: ``long_iter``'s 66.9 %, and 59.4 % on fresh seeds 3-5 (docs/experiments.md).
 OPD_RECIPES["long_iter_cool"] = {**OPD_RECIPES["long_iter"], "label_noise_scale": 0.0}
 
 #: The recipe ``wamopd opd`` and ``wamopd quickstart`` run unless ``--recipe`` says
