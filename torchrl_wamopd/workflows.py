@@ -162,8 +162,7 @@ def evaluate_models(
     if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
         raise ValueError(f"workers must be an int >= 1, got {workers!r}")
     policies = {n: m if isinstance(m, WAMPolicy) else WAMPolicy(m) for n, m in models.items()}
-    models = {n: p.model for n, p in policies.items()}
-    cfg = next(iter(models.values())).config
+    cfg = next(iter(policies.values())).model.config
 
     def env_fn():
         return make_wam_env(task, codec=codec, config=cfg, max_macro_steps=max_macro_steps)
