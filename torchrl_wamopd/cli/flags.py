@@ -200,6 +200,9 @@ def add_opd_arguments(parser: argparse.ArgumentParser):
                              f"task's: {DEFAULT_RECIPE}; {own})")  # fmt: skip
     parser.add_argument("--release", default=None, help="release folder (default: packaged)")
     add_config_flags(parser, OPDConfig, OPD_FLAGS)
+    parser.add_argument("--no-screen", dest="no_screen", action="store_true",
+                        help="no screening roll-outs: the last iteration is the selected "
+                             "checkpoint, and only training costs env steps")  # fmt: skip
     parser.add_argument("--resume", action="store_true", help="continue the run in --out")
     parser.add_argument("--out", required=True, help="output folder")
     return parser
@@ -212,6 +215,14 @@ def opd_config_from_args(args: argparse.Namespace):
     ``--config`` file sets ``num_trajectories``, the trajectories become whole episodes
     of the release's horizon (:func:`~torchrl_wamopd.workflows.opd_trajectories`; the
     same at 20 macro-steps), e.g. 3 x 62 = 186 contexts per round on DrawSVG-v1.
+    ``--no-screen`` empties ``screening_seeds`` after all of them.
+
+    Examples:
+        >>> import argparse
+        >>> p = add_opd_arguments(argparse.ArgumentParser())
+        >>> cfg = opd_config_from_args(p.parse_args(["--out", "/tmp/o", "--no-screen"]))
+        >>> cfg.screening_seeds, cfg.rounds
+        ((), 6)
     """
     from dataclasses import replace
 
@@ -221,6 +232,8 @@ def opd_config_from_args(args: argparse.Namespace):
     if args.recipe is None:  # the task's own default: the task as the flags / --config give it
         args.recipe = default_recipe(layered_config(OPDConfig, args, _names(OPD_FLAGS)).task)
     cfg = layered_config(OPDConfig, args, _names(OPD_FLAGS), base=OPD_RECIPES[args.recipe])
+    if getattr(args, "no_screen", False):
+        cfg = replace(cfg, screening_seeds=())
     explicit = getattr(args, "_explicit", None)
     typed = args.trajectories is not None and (explicit is None or "trajectories" in explicit)
     path = getattr(args, "config", None)

@@ -1,0 +1,35 @@
+#!/bin/bash
+# PROTOCOL.md. Usage: run.sh configs | train | ppo | screening | heldout (then analyse.py).
+# Outputs under runs/screen_free/.
+set -euo pipefail
+cd "$(dirname "$0")/../../.."
+source experiments/opd_lib.sh
+D=experiments/PushCube-v1/screen_free
+O=runs/screen_free; mkdir -p "$O"
+PY="env OMP_NUM_THREADS=1 .venv/bin/python"
+case "$1" in
+configs) for s in 3 4 5; do
+           .venv/bin/wamopd opd --task PushCube-v1 --recipe long_iter --seed $s --no-screen \
+             --out x --print-config > $D/long_iter_s$s.json
+         done ;;
+train) CORE=0 SEEDS="3 5" train_seeds $D $O long_iter &
+       CORE=1 SEEDS=4 train_seeds $D $O long_iter &
+       wait ;;
+ppo) start=$(date +%s)  # Part C, pinned to CORE (default 1)
+     run wamopd compare --task PushCube-v1 --seeds 80 --banks 0 1 --cache runs/outcome_cache \
+       --methods ppo_scratch --ppo-budgets 10000 20000 30000 --seed 0 --out $O/ppo_s0 \
+       > $O/ppo_s0.log 2>&1
+     echo "ppo_s0 $(( $(date +%s) - start )) s (core $CORE)" >> $O/driver.log ;;
+screening) $PY $D/scales.py --split screening --scales 0.4 --released-scales 0.8 0.6 0.4 \
+             --students long_iter_s0=runs/temperature/long_iter_s0 \
+               long_iter_s1=runs/temperature/long_iter_s1 long_iter_s2=runs/temperature/long_iter_s2 \
+             --out $O/screening
+           $PY $D/choose.py $O/screening/paired.json \
+             --earlier experiments/PushCube-v1/student_temperature/choice.json \
+             --out $D/choice.json ;;
+heldout) S=$($PY -c "import json; print(json.load(open('$D/choice.json'))['s_dep'])")
+         $PY $D/scales.py --split heldout --scales "$S" 1 --released-scales "$S" \
+           --students long_iter_s3=$O/long_iter_s3 long_iter_s4=$O/long_iter_s4 \
+                      long_iter_s5=$O/long_iter_s5 \
+           --out $O/heldout --cache runs/outcome_cache ;;
+esac
