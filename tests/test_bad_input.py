@@ -599,6 +599,8 @@ def test_cli_missing_config_file(tmp_path):
         (["eval", "--adapters", "opd"], ValueError, "NAME=PATH"),
         (["eval", "--adapters", "opd=/no/such.safetensors"], FileNotFoundError, "no such file"),
         (["eval", "--max-macro-steps", "0"], ValueError, "--max-macro-steps"),
+        (["eval", "--noise-scales", "-0.5"], ValueError, "--noise-scales"),
+        (["eval", "--noise-scales", "0.6", "0.6"], ValueError, "--noise-scales has repeats"),
         (["quickstart", "--contexts", "0"], ValueError, "--contexts"),
         (["opd", "--epochs", "0"], ValueError, "OPDConfig.epochs"),
         (["opd", "--seed", "-1"], ValueError, "OPDConfig.seed"),

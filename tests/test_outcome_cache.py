@@ -130,3 +130,19 @@ def test_eval_cli_reuses_the_reference_outcomes(tmp_path):
     # the models that ran wrote a resumable file; the all-cached second run ran nothing
     assert (tmp_path / "a" / "paired_run.json").is_file()
     assert not (tmp_path / "b" / "paired_run.json").exists()
+
+
+def test_eval_cli_noise_scales_add_the_students_at_their_temperatures(tmp_path):
+    """`wamopd eval --noise-scales 1 0`: one ``released@0`` entry (scale 1 adds none), and
+    it acts differently from the released student on the same unit."""
+    from torchrl_wamopd.cli import main
+
+    argv = ["eval", "--task", "PushCube-v1", "--seeds", "1", "--banks", "0",
+            "--max-macro-steps", "2", "--noise-scales", "1", "0", "--out", str(tmp_path)]  # fmt: skip
+    assert main(argv) == 0
+    (unit,) = json.loads((tmp_path / "paired.json").read_text())["units"]
+    out = unit["outcomes"]
+    assert list(out) == ["teacher", "released", "released@0"]
+    assert out["released@0"]["first_obs_sha256"] == out["released"]["first_obs_sha256"]
+    assert out["released@0"]["return"] != out["released"]["return"]
+    assert json.loads((tmp_path / "command.json").read_text())["noise_scales"] == [1.0, 0.0]

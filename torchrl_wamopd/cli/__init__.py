@@ -62,7 +62,7 @@ from torchrl_wamopd.cli.flags import (
     release_config_from_args,
     student_ppo_config_from_args,
 )
-from torchrl_wamopd.utils.checks import check_int, check_seed, check_seeds
+from torchrl_wamopd.utils.checks import check_float, check_int, check_seed, check_seeds
 from torchrl_wamopd.utils.cliargs import explicit_dests
 from torchrl_wamopd.utils.gc_freeze import freeze_long_lived
 from torchrl_wamopd.utils.io import read_json
@@ -196,6 +196,9 @@ def _resolve_eval(args) -> dict:
             raise ValueError(f"--adapters name {name!r} is taken by a reference model")
         if not Path(path).is_file():
             raise FileNotFoundError(f"--adapters {name}={path}: no such file")
+    scales = [check_float(x, "--noise-scales", low=0.0) for x in args.noise_scales or []]
+    if len(set(scales)) != len(scales):
+        raise ValueError(f"--noise-scales has repeats: {args.noise_scales}")
     return _flags_config(args)
 
 
@@ -316,6 +319,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--cache", default=None, metavar="DIR",
                    help="reuse the teacher's and the released student's per-unit outcomes "
                         "from earlier evaluations on this machine (stored in DIR)")  # fmt: skip
+    p.add_argument("--noise-scales", dest="noise_scales", type=float, nargs="+", default=None,
+                   metavar="S", help="also evaluate the released student and every --adapters "
+                   "student at these deployment temperatures (the noise times S; 0: the "
+                   "deterministic solve), named NAME@S; the teacher stays at 1")  # fmt: skip
     p.set_defaults(func=_cmd_eval)
 
     p = sub.add_parser("quickstart", help="released pair -> OPD -> paired evaluation -> report")

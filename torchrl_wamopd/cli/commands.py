@@ -178,6 +178,7 @@ def _cmd_opd(args) -> int:
 
 
 def _cmd_eval(args) -> int:
+    from torchrl_wamopd.modules import WAMPolicy
     from torchrl_wamopd.releases import Release
     from torchrl_wamopd.workflows import EVAL_SEED_BASE, evaluate_models, load_adapted
 
@@ -190,6 +191,12 @@ def _cmd_eval(args) -> int:
         if not path:
             raise ValueError(f"--adapters expects NAME=PATH, got {spec!r}")
         models[name] = load_adapted(args.task, path, release_path=args.release)
+    plan_policy = next((n for n in models if n not in ("teacher", "released")), "released")
+    policies = dict(models)
+    for name in [n for n in models if n != "teacher"]:  # the students at their temperatures
+        for scale in args.noise_scales or []:
+            if scale != 1.0:
+                policies[f"{name}@{scale:g}"] = WAMPolicy(models[name], noise_scale=scale)
     seeds = list(
         range(EVAL_SEED_BASE + args.first_seed, EVAL_SEED_BASE + args.first_seed + args.seeds)
     )
@@ -197,7 +204,7 @@ def _cmd_eval(args) -> int:
     _write_config(out, args)
     result = evaluate_models(
         args.task,
-        models,
+        policies,
         codec,
         seeds=seeds,
         banks=args.banks,
@@ -205,7 +212,7 @@ def _cmd_eval(args) -> int:
         max_macro_steps=horizon,
         reference="released",
         teacher=teacher,
-        plan_policy=next((n for n in models if n not in ("teacher", "released")), "released"),
+        plan_policy=plan_policy,
         workers=args.workers,
         cache_dir=args.cache,
     )
