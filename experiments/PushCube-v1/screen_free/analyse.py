@@ -1,0 +1,118 @@
+"""Part B's rule and tables (PROTOCOL.md) from the held-out run.
+
+Usage: .venv/bin/python experiments/PushCube-v1/screen_free/analyse.py \
+           runs/screen_free/heldout/paired.json --runs runs/screen_free \
+           --host docs/results/pushcube_temperature/heldout/paired.json \
+           [--earlier docs/results/pushcube_student_temperature/heldout/paired.json]
+
+``--host``: an earlier held-out file of this host whose teacher and released outcomes
+must be identical (the cache check). ``--earlier``: round 23's students of seeds 0-2 at
+0.6, for the descriptive six-seed mean (only when s_dep is 0.6). Writes part_b.{md,json}
+next to this file.
+"""
+
+import argparse
+import json
+from pathlib import Path
+
+from torchrl_wamopd.evaluation import PairedResult
+from torchrl_wamopd.evaluation.statistics import (
+    discordant_counts,
+    mcnemar_exact,
+    paired_bootstrap_ci,
+    seed_mean_difference,
+)
+
+HERE = Path(__file__).parent
+SEEDS = (3, 4, 5)
+PPO_LOWER_BOUND = 160_000  # round 21: no PPO-from-scratch seed mean reaches the teacher up to here
+
+
+def _pair(ref: list, new: list, clusters: list) -> dict:
+    better, worse = discordant_counts(ref, new)
+    lo, hi = paired_bootstrap_ci(ref, new, clusters=clusters, seed=0)
+    return {"difference": (sum(new) - sum(ref)) / len(new), "discordant_better": better,
+            "discordant_worse": worse, "mcnemar_p": mcnemar_exact(ref, new),
+            "ci_low": lo, "ci_high": hi}  # fmt: skip
+
+
+def _mean_line(name: str, m: dict) -> str:
+    return (f"mean of {m.get('k', 3)} seeds vs {name}: {100 * m['mean_other']:.1f} %, "
+            f"{100 * m['difference']:+.1f} pp, sign-flip p={m['sign_flip_p']:.3g}, "
+            f"95 % CI [{100 * m['ci_low']:+.1f}, {100 * m['ci_high']:+.1f}] pp")  # fmt: skip
+
+
+def main() -> None:
+    p = argparse.ArgumentParser()
+    p.add_argument("heldout")
+    p.add_argument("--runs", required=True, help="folder with long_iter_s<seed>/selected/")
+    p.add_argument("--host", required=True)
+    p.add_argument("--earlier", default=None)
+    a = p.parse_args()
+    res, host = PairedResult.from_json(a.heldout), PairedResult.from_json(a.host)
+    units = res.to_dict()["units"]
+    if [(u["seed"], u["bank"]) for u in units] != [
+        (u["seed"], u["bank"]) for u in host.to_dict()["units"]
+    ]:
+        raise SystemExit("the two files hold different units")
+    for ref in ("teacher", "released"):
+        if res.outcomes(ref) != host.outcomes(ref):
+            raise SystemExit(f"{ref}'s outcomes differ from --host's")
+    s = json.loads((HERE / "choice.json").read_text())["s_dep"]
+    clusters, n = [u["seed"] for u in units], len(units)
+    cool = [res.outcomes(f"long_iter_s{k}@{s:g}") for k in SEEDS]
+    warm = [res.outcomes(f"long_iter_s{k}@1") for k in SEEDS]
+    refs = {"released": res.outcomes("released"), "teacher": res.outcomes("teacher"),
+            f"released@{s:g}": res.outcomes(f"released@{s:g}")}  # fmt: skip
+    out = {"s_dep": s, "units": n, "seeds": {}, "references": {k: sum(v) for k, v in refs.items()}}
+    lines = ["references: " + ", ".join(f"{k} {v}/{n}" for k, v in out["references"].items())]
+    for k, c, w in zip(SEEDS, cool, warm):
+        sel = json.loads(
+            (Path(a.runs) / f"long_iter_s{k}" / "selected" / "selection.json").read_text()
+        )
+        entry = sel["selected"]
+        row = {"successes": sum(c), "scale1_successes": sum(w), "iteration": entry["iteration"],
+               "env_steps": entry["env_steps"], "screen_env_steps": entry["screen_env_steps"],
+               "released": _pair(refs["released"], c, clusters),
+               "scale1": _pair(w, c, clusters)}  # fmt: skip
+        out["seeds"][k] = row
+        lines.append(
+            f"seed {k} (iteration {row['iteration']}, {row['env_steps']} env steps, "
+            f"{row['screen_env_steps']} screening): {sum(c)}/{n} at {s:g} ({sum(w)} at 1); "
+            f"vs released {100 * row['released']['difference']:+.1f} pp "
+            f"({row['released']['discordant_better']}/{row['released']['discordant_worse']}), "
+            f"exact McNemar p={row['released']['mcnemar_p']:.3g}; vs scale 1 "
+            f"{100 * row['scale1']['difference']:+.1f} pp, p={row['scale1']['mcnemar_p']:.3g}"
+        )
+    for name, r in [*refs.items(), ("the same students at 1", warm)]:
+        m = seed_mean_difference(r, cool, clusters=clusters, seed=0)
+        out[f"mean_vs_{name}"] = m
+        lines.append(_mean_line(name, m))
+    m = seed_mean_difference(refs["released"], warm, clusters=clusters, seed=0)
+    out["scale1_mean_vs_released"] = m
+    lines.append("at scale 1: " + _mean_line("released", m))
+    total, need = sum(map(sum, cool)), 3 * sum(refs["teacher"])
+    steps = sum(r["env_steps"] + r["screen_env_steps"] for r in out["seeds"].values()) / 3
+    out.update(total=total, needed=need, reaches_teacher=total >= need, mean_env_steps=steps)
+    lines.append(f"rule: {total} of {3 * n} at {s:g} (seed mean {100 * total / (3 * n):.1f} %) "
+                 f"against {need} needed (teacher {100 * need / (3 * n):.1f} %) -> "
+                 f"{'reaches' if total >= need else 'does not reach'} the teacher")  # fmt: skip
+    if total >= need:
+        out["ratio_upper_bound"] = steps / PPO_LOWER_BOUND
+        lines.append(f"env steps {steps:.0f} (mean, all counted) against PPO's > "
+                     f"{PPO_LOWER_BOUND}: ratio < {steps / PPO_LOWER_BOUND:.4f} (1/20 = 0.05)")  # fmt: skip
+    if a.earlier and s == 0.6:
+        old = PairedResult.from_json(a.earlier)
+        six = [old.outcomes(f"long_iter_s{k}@0.6") for k in (0, 1, 2)] + cool
+        for name in ("released", "teacher"):
+            m = seed_mean_difference(refs[name], six, clusters=clusters, seed=0)
+            out[f"six_seeds_vs_{name}"] = m
+            lines.append("descriptive, " + _mean_line(name, {**m, "k": 6}))
+    text = "\n".join(lines)
+    print(text)
+    (HERE / "part_b.md").write_text(text + "\n")
+    (HERE / "part_b.json").write_text(json.dumps(out, indent=1) + "\n")
+
+
+if __name__ == "__main__":
+    main()
