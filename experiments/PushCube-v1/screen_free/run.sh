@@ -1,5 +1,6 @@
 #!/bin/bash
-# PROTOCOL.md. Usage: run.sh configs | train | ppo | screening | heldout (then analyse.py).
+# PROTOCOL.md. Usage: run.sh configs | train | ppo | screening | heldout (then analyse.py)
+#   | pull_train | pull_heldout (Part D).
 # Outputs under runs/screen_free/.
 set -euo pipefail
 cd "$(dirname "$0")/../../.."
@@ -11,6 +12,10 @@ case "$1" in
 configs) for s in 3 4 5; do
            .venv/bin/wamopd opd --task PushCube-v1 --recipe long_iter --seed $s --no-screen \
              --out x --print-config > $D/long_iter_s$s.json
+         done
+         for s in 0 1 2; do
+           .venv/bin/wamopd opd --task PullCube-v1 --recipe long_iter --seed $s --no-screen \
+             --out x --print-config > $D/pullcube_long_iter_s$s.json
          done ;;
 train) CORE=0 SEEDS="3 5" train_seeds $D $O long_iter &
        CORE=1 SEEDS=4 train_seeds $D $O long_iter &
@@ -32,4 +37,14 @@ heldout) S=$($PY -c "import json; print(json.load(open('$D/choice.json'))['s_dep
            --students long_iter_s3=$O/long_iter_s3 long_iter_s4=$O/long_iter_s4 \
                       long_iter_s5=$O/long_iter_s5 \
            --out $O/heldout --cache runs/outcome_cache ;;
+pull_train) CORE=0 SEEDS="0 2" train_seeds $D $O pullcube_long_iter &
+            CORE=1 SEEDS=1 train_seeds $D $O pullcube_long_iter &
+            wait ;;
+pull_heldout) S=$($PY -c "import json; print(json.load(open('$D/choice.json'))['s_dep'])")
+              $PY -m torchrl_wamopd.cli eval --task PullCube-v1 --seeds 80 --banks 0 1 \
+                --adapters long_iter_s0=$O/pullcube_long_iter_s0/selected/adapters.safetensors \
+                           long_iter_s1=$O/pullcube_long_iter_s1/selected/adapters.safetensors \
+                           long_iter_s2=$O/pullcube_long_iter_s2/selected/adapters.safetensors \
+                --noise-scales 1 "$S" --workers 2 --cache runs/outcome_cache \
+                --out $O/pull_heldout > $O/pull_heldout.log 2>&1 ;;
 esac
