@@ -1,14 +1,21 @@
-"""Part B's rule and tables (PROTOCOL.md) from the held-out run.
+"""Part B's and Part D's rules and tables (PROTOCOL.md) from a held-out run.
 
 Usage: .venv/bin/python experiments/PushCube-v1/screen_free/analyse.py \
            runs/screen_free/heldout/paired.json --runs runs/screen_free \
            --host docs/results/pushcube_temperature/heldout/paired.json \
            [--earlier docs/results/pushcube_student_temperature/heldout/paired.json]
+       .venv/bin/python experiments/PushCube-v1/screen_free/analyse.py --part d \
+           runs/screen_free/pull_heldout/paired.json --runs runs/screen_free \
+           --host docs/results/pullcube_long_iter_replication/paired.json
+
+Part B: training seeds 3-5 (``long_iter_s<k>``), the students at 1 named ``...@1``. Part D
+(``wamopd eval --noise-scales``): PullCube-v1's seeds 0-2, run folders
+``pullcube_long_iter_s<k>``, the students at 1 under their plain names.
 
 ``--host``: an earlier held-out file of this host whose teacher and released outcomes
 must be identical (the cache check). ``--earlier``: round 23's students of seeds 0-2 at
 0.6, for the descriptive six-seed mean (only when s_dep is 0.6). Writes part_b.{md,json}
-next to this file.
+next to this file (part_d.* for Part D).
 """
 
 import argparse
@@ -48,7 +55,9 @@ def main() -> None:
     p.add_argument("--runs", required=True, help="folder with long_iter_s<seed>/selected/")
     p.add_argument("--host", required=True)
     p.add_argument("--earlier", default=None)
+    p.add_argument("--part", choices=("b", "d"), default="b")
     a = p.parse_args()
+    seeds, run_prefix, at1 = (SEEDS, "", "@1") if a.part == "b" else ((0, 1, 2), "pullcube_", "")
     res, host = PairedResult.from_json(a.heldout), PairedResult.from_json(a.host)
     units = res.to_dict()["units"]
     if [(u["seed"], u["bank"]) for u in units] != [
@@ -60,16 +69,15 @@ def main() -> None:
             raise SystemExit(f"{ref}'s outcomes differ from --host's")
     s = json.loads((HERE / "choice.json").read_text())["s_dep"]
     clusters, n = [u["seed"] for u in units], len(units)
-    cool = [res.outcomes(f"long_iter_s{k}@{s:g}") for k in SEEDS]
-    warm = [res.outcomes(f"long_iter_s{k}@1") for k in SEEDS]
+    cool = [res.outcomes(f"long_iter_s{k}@{s:g}") for k in seeds]
+    warm = [res.outcomes(f"long_iter_s{k}{at1}") for k in seeds]
     refs = {"released": res.outcomes("released"), "teacher": res.outcomes("teacher"),
             f"released@{s:g}": res.outcomes(f"released@{s:g}")}  # fmt: skip
     out = {"s_dep": s, "units": n, "seeds": {}, "references": {k: sum(v) for k, v in refs.items()}}
     lines = ["references: " + ", ".join(f"{k} {v}/{n}" for k, v in out["references"].items())]
-    for k, c, w in zip(SEEDS, cool, warm):
-        sel = json.loads(
-            (Path(a.runs) / f"long_iter_s{k}" / "selected" / "selection.json").read_text()
-        )
+    for k, c, w in zip(seeds, cool, warm):
+        run = Path(a.runs) / f"{run_prefix}long_iter_s{k}"
+        sel = json.loads((run / "selected" / "selection.json").read_text())
         entry = sel["selected"]
         row = {"successes": sum(c), "scale1_successes": sum(w), "iteration": entry["iteration"],
                "env_steps": entry["env_steps"], "screen_env_steps": entry["screen_env_steps"],
@@ -108,10 +116,15 @@ def main() -> None:
             m = seed_mean_difference(refs[name], six, clusters=clusters, seed=0)
             out[f"six_seeds_vs_{name}"] = m
             lines.append("descriptive, " + _mean_line(name, {**m, "k": 6}))
+    if a.part == "d":
+        m = out["mean_vs_the same students at 1"]
+        out["transfers"] = m["difference"] > 0 and m["sign_flip_p"] < 0.05
+        lines.append(f"rule (Part D): {100 * m['difference']:+.1f} pp over scale 1, sign-flip p="
+                     f"{m['sign_flip_p']:.3g} -> {'transfers' if out['transfers'] else 'does not transfer'}")  # fmt: skip
     text = "\n".join(lines)
     print(text)
-    (HERE / "part_b.md").write_text(text + "\n")
-    (HERE / "part_b.json").write_text(json.dumps(out, indent=1) + "\n")
+    (HERE / f"part_{a.part}.md").write_text(text + "\n")
+    (HERE / f"part_{a.part}.json").write_text(json.dumps(out, indent=1) + "\n")
 
 
 if __name__ == "__main__":
