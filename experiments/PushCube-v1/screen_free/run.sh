@@ -1,6 +1,6 @@
 #!/bin/bash
 # PROTOCOL.md. Usage: run.sh configs | train | ppo | screening | heldout (then analyse.py)
-#   | pull_train | pull_heldout (Part D).
+#   | pull_train | pull_heldout (Part D) | pull_released (Part E).
 # Outputs under runs/screen_free/.
 set -euo pipefail
 cd "$(dirname "$0")/../../.."
@@ -47,4 +47,6 @@ pull_heldout) S=$($PY -c "import json; print(json.load(open('$D/choice.json'))['
                            long_iter_s2=$O/pullcube_long_iter_s2/selected/adapters.safetensors \
                 --noise-scales 1 "$S" --workers 2 --cache runs/outcome_cache \
                 --out $O/pull_heldout > $O/pull_heldout.log 2>&1 ;;
+pull_released) $PY $D/scales.py --task PullCube-v1 --split screening --scales 1 \
+                 --released-scales 1 0.8 0.6 0.4 --out $O/pull_released_screening ;;
 esac

@@ -30,7 +30,8 @@ TASK = "PushCube-v1"
 def main() -> None:
     p = argparse.ArgumentParser()
     p.add_argument("--split", choices=("screening", "heldout"), required=True)
-    p.add_argument("--students", nargs="+", required=True, metavar="NAME=RUN_DIR")
+    p.add_argument("--task", default=TASK)
+    p.add_argument("--students", nargs="*", default=[], metavar="NAME=RUN_DIR")
     p.add_argument("--scales", type=float, nargs="+", required=True)
     p.add_argument("--released-scales", type=float, nargs="*", default=[])
     p.add_argument("--out", required=True)
@@ -38,7 +39,7 @@ def main() -> None:
     p.add_argument("--cache", default=None)
     a = p.parse_args()
     torch.set_num_threads(1)
-    rel = Release.load(TASK)
+    rel = Release.load(a.task)
     models = {"teacher": rel.teacher, "released": rel.student} if a.split == "heldout" else {}
     for scale in a.released_scales:
         models[f"released@{scale:g}"] = WAMPolicy(rel.student, noise_scale=scale)
@@ -47,12 +48,12 @@ def main() -> None:
         path = Path(run) / "selected" / "adapters.safetensors"
         if not path.is_file():
             raise SystemExit(f"--students {spec}: no {path}")
-        student = load_adapted(TASK, path)
+        student = load_adapted(a.task, path)
         for scale in a.scales:
             models[f"{name}@{scale:g}"] = WAMPolicy(student, noise_scale=scale)
     split = SCREENING_SEEDS.start + 100 if a.split == "screening" else HELD_OUT_SEEDS.start
     evaluate_models(
-        TASK,
+        a.task,
         models,
         rel.codec,
         seeds=range(split, split + 80),
