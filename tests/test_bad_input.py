@@ -600,6 +600,11 @@ def test_cli_missing_config_file(tmp_path):
         (["eval", "--adapters", "opd=/no/such.safetensors"], FileNotFoundError, "no such file"),
         (["eval", "--max-macro-steps", "0"], ValueError, "--max-macro-steps"),
         (["eval", "--noise-scales", "-0.5"], ValueError, "--noise-scales"),
+        (
+            ["eval", "--split", "screening", "--first-seed", "99999", "--seeds", "2"],
+            ValueError,
+            "screening eval seeds",
+        ),
         (["eval", "--noise-scales", "0.6", "0.6"], ValueError, "--noise-scales has repeats"),
         (["quickstart", "--contexts", "0"], ValueError, "--contexts"),
         (["opd", "--epochs", "0"], ValueError, "OPDConfig.epochs"),

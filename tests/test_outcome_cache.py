@@ -133,16 +133,27 @@ def test_eval_cli_reuses_the_reference_outcomes(tmp_path):
 
 
 def test_eval_cli_noise_scales_add_the_students_at_their_temperatures(tmp_path):
-    """`wamopd eval --noise-scales 1 0`: one ``released@0`` entry (scale 1 adds none), and
-    it acts differently from the released student on the same unit."""
+    """`wamopd eval --split screening --noise-scales 1 0`: one ``released@0`` entry (scale
+    1 adds none) on a screening scene, acting differently from the released student, and
+    ``temperatures.json`` with each student's successes by scale and the rule's choice."""
     from torchrl_wamopd.cli import main
 
-    argv = ["eval", "--task", "PushCube-v1", "--seeds", "1", "--banks", "0",
-            "--max-macro-steps", "2", "--noise-scales", "1", "0", "--out", str(tmp_path)]  # fmt: skip
+    argv = ["eval", "--task", "PushCube-v1", "--split", "screening", "--first-seed", "100",
+            "--seeds", "1", "--banks", "0", "--max-macro-steps", "2", "--noise-scales", "1",
+            "0", "--out", str(tmp_path)]  # fmt: skip
     assert main(argv) == 0
     (unit,) = json.loads((tmp_path / "paired.json").read_text())["units"]
+    assert unit["seed"] == 900100
     out = unit["outcomes"]
     assert list(out) == ["teacher", "released", "released@0"]
     assert out["released@0"]["first_obs_sha256"] == out["released"]["first_obs_sha256"]
     assert out["released@0"]["return"] != out["released"]["return"]
     assert json.loads((tmp_path / "command.json").read_text())["noise_scales"] == [1.0, 0.0]
+    temps = json.loads((tmp_path / "temperatures.json").read_text())
+    wins = {k: int(v["success"]) for k, v in out.items()}
+    assert temps["split"] == "screening"
+    assert temps["students"]["released"]["successes"] == {"1": wins["released"],
+                                                          "0": wins["released@0"]}  # fmt: skip
+    assert temps["students"]["released"]["chosen"] == (
+        0.0 if wins["released@0"] > wins["released"] else 1.0
+    )

@@ -178,13 +178,14 @@ def _resolve_opd(args) -> dict:
 
 
 def _resolve_eval(args) -> dict:
-    from torchrl_wamopd.utils.checks import HELD_OUT_SEEDS
+    from torchrl_wamopd.cli.commands import eval_split
 
     _check_inputs(args)
     check_int(args.seeds, "--seeds", low=1)
     check_int(args.first_seed, "--first-seed", low=0)
-    base = HELD_OUT_SEEDS.start + args.first_seed
-    check_seeds(range(base, base + args.seeds), "eval seeds", split=HELD_OUT_SEEDS)
+    split = eval_split(args.split)
+    base = split.start + args.first_seed
+    check_seeds(range(base, base + args.seeds), f"{args.split} eval seeds", split=split)
     _check_banks(args.banks)
     _check_max_macro_steps(args.max_macro_steps)
     check_int(args.video, "--video", low=0)
@@ -307,7 +308,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--release", default=None)
     p.add_argument("--adapters", nargs="*", help="NAME=PATH of OPD adapters (safetensors)")
     p.add_argument("--seeds", type=int, default=20)
-    p.add_argument("--first-seed", dest="first_seed", type=int, default=0)
+    p.add_argument("--first-seed", dest="first_seed", type=int, default=0,
+                   help="offset into the split's scene seeds")  # fmt: skip
+    p.add_argument("--split", default="heldout", choices=["heldout", "screening"],
+                   help="held-out scenes (1000000 on) or screening scenes (900000 on, for "
+                        "choices such as --noise-scales that must not see held-out ones)")  # fmt: skip
     p.add_argument("--banks", type=int, nargs="+", default=[0, 1])
     p.add_argument("--max-macro-steps", dest="max_macro_steps", type=int, default=None,
                    help="episode length in macro-steps (default: the release's horizon)")  # fmt: skip

@@ -180,7 +180,7 @@ def _cmd_opd(args) -> int:
 def _cmd_eval(args) -> int:
     from torchrl_wamopd.modules import WAMPolicy
     from torchrl_wamopd.releases import Release
-    from torchrl_wamopd.workflows import EVAL_SEED_BASE, evaluate_models, load_adapted
+    from torchrl_wamopd.workflows import evaluate_models, load_adapted
 
     rel = Release.load(args.task, path=args.release)
     student, teacher, codec = rel.student, rel.teacher, rel.codec
@@ -197,9 +197,8 @@ def _cmd_eval(args) -> int:
         for scale in args.noise_scales or []:
             if scale != 1.0:
                 policies[f"{name}@{scale:g}"] = WAMPolicy(models[name], noise_scale=scale)
-    seeds = list(
-        range(EVAL_SEED_BASE + args.first_seed, EVAL_SEED_BASE + args.first_seed + args.seeds)
-    )
+    first = eval_split(args.split).start + args.first_seed
+    seeds = list(range(first, first + args.seeds))
     out = Path(args.out)
     _write_config(out, args)
     result = evaluate_models(
@@ -224,7 +223,35 @@ def _cmd_eval(args) -> int:
                                      max_macro_steps=horizon)  # fmt: skip
         print(f"{len(videos)} videos in {out / 'videos'}")
     print(result.to_markdown())
+    if args.noise_scales:
+        _write_temperatures(out, result, [n for n in models if n != "teacher"], args)
     return 0
+
+
+def eval_split(name: str) -> range:
+    """The scene seeds of ``wamopd eval --split NAME`` (``heldout`` or ``screening``)."""
+    from torchrl_wamopd.utils.checks import HELD_OUT_SEEDS, SCREENING_SEEDS
+
+    return SCREENING_SEEDS if name == "screening" else HELD_OUT_SEEDS
+
+
+def _write_temperatures(out: Path, result, names: list[str], args) -> None:
+    """``temperatures.json``: each student's successes by scale and the scale chosen."""
+    from torchrl_wamopd.evaluation import choose_noise_scale
+
+    scales = sorted({1.0, *args.noise_scales}, reverse=True)
+    table = {}
+    for name in names:
+        wins = {sc: sum(bool(x) for x in result.outcomes(name if sc == 1.0 else f"{name}@{sc:g}"))
+                for sc in scales}  # fmt: skip
+        table[name] = {"successes": {f"{sc:g}": w for sc, w in wins.items()},
+                       "chosen": choose_noise_scale(wins)}  # fmt: skip
+        print(f"{name}: " + ", ".join(f"{w} at {sc:g}" for sc, w in wins.items())
+              + f" -> deploy at {table[name]['chosen']:g}")  # fmt: skip
+    if args.split != "screening":
+        print("(chosen on held-out units: choose with --split screening, then report held-out)")
+    atomic_write_json(out / "temperatures.json", {"split": args.split, "rule":
+                      "most successes, a tie to the larger scale", "students": table})  # fmt: skip
 
 
 def _cmd_quickstart(args) -> int:

@@ -13,7 +13,12 @@ from torchrl_wamopd.evaluation.plan_strips import PlanStripRecorder, to_uint8_fr
 from torchrl_wamopd.evaluation.plots import plot_plan_strip, plot_success_bars
 from torchrl_wamopd.evaluation.reliance import ABLATIONS, input_reliance
 from torchrl_wamopd.evaluation.report import evaluate_and_report, write_report
-from torchrl_wamopd.evaluation.selection import Candidate, SelectionRule, select_checkpoint
+from torchrl_wamopd.evaluation.selection import (
+    Candidate,
+    SelectionRule,
+    choose_noise_scale,
+    select_checkpoint,
+)
 from torchrl_wamopd.evaluation.statistics import (
     binomial_cdf,
     binomial_two_sided_p,
@@ -33,6 +38,7 @@ __all__ = [
     "SelectionRule",
     "binomial_cdf",
     "binomial_two_sided_p",
+    "choose_noise_scale",
     "clopper_pearson",
     "discordant_counts",
     "evaluate_and_report",

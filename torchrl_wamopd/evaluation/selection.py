@@ -24,7 +24,7 @@ from collections.abc import Mapping, Sequence
 from dataclasses import asdict, dataclass
 from typing import Any
 
-__all__ = ["Candidate", "SelectionRule", "select_checkpoint"]
+__all__ = ["Candidate", "SelectionRule", "choose_noise_scale", "select_checkpoint"]
 
 
 @dataclass(frozen=True)
@@ -256,3 +256,29 @@ def select_checkpoint(
             for c in ranked
         ],
     }
+
+
+def choose_noise_scale(successes: Mapping[float, int]) -> float:
+    """A deployment temperature by the rule of round 24: the most successes wins.
+
+    ``successes`` maps each noise scale a policy was evaluated at (on screening units,
+    never held-out ones) to its success count there. A tie goes to the larger scale, the
+    one nearer to the sampler the model was trained with.
+
+    Raises:
+        ValueError: no scale, or a negative scale or count.
+
+    Examples:
+        >>> choose_noise_scale({1.0: 94, 0.8: 116, 0.6: 125, 0.4: 138})
+        0.4
+        >>> choose_noise_scale({1.0: 107, 0.8: 106, 0.6: 92})
+        1.0
+        >>> choose_noise_scale({1.0: 90, 0.6: 95, 0.4: 95})
+        0.6
+    """
+    if not successes:
+        raise ValueError("choose_noise_scale: no scale to choose from")
+    for scale, count in successes.items():
+        if scale < 0 or count < 0:
+            raise ValueError(f"choose_noise_scale: negative scale or count {scale}: {count}")
+    return float(max(successes, key=lambda sc: (successes[sc], sc)))
