@@ -388,6 +388,33 @@ def test_label_noise_scale_labels_with_the_cooler_teacher(models, tmp_path):
         OPDConfig(label_noise_scale=-0.5)
 
 
+def test_act_noise_scale_collects_and_trains_on_the_scaled_students_noise(models, tmp_path):
+    """Fast lane: act_noise_scale=0.5 collects the first context from half the noise the
+    unscaled run drew (the same generator), and stores that scaled noise, from which the
+    pre-update student re-solves exactly the stored chunk; the flag reaches the config."""
+    from torchrl_wamopd.cli.flags import add_opd_arguments, opd_config_from_args
+    from torchrl_wamopd.modules import WAMPolicy
+
+    kw = dict(num_trajectories=1, contexts=2, epochs=1, lr=1e-12)
+    runs = {s: _trainer(models, tmp_path / f"s{s}", act_noise_scale=s, **kw) for s in (1.0, 0.5)}
+    start = copy.deepcopy(runs[0.5].student)
+    stored = {}
+    for s, t in runs.items():
+        t.train()
+        stored[s] = t.replay_buffer.storage[:2]
+    keys = list(WAMPolicy(start).noise_shapes)
+    for key in keys:  # the first context: same scene, same draw, half the noise
+        assert torch.allclose(stored[0.5][key][0], 0.5 * stored[1.0][key][0])
+    replay = WAMPolicy(start)(stored[0.5][:1].exclude("action_chunk", "video_plan").clone())
+    assert torch.allclose(replay["action_chunk"], stored[0.5][:1]["action_chunk"], atol=1e-5)
+    args = add_opd_arguments(argparse.ArgumentParser()).parse_args(
+        ["--out", "x", "--act-noise-scale", "0.4"]
+    )
+    assert opd_config_from_args(args).act_noise_scale == 0.4
+    with pytest.raises(ValueError, match="act_noise_scale"):
+        OPDConfig(act_noise_scale=-1.0)
+
+
 def test_label_draws_add_relabelled_copies_with_fresh_student_noise(models, tmp_path):
     """Fast lane: label_draws=3 stores each collected context three times: once with the
     consumed noise, twice with fresh noise from which the (pre-update) student re-solved

@@ -63,6 +63,7 @@ OPD_FLAGS = (
     Flag("label_draws"),
     Flag("ema_decay"),
     Flag("label_noise_scale"),
+    Flag("act_noise_scale"),
     Flag("seed"),
     Flag("logger"),
 )

@@ -193,6 +193,13 @@ class OPDConfig(JsonConfig):
             its deterministic solve; :class:`~torchrl_wamopd.transforms.TeacherLabeler`'s
             ``noise_scale``). The teacher that acts (DAgger mixing) and the
             disagreement yardstick keep scale 1.
+        act_noise_scale: the student's temperature when it acts: it collects (and is
+            screened for success, and re-solves ``label_draws`` copies) from this
+            multiple of its noise, and the scaled noise is what is stored and trained on,
+            so OPD is on-policy for a student deployed at
+            ``WAMPolicy(noise_scale=act_noise_scale)``. ``1``: the trained sampler. The
+            disagreement yardstick keeps scale 1, and shared-noise labels start from the
+            noise the student consumed (the scaled one).
         calibration_trajectories: disjoint student trajectories whose labelled OPD loss
             is the third selection criterion (0 disables it).
         seed: every random choice of the run derives from it.
@@ -249,6 +256,7 @@ class OPDConfig(JsonConfig):
     label_draws: int = 1
     ema_decay: float = 0.0
     label_noise_scale: float = 1.0
+    act_noise_scale: float = 1.0
     calibration_trajectories: int = 2
     seed: int = 0
     logger: Literal["csv", "tensorboard", "wandb"] = "csv"
@@ -325,6 +333,7 @@ class OPDConfig(JsonConfig):
         self.label_noise_scale = check_float(
             self.label_noise_scale, f"{n}.label_noise_scale", low=0.0
         )
+        self.act_noise_scale = check_float(self.act_noise_scale, f"{n}.act_noise_scale", low=0.0)
         self.seed = check_seed(self.seed, f"{n}.seed")
         check_choice(self.logger, f"{n}.logger", _LOGGERS)
         check_choice(self.collector_backend, f"{n}.collector_backend", ("local", "ray"))

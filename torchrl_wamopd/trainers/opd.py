@@ -273,8 +273,10 @@ class OPDTrainer(CheckpointMixin, ScreeningMixin, Trainer):
 
     # ------------------------------------------------------------------ collection
     def _policy(self, round_index: int, gen: torch.Generator):
-        student = WAMPolicy(self.student, generator=gen, fresh_noise=True)
         c = self.config
+        student = WAMPolicy(
+            self.student, generator=gen, fresh_noise=True, noise_scale=c.act_noise_scale
+        )
         beta = (
             beta_at(
                 c.beta_schedule, round_index, beta0=c.beta0, rounds=c.rounds, decay=c.beta_decay
@@ -387,7 +389,8 @@ class OPDTrainer(CheckpointMixin, ScreeningMixin, Trainer):
         if k == 1:
             return data
         gen = torch.Generator().manual_seed(mix_seed(self.config.seed, 11, self.iteration))
-        policy = WAMPolicy(self.student, generator=gen, fresh_noise=True)
+        policy = WAMPolicy(self.student, generator=gen, fresh_noise=True,
+                           noise_scale=self.config.act_noise_scale)  # fmt: skip
         keys = list(data.keys(True, True))
         copies = [data]
         for _ in range(k - 1):

@@ -94,7 +94,7 @@ class ScreeningMixin:
                 res["disagreement_contexts"] = d.num_contexts
             else:
                 result = paired_evaluate(
-                    {"student": WAMPolicy(self.student)}, self.env_fn,
+                    {"student": WAMPolicy(self.student, noise_scale=c.act_noise_scale)}, self.env_fn,
                     noise_banks=list(c.screening_banks), progress_bar=False, **common,
                 )  # fmt: skip
             succ = result.outcomes("student", "success")

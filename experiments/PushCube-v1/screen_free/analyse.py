@@ -55,9 +55,14 @@ def main() -> None:
     p.add_argument("--runs", required=True, help="folder with long_iter_s<seed>/selected/")
     p.add_argument("--host", required=True)
     p.add_argument("--earlier", default=None)
-    p.add_argument("--part", choices=("b", "d"), default="b")
+    p.add_argument("--part", choices=("b", "d", "f"), default="b")
+    p.add_argument("--twins", default=None, help="Part F: Part B's held-out paired.json")
     a = p.parse_args()
     seeds, run_prefix, at1 = (SEEDS, "", "@1") if a.part == "b" else ((0, 1, 2), "pullcube_", "")
+    name = "long_iter_act" if a.part == "f" else "long_iter"
+    other = "Part B's twin" if a.part == "f" else "scale 1"
+    if a.part == "f":
+        seeds = SEEDS
     res, host = PairedResult.from_json(a.heldout), PairedResult.from_json(a.host)
     units = res.to_dict()["units"]
     if [(u["seed"], u["bank"]) for u in units] != [
@@ -69,14 +74,19 @@ def main() -> None:
             raise SystemExit(f"{ref}'s outcomes differ from --host's")
     s = json.loads((HERE / "choice.json").read_text())["s_dep"]
     clusters, n = [u["seed"] for u in units], len(units)
-    cool = [res.outcomes(f"long_iter_s{k}@{s:g}") for k in seeds]
-    warm = [res.outcomes(f"long_iter_s{k}{at1}") for k in seeds]
-    refs = {"released": res.outcomes("released"), "teacher": res.outcomes("teacher"),
-            f"released@{s:g}": res.outcomes(f"released@{s:g}")}  # fmt: skip
+    cool = [res.outcomes(f"{name}_s{k}@{s:g}") for k in seeds]
+    if a.part == "f":  # the "scale 1" column holds Part B's twin at s_dep
+        twins = PairedResult.from_json(a.twins)
+        warm = [twins.outcomes(f"long_iter_s{k}@{s:g}") for k in seeds]
+    else:
+        warm = [res.outcomes(f"long_iter_s{k}{at1}") for k in seeds]
+    refs = {"released": res.outcomes("released"), "teacher": res.outcomes("teacher")}
+    if a.part != "f":
+        refs[f"released@{s:g}"] = res.outcomes(f"released@{s:g}")
     out = {"s_dep": s, "units": n, "seeds": {}, "references": {k: sum(v) for k, v in refs.items()}}
     lines = ["references: " + ", ".join(f"{k} {v}/{n}" for k, v in out["references"].items())]
     for k, c, w in zip(seeds, cool, warm):
-        run = Path(a.runs) / f"{run_prefix}long_iter_s{k}"
+        run = Path(a.runs) / f"{run_prefix}{name}_s{k}"
         sel = json.loads((run / "selected" / "selection.json").read_text())
         entry = sel["selected"]
         row = {"successes": sum(c), "scale1_successes": sum(w), "iteration": entry["iteration"],
@@ -86,19 +96,19 @@ def main() -> None:
         out["seeds"][k] = row
         lines.append(
             f"seed {k} (iteration {row['iteration']}, {row['env_steps']} env steps, "
-            f"{row['screen_env_steps']} screening): {sum(c)}/{n} at {s:g} ({sum(w)} at 1); "
+            f"{row['screen_env_steps']} screening): {sum(c)}/{n} at {s:g} ({sum(w)} {'at 1' if a.part != 'f' else other}); "
             f"vs released {100 * row['released']['difference']:+.1f} pp "
             f"({row['released']['discordant_better']}/{row['released']['discordant_worse']}), "
-            f"exact McNemar p={row['released']['mcnemar_p']:.3g}; vs scale 1 "
+            f"exact McNemar p={row['released']['mcnemar_p']:.3g}; vs {other} "
             f"{100 * row['scale1']['difference']:+.1f} pp, p={row['scale1']['mcnemar_p']:.3g}"
         )
-    for name, r in [*refs.items(), ("the same students at 1", warm)]:
+    for ref, r in [*refs.items(), ("the same students at 1" if a.part != "f" else other, warm)]:
         m = seed_mean_difference(r, cool, clusters=clusters, seed=0)
-        out[f"mean_vs_{name}"] = m
-        lines.append(_mean_line(name, m))
+        out[f"mean_vs_{ref}"] = m
+        lines.append(_mean_line(ref, m))
     m = seed_mean_difference(refs["released"], warm, clusters=clusters, seed=0)
     out["scale1_mean_vs_released"] = m
-    lines.append("at scale 1: " + _mean_line("released", m))
+    lines.append(f"{'at scale 1' if a.part != 'f' else other}: " + _mean_line("released", m))
     total, need = sum(map(sum, cool)), 3 * sum(refs["teacher"])
     steps = sum(r["env_steps"] + r["screen_env_steps"] for r in out["seeds"].values()) / 3
     out.update(total=total, needed=need, reaches_teacher=total >= need, mean_env_steps=steps)

@@ -1,6 +1,7 @@
 #!/bin/bash
 # PROTOCOL.md. Usage: run.sh configs | train | ppo | screening | heldout (then analyse.py)
-#   | pull_train | pull_heldout (Part D) | pull_released (Part E).
+#   | pull_train | pull_heldout (Part D) | pull_released (Part E)
+#   | act_train | act_heldout (Part F).
 # Outputs under runs/screen_free/.
 set -euo pipefail
 cd "$(dirname "$0")/../../.."
@@ -49,4 +50,13 @@ pull_heldout) S=$($PY -c "import json; print(json.load(open('$D/choice.json'))['
                 --out $O/pull_heldout > $O/pull_heldout.log 2>&1 ;;
 pull_released) $PY $D/scales.py --task PullCube-v1 --split screening --scales 1 \
                  --released-scales 1 0.8 0.6 0.4 --out $O/pull_released_screening ;;
+act_train) CORE=0 SEEDS="3 5" train_seeds $D $O long_iter_act &
+           CORE=1 SEEDS=4 train_seeds $D $O long_iter_act &
+           wait ;;
+act_heldout) $PY $D/scales.py --split heldout --scales 0.4 \
+               --students long_iter_act_s3=$O/long_iter_act_s3 long_iter_act_s4=$O/long_iter_act_s4 \
+                          long_iter_act_s5=$O/long_iter_act_s5 \
+               --out $O/heldout_act --cache runs/outcome_cache
+             $PY $D/analyse.py --part f $O/heldout_act/paired.json --runs $O \
+               --host $O/heldout/paired.json --twins $O/heldout/paired.json ;;
 esac
