@@ -62,7 +62,7 @@ def main() -> None:
     name = "long_iter_act" if a.part == "f" else "long_iter"
     other = "Part B's twin" if a.part == "f" else "scale 1"
     if a.part == "f":
-        seeds = SEEDS
+        seeds, run_prefix = SEEDS, ""
     res, host = PairedResult.from_json(a.heldout), PairedResult.from_json(a.host)
     units = res.to_dict()["units"]
     if [(u["seed"], u["bank"]) for u in units] != [

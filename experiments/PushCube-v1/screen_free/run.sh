@@ -1,7 +1,7 @@
 #!/bin/bash
 # PROTOCOL.md. Usage: run.sh configs | train | ppo | screening | heldout (then analyse.py)
 #   | pull_train | pull_heldout (Part D) | pull_released (Part E)
-#   | act_train | act_heldout (Part F).
+#   | act_train | act_heldout (Part F) | g_train (Parts G, H) | g_heldout | h_heldout.
 # Outputs under runs/screen_free/.
 set -euo pipefail
 cd "$(dirname "$0")/../../.."
@@ -59,4 +59,17 @@ act_heldout) $PY $D/scales.py --split heldout --scales 0.4 \
                --out $O/heldout_act --cache runs/outcome_cache
              $PY $D/analyse.py --part f $O/heldout_act/paired.json --runs $O \
                --host $O/heldout/paired.json --twins $O/heldout/paired.json ;;
+g_train) CORE=0 SEEDS="6 8" train_seeds $D $O long_iter_act &
+         CORE=1 SEEDS="7" train_seeds $D $O long_iter_act &&
+           CORE=1 SEEDS="0 1 2" train_seeds $D $O pullcube_long_iter_act &
+         wait ;;
+g_heldout) $PY $D/scales.py --split heldout --scales 0.4 \
+             --students long_iter_act_s6=$O/long_iter_act_s6 long_iter_act_s7=$O/long_iter_act_s7 \
+                        long_iter_act_s8=$O/long_iter_act_s8 \
+             --out $O/heldout_act_g --cache runs/outcome_cache ;;
+h_heldout) $PY $D/scales.py --task PullCube-v1 --split heldout --scales 0.4 \
+             --students long_iter_act_s0=$O/pullcube_long_iter_act_s0 \
+                        long_iter_act_s1=$O/pullcube_long_iter_act_s1 \
+                        long_iter_act_s2=$O/pullcube_long_iter_act_s2 \
+             --out $O/pull_heldout_act --cache runs/outcome_cache ;;
 esac
