@@ -199,3 +199,23 @@ def replace_cfg(cfg, **kw):
     from dataclasses import replace
 
     return replace(cfg, **kw)
+
+
+def test_opd_points_deploy_the_student_at_its_acting_temperature():
+    """``long_iter_act`` collects at noise scale 0.4, and ``wamopd compare`` evaluates its
+    points at 0.4 (``long_iter``'s at 1): the deployed policy is the one OPD trained on."""
+    from pathlib import Path
+
+    from torchrl_wamopd.compare.points import _OPDPoints
+    from torchrl_wamopd.releases import Release, release_card
+
+    student = Release.load("PushCube-v1").student
+    card = release_card("PushCube-v1")
+    scales = {}
+    for recipe in ("long_iter", "long_iter_act"):
+        points = _OPDPoints.__new__(_OPDPoints)  # only what policy() reads
+        cfg = CompareConfig(task="PushCube-v1", opd_recipe=recipe).resolved(card)
+        points.opd = cfg.opd_config("iterative", rounds=6)
+        points.cmp = type("Cmp", (), {"adapted": staticmethod(lambda path, rank, alpha: student)})
+        scales[recipe] = (points.opd.act_noise_scale, points.policy(Path("unused"), 6).noise_scale)
+    assert scales == {"long_iter": (1.0, 1.0), "long_iter_act": (0.4, 0.4)}

@@ -114,10 +114,13 @@ class _PointLoop(abc.ABC):
             cmp.add_point(key, self.method, budget, rec, ev)
             bar.update(1)
 
-    def _adapted_policy(self, artifact: Path, *, rank: int, alpha: float | None):
+    def _adapted_policy(
+        self, artifact: Path, *, rank: int, alpha: float | None, noise_scale: float = 1.0
+    ):
         from torchrl_wamopd.modules import WAMPolicy
 
-        return WAMPolicy(self.cmp.adapted(artifact, rank=rank, alpha=alpha))
+        model = self.cmp.adapted(artifact, rank=rank, alpha=alpha)
+        return WAMPolicy(model, noise_scale=noise_scale)
 
 
 class _OPDPoints(_PointLoop):
@@ -171,7 +174,10 @@ class _OPDPoints(_PointLoop):
         return rec, run_dir / "selected" / "adapters.safetensors"
 
     def policy(self, artifact: Path, target: int):
-        return self._adapted_policy(artifact, rank=self.opd.lora_rank, alpha=self.opd.lora_alpha)
+        """The adapted student at the temperature it collected at (``act_noise_scale``)."""
+        o = self.opd
+        return self._adapted_policy(artifact, rank=o.lora_rank, alpha=o.lora_alpha,
+                                    noise_scale=o.act_noise_scale)  # fmt: skip
 
 
 class _StudentPPOPoints(_PointLoop):

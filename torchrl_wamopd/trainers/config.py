@@ -431,6 +431,13 @@ OPD_RECIPES["long_iter_ema"] = {**OPD_RECIPES["long_iter"], "ema_decay": 0.995}
 #: Its students are worse, not better: 61.2 % held-out on seeds 0-2 against
 #: ``long_iter``'s 66.9 %, and 59.4 % on fresh seeds 3-5 (docs/experiments.md).
 OPD_RECIPES["long_iter_cool"] = {**OPD_RECIPES["long_iter"], "label_noise_scale": 0.0}
+#: ``long_iter`` on-policy at deployment temperature 0.4 (``act_noise_scale``): the
+#: student collects, trains and is deployed (``WAMPolicy(noise_scale=0.4)``; ``wamopd
+#: compare`` evaluates it so) from 0.4 times its noise. 0.4 was chosen on PushCube-v1
+#: screening scenes; with ``--no-screen`` it reached the teacher on held-out units on
+#: seeds 3-5 and again on fresh seeds 6-8 at 8 000 env steps
+#: (experiments/PushCube-v1/screen_free/, round 24). Not a default yet.
+OPD_RECIPES["long_iter_act"] = {**OPD_RECIPES["long_iter"], "act_noise_scale": 0.4}
 
 #: The recipe ``wamopd opd`` and ``wamopd quickstart`` run unless ``--recipe`` says
 #: otherwise or :data:`TASK_RECIPES` names one for the task (``OPDConfig()`` itself

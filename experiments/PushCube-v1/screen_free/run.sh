@@ -1,7 +1,8 @@
 #!/bin/bash
 # PROTOCOL.md. Usage: run.sh configs | train | ppo | screening | heldout (then analyse.py)
 #   | pull_train | pull_heldout (Part D) | pull_released (Part E)
-#   | act_train | act_heldout (Part F) | g_train (Parts G, H) | g_heldout | h_heldout.
+#   | act_train | act_heldout (Part F) | g_train (Parts G, H) | g_heldout | h_heldout
+#   | compare_act (Part I).
 # Outputs under runs/screen_free/.
 set -euo pipefail
 cd "$(dirname "$0")/../../.."
@@ -72,4 +73,7 @@ h_heldout) $PY $D/scales.py --task PullCube-v1 --split heldout --scales 0.4 \
                         long_iter_act_s1=$O/pullcube_long_iter_act_s1 \
                         long_iter_act_s2=$O/pullcube_long_iter_act_s2 \
              --out $O/pull_heldout_act --cache runs/outcome_cache ;;
+compare_act) run wamopd compare --task PushCube-v1 --seeds 80 --banks 0 1 --cache runs/outcome_cache \
+               --methods opd_iterative --opd-recipe long_iter_act --no-opd-screen \
+               --wam-budgets 7680 --seed 6 --out $O/compare_act_s6 > $O/compare_act_s6.log 2>&1 ;;
 esac
