@@ -489,7 +489,7 @@ def opd_recipe(name: str, **overrides) -> OPDConfig:
         >>> opd_recipe("fast")
         Traceback (most recent call last):
         ...
-        ValueError: unknown OPD recipe 'fast'; choose one of ['long_iter', 'long_iter_cool', 'long_iter_ema', 'paper', 'scaled', 'scaled_action', 'scaled_iter', 'scaled_shared', 'shared_iter', 'shared_iter_k16', 'shared_long']
+        ValueError: unknown OPD recipe 'fast'; choose one of ['long_iter', 'long_iter_act', 'long_iter_cool', 'long_iter_ema', 'paper', 'scaled', 'scaled_action', 'scaled_iter', 'scaled_shared', 'shared_iter', 'shared_iter_k16', 'shared_long']
     """
     if name not in OPD_RECIPES:
         raise ValueError(f"unknown OPD recipe {name!r}; choose one of {sorted(OPD_RECIPES)}")
