@@ -49,6 +49,35 @@ def _mean_line(name: str, m: dict) -> str:
             f"95 % CI [{100 * m['ci_low']:+.1f}, {100 * m['ci_high']:+.1f}] pp")  # fmt: skip
 
 
+def load_checked(heldout: str, host: str) -> PairedResult:
+    """The held-out run, after checking its units and references against ``host``'s."""
+    res, ref_run = PairedResult.from_json(heldout), PairedResult.from_json(host)
+    if [(u["seed"], u["bank"]) for u in res.to_dict()["units"]] != [
+        (u["seed"], u["bank"]) for u in ref_run.to_dict()["units"]
+    ]:
+        raise SystemExit("the two files hold different units")
+    for ref in ("teacher", "released"):
+        if res.outcomes(ref) != ref_run.outcomes(ref):
+            raise SystemExit(f"{ref}'s outcomes differ from --host's")
+    return res
+
+
+def add_six_seeds(out: dict, lines: list, refs: dict, six: list, clusters: list) -> None:
+    """The descriptive six-seed means against the released student and the teacher."""
+    for ref in ("released", "teacher"):
+        m = seed_mean_difference(refs[ref], six, clusters=clusters, seed=0)
+        out[f"six_seeds_vs_{ref}"] = m
+        lines.append("descriptive, " + _mean_line(ref, {**m, "k": 6}))
+
+
+def write_part(part: str, out: dict, lines: list) -> None:
+    """Print the lines and write part_<part>.{md,json} next to this file."""
+    text = "\n".join(lines)
+    print(text)
+    (HERE / f"part_{part}.md").write_text(text + "\n")
+    (HERE / f"part_{part}.json").write_text(json.dumps(out, indent=1) + "\n")
+
+
 def main() -> None:
     p = argparse.ArgumentParser()
     p.add_argument("heldout")
@@ -63,15 +92,8 @@ def main() -> None:
     other = "Part B's twin" if a.part == "f" else "scale 1"
     if a.part == "f":
         seeds, run_prefix = SEEDS, ""
-    res, host = PairedResult.from_json(a.heldout), PairedResult.from_json(a.host)
+    res = load_checked(a.heldout, a.host)
     units = res.to_dict()["units"]
-    if [(u["seed"], u["bank"]) for u in units] != [
-        (u["seed"], u["bank"]) for u in host.to_dict()["units"]
-    ]:
-        raise SystemExit("the two files hold different units")
-    for ref in ("teacher", "released"):
-        if res.outcomes(ref) != host.outcomes(ref):
-            raise SystemExit(f"{ref}'s outcomes differ from --host's")
     s = json.loads((HERE / "choice.json").read_text())["s_dep"]
     clusters, n = [u["seed"] for u in units], len(units)
     cool = [res.outcomes(f"{name}_s{k}@{s:g}") for k in seeds]
@@ -122,19 +144,13 @@ def main() -> None:
     if a.earlier and s == 0.6:
         old = PairedResult.from_json(a.earlier)
         six = [old.outcomes(f"long_iter_s{k}@0.6") for k in (0, 1, 2)] + cool
-        for name in ("released", "teacher"):
-            m = seed_mean_difference(refs[name], six, clusters=clusters, seed=0)
-            out[f"six_seeds_vs_{name}"] = m
-            lines.append("descriptive, " + _mean_line(name, {**m, "k": 6}))
+        add_six_seeds(out, lines, refs, six, clusters)
     if a.part == "d":
         m = out["mean_vs_the same students at 1"]
         out["transfers"] = m["difference"] > 0 and m["sign_flip_p"] < 0.05
         lines.append(f"rule (Part D): {100 * m['difference']:+.1f} pp over scale 1, sign-flip p="
                      f"{m['sign_flip_p']:.3g} -> {'transfers' if out['transfers'] else 'does not transfer'}")  # fmt: skip
-    text = "\n".join(lines)
-    print(text)
-    (HERE / f"part_{a.part}.md").write_text(text + "\n")
-    (HERE / f"part_{a.part}.json").write_text(json.dumps(out, indent=1) + "\n")
+    write_part(a.part, out, lines)
 
 
 if __name__ == "__main__":

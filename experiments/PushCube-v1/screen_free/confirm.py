@@ -8,7 +8,7 @@ Usage (repository root):
         runs/screen_free/pull_heldout_act/paired.json --runs runs/screen_free \
         --host runs/screen_free/pull_heldout/paired.json --twins runs/screen_free/pull_heldout/paired.json
 
-``--host``: an earlier file of this host whose teacher and released outcomes must repeat.
+``--host``: an earlier file of this host whose units, teacher and released outcomes must repeat.
 G: ``--pool`` (Part F's file) gives the descriptive six-seed mean. H: ``--twins`` (Part D's
 file) gives Part D's students at 0.4 (per seed) and the released student at 0.4.
 Writes part_{g,h}.{md,json} next to this file.
@@ -18,7 +18,7 @@ import argparse
 import json
 from pathlib import Path
 
-from analyse import HERE, PPO_LOWER_BOUND, _mean_line, _pair
+from analyse import PPO_LOWER_BOUND, _mean_line, _pair, add_six_seeds, load_checked, write_part
 
 from torchrl_wamopd.evaluation import PairedResult
 from torchrl_wamopd.evaluation.statistics import seed_mean_difference
@@ -36,10 +36,7 @@ def main() -> None:
     p.add_argument("--pool", default=None)
     p.add_argument("--twins", default=None)
     a = p.parse_args()
-    res, host = PairedResult.from_json(a.heldout), PairedResult.from_json(a.host)
-    for ref in ("teacher", "released"):
-        if res.outcomes(ref) != host.outcomes(ref):
-            raise SystemExit(f"{ref}'s outcomes differ from --host's")
+    res = load_checked(a.heldout, a.host)
     units = res.to_dict()["units"]
     clusters, n, seeds = [u["seed"] for u in units], len(units), SEEDS[a.part]
     cool = [res.outcomes(f"long_iter_act_s{k}@0.4") for k in seeds]
@@ -83,14 +80,8 @@ def main() -> None:
     if a.pool:
         pool = PairedResult.from_json(a.pool)
         six = [pool.outcomes(f"long_iter_act_s{k}@0.4") for k in (3, 4, 5)] + cool
-        for ref in ("released", "teacher"):
-            m = seed_mean_difference(refs[ref], six, clusters=clusters, seed=0)
-            out[f"six_seeds_vs_{ref}"] = m
-            lines.append("descriptive, " + _mean_line(ref, {**m, "k": 6}))
-    text = "\n".join(lines)
-    print(text)
-    (HERE / f"part_{a.part}.md").write_text(text + "\n")
-    (HERE / f"part_{a.part}.json").write_text(json.dumps(out, indent=1) + "\n")
+        add_six_seeds(out, lines, refs, six, clusters)
+    write_part(a.part, out, lines)
 
 
 if __name__ == "__main__":
