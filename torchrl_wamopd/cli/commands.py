@@ -193,10 +193,13 @@ def _cmd_eval(args) -> int:
         models[name] = load_adapted(args.task, path, release_path=args.release)
     plan_policy = next((n for n in models if n not in ("teacher", "released")), "released")
     policies = dict(models)
-    for name in [n for n in models if n != "teacher"]:  # the students at their temperatures
-        for scale in args.noise_scales or []:
-            if scale != 1.0:
-                policies[f"{name}@{scale:g}"] = WAMPolicy(models[name], noise_scale=scale)
+    scales = sorted({1.0, *(args.noise_scales or [])}, reverse=True)
+    variants = {}  # student -> {scale: its policy's name}; the teacher stays at 1
+    for name in [n for n in models if n != "teacher"]:
+        variants[name] = {sc: name if sc == 1.0 else f"{name}@{sc:g}" for sc in scales}
+        for sc, key in variants[name].items():
+            if sc != 1.0:
+                policies[key] = WAMPolicy(models[name], noise_scale=sc)
     first = eval_split(args.split).start + args.first_seed
     seeds = list(range(first, first + args.seeds))
     out = Path(args.out)
@@ -224,7 +227,7 @@ def _cmd_eval(args) -> int:
         print(f"{len(videos)} videos in {out / 'videos'}")
     print(result.to_markdown())
     if args.noise_scales:
-        _write_temperatures(out, result, [n for n in models if n != "teacher"], args)
+        _write_temperatures(out, result, variants, args.split)
     return 0
 
 
@@ -235,22 +238,23 @@ def eval_split(name: str) -> range:
     return SCREENING_SEEDS if name == "screening" else HELD_OUT_SEEDS
 
 
-def _write_temperatures(out: Path, result, names: list[str], args) -> None:
-    """``temperatures.json``: each student's successes by scale and the scale chosen."""
+def _write_temperatures(out: Path, result, variants: dict, split: str) -> None:
+    """``temperatures.json``: each student's successes by scale and the scale chosen.
+
+    ``variants`` maps each student to ``{scale: the name it was evaluated under}``.
+    """
     from torchrl_wamopd.evaluation import choose_noise_scale
 
-    scales = sorted({1.0, *args.noise_scales}, reverse=True)
     table = {}
-    for name in names:
-        wins = {sc: sum(bool(x) for x in result.outcomes(name if sc == 1.0 else f"{name}@{sc:g}"))
-                for sc in scales}  # fmt: skip
+    for name, keys in variants.items():
+        wins = {sc: sum(bool(x) for x in result.outcomes(key)) for sc, key in keys.items()}
         table[name] = {"successes": {f"{sc:g}": w for sc, w in wins.items()},
                        "chosen": choose_noise_scale(wins)}  # fmt: skip
         print(f"{name}: " + ", ".join(f"{w} at {sc:g}" for sc, w in wins.items())
               + f" -> deploy at {table[name]['chosen']:g}")  # fmt: skip
-    if args.split != "screening":
+    if split != "screening":
         print("(chosen on held-out units: choose with --split screening, then report held-out)")
-    atomic_write_json(out / "temperatures.json", {"split": args.split, "rule":
+    atomic_write_json(out / "temperatures.json", {"split": split, "rule":
                       "most successes, a tie to the larger scale", "students": table})  # fmt: skip
 
 
