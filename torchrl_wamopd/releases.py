@@ -213,6 +213,49 @@ class Release:
         _freeze(teacher, student, codec)
         return cls(student=student, teacher=teacher, codec=codec, card=card, path=folder)
 
+    def noise_scale(self, role: str) -> float:
+        """The deployment temperature the card records for ``role`` (1.0 when it has none).
+
+        A one-step sampler's best noise scale is rarely 1, so every card of the current
+        release rule records, for the teacher and for the student separately, the
+        scale chosen on screening units (``card["deployment"]``). Evaluation, OPD
+        collection and comparisons use it unless their caller names another.
+
+        Args:
+            role: ``"teacher"`` or ``"student"``.
+
+        Raises:
+            ValueError: ``role`` is neither.
+
+        Examples:
+            >>> Release.load("PushCube-v1").noise_scale("student") >= 0
+            True
+        """
+        if role not in ("teacher", "student"):
+            raise ValueError(f"noise_scale(role={role!r}): role must be 'teacher' or 'student'")
+        return float(self.card.get("deployment", {}).get(f"{role}_noise_scale", 1.0))
+
+    def policy(self, role: str = "student", *, noise_scale: float | None = None, **kwargs):
+        """A :class:`~torchrl_wamopd.modules.WAMPolicy` of ``role`` at its card temperature.
+
+        Args:
+            role: ``"student"`` (default) or ``"teacher"``.
+
+        Keyword Args:
+            noise_scale: another temperature (``None``: :meth:`noise_scale` of ``role``).
+            **kwargs: further ``WAMPolicy`` arguments (``fresh_noise``, ``noise_bank``, ...).
+
+        Examples:
+            >>> release = Release.load("PushCube-v1")
+            >>> release.policy("teacher", noise_scale=0.5).noise_scale
+            0.5
+        """
+        from torchrl_wamopd.modules import WAMPolicy
+
+        model = self.student if role == "student" else self.teacher
+        scale = self.noise_scale(role) if noise_scale is None else float(noise_scale)
+        return WAMPolicy(model, noise_scale=scale, **kwargs)
+
     @property
     def horizon(self) -> int:
         """Episode length in macro-steps the release was screened with (:func:`release_horizon`)."""
