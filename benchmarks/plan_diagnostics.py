@@ -4,11 +4,15 @@ For the teacher and the released student of a release, on held-out scene seeds
 (``EVAL_SEED_BASE + i``) x noise banks, closed loop:
 
 - plan MSE to the real next latent / copy-the-latest-frame MSE (target <= 0.5),
-- action change under another context's plan / action-noise spread (target >= 2),
-- reliance (1 = the action ignores its plan).
+- plan reliance, RMS: how far the action chunk moves under another context's plan over
+  how far two action-noise draws move it (``sqrt(other_plan_ratio)``, target >= 2),
+
+each printed beside its target as a ratio. Without ``--task`` / ``--release`` every
+packaged release is measured.
 
 Usage::
 
+    python benchmarks/plan_diagnostics.py                 # every packaged teacher, 20 seeds
     python benchmarks/plan_diagnostics.py --task PullCube-v1 --seeds 10
     python benchmarks/plan_diagnostics.py --release runs/pull/release --seeds 10 --json out.json
 """
@@ -23,7 +27,8 @@ from pathlib import Path
 import torch
 
 from torchrl_wamopd.evaluation import plan_quality
-from torchrl_wamopd.releases import Release
+from torchrl_wamopd.releases import RELEASED_ROOT, Release
+from torchrl_wamopd.trainers.release_rule import rms_plan_reliance
 from torchrl_wamopd.workflows import EVAL_SEED_BASE
 
 
@@ -31,36 +36,46 @@ def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--task", default=None, help="a packaged release")
     p.add_argument("--release", default=None, help="a release folder instead")
-    p.add_argument("--seeds", type=int, default=10, help="held-out scene seeds")
+    p.add_argument("--seeds", type=int, default=20, help="held-out scene seeds")
+    p.add_argument("--models", nargs="+", default=["teacher"], choices=["teacher", "student"])
     p.add_argument("--banks", type=int, nargs="+", default=[0])
     p.add_argument("--json", default=None, help="write the numbers here")
     args = p.parse_args(argv)
-    if (args.task is None) == (args.release is None):
-        p.error("give exactly one of --task / --release")
+    if args.task is not None and args.release is not None:
+        p.error("give at most one of --task / --release")
     torch.set_num_threads(1)
-    release = Release.load(args.task, path=args.release)
+    if args.task is None and args.release is None:
+        tasks = sorted(q.name for q in RELEASED_ROOT.glob("*") if (q / "card.json").exists())
+        results = [measure(Release.load(t), args) for t in tasks]
+    else:
+        results = [measure(Release.load(args.task, path=args.release), args)]
+    if args.json:
+        Path(args.json).write_text(json.dumps(results, indent=2))
+    return 0
+
+
+def measure(release: Release, args) -> dict:
+    """Plan diagnostics of ``args.models`` of one release on held-out roll-outs."""
     task, horizon, codec = release.task, release.horizon, release.codec
     seeds = list(range(EVAL_SEED_BASE, EVAL_SEED_BASE + args.seeds))
     out = {"task": task, "seeds": [seeds[0], seeds[-1]], "banks": args.banks}
     env_fn = release.env_fn()  # (Release.load checked that both models share one config)
-    for name, model in (("teacher", release.teacher), ("student", release.student)):
+    for name in args.models:
+        model = getattr(release, name)
         t0 = time.time()
         d = plan_quality(model, codec, env_fn, seeds, banks=args.banks, max_macro_steps=horizon,
                          task=task)  # fmt: skip
         d["wall_s"] = round(time.time() - t0, 1)
         out[name] = d
-        r = d["reliance"]
+        rms = rms_plan_reliance(d["reliance"])
+        d["plan_reliance_rms"] = rms
         print(
-            f"{task} {name:8s} contexts={d['contexts']:4d} plan={d['plan_mse']:.4f} "
-            f"copy={d['copy_mse']:.4f} mean-frame={d['mean_frame_mse']:.4f} "
-            f"ratio={d['ratio']:.3f} | other-plan/noise={r['other_plan_ratio']:.2f} "
-            f"real-future/noise={r['real_future_ratio']:.2f} reliance={r['reliance']:.2f} "
-            f"({d['wall_s']} s)",
+            f"{task} {name:8s} episodes={d['units']} contexts={d['contexts']:4d} "
+            f"plan/copy={d['ratio']:.3f} (target <= 0.5: {d['ratio'] / 0.5:.2f}x) | "
+            f"plan reliance (RMS)={rms:.2f} (target >= 2: {rms / 2:.2f}x) ({d['wall_s']} s)",
             flush=True,
         )
-    if args.json:
-        Path(args.json).write_text(json.dumps(out, indent=2))
-    return 0
+    return out
 
 
 if __name__ == "__main__":

@@ -27,6 +27,8 @@ TINY = dict(
     student_steps=2,
     student_batch_size=4,
     screening_seeds=(900_000,),
+    temperature_seeds=(900_100, 900_101),
+    noise_scales=(1.0, 0.0),
     max_macro_steps=2,
 )
 
@@ -59,6 +61,21 @@ def test_release_then_quickstart_writes_a_complete_report(tmp_path):
         assert d["ratio"] == pytest.approx(d["plan_mse"] / d["copy_mse"], rel=1e-3)
         assert d["reliance"]["contexts"] == d["contexts"]
     assert "Video plan diagnostics" in (tmp_path / "rel" / "card.md").read_text()
+    # the release rule: each model's temperature chosen on its own units, and the gate
+    dep = card["deployment"]
+    assert dep["units"] == 2 and dep["seeds"] == [900_100, 900_101]
+    for who in ("teacher", "student"):
+        by_scale = {float(k): v for k, v in dep["successes"][who].items()}
+        assert set(by_scale) == {1.0, 0.0} and all(0 <= v <= 2 for v in by_scale.values())
+        best = max(by_scale, key=lambda s: (by_scale[s], s))
+        assert dep[f"{who}_noise_scale"] == best == loaded.noise_scale(who)
+        assert loaded.policy(who).noise_scale == best
+    gate = card["teacher_gate"]
+    assert set(gate["checks"]) == {"success", "plan_copy", "plan_reliance"}
+    assert gate["checks"]["plan_reliance"]["value"] == pytest.approx(
+        card["plan_diagnostics"]["teacher"]["reliance"]["other_plan_ratio"] ** 0.5, abs=1e-3
+    )
+    assert "Deployment temperatures" in (tmp_path / "rel" / "card.md").read_text()
 
     # a rerun with another student budget keeps codec and teacher, retrains the student
     before = {d: (tmp_path / "rel" / d / f).read_bytes()

@@ -53,6 +53,7 @@ from torchrl_wamopd.trainers.release_card import (  # noqa: F401
 )
 from torchrl_wamopd.trainers.release_config import ReleaseConfig
 from torchrl_wamopd.trainers.release_data import augmented_contexts, demo_contexts, load_demo_data
+from torchrl_wamopd.trainers.release_rule import choose_release_temperatures, teacher_gate
 from torchrl_wamopd.transforms.wam_env import make_wam_env
 from torchrl_wamopd.utils.io import atomic_write_json, atomic_write_text, read_json
 
@@ -318,6 +319,9 @@ _STAGE_FIELDS = {
 """Config fields each release stage depends on (a rerun retrains from the first changed)."""
 
 
+_TEMPERATURE_FIELDS = ("temperature_seeds", "temperature_banks", "noise_scales", "max_macro_steps")
+
+
 def release(
     config: ReleaseConfig,
     *,
@@ -424,12 +428,24 @@ def release(
     plain = contexts[: contexts.shape[0] // max(cfg.augment_copies, 1)]  # un-augmented copy
     reliance = {name: input_reliance(m, plain, seed=cfg.seed)
                 for name, m in (("teacher", teacher), ("student", student))}  # fmt: skip
+    t = time.time()
+    deployment = choose_release_temperatures(
+        cfg, {"teacher": teacher, "student": student},
+        _wam_env_fn(cfg.task, codec, teacher.config, cfg.max_macro_steps),
+        out_path=out_dir / "work" / "temperatures.json",
+        fresh=not (reused == set(_STAGES) and previous is not None and all(
+            previous.get(f) == now[f] for f in _TEMPERATURE_FIELDS)),
+        progress=progress,
+    )  # fmt: skip
+    timings["temperature_s"] = round(time.time() - t, 1)
     timings["total_s"] = round(sum(v for k, v in timings.items() if k != "total_s"), 1)
     card = model_card(cfg, command=command or " ".join(shlex.quote(a) for a in sys.argv),
                       teacher=teacher, student=student, codec=codec, demos=demos,
                       contexts=contexts, demo_metadata=meta, curves=curves, screening=result,
                       input_reliance=reliance, plan_diagnostics=plan_diag,
                       wall_time_s=timings)  # fmt: skip
+    card["deployment"] = deployment
+    card["teacher_gate"] = teacher_gate(result.success_rate("teacher"), plan_diag["teacher"])
     atomic_write_text(out_dir / "card.md", card_markdown(card))
     atomic_write_json(out_dir / "card.json", card)  # last: a card.json means a whole release
     return card

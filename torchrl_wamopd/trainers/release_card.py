@@ -183,6 +183,47 @@ def plan_diagnostic_lines(diag: dict | None) -> list[str]:
     return [*lines, ""]
 
 
+def deployment_lines(card: dict) -> list[str]:
+    """Markdown of a card's teacher gate and deployment temperatures (``[]`` without them).
+
+    Examples:
+        >>> card = {"deployment": {"teacher_noise_scale": 1.0, "student_noise_scale": 0.4,
+        ...     "units": 20, "seeds": [900100, 900119], "scales": [1.0, 0.4],
+        ...     "successes": {"teacher": {"1": 15, "0.4": 14}, "student": {"1": 9, "0.4": 13}}}}
+        >>> deployment_lines(card)[5]
+        '| student | 0.4 | 9 | 13 |'
+        >>> deployment_lines({})
+        []
+    """
+    lines: list[str] = []
+    gate = card.get("teacher_gate")
+    if gate:
+        lines += [
+            f"## Teacher gate: {'passed' if gate['passed'] else 'FAILED'}",
+            "",
+            "| check | value | threshold | passed |",
+            "|---|---|---|---|",
+            *(f"| {k} | {c['value']} | {c['threshold']} | {'yes' if c['passed'] else 'no'} |"
+              for k, c in gate["checks"].items()),
+            "",
+        ]  # fmt: skip
+    dep = card.get("deployment")
+    if dep and dep.get("successes"):
+        scales = [f"{float(x):g}" for x in dep["scales"]]
+        lines += [
+            f"## Deployment temperatures ({dep['units']} units, scene seeds "
+            f"{dep['seeds'][0]}..{dep['seeds'][-1]})",
+            "",
+            "| model | deploy at | " + " | ".join(f"successes at {x}" for x in scales) + " |",
+            "|---|---|" + "---|" * len(scales),
+        ]
+        for who, by in dep["successes"].items():
+            cells = " | ".join(str(by.get(x, "")) for x in scales)
+            lines.append(f"| {who} | {dep[f'{who}_noise_scale']:g} | {cells} |")
+        lines.append("")
+    return lines
+
+
 def card_markdown(card: dict) -> str:
     """The Markdown model card (``card.md``) of a card (``card.json``).
 
@@ -220,6 +261,7 @@ def card_markdown(card: dict) -> str:
         f"{cfg['student_batch_size']}.",
         f"- Screening seeds {s['seeds'][0]}..{s['seeds'][-1]}, banks {s['banks']}.",
         "",
+        *deployment_lines(card),
         *_reliance_lines(card.get("input_reliance")),
         *plan_diagnostic_lines(card.get("plan_diagnostics")),
         "## Wall time (s)",

@@ -92,6 +92,11 @@ class ReleaseConfig(JsonConfig):
     screening_seeds: tuple[int, ...] = field(default_factory=screening_seeds)
     screening_banks: tuple[int, ...] = (0,)
     max_macro_steps: int = 20
+    # deployment temperature: the noise scale with the most successes on these units
+    # (disjoint from the screening seeds); an empty noise_scales keeps scale 1
+    temperature_seeds: tuple[int, ...] = tuple(range(900_100, 900_120))
+    temperature_banks: tuple[int, ...] = (0,)
+    noise_scales: tuple[float, ...] = (1.0, 0.8, 0.6, 0.4, 0.2, 0.0)
     seed: int = 0
 
     def __post_init__(self):
@@ -149,6 +154,26 @@ class ReleaseConfig(JsonConfig):
             check_int(b, f"{n}.screening_banks[{i}]", low=0)
             for i, b in enumerate(self.screening_banks)
         )
+
+        self.temperature_seeds = check_seeds(
+            self.temperature_seeds, f"{n}.temperature_seeds", split=SCREENING_SEEDS
+        )
+        shared = sorted(set(self.temperature_seeds) & set(self.screening_seeds))
+        if shared:
+            raise ValueError(
+                f"{n}.temperature_seeds share {shared[:5]} with screening_seeds: the temperature "
+                "must be chosen on units no other choice of the release uses"
+            )
+        self.temperature_banks = tuple(
+            check_int(b, f"{n}.temperature_banks[{i}]", low=0)
+            for i, b in enumerate(self.temperature_banks)
+        )
+        self.noise_scales = tuple(
+            check_float(v, f"{n}.noise_scales[{i}]", low=0.0)
+            for i, v in enumerate(self.noise_scales)
+        )
+        if self.noise_scales and not self.temperature_seeds:
+            raise ValueError(f"{n}.noise_scales needs temperature_seeds to choose on")
 
     def codec_config(self) -> CodecConfig:
         """The frame codec's config."""
