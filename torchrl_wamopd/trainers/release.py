@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import copy
 import functools
+import json
 import math
 import shlex
 import sys
@@ -45,6 +46,7 @@ from torchrl_wamopd.models import FrameAutoencoder, WAMConfig, fit_frame_autoenc
 from torchrl_wamopd.modules import WAMPolicy, WorldActionModel
 from torchrl_wamopd.objectives import WAMConsistencyLoss, WAMFlowMatchingLoss
 from torchrl_wamopd.releases import RELEASED_ROOT, load_released, released_dir  # noqa: F401
+from torchrl_wamopd.trainers.loop_checkpoint import LoopCheckpoint
 from torchrl_wamopd.trainers.release_card import (  # noqa: F401
     CARD_SCHEMA,
     card_markdown,
@@ -82,7 +84,7 @@ def _stats(x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
 
 def _train_loop(loss_fn, params, data: TensorDictBase, *, steps, batch_size, lr, seed, desc,
                 progress, after_step=None, proprio_noise=None,
-                proprio_dropout=None, sample_weight=None) -> list[float]:  # fmt: skip
+                proprio_dropout=None, sample_weight=None, checkpoint=None) -> list[float]:  # fmt: skip
     """AdamW + cosine decay over random minibatches of ``data``; returns per-step losses.
 
     ``proprio_noise``: a ``[P]`` std; each minibatch's ``"proprio"`` gets fresh
@@ -90,6 +92,8 @@ def _train_loop(loss_fn, params, data: TensorDictBase, *, steps, batch_size, lr,
     context's proprio is replaced by ``fill`` with probability ``p``.
     ``sample_weight``: ``[N]`` relative probabilities of drawing each entry of
     ``data`` (``None``: uniform). All draw from the loop's seeded generator.
+    ``checkpoint``: a :class:`LoopCheckpoint`; the loop resumes from it and saves to it,
+    so a killed run ends with the weights of an uninterrupted one.
     """
     from tqdm.auto import tqdm
 
@@ -98,9 +102,13 @@ def _train_loop(loss_fn, params, data: TensorDictBase, *, steps, batch_size, lr,
         opt, lambda i: 0.5 * (1 + math.cos(math.pi * min(i, steps) / max(steps, 1)))
     )
     gen = torch.Generator().manual_seed(seed)
-    losses = []
-    bar = tqdm(range(steps), desc=desc, disable=not progress)
-    for _ in bar:
+    losses: list[float] = []
+    start = 0
+    loss_gen = getattr(loss_fn, "generator", None)
+    if checkpoint is not None:
+        start, losses = checkpoint.restore(loss_fn, opt, sched, gen, loss_gen)
+    bar = tqdm(range(start, steps), desc=desc, disable=not progress, initial=start, total=steps)
+    for step in bar:
         if sample_weight is None:
             idx = torch.randint(0, data.shape[0], (batch_size,), generator=gen)
         else:
@@ -128,6 +136,9 @@ def _train_loop(loss_fn, params, data: TensorDictBase, *, steps, batch_size, lr,
         losses.append(float(total.detach()))
         if len(losses) % 50 == 0:
             bar.set_postfix(loss=sum(losses[-50:]) / 50)
+        if checkpoint is not None:
+            checkpoint.maybe_save(step + 1, loss_fn, opt, sched, gen, losses=losses,
+                                  loss_generator=loss_gen)  # fmt: skip
     return losses
 
 
@@ -147,6 +158,7 @@ def fit_teacher(
     plan_mix: float = 0.0,
     action_proprio_dropout: float = 0.0,
     progress: bool = True,
+    checkpoint: LoopCheckpoint | None = None,
 ) -> tuple[WorldActionModel, list[float]]:
     """Train a teacher WAM by flow matching (teacher forcing) on demo contexts.
 
@@ -156,7 +168,8 @@ def fit_teacher(
     ``first_chunk_weight`` != 1 draws contexts at ``"macro_step"`` 0 that many times
     as often as the others; ``plan_mix`` and ``action_proprio_dropout`` are
     :class:`WAMFlowMatchingLoss`'s. A residual
-    ``model_config`` gets its ``plan_delta_std`` from the contexts.
+    ``model_config`` gets its ``plan_delta_std`` from the contexts. ``checkpoint``
+    (a :class:`LoopCheckpoint`) makes the training resumable, bit for bit.
 
     Returns the teacher (``sampler="euler"``) and its per-step loss curve.
     """
@@ -190,7 +203,7 @@ def fit_teacher(
                         seed=seed + 2, desc="teacher (flow matching)", progress=progress,
                         proprio_noise=noise,
                         proprio_dropout=(proprio_dropout, pmean) if proprio_dropout > 0 else None,
-                        sample_weight=weight)  # fmt: skip
+                        sample_weight=weight, checkpoint=checkpoint)  # fmt: skip
     teacher.eval()
     for p in teacher.parameters():
         p.requires_grad_(False)
@@ -283,8 +296,12 @@ def train_codec(config: ReleaseConfig, demos: TensorDictBase, *, progress: bool 
     return codec.freeze(), curve
 
 
-def train_teacher(config: ReleaseConfig, contexts: TensorDictBase, *, progress: bool = True):
-    """The release's teacher on ``contexts``; returns ``(teacher, loss curve)``."""
+def train_teacher(config: ReleaseConfig, contexts: TensorDictBase, *, progress: bool = True,
+                  checkpoint: LoopCheckpoint | None = None):  # fmt: skip
+    """The release's teacher on ``contexts``; returns ``(teacher, loss curve)``.
+
+    ``checkpoint``: resume from / save to it (see :class:`LoopCheckpoint`).
+    """
     mcfg = config.model_config(action_dim=contexts["target", "action_chunk"].shape[-1],
                                proprio_dim=contexts["proprio"].shape[-1],
                                task_cond_dim=contexts["task_cond"].shape[-1])  # fmt: skip
@@ -296,7 +313,7 @@ def train_teacher(config: ReleaseConfig, contexts: TensorDictBase, *, progress: 
                        first_chunk_weight=config.first_chunk_weight,
                        plan_mix=config.plan_mix,
                        action_proprio_dropout=config.action_proprio_dropout,
-                       progress=progress)  # fmt: skip
+                       progress=progress, checkpoint=checkpoint)  # fmt: skip
 
 
 def train_student(config: ReleaseConfig, teacher: WorldActionModel, contexts: TensorDictBase, *,
@@ -329,12 +346,15 @@ def release(
     demos_dir: str | Path | None = None,
     progress: bool = True,
     command: str | None = None,
+    checkpoint_every: int = 1000,
 ) -> dict:
     """Run the whole release of one task and return its model card.
 
     Writes ``codec/``, ``teacher/``, ``student/``, ``card.json`` and ``card.md`` into
     ``out_dir`` (demos and screening results under ``out_dir/work`` unless
-    ``demos_dir`` names demonstrations generated with the same settings).
+    ``demos_dir`` names demonstrations generated with the same settings). The
+    teacher's training saves its whole state every ``checkpoint_every`` steps; a
+    release killed part-way and run again continues from there to the same weights.
     """
     cfg = config
     out_dir = Path(out_dir)
@@ -386,8 +406,12 @@ def release(
     if done("teacher", "model.safetensors"):
         teacher = WorldActionModel.from_pretrained(out_dir / "teacher")
     else:
-        teacher, teacher_curve = train_teacher(cfg, contexts, progress=progress)
+        # a killed teacher training resumes from its last checkpoint, bit for bit
+        key = json.dumps({f: now[f] for st in _STAGES[:2] for f in _STAGE_FIELDS[st]})
+        ckpt = LoopCheckpoint(out_dir / "work" / "teacher_loop.pt", every=checkpoint_every, key=key)
+        teacher, teacher_curve = train_teacher(cfg, contexts, progress=progress, checkpoint=ckpt)
         teacher.save_pretrained(out_dir / "teacher")
+        ckpt.remove()
         record("teacher", t, teacher_curve)
     t = time.time()
     if done("student", "model.safetensors"):
