@@ -512,24 +512,22 @@ def test_cli_config_file_wins_over_flags_not_given(tmp_path):
     assert (cfg["mode"], cfg["rounds"], cfg["contexts"]) == ("fixed_package", 1, 160)
 
 
-def test_cli_opd_default_recipe_is_the_tasks(tmp_path):
-    """Without --recipe, a task TASK_RECIPES names gets its own recipe; --recipe still wins."""
-    from torchrl_wamopd.trainers import TASK_RECIPES
+def test_cli_opd_default_recipe_is_the_same_for_every_task(tmp_path):
+    """Without --recipe every task gets DEFAULT_RECIPE; no per-task table is left."""
+    import torchrl_wamopd.trainers as trainers
 
-    assert TASK_RECIPES == {"DrawSVG-v1": "shared_iter_k16"}
-    cfg = _resolved(["opd", "--task", "DrawSVG-v1", "--out", "x"])
-    assert (cfg["label_noise"], cfg["disagreement_noise"], cfg["rounds"]) == ("shared", "shared", 3)
-    assert (cfg["beta_schedule"], cfg["label_draws"]) == ("none", 16)
-    cfg = _resolved(["opd", "--task", "PullCube-v1", "--out", "x"])
-    assert (cfg["label_noise"], cfg["disagreement_noise"]) == ("independent", "independent")
-    assert cfg["label_draws"] == 1
-    cfg = _resolved(["opd", "--task", "DrawSVG-v1", "--recipe", "long_iter", "--out", "x"])
-    assert (cfg["label_noise"], cfg["rounds"]) == ("independent", 6)
-    # the task may come from a --config file: its recipe is then the file's task's
+    assert not hasattr(trainers, "TASK_RECIPES") and not hasattr(trainers, "default_recipe")
+    for task in ("DrawSVG-v1", "PullCube-v1", "PushCube-v1"):
+        cfg = _resolved(["opd", "--task", task, "--out", "x"])
+        assert (cfg["mode"], cfg["rounds"], cfg["beta_schedule"]) == ("iterative", 6, "exponential")
+        assert (cfg["label_noise"], cfg["label_draws"], cfg["act_noise_scale"]) == (
+            "independent", 1, None
+        )  # fmt: skip
+    # the task may come from a --config file: the recipe stays the default
     path = tmp_path / "opd.json"
     path.write_text(json.dumps({"task": "DrawSVG-v1", "lr": 1e-4}))
     cfg = _resolved(["opd", "--config", str(path), "--out", "x"])
-    assert (cfg["task"], cfg["label_noise"], cfg["lr"]) == ("DrawSVG-v1", "shared", 1e-4)
+    assert (cfg["task"], cfg["rounds"], cfg["lr"]) == ("DrawSVG-v1", 6, 1e-4)
 
 
 def test_cli_ppo_config_file(tmp_path):
@@ -712,13 +710,14 @@ def test_opd_recipe_layers_under_config_file_and_typed_flags(tmp_path, capsys):
 
     cfg = tmp_path / "c.json"
     cfg.write_text(_json.dumps({"lr": 1e-4}))
-    argv = ["opd", "--task", "PullCube-v1", "--recipe", "scaled", "--config", str(cfg),
+    argv = ["opd", "--task", "PullCube-v1", "--recipe", "paper", "--config", str(cfg),
             "--contexts", "240", "--print-config", "--out", str(tmp_path / "o")]  # fmt: skip
     assert cli_main(argv) == 0
     out = _json.loads(capsys.readouterr().out)
     out = out.get("opd_config", out)
     # the recipe's trajectories become whole episodes of PullCube's 20-step horizon
     assert (out["contexts"], out["num_trajectories"], out["lr"]) == (240, 12, 1e-4)
+    assert out["mode"] == "fixed_package"  # the paper recipe, not the default
     assert not (tmp_path / "o").exists()
     with pytest.raises(SystemExit):
         cli_main(["opd", "--recipe", "fast", "--print-config", "--out", str(tmp_path / "o")])

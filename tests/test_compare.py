@@ -2,11 +2,14 @@
 
 import json
 import time
+from pathlib import Path
 
 import pytest
 
 from torchrl_wamopd.compare import CompareConfig, log_budgets, run_comparison, steps_to_reach
 from torchrl_wamopd.workflows import EVAL_SEED_BASE
+
+RECIPES = Path(__file__).resolve().parents[1] / "experiments" / "recipes"
 
 # 2 held-out seeds x 1 bank, 2-macro-step episodes; OPD rounds of 4 contexts
 # (32 env steps at H = 8) screened on 2 scenes, PPO from scratch at 200 and 400 env steps.
@@ -138,24 +141,28 @@ def test_opd_recipe_runs_what_wamopd_opd_runs():
     args = add_opd_arguments(argparse.ArgumentParser()).parse_args(
         ["--task", "PushCube-v1", "--out", "unused"]
     )
-    opd = opd_config_from_args(args)  # the task's default recipe, long_iter (6 rounds)
-    assert args.recipe == "long_iter"
+    opd = opd_config_from_args(args)  # the default recipe (6 rounds)
+    assert args.recipe == "default"
     assert cfg.opd_config("iterative", rounds=opd.rounds) == opd
     assert cfg.opd_config("iterative", rounds=2) == replace(opd, rounds=2)
     fixed = cfg.opd_config("fixed_package")
     assert (fixed.mode, fixed.rounds, fixed.beta_schedule, fixed.lr) == (
         "fixed_package", 1, "none", opd.lr
     )  # fmt: skip
-    # a recipe's own fields reach OPD: DrawSVG-v1's label draws and shared noise
-    draw = CompareConfig(task="DrawSVG-v1", opd_recipe="default")
+    # a recipe file's own fields reach OPD (opd_overrides): label draws and shared noise
+    k16 = json.loads((RECIPES / "shared_iter_k16.json").read_text())
+    draw = CompareConfig(task="DrawSVG-v1", opd_overrides=k16)
     draw = draw.resolved(release_card("DrawSVG-v1")).opd_config("iterative", 3)
     assert (draw.label_draws, draw.label_noise, draw.rounds) == (16, "shared", 3)
     assert (draw.num_trajectories, draw.contexts) == (3, 186)  # whole 62-step episodes
+    assert draw.beta_schedule == "none"  # the file's, not the default recipe's
     assert cfg.wam_rounds(8) == [1, 3, 10]  # budgets in rounds of the recipe's 160 contexts
-    with pytest.raises(ValueError, match=r"opd_recipe 'fast' is not a named recipe"):
-        CompareConfig(opd_recipe="fast")
+    with pytest.raises(ValueError, match=r"opd_recipe 'long_iter' is not a named recipe"):
+        CompareConfig(opd_recipe="long_iter")  # an old name: now a recipe file
     with pytest.raises(ValueError, match=r"\['opd_lr', 'iterative_beta0'\] must stay"):
-        CompareConfig(opd_recipe="long_iter", opd_lr=1e-3, iterative_beta0=0.3)
+        CompareConfig(opd_recipe="default", opd_lr=1e-3, iterative_beta0=0.3)
+    with pytest.raises(KeyError, match="unknown OPDConfig fields"):
+        CompareConfig(opd_overrides={"learning_rate": 1e-3})
     with pytest.raises(ValueError, match="eval_workers"):
         CompareConfig(eval_workers=0)
     # --refs-only: the references alone (methods may differ on a rerun of a folder)
@@ -202,20 +209,24 @@ def replace_cfg(cfg, **kw):
 
 
 def test_opd_points_deploy_the_student_at_its_acting_temperature():
-    """``long_iter_act`` collects at noise scale 0.4, and ``wamopd compare`` evaluates its
-    points at 0.4 (``long_iter``'s at 1): the deployed policy is the one OPD trained on."""
+    """``long_iter_act.json`` collects at noise scale 0.4, and ``wamopd compare`` evaluates
+    its points at 0.4 (``long_iter.json``'s at 1, the default recipe's at the card's student
+    temperature): the deployed policy is the one OPD trained on."""
     from pathlib import Path
 
     from torchrl_wamopd.compare.points import _OPDPoints
     from torchrl_wamopd.releases import Release, release_card
 
-    student = Release.load("PushCube-v1").student
+    release = Release.load("PushCube-v1")
+    release.card = {**release.card, "deployment": {"student_noise_scale": 0.6}}
     card = release_card("PushCube-v1")
     scales = {}
-    for recipe in ("long_iter", "long_iter_act"):
+    for recipe in ("long_iter", "long_iter_act", None):
         points = _OPDPoints.__new__(_OPDPoints)  # only what policy() reads
-        cfg = CompareConfig(task="PushCube-v1", opd_recipe=recipe).resolved(card)
-        points.opd = cfg.opd_config("iterative", rounds=6)
-        points.cmp = type("Cmp", (), {"adapted": staticmethod(lambda path, rank, alpha: student)})
+        fields = json.loads((RECIPES / f"{recipe}.json").read_text()) if recipe else None
+        cfg = CompareConfig(task="PushCube-v1", opd_recipe="default", opd_overrides=fields)
+        points.opd = cfg.resolved(card).opd_config("iterative", rounds=6)
+        points.cmp = type("Cmp", (), {"adapted": staticmethod(lambda path, rank, alpha: release.student),
+                                      "release": release})  # fmt: skip
         scales[recipe] = (points.opd.act_noise_scale, points.policy(Path("unused"), 6).noise_scale)
-    assert scales == {"long_iter": (1.0, 1.0), "long_iter_act": (0.4, 0.4)}
+    assert scales == {"long_iter": (1.0, 1.0), "long_iter_act": (0.4, 0.4), None: (None, 0.6)}

@@ -4,6 +4,7 @@ import argparse
 import copy
 import json
 import math
+from pathlib import Path
 
 import pytest
 import torch
@@ -26,6 +27,7 @@ CFG = WAMConfig(
     patch_size=4,
 )
 TASK = "PushCube-v1"
+RECIPES = Path(__file__).resolve().parents[1] / "experiments" / "recipes"
 
 
 @pytest.fixture(scope="module")
@@ -382,7 +384,8 @@ def test_label_noise_scale_labels_with_the_cooler_teacher(models, tmp_path):
     assert not torch.equal(relabel(1.0), stored["teacher", "action_chunk"])
     p = argparse.ArgumentParser()
     add_opd_arguments(p)
-    args = p.parse_args(["--out", "x", "--recipe", "long_iter", "--label-noise-scale", "0"])
+    args = p.parse_args(["--out", "x", "--config", str(RECIPES / "long_iter.json"),
+                         "--label-noise-scale", "0"])  # fmt: skip
     assert opd_config_from_args(args).label_noise_scale == 0.0
     with pytest.raises(ValueError, match="label_noise_scale"):
         OPDConfig(label_noise_scale=-0.5)
@@ -493,3 +496,113 @@ def test_resume_with_ema_gives_identical_policy_and_raw_adapters(models, tmp_pat
         assert a and a.keys() == b.keys()
         for k in a:
             assert torch.equal(a[k], b[k]), k
+
+
+def test_teacher_context_source_collects_the_teachers_roll_outs(models, tmp_path):
+    """Fast lane: context_source="teacher" is off-policy distillation on the teacher's
+    closed-loop roll-outs: the teacher executes every stored step (the executed chunk,
+    the next history's last action, is not the student's stored chunk, which the student
+    source executes exactly), and env steps are counted as OPD's."""
+    kw = dict(num_trajectories=2, contexts=6, epochs=1)
+    stored = {}
+    for source in ("student", "teacher"):
+        trainer = _trainer(models, tmp_path / source, context_source=source, **kw)
+        summary = trainer.train()
+        assert summary["history"][-1]["env_steps"] == trainer.env_steps == 6 * CFG.chunk
+        data = trainer.replay_buffer.storage[: len(trainer.replay_buffer)]
+        assert torch.isfinite(data["teacher", "action_chunk"]).all()
+        stored[source] = data
+    assert stored["teacher"]["teacher_executed"].all()
+    assert not stored["student"]["teacher_executed"].any()
+    for source, data in stored.items():
+        same = data["episode"][1:] == data["episode"][:-1]  # consecutive steps of an episode
+        executed = data["history", "actions"][1:, -1][same]
+        student_chunk = data["action_chunk"][:-1][same]
+        assert same.any()
+        gap = (executed - student_chunk).abs().amax(dim=(-1, -2))
+        assert (gap == 0).all() if source == "student" else (gap > 0).all(), source
+
+
+def test_demo_context_source_trains_on_demonstrations_and_counts_their_env_steps(models, tmp_path):
+    """Fast lane: context_source="demos" labels contexts of fresh motion-planner demos
+    (scenes from DEMO_CONTEXT_SEEDS, histories replaying the demo's chunks); the env
+    steps are the planner's and the replay's control steps; without a source it refuses."""
+    from torchrl_wamopd.trainers.opd_demos import DEMO_CONTEXT_SEEDS, DemoContextSource
+
+    codec, teacher, student = models
+    with pytest.raises(ValueError, match="context_source='demos' needs a demo_source"):
+        _trainer(models, tmp_path / "none", context_source="demos")
+    source = DemoContextSource(TASK, codec, history=CFG.history, action_chunk=CFG.chunk)
+    calls = []
+
+    def counted(contexts, *, seed):
+        ctx, steps = source(contexts, seed=seed)
+        calls.append((ctx, steps, dict(source.last_stats)))
+        return ctx, steps
+
+    cfg = OPDConfig(task=TASK, num_trajectories=2, contexts=6, epochs=1, batch_size=2, lr=1e-3,
+                    screening_seeds=(), calibration_trajectories=0, context_source="demos")  # fmt: skip
+    trainer = OPDTrainer(copy.deepcopy(student), teacher, lambda: None, config=cfg,
+                         out_dir=tmp_path / "demos", progress=False, demo_source=counted)  # fmt: skip
+    summary = trainer.train()
+    ((ctx, steps, stats),) = calls
+    assert stats["planner_steps"] > 0 and stats["replay_steps"] >= 6 * CFG.chunk
+    assert steps == stats["planner_steps"] + stats["replay_steps"]
+    assert summary["history"][-1]["env_steps"] == trainer.env_steps == steps
+    data = trainer.replay_buffer.storage[:6]
+    assert all(int(s) in DEMO_CONTEXT_SEEDS for s in data["scene_seed"])
+    assert torch.equal(data["history", "latents"], ctx["history", "latents"])
+    assert not data["teacher_executed"].any()
+    assert torch.isfinite(data["teacher", "action_chunk"]).all()
+    first = data["macro_step"].reshape(-1) == 0  # an episode's start: an empty past
+    assert first.any() and not data["history", "mask"][first, 0].any()
+
+
+def test_context_source_and_act_noise_scale_none_are_validated(models, tmp_path):
+    """A bad context_source names the field, the value and the allowed ones; None as
+    act_noise_scale is the card's temperature, resolved before a trainer is built."""
+    with pytest.raises(ValueError) as err:
+        OPDConfig(context_source="replay")
+    assert str(err.value) == (
+        "OPDConfig.context_source must be one of ('student', 'teacher', 'demos'), got 'replay'"
+    )
+    cfg = OPDConfig(act_noise_scale=None)
+    assert OPDConfig.from_dict(cfg.to_dict()) == cfg
+    assert cfg.resolved(0.4).act_noise_scale == 0.4
+    assert OPDConfig(act_noise_scale=0.7).resolved(0.4).act_noise_scale == 0.7
+    with pytest.raises(ValueError, match="act_noise_scale is None"):
+        _trainer(models, tmp_path / "run", act_noise_scale=None)
+
+
+def test_opd_from_release_collects_at_the_cards_student_temperature(tmp_path, monkeypatch):
+    """act_noise_scale=None reaches the trainer as the card's deployment.student_noise_scale
+    (1.0 for a card without one); a float stays that float."""
+    import shutil
+
+    import torchrl_wamopd.workflows as workflows
+    from torchrl_wamopd.releases import released_dir
+
+    folder = tmp_path / "release"
+    shutil.copytree(released_dir("PushCube-v1"), folder)
+    card = json.loads((folder / "card.json").read_text())
+    card["deployment"] = {"teacher_noise_scale": 1.0, "student_noise_scale": 0.4}
+    (folder / "card.json").write_text(json.dumps(card))
+    seen = []
+
+    class Stop(Exception):
+        pass
+
+    def fake_trainer(student, teacher, env_fn, *, config, **kw):
+        seen.append((config.act_noise_scale, kw.get("demo_source")))
+        raise Stop
+
+    monkeypatch.setattr(workflows, "OPDTrainer", fake_trainer)
+    for scale, path in ((None, folder), (0.7, folder), (None, None)):
+        with pytest.raises(Stop):
+            workflows.opd_from_release(OPDConfig(task="PushCube-v1", act_noise_scale=scale),
+                                       out_dir=tmp_path / "o", release_path=path)  # fmt: skip
+    assert [s for s, _ in seen] == [0.4, 0.7, 1.0]  # the packaged card records none
+    with pytest.raises(Stop):
+        workflows.opd_from_release(OPDConfig(task="PushCube-v1", context_source="demos"),
+                                   out_dir=tmp_path / "o", release_path=folder)  # fmt: skip
+    assert seen[-1][1].task == "PushCube-v1" and seen[-1][1].history == CFG.history

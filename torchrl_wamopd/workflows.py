@@ -30,7 +30,7 @@ from torchrl_wamopd.modules import (
     load_lora_adapters,
 )
 from torchrl_wamopd.releases import Release, release_horizon
-from torchrl_wamopd.trainers import OPDConfig, OPDTrainer
+from torchrl_wamopd.trainers import DEFAULT_RECIPE, DemoContextSource, OPDConfig, OPDTrainer
 from torchrl_wamopd.transforms import TeacherLabeler, make_wam_env
 from torchrl_wamopd.utils.io import atomic_write_json
 
@@ -64,9 +64,14 @@ def opd_from_release(
 ) -> tuple[WorldActionModel, dict]:
     """Run OPD on a released (student, teacher) pair; returns the adapted student + selection.
 
-    The returned student carries the *selected* checkpoint's adapters.
+    The returned student carries the *selected* checkpoint's adapters. A config whose
+    ``act_noise_scale`` is ``None`` collects at the release card's student temperature
+    (:meth:`~torchrl_wamopd.releases.Release.noise_scale`); ``context_source="demos"``
+    takes its contexts from fresh demonstrations of the release's task
+    (:meth:`~torchrl_wamopd.trainers.DemoContextSource.from_release`).
     """
     rel = _load(config.task, release_path)
+    config = config.resolved(rel.noise_scale("student"))
     if config.screening_macro_steps is None:  # screen on whole episodes of the release
         config = replace(config, screening_macro_steps=rel.horizon)
     cap = max(config.macro_steps_per_trajectory, config.screening_episode_steps)
@@ -81,6 +86,9 @@ def opd_from_release(
         resume=resume,
         progress=progress,
         screen=screen,
+        demo_source=DemoContextSource.from_release(rel)
+        if config.context_source == "demos"
+        else None,
     )
     summary = trainer.train()
     selected = Path(out_dir) / "selected" / "adapters.safetensors"
@@ -311,8 +319,11 @@ def quickstart(
     """Load the released pair, run OPD, evaluate exactly paired, write a report.
 
     ``opd_overrides`` are :class:`OPDConfig` fields (the CLI passes its ``--recipe``,
-    by default :data:`~torchrl_wamopd.trainers.config.DEFAULT_RECIPE`); with one mode the
-    adapted model is called ``"opd"``, with both ``"opd"`` and ``"opd_iterative"``.
+    by default :data:`~torchrl_wamopd.trainers.config.DEFAULT_RECIPE`, under its
+    ``--config``); with one mode the adapted model is called ``"opd"``, with both
+    ``"opd"`` and ``"opd_iterative"``. An iterative mode of overrides that set no
+    ``rounds`` (a fixed-package recipe) takes the iterative fields of
+    :data:`~torchrl_wamopd.trainers.config.DEFAULT_RECIPE`.
 
     ``max_macro_steps`` (``None``: the release's horizon, :func:`release_horizon`) is the
     evaluation episode length; OPD trajectories have the same length, so when it is
@@ -340,9 +351,10 @@ def quickstart(
     models: dict[str, WorldActionModel] = {"teacher": teacher, "released": student}
     opd_summaries = {}
     for mode in modes:
-        cfg = OPDConfig(**_mode_overrides(overrides, mode), task=task, mode=mode)
+        fields = _mode_overrides(overrides, mode)
         if mode == "iterative" and "rounds" not in overrides:
-            cfg = replace(cfg, rounds=3, epochs=1, beta_schedule="linear", beta0=0.5)
+            fields = {**{k: DEFAULT_RECIPE[k] for k in _ITERATIVE_FIELDS}, **fields}
+        cfg = OPDConfig(**fields, task=task, mode=mode)
         name = "opd" if len(modes) == 1 or mode == "fixed_package" else "opd_iterative"
         adapted, summary = opd_from_release(
             cfg, out_dir=out / name, release_path=release_path, progress=progress

@@ -259,12 +259,15 @@ def _write_temperatures(out: Path, result, variants: dict, split: str) -> None:
 
 
 def _cmd_quickstart(args) -> int:
-    from torchrl_wamopd.trainers.config import OPD_RECIPES, default_recipe
+    from torchrl_wamopd.trainers.config import OPD_RECIPES, OPDConfig
+    from torchrl_wamopd.utils.cliargs import read_config_file
     from torchrl_wamopd.workflows import quickstart
 
-    args.recipe = args.recipe or default_recipe(args.task)
+    args.recipe = args.recipe or "default"
     # the recipe's trajectory count is for 20-step episodes: quickstart fits it to the horizon
     overrides = {k: v for k, v in OPD_RECIPES[args.recipe].items() if k != "num_trajectories"}
+    if getattr(args, "config", None):  # an OPDConfig JSON file over the recipe
+        overrides.update(read_config_file(args.config, OPDConfig))
     mode = args.mode or overrides.get("mode", "fixed_package")  # the recipe's, unless passed
     modes = ["fixed_package", "iterative"] if mode == "both" else [mode]
     for flag, field in (("contexts", "contexts"), ("trajectories", "num_trajectories"),

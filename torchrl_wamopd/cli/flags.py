@@ -64,6 +64,7 @@ OPD_FLAGS = (
     Flag("ema_decay"),
     Flag("label_noise_scale"),
     Flag("act_noise_scale"),
+    Flag("context_source"),
     Flag("seed"),
     Flag("logger"),
 )
@@ -84,7 +85,7 @@ COMPARE_FLAGS = (
     Flag("opd_batch_size"),
     Flag("opd_lr"),
     Flag("opd_calibration_trajectories", "--opd-calibration"),
-    Flag("opd_recipe", choices=("default", *sorted(OPD_RECIPES))),
+    Flag("opd_recipe", choices=tuple(sorted(OPD_RECIPES))),
     Flag("opd_screen", "--no-opd-screen", negate=True, help="OPD without screening selection"),
     Flag("opd_screening_scenes", "--opd-screening-scenes"),
     Flag("iterative_beta_schedule", "--beta-schedule", choices=("none", "constant", "exponential")),
@@ -189,16 +190,18 @@ def add_opd_arguments(parser: argparse.ArgumentParser):
         ('PushCube-v1', 'fixed_package', 2e-05)
         >>> args = add_opd_arguments(argparse.ArgumentParser()).parse_args(
         ...     ["--out", "/tmp/o", "--task", "DrawSVG-v1"])
-        >>> opd_config_from_args(args).label_noise, args.recipe
-        ('shared', 'shared_iter_k16')
+        >>> cfg = opd_config_from_args(args)
+        >>> args.recipe, cfg.mode, cfg.rounds, cfg.act_noise_scale
+        ('default', 'iterative', 6, None)
     """
-    from torchrl_wamopd.trainers.config import DEFAULT_RECIPE, OPD_RECIPES, TASK_RECIPES, OPDConfig
+    from torchrl_wamopd.trainers.config import OPD_RECIPES, OPDConfig
 
     _config_option(parser, "OPDConfig")
-    own = ", ".join(f"{r} on {t}" for t, r in sorted(TASK_RECIPES.items()))
     parser.add_argument("--recipe", default=None, choices=sorted(OPD_RECIPES),
-                        help=f"named OPD recipe under --config and the flags (default: the "
-                             f"task's: {DEFAULT_RECIPE}; {own})")  # fmt: skip
+                        help="named OPD recipe under --config and the flags: 'default' (the "
+                             "same for every task) or 'paper' (the paper's protocol); any "
+                             "other setting is an OPDConfig JSON file for --config "
+                             "(default: default)")  # fmt: skip
     parser.add_argument("--release", default=None, help="release folder (default: packaged)")
     add_config_flags(parser, OPDConfig, OPD_FLAGS)
     parser.add_argument("--no-screen", dest="no_screen", action="store_true",
@@ -211,6 +214,11 @@ def add_opd_arguments(parser: argparse.ArgumentParser):
 
 def opd_config_from_args(args: argparse.Namespace):
     """The OPD config: flag defaults < ``--recipe`` < ``--config`` < the flags passed.
+
+    Without ``--recipe`` the recipe is ``"default"``
+    (:data:`~torchrl_wamopd.trainers.DEFAULT_RECIPE`). Its ``act_noise_scale=None``
+    (the release card's student temperature) stays ``None`` here; the workflow that
+    loads the release resolves it (:meth:`~torchrl_wamopd.trainers.OPDConfig.resolved`).
 
     A recipe's trajectory count is for 20-step episodes. Unless ``--trajectories`` or the
     ``--config`` file sets ``num_trajectories``, the trajectories become whole episodes
@@ -227,11 +235,11 @@ def opd_config_from_args(args: argparse.Namespace):
     """
     from dataclasses import replace
 
-    from torchrl_wamopd.trainers.config import OPD_RECIPES, OPDConfig, default_recipe
+    from torchrl_wamopd.trainers.config import OPD_RECIPES, OPDConfig
     from torchrl_wamopd.utils.cliargs import read_config_file
 
-    if args.recipe is None:  # the task's own default: the task as the flags / --config give it
-        args.recipe = default_recipe(layered_config(OPDConfig, args, _names(OPD_FLAGS)).task)
+    if args.recipe is None:
+        args.recipe = "default"
     cfg = layered_config(OPDConfig, args, _names(OPD_FLAGS), base=OPD_RECIPES[args.recipe])
     if getattr(args, "no_screen", False):
         cfg = replace(cfg, screening_seeds=())
@@ -260,13 +268,16 @@ def add_compare_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentP
         >>> p = add_compare_arguments(argparse.ArgumentParser())
         >>> args = p.parse_args(["--seeds", "2", "--wam-budgets", "1280", "--ppo-frames", "4000"])
         >>> cfg = compare_config_from_args(args)
-        >>> cfg.num_seeds, cfg.wam_budgets, cfg.ppo_frames, cfg.methods == METHODS
+        >>> cfg.num_seeds, cfg.wam_budgets, cfg.ppo_frames, set(cfg.methods) < set(METHODS)
         (2, (1280,), 4000, True)
     """
     from torchrl_wamopd.compare.config import CompareConfig
 
     _config_option(parser, "CompareConfig")
     add_config_flags(parser, CompareConfig, COMPARE_FLAGS)
+    parser.add_argument("--opd-config", dest="opd_config", default=None, metavar="FILE",
+                        help="an OPDConfig JSON file (e.g. an OPD recipe file) whose fields "
+                             "override --opd-recipe for every OPD method (opd_overrides)")  # fmt: skip
     parser.add_argument("--refs-only", action="store_true",
                         help="evaluate only the teacher and the released student (e.g. to fill "
                              "--cache before several comparisons run side by side)")  # fmt: skip
@@ -275,13 +286,31 @@ def add_compare_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentP
 
 
 def compare_config_from_args(args: argparse.Namespace):
-    """The :class:`~torchrl_wamopd.compare.CompareConfig` of :func:`add_compare_arguments`."""
+    """The :class:`~torchrl_wamopd.compare.CompareConfig` of :func:`add_compare_arguments`.
+
+    ``--opd-config FILE`` (an ``OPDConfig`` JSON file) becomes ``opd_overrides``, over
+    any the ``--config`` file holds.
+
+    Examples:
+        >>> import argparse, json, tempfile
+        >>> path = tempfile.mkdtemp() + "/act.json"
+        >>> _ = open(path, "w").write(json.dumps({"act_noise_scale": 0.4}))
+        >>> p = add_compare_arguments(argparse.ArgumentParser())
+        >>> cfg = compare_config_from_args(p.parse_args(["--opd-config", path]))
+        >>> cfg.opd_overrides, cfg.recipe()["rounds"], cfg.recipe()["act_noise_scale"]
+        ({'act_noise_scale': 0.4}, 6, 0.4)
+    """
+    from dataclasses import replace
+
     from torchrl_wamopd.compare.config import CompareConfig
+    from torchrl_wamopd.trainers.config import OPDConfig
+    from torchrl_wamopd.utils.cliargs import read_config_file
 
     cfg = layered_config(CompareConfig, args, _names(COMPARE_FLAGS))
+    path = getattr(args, "opd_config", None)
+    if path:
+        cfg = replace(cfg, opd_overrides=read_config_file(path, OPDConfig))
     if getattr(args, "refs_only", False):
-        from dataclasses import replace
-
         cfg = replace(cfg, methods=())  # ``methods`` may differ on a rerun of the folder
     return cfg
 

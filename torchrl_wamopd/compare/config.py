@@ -5,9 +5,9 @@ does; a rerun into the same output folder must match it (except the fields in
 ``runner._FREE``). :func:`log_budgets` spaces the PPO-from-scratch budgets.
 
 Examples:
-    >>> from torchrl_wamopd.compare.config import METHODS, CompareConfig
-    >>> CompareConfig().methods == METHODS
-    True
+    >>> from torchrl_wamopd.compare.config import DEFAULT_METHODS, METHODS, CompareConfig
+    >>> CompareConfig().methods == DEFAULT_METHODS, set(DEFAULT_METHODS) < set(METHODS)
+    (True, True)
 """
 
 from __future__ import annotations
@@ -18,10 +18,15 @@ from dataclasses import dataclass, replace
 from torchrl_wamopd.trainers.config import JsonConfig
 from torchrl_wamopd.utils.checks import screening_seeds
 
-__all__ = ["METHODS", "CompareConfig", "log_budgets"]
+__all__ = ["DEFAULT_METHODS", "METHODS", "OFF_POLICY_METHODS", "CompareConfig", "log_budgets"]
 
+#: Off-policy distillation: ``opd_iterative`` with the labelled contexts taken from the
+#: teacher's roll-outs / from motion-planner demonstrations (``OPDConfig.context_source``).
+OFF_POLICY_METHODS = {"off_policy_teacher": "teacher", "off_policy_demos": "demos"}
 #: The methods a comparison can run, in report order.
-METHODS = ("opd_fixed", "opd_iterative", "ppo_student", "ppo_scratch")
+METHODS = ("opd_fixed", "opd_iterative", *OFF_POLICY_METHODS, "ppo_student", "ppo_scratch")
+#: The methods a comparison runs unless ``methods`` names others.
+DEFAULT_METHODS = ("opd_fixed", "opd_iterative", "ppo_student", "ppo_scratch")
 #: The fields an ``opd_recipe`` replaces (they must stay at their defaults beside one).
 _RECIPE_FIELDS = ("opd_contexts", "opd_epochs", "opd_batch_size", "opd_lr", "iterative_epochs",
                   "iterative_beta_schedule", "iterative_beta0", "iterative_beta_decay")  # fmt: skip
@@ -71,22 +76,30 @@ class CompareConfig(JsonConfig):
         max_macro_steps: evaluation episode length in macro-steps (PPO from
             scratch gets the same number of control steps); ``None``: the
             release's horizon (:func:`~torchrl_wamopd.releases.release_horizon`).
-        methods: which of :data:`METHODS` to run.
-        wam_budgets: training env-step budgets of ``opd_iterative`` and
-            ``ppo_student``, each rounded up to whole OPD rounds
+        methods: which of :data:`METHODS` to run (default :data:`DEFAULT_METHODS`).
+            ``off_policy_teacher`` / ``off_policy_demos`` are off-policy distillation:
+            ``opd_iterative``'s run (adapters, optimiser, teacher, labels per round,
+            selection) with its contexts from the teacher's closed-loop roll-outs /
+            from fresh motion-planner demonstrations; their env steps are the control
+            steps the simulator ran to produce the contexts.
+        wam_budgets: training env-step budgets of ``opd_iterative``, the off-policy
+            methods and ``ppo_student``, each rounded up to whole OPD rounds
             (``opd_contexts x H`` env steps).
         opd_trajectories, opd_contexts, opd_epochs, opd_batch_size, opd_lr: the OPD
             recipe (paper: 8, 160, 3, 4, 2e-5); contexts / trajectories is the
             collection episode length in macro-steps. ``opd_trajectories=None``:
             ``opd_contexts // max_macro_steps`` (8 at the usual horizon of 20), as
             :func:`~torchrl_wamopd.workflows.quickstart` does.
-        opd_recipe: a named OPD recipe (:data:`~torchrl_wamopd.trainers.OPD_RECIPES`,
-            or ``"default"``: the task's, :func:`~torchrl_wamopd.trainers.default_recipe`)
-            instead of the ``opd_*`` / ``iterative_*`` fields, which must then stay at
-            their defaults. Its fields (contexts, lr, epochs, batch, DAgger beta,
-            label noise and draws, ...) drive both OPD methods; ``opd_fixed`` takes them
-            as one package without beta mixing, ``opd_iterative`` runs as many rounds as
-            the largest budget needs. ``None``: the ``opd_*`` fields.
+        opd_recipe: a named OPD recipe (``"default"`` or ``"paper"``,
+            :data:`~torchrl_wamopd.trainers.OPD_RECIPES`) instead of the ``opd_*`` /
+            ``iterative_*`` fields, which must then stay at their defaults. Its fields
+            (contexts, lr, epochs, batch, DAgger beta, label noise and draws, acting
+            temperature, ...) drive every OPD method; ``opd_fixed`` takes them as one
+            package without beta mixing, ``opd_iterative`` runs as many rounds as the
+            largest budget needs. ``None``: the ``opd_*`` fields.
+        opd_overrides: ``OPDConfig`` fields over ``opd_recipe`` (``"default"`` when
+            that is ``None``), e.g. the content of an OPD recipe JSON file (``wamopd
+            compare --opd-config FILE``). ``None``: none.
         opd_screen: select OPD checkpoints on the screening seeds (paper recipe);
             the screening roll-outs count as env steps.
         opd_screening_scenes: screening scenes per OPD run (the first of
@@ -125,7 +138,7 @@ class CompareConfig(JsonConfig):
     first_seed: int = 0
     banks: tuple[int, ...] = (0, 1)
     max_macro_steps: int | None = None
-    methods: tuple[str, ...] = METHODS
+    methods: tuple[str, ...] = DEFAULT_METHODS
     wam_budgets: tuple[int, ...] = (1280, 3840, 12800)
     opd_trajectories: int | None = None
     opd_contexts: int = 160
@@ -133,6 +146,7 @@ class CompareConfig(JsonConfig):
     opd_batch_size: int = 4
     opd_lr: float = 2e-5
     opd_recipe: str | None = None
+    opd_overrides: dict | None = None
     opd_screen: bool = True
     opd_screening_scenes: int = 10
     opd_calibration_trajectories: int = 2
@@ -174,7 +188,19 @@ class CompareConfig(JsonConfig):
             )
         if self.eval_workers < 1:
             raise ValueError(f"eval_workers must be >= 1, got {self.eval_workers}")
-        if self.opd_recipe is not None:
+        if self.opd_overrides is not None:
+            from torchrl_wamopd.trainers.config import OPDConfig
+
+            if not isinstance(self.opd_overrides, dict):
+                raise TypeError(
+                    f"opd_overrides must be a dict of OPDConfig fields, got {self.opd_overrides!r}"
+                )
+            known = set(OPDConfig.__dataclass_fields__)
+            unknown = sorted(set(self.opd_overrides) - known)
+            if unknown:
+                raise KeyError(f"opd_overrides: unknown OPDConfig fields {unknown}")
+            self.opd_overrides = dict(self.opd_overrides)
+        if self.opd_recipe is not None or self.opd_overrides is not None:
             self._check_recipe()
         if self.iterative_beta_schedule == "linear":
             # a prefix of a linear schedule depends on the total number of rounds
@@ -187,43 +213,50 @@ class CompareConfig(JsonConfig):
     def _check_recipe(self) -> None:
         from torchrl_wamopd.trainers.config import OPD_RECIPES
 
-        if self.opd_recipe != "default" and self.opd_recipe not in OPD_RECIPES:
+        if self.opd_recipe is not None and self.opd_recipe not in OPD_RECIPES:
             raise ValueError(
                 f"opd_recipe {self.opd_recipe!r} is not a named recipe; known: "
-                f"{['default', *sorted(OPD_RECIPES)]}"
+                f"{sorted(OPD_RECIPES)} (any other OPD setting goes in opd_overrides, e.g. "
+                "from an OPD recipe JSON file with --opd-config)"
             )
         defaults = CompareConfig.__dataclass_fields__
         clash = [f for f in _RECIPE_FIELDS if getattr(self, f) != defaults[f].default]
         if clash:
             raise ValueError(
-                f"opd_recipe={self.opd_recipe!r} sets the OPD recipe, so {clash} must stay "
-                "at their defaults; drop them or drop opd_recipe"
+                f"opd_recipe={self.opd_recipe!r} / opd_overrides set the OPD recipe, so "
+                f"{clash} must stay at their defaults; drop them or drop the recipe"
             )
 
     def recipe_name(self) -> str | None:
-        """The name of ``opd_recipe``, ``"default"`` resolved for the task (``None`` without).
+        """The named recipe under ``opd_overrides`` (``None`` without a recipe).
 
         Examples:
-            >>> CompareConfig(task="DrawSVG-v1", opd_recipe="default").recipe_name()
-            'shared_iter_k16'
+            >>> CompareConfig(opd_recipe="paper").recipe_name()
+            'paper'
+            >>> CompareConfig(opd_overrides={"lr": 1e-4}).recipe_name()
+            'default'
+            >>> CompareConfig().recipe_name() is None
+            True
         """
-        from torchrl_wamopd.trainers.config import default_recipe
-
-        if self.opd_recipe == "default":
-            return default_recipe(self.task)
-        return self.opd_recipe
+        if self.opd_recipe is None and self.opd_overrides is None:
+            return None
+        return self.opd_recipe or "default"
 
     def recipe(self) -> dict | None:
-        """The ``OPDConfig`` fields of ``opd_recipe`` (``None`` without one).
+        """The ``OPDConfig`` fields of ``opd_recipe`` and ``opd_overrides`` (``None`` without).
 
         Examples:
             >>> CompareConfig(task="PushCube-v1", opd_recipe="default").recipe()["rounds"]
             6
+            >>> CompareConfig(opd_overrides={"act_noise_scale": 0.4}).recipe()["act_noise_scale"]
+            0.4
         """
         from torchrl_wamopd.trainers.config import OPD_RECIPES
 
         name = self.recipe_name()
-        return None if name is None else dict(OPD_RECIPES[name])
+        if name is None:
+            return None
+        return {**OPD_RECIPES[name], **(self.opd_overrides or {})}
 
     def resolved(self, card: dict) -> CompareConfig:
         """A copy with ``max_macro_steps`` / ``opd_trajectories`` filled in from a release card.
@@ -275,8 +308,28 @@ class CompareConfig(JsonConfig):
             return sorted({math.ceil(b / step) * step for b in self.ppo_budgets})
         return log_budgets(self.ppo_frames, self.ppo_points, step=step)
 
-    def opd_config(self, mode: str, rounds: int = 1):
-        """The :class:`~torchrl_wamopd.trainers.OPDConfig` of an OPD method."""
+    def opd_config(self, mode: str, rounds: int = 1, *, context_source: str | None = None):
+        """The :class:`~torchrl_wamopd.trainers.OPDConfig` of an OPD method.
+
+        Args:
+            mode: ``"fixed_package"`` or ``"iterative"``.
+            rounds: iterative rounds.
+
+        Keyword Args:
+            context_source: ``"student"`` (OPD), ``"teacher"`` or ``"demos"``
+                (off-policy distillation, :data:`OFF_POLICY_METHODS`); ``None``: the
+                recipe's (OPD's ``"student"`` unless ``opd_overrides`` names another).
+
+        Examples:
+            >>> c = CompareConfig(opd_trajectories=2).opd_config("iterative", 3,
+            ...                                                  context_source="teacher")
+            >>> c.rounds, c.context_source
+            (3, 'teacher')
+        """
+        cfg = self._opd_config(mode, rounds)
+        return cfg if context_source is None else replace(cfg, context_source=context_source)
+
+    def _opd_config(self, mode: str, rounds: int):
         from torchrl_wamopd.trainers import OPDConfig
 
         common = dict(

@@ -8,7 +8,9 @@ point. What differs between methods -- the budgets, how to train up to one and h
 to turn the artefact into a policy -- is the subclasses' part:
 
 * :class:`_OPDPoints`: ``opd_fixed`` (one package) and ``opd_iterative`` (one
-  run, its screening-selected adapters after every budget's rounds);
+  run, its screening-selected adapters after every budget's rounds), and the
+  off-policy distillation runs ``off_policy_teacher`` / ``off_policy_demos``
+  (``opd_iterative`` with contexts from the teacher's roll-outs / demonstrations);
 * :class:`_StudentPPOPoints`: PPO post-training of the released student;
 * :class:`_ScratchPPOPoints`: PPO from scratch on state observations.
 
@@ -124,15 +126,25 @@ class _PointLoop(abc.ABC):
 
 
 class _OPDPoints(_PointLoop):
-    """``opd_fixed`` (one point) or ``opd_iterative`` (one run, a point per budget)."""
+    """``opd_fixed`` (one point), or ``opd_iterative`` and the off-policy distillation
+    methods (one run, a point per budget).
+
+    The run collects at the OPD config's ``act_noise_scale``, the release card's student
+    temperature where that is ``None``, and its points are deployed at it.
+    """
 
     def __init__(self, cmp: _Comparison, method: str):
+        from torchrl_wamopd.compare.config import OFF_POLICY_METHODS
+
         super().__init__(cmp, method)
+        student_scale = cmp.release.noise_scale("student")
         if method == "opd_fixed":
-            self.opd = self.config.opd_config("fixed_package")
+            opd = self.config.opd_config("fixed_package")
         else:
             rounds = self.targets(cmp, method)[-1][1]
-            self.opd = self.config.opd_config("iterative", rounds=rounds)
+            source = OFF_POLICY_METHODS.get(method)  # None: the recipe's (the student)
+            opd = self.config.opd_config("iterative", rounds=rounds, context_source=source)
+        self.opd = opd.resolved(student_scale)
 
     @staticmethod
     def targets(cmp: _Comparison, method: str) -> list[tuple[int, int]]:
@@ -152,6 +164,7 @@ class _OPDPoints(_PointLoop):
             resume=True,
             progress=cmp.progress,
             screen=self.config.opd_screen,
+            demo_source=cmp.demo_source() if cfg.context_source == "demos" else None,
         )
         todo = cfg.iterations if self.method == "opd_fixed" else target
         if trainer.iteration > todo:
@@ -174,10 +187,14 @@ class _OPDPoints(_PointLoop):
         return rec, run_dir / "selected" / "adapters.safetensors"
 
     def policy(self, artifact: Path, target: int):
-        """The adapted student at the temperature it collected at (``act_noise_scale``)."""
+        """The adapted student at the temperature it collected at (``act_noise_scale``;
+        ``None``: the release card's student temperature)."""
         o = self.opd
+        scale = o.act_noise_scale
+        if scale is None:
+            scale = self.cmp.release.noise_scale("student")
         return self._adapted_policy(artifact, rank=o.lora_rank, alpha=o.lora_alpha,
-                                    noise_scale=o.act_noise_scale)  # fmt: skip
+                                    noise_scale=scale)  # fmt: skip
 
 
 class _StudentPPOPoints(_PointLoop):
@@ -274,6 +291,8 @@ class _ScratchPPOPoints(_PointLoop):
 POINT_LOOPS: dict[str, type[_PointLoop]] = {
     "opd_fixed": _OPDPoints,
     "opd_iterative": _OPDPoints,
+    "off_policy_teacher": _OPDPoints,
+    "off_policy_demos": _OPDPoints,
     "ppo_student": _StudentPPOPoints,
     "ppo_scratch": _ScratchPPOPoints,
 }

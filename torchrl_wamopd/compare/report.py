@@ -22,6 +22,8 @@ LABELS = {
     "released": "student (released)",
     "opd_fixed": "OPD, fixed package",
     "opd_iterative": "OPD, iterative",
+    "off_policy_teacher": "off-policy distillation, teacher roll-outs",
+    "off_policy_demos": "off-policy distillation, demonstrations",
     "ppo_student": "PPO post-training of the student",
     "ppo_scratch": "PPO from scratch (state obs)",
 }
@@ -157,8 +159,8 @@ def _horizon_text(record: dict[str, Any]) -> str:
         own = ("mode", "rounds", "contexts", "num_trajectories", "lr")  # the comparison's
         shown = ", ".join(f"{k} {v}" for k, v in fields.items() if k not in own)
         name = f"`{given.recipe_name()}`"
-        if given.opd_recipe == "default":
-            name += " (the task's default)"
+        if given.opd_overrides:
+            name += " with overrides"
         recipe = f" Recipe {name}: {shown}; rounds from the budgets."
     return (
         f" Episodes: {t} macro-steps = {t * h} control steps (H = {h}) for every policy. "
@@ -174,8 +176,10 @@ def _plot_curves(record: dict[str, Any], path: Path) -> Path:
     refs, points = record["references"], record["points"]
     fig, ax = plt.subplots(figsize=(7.5, 4.5))
     xs_all = [p["env_steps"] for p in points.values()] or [1]
-    colors = {"opd_fixed": "C0", "opd_iterative": "C2", "ppo_student": "C3", "ppo_scratch": "C1"}
-    markers = {"opd_fixed": "*", "opd_iterative": "o", "ppo_student": "s", "ppo_scratch": "^"}
+    colors = {"opd_fixed": "C0", "opd_iterative": "C2", "off_policy_teacher": "C4",
+              "off_policy_demos": "C5", "ppo_student": "C3", "ppo_scratch": "C1"}  # fmt: skip
+    markers = {"opd_fixed": "*", "opd_iterative": "o", "off_policy_teacher": "D",
+               "off_policy_demos": "v", "ppo_student": "s", "ppo_scratch": "^"}  # fmt: skip
     for m in METHODS:
         pts = sorted((p for p in points.values() if p["method"] == m), key=lambda p: p["env_steps"])
         if not pts:

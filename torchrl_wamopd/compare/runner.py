@@ -180,6 +180,14 @@ class _Comparison:
             "units": units,
         }
 
+    def demo_source(self):
+        """The :class:`~torchrl_wamopd.trainers.DemoContextSource` of the release (built once)."""
+        if getattr(self, "_demo_source", None) is None:
+            from torchrl_wamopd.trainers import DemoContextSource
+
+            self._demo_source = DemoContextSource.from_release(self.release)
+        return self._demo_source
+
     def adapted(self, adapters: Path, *, rank: int, alpha: float | None):
         """A copy of the released student with the JointLoRA ``adapters`` file loaded."""
         from torchrl_wamopd.modules import apply_joint_lora, load_lora_adapters

@@ -21,13 +21,12 @@ from torchrl_wamopd.utils.checks import (
 from torchrl_wamopd.utils.io import atomic_write_json, read_json
 
 __all__ = [
+    "CONTEXT_SOURCES",
     "DEFAULT_RECIPE",
     "OPD_RECIPES",
-    "TASK_RECIPES",
     "JsonConfig",
     "OPDConfig",
     "beta_at",
-    "default_recipe",
     "extends_rounds",
     "opd_recipe",
 ]
@@ -36,6 +35,8 @@ _MODES = ("fixed_package", "iterative")
 _BETA = ("none", "constant", "linear", "exponential")
 _LABEL_MODES = ("coherent", "exact_condition")
 _LOGGERS = ("csv", "tensorboard", "wandb")
+#: Where :class:`OPDConfig` ``context_source`` takes the labelled contexts from.
+CONTEXT_SOURCES = ("student", "teacher", "demos")
 
 
 def _as_sequence(value, name: str) -> tuple:
@@ -197,9 +198,21 @@ class OPDConfig(JsonConfig):
             screened for success, and re-solves ``label_draws`` copies) from this
             multiple of its noise, and the scaled noise is what is stored and trained on,
             so OPD is on-policy for a student deployed at
-            ``WAMPolicy(noise_scale=act_noise_scale)``. ``1``: the trained sampler. The
-            disagreement yardstick keeps scale 1, and shared-noise labels start from the
-            noise the student consumed (the scaled one).
+            ``WAMPolicy(noise_scale=act_noise_scale)``. ``1``: the trained sampler;
+            ``None``: the release card's student deployment temperature
+            (:meth:`~torchrl_wamopd.releases.Release.noise_scale`), filled in by
+            :meth:`resolved` where the release is loaded. The disagreement yardstick
+            keeps scale 1, and shared-noise labels start from the noise the student
+            consumed (the scaled one).
+        context_source: where the labelled contexts come from. ``"student"`` (OPD):
+            the student's own closed-loop roll-outs (DAgger-mixed in iterative mode).
+            ``"teacher"`` (off-policy distillation): the teacher's closed-loop
+            roll-outs, the teacher executing every chunk at scale 1 (the beta fields
+            are unused). ``"demos"`` (off-policy distillation): macro-steps of fresh
+            motion-planner demonstrations (:class:`~torchrl_wamopd.trainers.opd_demos.
+            DemoContextSource`). Everything else (adapters, optimiser, teacher labels,
+            label count, selection) is OPD's; the env steps of every source are the
+            control steps the simulator ran to produce the contexts.
         calibration_trajectories: disjoint student trajectories whose labelled OPD loss
             is the third selection criterion (0 disables it).
         seed: every random choice of the run derives from it.
@@ -256,7 +269,8 @@ class OPDConfig(JsonConfig):
     label_draws: int = 1
     ema_decay: float = 0.0
     label_noise_scale: float = 1.0
-    act_noise_scale: float = 1.0
+    act_noise_scale: float | None = 1.0
+    context_source: Literal["student", "teacher", "demos"] = "student"
     calibration_trajectories: int = 2
     seed: int = 0
     logger: Literal["csv", "tensorboard", "wandb"] = "csv"
@@ -333,10 +347,31 @@ class OPDConfig(JsonConfig):
         self.label_noise_scale = check_float(
             self.label_noise_scale, f"{n}.label_noise_scale", low=0.0
         )
-        self.act_noise_scale = check_float(self.act_noise_scale, f"{n}.act_noise_scale", low=0.0)
+        if self.act_noise_scale is not None:
+            self.act_noise_scale = check_float(
+                self.act_noise_scale, f"{n}.act_noise_scale", low=0.0
+            )
+        check_choice(self.context_source, f"{n}.context_source", CONTEXT_SOURCES)
         self.seed = check_seed(self.seed, f"{n}.seed")
         check_choice(self.logger, f"{n}.logger", _LOGGERS)
         check_choice(self.collector_backend, f"{n}.collector_backend", ("local", "ray"))
+
+    def resolved(self, student_noise_scale: float) -> OPDConfig:
+        """A copy whose ``act_noise_scale=None`` is ``student_noise_scale`` (a float stays).
+
+        Args:
+            student_noise_scale: the release card's student deployment temperature
+                (:meth:`~torchrl_wamopd.releases.Release.noise_scale` of ``"student"``).
+
+        Examples:
+            >>> OPDConfig(act_noise_scale=None).resolved(0.4).act_noise_scale
+            0.4
+            >>> OPDConfig(act_noise_scale=1.0).resolved(0.4).act_noise_scale
+            1.0
+        """
+        if self.act_noise_scale is not None:
+            return self
+        return replace(self, act_noise_scale=float(student_noise_scale))
 
     @property
     def macro_steps_per_trajectory(self) -> int:
@@ -365,132 +400,59 @@ class OPDConfig(JsonConfig):
         return per_round if self.mode == "fixed_package" else per_round * self.rounds
 
 
-#: Named OPD recipes: ``OPDConfig`` fields that differ from its defaults (the paper's).
-#:
-#: * ``"paper"``: the paper's 160 contexts, lr 2e-5, 3 epochs = 120 steps. On this
-#:   project's small WAMs it moves the adapters by 0.4 % of the weight norm.
-#: * ``"scaled"``: 480 contexts, lr 3e-4, 3 epochs = 360 steps.
-#: * ``"scaled_shared"`` / ``"scaled_action"``: ``scaled`` with shared label noise / the
-#:   action term only.
-#: * ``"scaled_iter"``: iterative aggregate, 3 rounds x 160 contexts (the same 480
-#:   collected contexts as ``scaled``), lr 3e-4, 3 epochs per round.
-#: * ``"long_iter"``: ``scaled_iter`` for 6 rounds, with DAgger mixing (the teacher
-#:   acts with probability 0.5, 0.25, ... : exponential, beta0 0.5, decay 0.5).
-#:
-#: :data:`DEFAULT_RECIPE` is the one a predeclared protocol chose on screening seeds
-#: only: the lowest mean on-policy action disagreement over 3 training seeds on the
-#: packaged PullCube-v1 pair. ``scaled_iter`` won among the first five
-#: (experiments/PullCube-v1/opd_default/PROTOCOL.md, round 10) and ``long_iter`` won
-#: against it (experiments/PullCube-v1/opd_long/PROTOCOL.md, round 13: 0.42x against
-#: 0.53x the released student's disagreement).
-_SCALED_ITER = {
+#: OPD settings that differ from :class:`OPDConfig`'s defaults (the paper's protocol)
+#: and serve every task: iterative aggregation over 6 rounds of 160 fresh contexts from
+#: 8 trajectories, lr 3e-4, 3 epochs per round, DAgger mixing in which the teacher
+#: executes a chunk with probability 0.5, 0.25, ... (exponential, beta0 0.5, decay 0.5),
+#: and the student collecting at its release card's deployment temperature
+#: (``act_noise_scale=None``). ``wamopd opd`` and ``wamopd quickstart`` run it unless
+#: ``--recipe paper`` is given; ``OPDConfig()`` itself stays the paper's recipe.
+DEFAULT_RECIPE: dict = {
     "mode": "iterative",
-    "rounds": 3,
+    "rounds": 6,
     "contexts": 160,
     "num_trajectories": 8,
     "lr": 3e-4,
     "aggregate": True,
     "epochs": 3,
+    "beta_schedule": "exponential",
+    "beta0": 0.5,
+    "beta_decay": 0.5,
+    "act_noise_scale": None,
 }
-OPD_RECIPES: dict[str, dict] = {
-    "paper": {},
-    "scaled": {"contexts": 480, "num_trajectories": 24, "lr": 3e-4},
-    "scaled_shared": {"contexts": 480, "num_trajectories": 24, "lr": 3e-4, "label_noise": "shared"},
-    "scaled_action": {"contexts": 480, "num_trajectories": 24, "lr": 3e-4, "action_only": True},
-    "scaled_iter": _SCALED_ITER,
-    "long_iter": {**_SCALED_ITER, "rounds": 6, "beta_schedule": "exponential", "beta0": 0.5,
-                  "beta_decay": 0.5},
-}  # fmt: skip
-#: ``long_iter`` with the labels and the screening disagreement both solved from the
-#: noise the student consumed: for plan-reading (video-first) pairs, whose teacher's own
-#: draws differ more than the released student does from their mean (round 14,
-#: docs/experiments.md). DrawSVG-v1's default in round 15, chosen there on screening
-#: seeds only.
-OPD_RECIPES["shared_long"] = {**OPD_RECIPES["long_iter"], "label_noise": "shared",
-                              "disagreement_noise": "shared"}  # fmt: skip
-#: ``scaled_iter`` (3 rounds, the student acting in every round) with the labels and the
-#: screening disagreement both solved from the noise the student consumed. DrawSVG-v1's
-#: default (:data:`TASK_RECIPES`), chosen against ``shared_long`` on screening seeds only
-#: (round 16).
-OPD_RECIPES["shared_iter"] = {**_SCALED_ITER, "label_noise": "shared",
-                              "disagreement_noise": "shared"}  # fmt: skip
-#: ``shared_iter`` with 16 noise draws labelled per collected context
-#: (``label_draws``): 16x the optimiser steps for no extra env step. DrawSVG-v1's
-#: default (:data:`TASK_RECIPES`, round 20): its screening disagreement is 0.46x the
-#: released student's (``shared_iter``: 0.80x) and its success on fresh screening
-#: scenes is within 5 pp of ``shared_iter``'s (experiments/DrawSVG-v1/noise_draws_choice/).
-OPD_RECIPES["shared_iter_k16"] = {**OPD_RECIPES["shared_iter"], "label_draws": 16}
-#: ``long_iter`` whose policy is the Polyak average of the adapters (``ema_decay``
-#: 0.995 with warm-up): the student that collects, is screened and is selected
-#: averages over the optimiser's recent steps, at no extra env step
-#: (experiments/PushCube-v1/ema_choice/, round 22).
-OPD_RECIPES["long_iter_ema"] = {**OPD_RECIPES["long_iter"], "ema_decay": 0.995}
-#: ``long_iter`` labelled by the teacher's deterministic solve (``label_noise_scale``
-#: 0): on PushCube-v1's screening split the teacher at noise scale 0 succeeds on 130
-#: of 160 units against 114 at scale 1 (experiments/PushCube-v1/temperature/, round 23).
-#: Its students are worse, not better: 61.2 % held-out on seeds 0-2 against
-#: ``long_iter``'s 66.9 %, and 59.4 % on fresh seeds 3-5 (docs/experiments.md).
-OPD_RECIPES["long_iter_cool"] = {**OPD_RECIPES["long_iter"], "label_noise_scale": 0.0}
-#: ``long_iter`` on-policy at deployment temperature 0.4 (``act_noise_scale``): the
-#: student collects, trains and is deployed (``WAMPolicy(noise_scale=0.4)``; ``wamopd
-#: compare`` evaluates it so) from 0.4 times its noise. 0.4 was chosen on PushCube-v1
-#: screening scenes; with ``--no-screen`` it reached the teacher on held-out units on
-#: seeds 3-5 and again on fresh seeds 6-8 at 8 000 env steps
-#: (experiments/PushCube-v1/screen_free/, round 24). Not a default yet.
-OPD_RECIPES["long_iter_act"] = {**OPD_RECIPES["long_iter"], "act_noise_scale": 0.4}
 
-#: The recipe ``wamopd opd`` and ``wamopd quickstart`` run unless ``--recipe`` says
-#: otherwise or :data:`TASK_RECIPES` names one for the task (``OPDConfig()`` itself
-#: stays the paper's recipe).
-DEFAULT_RECIPE = "long_iter"
-
-#: A packaged release's own default, where a predeclared protocol chose it on that
-#: release's screening seeds only. DrawSVG-v1 (the video-first pair): ``shared_long``
-#: against ``long_iter`` (experiments/DrawSVG-v1/recipe_choice/), then ``shared_iter``
-#: against ``shared_long`` (experiments/DrawSVG-v1/shared_iter_choice/), each on
-#: screening success by a 5 pp margin, then ``shared_iter_k16`` against ``shared_iter``
-#: (experiments/DrawSVG-v1/noise_draws_choice/, amendment 1: lower screening
-#: disagreement, and screening success on fresh scenes no more than 5 pp lower).
-#: PushCube-v1 kept ``long_iter`` against ``shared_long`` by the success rule
-#: (experiments/PushCube-v1/recipe_choice/).
-TASK_RECIPES: dict[str, str] = {"DrawSVG-v1": "shared_iter_k16"}
-
-
-def default_recipe(task: str | None = None) -> str:
-    """The recipe ``wamopd opd`` / ``quickstart`` run for ``task`` without ``--recipe``.
-
-    Examples:
-        >>> default_recipe("PushCube-v1"), default_recipe("DrawSVG-v1"), default_recipe()
-        ('long_iter', 'shared_iter_k16', 'long_iter')
-    """
-    return TASK_RECIPES.get(task, DEFAULT_RECIPE)
+#: The named OPD recipes: ``OPDConfig`` field overrides of its defaults. ``"default"``
+#: is :data:`DEFAULT_RECIPE`; ``"paper"`` the paper's protocol (no override). Any other
+#: setting is an ``OPDConfig`` JSON file read by ``--config``.
+OPD_RECIPES: dict[str, dict] = {"default": DEFAULT_RECIPE, "paper": {}}
 
 
 def opd_recipe(name: str, **overrides) -> OPDConfig:
     """The :class:`OPDConfig` of a named recipe (:data:`OPD_RECIPES`), with ``overrides``.
 
+    Args:
+        name: ``"default"`` or ``"paper"``.
+
+    Keyword Args:
+        **overrides: ``OPDConfig`` fields that replace the recipe's.
+
+    Raises:
+        ValueError: ``name`` is not a named recipe.
+
     Examples:
-        >>> opd_recipe("scaled", task="PullCube-v1").total_optim_steps
-        360
         >>> opd_recipe("paper").total_optim_steps
         120
-        >>> opd_recipe(DEFAULT_RECIPE).mode, opd_recipe(DEFAULT_RECIPE).rounds
-        ('iterative', 6)
-        >>> c = opd_recipe("shared_long")
-        >>> c.rounds, c.beta_schedule, c.label_noise, c.disagreement_noise
-        (6, 'exponential', 'shared', 'shared')
-        >>> c = opd_recipe("shared_iter")
-        >>> c.rounds, c.beta_schedule, c.label_noise, c.disagreement_noise
-        (3, 'none', 'shared', 'shared')
-        >>> opd_recipe("shared_iter_k16").label_draws
-        16
-        >>> opd_recipe("long_iter_ema").ema_decay, opd_recipe("long_iter_ema").rounds
-        (0.995, 6)
-        >>> opd_recipe("fast")
+        >>> c = opd_recipe("default", task="PullCube-v1")
+        >>> c.mode, c.rounds, c.beta_schedule, c.act_noise_scale
+        ('iterative', 6, 'exponential', None)
+        >>> opd_recipe("long_iter")
         Traceback (most recent call last):
         ...
-        ValueError: unknown OPD recipe 'fast'; choose one of ['long_iter', 'long_iter_act', 'long_iter_cool', 'long_iter_ema', 'paper', 'scaled', 'scaled_action', 'scaled_iter', 'scaled_shared', 'shared_iter', 'shared_iter_k16', 'shared_long']
+        ValueError: unknown OPD recipe 'long_iter'; choose one of ['default', 'paper'] (any other setting is an OPDConfig JSON file for --config)
     """
     if name not in OPD_RECIPES:
-        raise ValueError(f"unknown OPD recipe {name!r}; choose one of {sorted(OPD_RECIPES)}")
+        raise ValueError(
+            f"unknown OPD recipe {name!r}; choose one of {sorted(OPD_RECIPES)} (any other "
+            "setting is an OPDConfig JSON file for --config)"
+        )
     return OPDConfig(**{**OPD_RECIPES[name], **overrides})

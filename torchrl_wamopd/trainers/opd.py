@@ -2,7 +2,10 @@
 
 One outer trainer iteration is one *epoch* over a fixed package (``mode="fixed_package"``,
 the paper's recipe) or one *round* of fresh student collection, teacher labelling and
-bounded updates (``mode="iterative"``, the paper's stated next step). Hooks:
+bounded updates (``mode="iterative"``, the paper's stated next step). With
+``config.context_source`` ``"teacher"`` or ``"demos"`` the same trainer is off-policy
+distillation: the contexts come from the teacher's roll-outs or from motion-planner
+demonstrations instead of the student's. Hooks:
 
 * ``batch_process``       -- write fresh contexts into the replay buffer; the
   :class:`~torchrl_wamopd.transforms.TeacherLabeler` labels them on write;
@@ -108,6 +111,15 @@ class OPDTrainer(CheckpointMixin, ScreeningMixin, Trainer):
         progress: tqdm progress bars.
         logger: a TorchRL logger (default: ``make_logger(config.logger, out_dir)``).
         screen: run the screening evaluation each iteration (disable for speed).
+        demo_source: with ``config.context_source="demos"``, the callable
+            ``(contexts, seed=...) -> (contexts TensorDict, env steps)`` that produces
+            demonstration contexts (:class:`~torchrl_wamopd.trainers.opd_demos.
+            DemoContextSource`); unused otherwise.
+
+    Raises:
+        ValueError: ``config.act_noise_scale`` is ``None`` (resolve it from the release
+            card first: :meth:`OPDConfig.resolved`), or ``context_source="demos"``
+            without a ``demo_source``.
     """
 
     def __init__(
@@ -122,10 +134,22 @@ class OPDTrainer(CheckpointMixin, ScreeningMixin, Trainer):
         progress: bool = True,
         logger=None,
         screen: bool = True,
+        demo_source: Callable[..., tuple[TensorDictBase, int]] | None = None,
     ):
         config = config if config is not None else OPDConfig()
         if not isinstance(config, OPDConfig):
             raise TypeError(f"OPDTrainer config must be an OPDConfig, got {type(config).__name__}")
+        if config.act_noise_scale is None:
+            raise ValueError(
+                "OPDTrainer config.act_noise_scale is None (the release card's student "
+                "temperature): resolve it first, config.resolved(release.noise_scale('student'))"
+            )
+        if config.context_source == "demos" and not callable(demo_source):
+            raise ValueError(
+                "OPDTrainer config.context_source='demos' needs a demo_source (e.g. "
+                f"DemoContextSource.from_release(release)), got {demo_source!r}"
+            )
+        self.demo_source = demo_source
         for name, model in (("student", student), ("teacher", teacher)):
             if not isinstance(model, WorldActionModel):
                 raise TypeError(
@@ -272,11 +296,14 @@ class OPDTrainer(CheckpointMixin, ScreeningMixin, Trainer):
         return rb
 
     # ------------------------------------------------------------------ collection
-    def _policy(self, round_index: int, gen: torch.Generator):
+    def _policy(self, round_index: int, gen: torch.Generator, *, teacher_acts: bool = False):
         c = self.config
         student = WAMPolicy(
             self.student, generator=gen, fresh_noise=True, noise_scale=c.act_noise_scale
         )
+        if teacher_acts:  # off-policy: the teacher executes every chunk (beta = 1)
+            teacher = WAMPolicy(self.teacher, generator=gen, fresh_noise=True)
+            return BetaMixingPolicy(student, teacher, beta=1.0, generator=gen), 1.0
         beta = (
             beta_at(
                 c.beta_schedule, round_index, beta0=c.beta0, rounds=c.rounds, decay=c.beta_decay
@@ -290,14 +317,19 @@ class OPDTrainer(CheckpointMixin, ScreeningMixin, Trainer):
         return BetaMixingPolicy(student, teacher, beta=beta, generator=gen), beta
 
     @torch.no_grad()
-    def rollout_contexts(self, *, frames: int, seed: int, round_index: int = 0) -> TensorDictBase:
+    def rollout_contexts(
+        self, *, frames: int, seed: int, round_index: int = 0, teacher_acts: bool = False
+    ) -> TensorDictBase:
         """Collect ``frames`` student macro-steps with a TorchRL :class:`Collector`.
 
         Scene seeds and policy noise derive from ``seed``; returns the kept context
         entries (flat ``[frames]``), with ``"episode"`` ids and the executed flag.
+        ``teacher_acts``: the teacher executes every chunk (off-policy distillation on
+        its roll-outs); the stored plan, chunk and noise stay the student's, solved for
+        the histories the teacher visited.
         """
         gen = torch.Generator().manual_seed(mix_seed(seed, 1))
-        policy, beta = self._policy(round_index, gen)
+        policy, beta = self._policy(round_index, gen, teacher_acts=teacher_acts)
         if self.config.collector_backend == "ray":
             from torchrl.collectors.distributed import RayCollector
 
@@ -365,16 +397,47 @@ class OPDTrainer(CheckpointMixin, ScreeningMixin, Trainer):
         c = self.student.config
         return torch.randn(n, c.chunk, c.action_dim, generator=generator)
 
+    @torch.no_grad()
+    def demo_contexts(self, *, frames: int, seed: int) -> TensorDictBase:
+        """``frames`` contexts from ``demo_source``, in the format of :meth:`rollout_contexts`.
+
+        The student solves its plan and chunk for each demonstration history from fresh
+        noise at ``act_noise_scale`` (what it would have executed there; the
+        shared-noise labeller solves the teacher from the same noise). The env steps
+        the source reports are counted like a roll-out's.
+        """
+        ctx, steps = self.demo_source(int(frames), seed=mix_seed(seed, 4) % (2**63 - 1))
+        gen = torch.Generator().manual_seed(mix_seed(seed, 1))
+        policy = WAMPolicy(self.student, generator=gen, fresh_noise=True,
+                           noise_scale=self.config.act_noise_scale)  # fmt: skip
+        solved = policy(ctx.clone())
+        keep = [k for k in _CONTEXT_KEYS if k in solved.keys(True)]
+        out = solved.select(*keep).clone()
+        out.set("episode", ctx["episode"].reshape(-1).long())
+        out.set("macro_step", ctx["macro_step"].reshape(-1, 1).long())  # as the env counts
+        out.set("success", ctx["success"].reshape(-1))
+        flow_gen = torch.Generator().manual_seed(mix_seed(seed, 3))
+        out.set(("noise", "flow"), self._flow_noise(out.shape[0], flow_gen))
+        out.set("teacher_executed", torch.zeros(out.shape[0], dtype=torch.bool))
+        self._last_beta = 0.0
+        self.env_steps += int(steps)
+        return out
+
     def collect(self, iteration: int) -> TensorDictBase:
-        """The student contexts of one package (fixed) or round (iterative)."""
+        """The contexts of one package (fixed) or round (iterative), from
+        ``config.context_source``: the student's roll-outs (OPD), the teacher's, or
+        demonstrations. Calibration trajectories are always the student's (they rank
+        checkpoints by the loss on the student's own contexts)."""
         c = self.config
         if self.calibration is None and c.calibration_trajectories > 0:
             frames = c.calibration_trajectories * c.macro_steps_per_trajectory
             calib = self.rollout_contexts(frames=frames, seed=mix_seed(c.seed, 10_000))
             self.calibration = self.labeler.label(calib)
-        return self.rollout_contexts(
-            frames=c.contexts, seed=mix_seed(c.seed, iteration), round_index=iteration
-        )
+        seed = mix_seed(c.seed, iteration)
+        if c.context_source == "demos":
+            return self.demo_contexts(frames=c.contexts, seed=seed)
+        return self.rollout_contexts(frames=c.contexts, seed=seed, round_index=iteration,
+                                     teacher_acts=c.context_source == "teacher")  # fmt: skip
 
     @torch.no_grad()
     def with_noise_draws(self, data: TensorDictBase) -> TensorDictBase:

@@ -1,0 +1,73 @@
+"""OPD recipes are data: two named recipes, every other setting a JSON file for --config."""
+
+import argparse
+import json
+from pathlib import Path
+
+import pytest
+
+from torchrl_wamopd.cli.flags import add_opd_arguments, opd_config_from_args
+from torchrl_wamopd.trainers import DEFAULT_RECIPE, OPD_RECIPES, OPDConfig
+
+RECIPES = Path(__file__).resolve().parents[1] / "experiments" / "recipes"
+
+#: ``opd_recipe("long_iter_act", task="PushCube-v1").to_dict()`` of the code presets the
+#: package had before recipes became data (no ``context_source`` field then).
+OLD_LONG_ITER_ACT = {
+    "task": "PushCube-v1", "mode": "iterative", "num_trajectories": 8, "contexts": 160,
+    "epochs": 3, "batch_size": 4, "lr": 0.0003, "weight_decay": 0.0, "grad_clip": 1.0,
+    "lora_rank": 8, "lora_alpha": 16.0, "video_coeff": 1.0, "action_coeff": 1.0,
+    "flow_coeff": 0.2, "delta": 1.0, "penalty": "pseudo_huber", "action_only": False,
+    "label_mode": "coherent", "label_batch_size": 32, "rounds": 6, "aggregate": True,
+    "beta_schedule": "exponential", "beta0": 0.5, "beta_decay": 0.5,
+    "screening_seeds": [900000 + i for i in range(10)], "screening_banks": [0, 1],
+    "screening_macro_steps": None, "selection": "disagreement",
+    "selection_includes_start": True, "disagreement_draws": 2,
+    "disagreement_noise": "independent", "label_noise": "independent", "label_draws": 1,
+    "ema_decay": 0.0, "label_noise_scale": 1.0, "act_noise_scale": 0.4,
+    "calibration_trajectories": 2, "seed": 0, "logger": "csv", "grad_interaction_every": 10,
+    "collector_backend": "local",
+}  # fmt: skip
+
+
+def _opd(argv):
+    args = add_opd_arguments(argparse.ArgumentParser()).parse_args(["--out", "unused", *argv])
+    return opd_config_from_args(args)
+
+
+def test_two_named_recipes_and_the_default_for_every_task():
+    assert sorted(OPD_RECIPES) == ["default", "paper"]
+    assert OPD_RECIPES["default"] is DEFAULT_RECIPE and OPD_RECIPES["paper"] == {}
+    cfg = OPDConfig(**DEFAULT_RECIPE)
+    assert (cfg.mode, cfg.rounds, cfg.contexts, cfg.num_trajectories) == ("iterative", 6, 160, 8)
+    assert (cfg.lr, cfg.aggregate, cfg.epochs) == (3e-4, True, 3)
+    assert (cfg.beta_schedule, cfg.beta0, cfg.beta_decay) == ("exponential", 0.5, 0.5)
+    assert cfg.act_noise_scale is None  # the release card's student temperature
+    assert (
+        _opd([]) == _opd(["--recipe", "default"]) == OPDConfig(**DEFAULT_RECIPE, task="PushCube-v1")
+    )
+    assert _opd(["--recipe", "paper"]) == OPDConfig(task="PushCube-v1")
+
+
+def test_recipe_flag_refuses_the_old_names(capsys):
+    for name in ("long_iter", "long_iter_act", "shared_iter_k16", "fast"):
+        with pytest.raises(SystemExit):
+            _opd(["--recipe", name])
+        assert "invalid choice" in capsys.readouterr().err
+
+
+def test_config_file_reproduces_the_old_long_iter_act_preset():
+    cfg = _opd(["--config", str(RECIPES / "long_iter_act.json")]).to_dict()
+    assert cfg.pop("context_source") == "student"
+    assert cfg == OLD_LONG_ITER_ACT
+
+
+@pytest.mark.parametrize("path", sorted(RECIPES.glob("*.json")), ids=lambda p: p.stem)
+def test_every_recipe_file_gives_one_config_over_either_recipe(path):
+    """Each file pins every field the default recipe sets, so --recipe does not change it."""
+    data = json.loads(path.read_text())
+    assert set(DEFAULT_RECIPE) <= set(data), sorted(set(DEFAULT_RECIPE) - set(data))
+    over_default = _opd(["--config", str(path)])
+    assert over_default == _opd(["--recipe", "paper", "--config", str(path)])
+    assert over_default == OPDConfig(**{**data, "task": "PushCube-v1"})
+    assert path.stem not in OPD_RECIPES
