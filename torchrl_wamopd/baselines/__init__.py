@@ -11,8 +11,9 @@ control steps:
   student through the same JointLoRA adapters as OPD (networks in
   :mod:`~torchrl_wamopd.baselines.ppo_student_modules`).
 * :mod:`~torchrl_wamopd.baselines.ppo_parts`: the shared pieces (update step,
-  evaluation, collector). Their command-line options are in
-  :mod:`torchrl_wamopd.cli.flags`.
+  evaluation, collector);
+* :mod:`~torchrl_wamopd.baselines.ppo_config`: both configs (torch-free). Their
+  command-line options are in :mod:`torchrl_wamopd.cli.flags`.
 
 Examples:
     >>> from torchrl_wamopd.baselines import PPOConfig, StudentPPOConfig
@@ -20,27 +21,34 @@ Examples:
     ('pd_joint_delta_pos', 'sparse')
 """
 
-from torchrl_wamopd.baselines.ppo import (
-    PPOConfig,
-    SnapshotKeys,
-    StatePPOTrainer,
-    evaluate_policy,
-    load_ppo_actor,
-    load_ppo_checkpoint,
-    make_ppo_env,
-    make_ppo_modules,
-    ppo_update,
-    train_ppo,
-)
-from torchrl_wamopd.baselines.ppo_runner import PPOTrainer
-from torchrl_wamopd.baselines.ppo_student import (
-    ChunkGaussianScale,
-    HistoryCritic,
-    StudentPPOConfig,
-    StudentPPOTrainer,
-    make_student_env,
-    make_student_ppo_modules,
-    train_student_ppo,
+from torchrl_wamopd.utils.lazy import lazy_exports
+
+# names load on first use: the configs import without torch (the command line reads them)
+lazy_exports(
+    __name__,
+    {
+        "torchrl_wamopd.baselines.ppo_config": ("PPOConfig", "StudentPPOConfig"),
+        "torchrl_wamopd.baselines.ppo": (
+            "SnapshotKeys",
+            "StatePPOTrainer",
+            "evaluate_policy",
+            "load_ppo_actor",
+            "load_ppo_checkpoint",
+            "make_ppo_env",
+            "make_ppo_modules",
+            "ppo_update",
+            "train_ppo",
+        ),
+        "torchrl_wamopd.baselines.ppo_runner": ("PPOTrainer",),
+        "torchrl_wamopd.baselines.ppo_student": (
+            "ChunkGaussianScale",
+            "HistoryCritic",
+            "StudentPPOTrainer",
+            "make_student_env",
+            "make_student_ppo_modules",
+            "train_student_ppo",
+        ),
+    },
 )
 
 __all__ = [

@@ -40,7 +40,6 @@ Examples:
 
 from __future__ import annotations
 
-import dataclasses
 import functools
 from collections.abc import Callable
 from pathlib import Path
@@ -58,18 +57,16 @@ from torchrl.envs import (
 )
 from torchrl.modules import ProbabilisticActor
 
+from torchrl_wamopd.baselines.ppo_config import REWARD_MODES, PPOConfig
 from torchrl_wamopd.baselines.ppo_modules import _action_bounds, make_ppo_modules
 from torchrl_wamopd.baselines.ppo_parts import (
-    REWARD_MODES,
     SUCCESS_KEY,
     SnapshotKeys,
-    check_ppo_floats,
     evaluate_policy,
     num_threads,
     ppo_update,
 )
 from torchrl_wamopd.baselines.ppo_runner import CHECKPOINT_NAME, PPOParts, PPOTrainer
-from torchrl_wamopd.utils.checks import check_bool, check_int, check_seed
 
 __all__ = [
     "PPOConfig",
@@ -85,140 +82,6 @@ __all__ = [
     "ppo_update",
     "train_ppo",
 ]
-
-
-@dataclasses.dataclass
-class PPOConfig:
-    """Everything that determines a PPO-from-scratch run (and its checkpoint's shape).
-
-    Attributes:
-        task: ManiSkill task id.
-        control_mode: ManiSkill controller; ManiSkill's PPO uses joint deltas.
-        reward: ``"dense"`` (ManiSkill's ``normalized_dense`` reward, in [0, 1]
-            per step) or ``"sparse"`` (ManiSkill's ``sparse``: 1 on success).
-        max_episode_steps: episode limit; ``None`` keeps the task's (50 for PushCube/PickCube).
-        total_frames: the training budget, in env control steps (simulator steps; one
-            TorchRL step of the state env is one control step).
-        frames_per_batch: env control steps per PPO iteration, summed over workers.
-        num_workers: CPU env processes (1 = in-process :class:`Collector`).
-        gamma: discount.
-        gae_lambda: GAE lambda.
-        clip_epsilon: PPO ratio clip.
-        update_epochs: passes over each batch.
-        num_minibatches: minibatches per pass.
-        lr: Adam learning rate.
-        anneal_lr: linearly anneal the learning rate to 0.
-        entropy_coeff: entropy bonus (0 disables it, as in ManiSkill).
-        vf_coeff: CleanRL's value coefficient; the loss is ``vf_coeff * 0.5 * MSE``.
-        max_grad_norm: gradient-norm clip.
-        target_kl: stop the epochs of an iteration once the approximate KL of
-            the last epoch exceeds it; ``None`` never stops early.
-        reward_scale: multiplies the reward before GAE.
-        hidden: MLP widths of actor and critic.
-        init_log_std: initial log standard deviation of the Gaussian.
-        seed: seeds network init, the envs and the replay sampler.
-        eval_every: evaluate the deterministic policy every this many
-            iterations (0 disables it; the last iteration always evaluates).
-        eval_episodes: episodes per evaluation.
-        checkpoint_every: write ``checkpoint.pt`` every this many iterations
-            (and always at the end).
-        num_threads: torch intra-op threads while training (restored after);
-            ``None`` leaves them. 1 by default: on a small shared CPU, intra-op
-            threads contend with the simulator and other processes (a student
-            call took 24 ms on 1 thread and 0.8-2.4 s on 2 threads, 2 busy cores).
-        logger: TorchRL logger type (``"csv"``, ``"tensorboard"``, ``"wandb"``, ...).
-
-    Examples:
-        >>> cfg = PPOConfig(frames_per_batch=400, num_minibatches=4)
-        >>> (cfg.minibatch_size, cfg.gamma, cfg.gae_lambda, cfg.clip_epsilon, cfg.update_epochs)
-        (100, 0.8, 0.9, 0.2, 4)
-        >>> PPOConfig(reward="shaped")
-        Traceback (most recent call last):
-        ...
-        ValueError: PPOConfig.reward must be 'dense' or 'sparse', got 'shaped'
-    """
-
-    task: str = "PushCube-v1"
-    control_mode: str = "pd_joint_delta_pos"
-    reward: str = "dense"
-    max_episode_steps: int | None = None
-    total_frames: int = 100_000
-    frames_per_batch: int = 2000
-    num_workers: int = 2
-    gamma: float = 0.8
-    gae_lambda: float = 0.9
-    clip_epsilon: float = 0.2
-    update_epochs: int = 4
-    num_minibatches: int = 32
-    lr: float = 3e-4
-    anneal_lr: bool = False
-    entropy_coeff: float = 0.0
-    vf_coeff: float = 0.5
-    max_grad_norm: float = 0.5
-    target_kl: float | None = 0.1
-    reward_scale: float = 1.0
-    hidden: tuple[int, ...] = (256, 256, 256)
-    init_log_std: float = -0.5
-    seed: int = 1
-    eval_every: int = 10
-    eval_episodes: int = 8
-    checkpoint_every: int = 5
-    logger: str = "csv"
-    num_threads: int | None = 1
-
-    def __post_init__(self) -> None:
-        if self.reward not in ("dense", "sparse"):
-            raise ValueError(f"PPOConfig.reward must be 'dense' or 'sparse', got {self.reward!r}")
-        if not isinstance(self.task, str) or not self.task:
-            raise TypeError(f"PPOConfig.task must be a non-empty task id, got {self.task!r}")
-        if not isinstance(self.control_mode, str) or not self.control_mode:
-            raise TypeError(f"PPOConfig.control_mode must be a str, got {self.control_mode!r}")
-        for name in ("total_frames", "frames_per_batch", "num_workers", "update_epochs",
-                     "num_minibatches", "checkpoint_every"):  # fmt: skip
-            check_int(getattr(self, name), f"PPOConfig.{name}", low=1)
-        check_int(self.eval_every, "PPOConfig.eval_every", low=0)
-        check_int(self.eval_episodes, "PPOConfig.eval_episodes", low=0)
-        for name in ("max_episode_steps", "num_threads"):
-            if getattr(self, name) is not None:
-                check_int(getattr(self, name), f"PPOConfig.{name}", low=1)
-        check_ppo_floats(self)
-        self.seed = check_seed(self.seed, "PPOConfig.seed")
-        if not isinstance(self.hidden, (list, tuple)) or not self.hidden:
-            raise TypeError(f"PPOConfig.hidden must be a list of widths, got {self.hidden!r}")
-        for h in self.hidden:
-            check_int(h, "PPOConfig.hidden entry", low=1)
-        check_bool(self.anneal_lr, "PPOConfig.anneal_lr")
-        if not 1 <= self.num_minibatches <= self.frames_per_batch:
-            raise ValueError(
-                f"PPOConfig.num_minibatches must be in [1, frames_per_batch={self.frames_per_batch}],"
-                f" got {self.num_minibatches}"
-            )
-        if self.frames_per_batch % self.num_workers:
-            raise ValueError(
-                f"PPOConfig.frames_per_batch={self.frames_per_batch} must be divisible by"
-                f" num_workers={self.num_workers}"
-            )
-        self.hidden = tuple(int(h) for h in self.hidden)
-
-    @property
-    def minibatch_size(self) -> int:
-        """Transitions per gradient step (``frames_per_batch // num_minibatches``)."""
-        return self.frames_per_batch // self.num_minibatches
-
-    def to_dict(self) -> dict[str, Any]:
-        """A JSON-friendly copy (tuples become lists)."""
-        d = dataclasses.asdict(self)
-        d["hidden"] = list(self.hidden)
-        return d
-
-    @classmethod
-    def from_dict(cls, d: dict[str, Any]) -> PPOConfig:
-        """Inverse of :meth:`to_dict`; unknown keys raise ``KeyError``."""
-        names = {f.name for f in dataclasses.fields(cls)}
-        unknown = sorted(set(d) - names)
-        if unknown:
-            raise KeyError(f"unknown PPOConfig keys: {unknown}")
-        return cls(**d)
 
 
 def _maniskill_env(config: PPOConfig) -> EnvBase:

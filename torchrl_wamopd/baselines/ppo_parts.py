@@ -31,11 +31,14 @@ from torchrl.objectives import ClipPPOLoss
 from torchrl.trainers.trainers import OptimizationStepper
 from torchrl.weight_update import SharedMemWeightSyncScheme
 
+from torchrl_wamopd.baselines.ppo_config import REWARD_MODES, check_ppo_floats
 from torchrl_wamopd.utils.checks import check_float
 
 __all__ = [
+    "REWARD_MODES",
     "PPOStepper",
     "SnapshotKeys",
+    "check_ppo_floats",
     "evaluate_policy",
     "make_collector",
     "num_threads",
@@ -43,8 +46,6 @@ __all__ = [
 ]
 
 SUCCESS_KEY = ("info", "success")
-REWARD_MODES = {"dense": "normalized_dense", "sparse": "sparse"}
-"""``PPOConfig.reward`` / ``StudentPPOConfig.reward`` -> ManiSkill ``reward_mode``."""
 _STATS = ("loss_objective", "loss_critic", "kl_approx", "clip_fraction")
 
 
@@ -296,25 +297,6 @@ def episode_stats(data: TensorDictBase, length_key: str = "step_count") -> dict[
         "train/episode_return": float(nxt["episode_reward"].squeeze(-1)[done].mean()),
         "train/episode_length": float(nxt[length_key].squeeze(-1)[done].float().mean()),
     }
-
-
-def check_ppo_floats(cfg) -> None:
-    """Checks the float fields shared by ``PPOConfig`` and ``StudentPPOConfig`` (errors name them)."""
-    n = type(cfg).__name__
-    check_float(cfg.gamma, f"{n}.gamma", low=0.0, high=1.0)
-    check_float(cfg.gae_lambda, f"{n}.gae_lambda", low=0.0, high=1.0)
-    check_float(cfg.clip_epsilon, f"{n}.clip_epsilon", low=0.0, low_open=True)
-    check_float(cfg.lr, f"{n}.lr", low=0.0, low_open=True)
-    check_float(cfg.vf_coeff, f"{n}.vf_coeff", low=0.0)
-    check_float(cfg.max_grad_norm, f"{n}.max_grad_norm", low=0.0, low_open=True)
-    if cfg.target_kl is not None:
-        check_float(cfg.target_kl, f"{n}.target_kl", low=0.0, low_open=True)
-    check_float(cfg.reward_scale, f"{n}.reward_scale", low=0.0, low_open=True)
-    check_float(cfg.init_log_std, f"{n}.init_log_std")
-    if hasattr(cfg, "entropy_coeff"):
-        check_float(cfg.entropy_coeff, f"{n}.entropy_coeff", low=0.0)
-    if not isinstance(cfg.logger, str) or not cfg.logger:
-        raise TypeError(f"{n}.logger must be a logger name, got {cfg.logger!r}")
 
 
 @contextlib.contextmanager

@@ -38,7 +38,6 @@ Examples:
 
 from __future__ import annotations
 
-import dataclasses
 import functools
 import warnings
 from collections.abc import Callable
@@ -48,10 +47,9 @@ from typing import Any
 import torch
 from torchrl.envs import EnvBase, RewardScaling, RewardSum, TransformedEnv
 
+from torchrl_wamopd.baselines.ppo_config import REWARD_MODES, StudentPPOConfig
 from torchrl_wamopd.baselines.ppo_parts import (
-    REWARD_MODES,
     SnapshotKeys,
-    check_ppo_floats,
     num_threads,
 )
 from torchrl_wamopd.baselines.ppo_runner import PPOParts, PPOTrainer
@@ -62,7 +60,6 @@ from torchrl_wamopd.baselines.ppo_student_modules import (
     make_student_ppo_modules,
     student_of,
 )
-from torchrl_wamopd.utils.checks import check_bool, check_float, check_int, check_seed
 
 __all__ = [
     "ChunkGaussianScale",
@@ -75,159 +72,6 @@ __all__ = [
 ]
 
 ADAPTERS_NAME = "lora_adapters.safetensors"
-
-
-@dataclasses.dataclass
-class StudentPPOConfig:
-    """Hyper-parameters of PPO post-training of a student; budgets in env control steps.
-
-    A TorchRL step of the student's env is one macro-step of ``H`` (the student's
-    chunk) control steps; ``total_frames`` and ``frames_per_batch`` count control
-    steps, as :class:`~torchrl_wamopd.baselines.PPOConfig`'s do, and must be
-    multiples of ``H`` (:meth:`budgets` converts them). ``gamma`` and the episode
-    length are per macro-step.
-
-    Attributes:
-        task: ManiSkill task id.
-        reward: ``"sparse"`` (ManiSkill's success reward) or ``"dense"``
-            (``normalized_dense``), summed over the executed chunk.
-        max_macro_steps: episode length in macro-steps (``None``: the task's limit / H).
-        total_frames: the training budget, in env control steps (one macro-step
-            counts ``H``).
-        frames_per_batch: env control steps per PPO iteration (``H`` x the
-            macro-steps of a batch).
-        gamma: discount per macro-step (0.9 per chunk of 8 is ~0.987 per control step).
-        gae_lambda: GAE lambda.
-        clip_epsilon: PPO ratio clip.
-        update_epochs: passes over each batch.
-        num_minibatches: minibatches per pass.
-        lr: Adam learning rate of the LoRA adapters and the log-std.
-        critic_lr: Adam learning rate of the critic.
-        vf_coeff: value coefficient (loss = ``vf_coeff * 0.5 * MSE``).
-        max_grad_norm: gradient-norm clip.
-        target_kl: skip the remaining epochs past this approximate KL (``None``: never).
-        reward_scale: multiplies the reward before GAE.
-        lora_rank: JointLoRA rank (paper / OPD: 8).
-        lora_alpha: JointLoRA alpha (``None``: the rank).
-        init_log_std: initial log of sigma / action std (-1.6: 0.2 action std).
-        critic_hidden: MLP widths of the critic.
-        seed: seeds the critic init, the collection noise, the scenes and the sampler.
-        eval_every: evaluate the mean policy every this many iterations (0: only at the end).
-        eval_at_start: also evaluate before the first update (the released student).
-        eval_episodes: episodes per evaluation.
-        checkpoint_every: write the checkpoint every this many iterations (and at the end).
-        num_threads: torch intra-op threads while training (restored after);
-            ``None`` leaves them. 1 by default: on a small shared CPU, intra-op
-            threads contend with the simulator and other processes (a student
-            call took 24 ms on 1 thread and 0.8-2.4 s on 2 threads, 2 busy cores).
-        logger: TorchRL logger type.
-
-    Examples:
-        >>> StudentPPOConfig(total_frames=3200, frames_per_batch=320).budgets(chunk=8)
-        (3200, 40)
-    """
-
-    task: str = "PushCube-v1"
-    reward: str = "sparse"
-    max_macro_steps: int | None = None
-    total_frames: int = 16_000
-    frames_per_batch: int = 1_600
-    gamma: float = 0.9
-    gae_lambda: float = 0.95
-    clip_epsilon: float = 0.2
-    update_epochs: int = 4
-    num_minibatches: int = 4
-    lr: float = 1e-4
-    critic_lr: float = 3e-4
-    vf_coeff: float = 0.5
-    max_grad_norm: float = 0.5
-    target_kl: float | None = 0.1
-    reward_scale: float = 1.0
-    lora_rank: int = 8
-    lora_alpha: float | None = None
-    init_log_std: float = -1.6
-    critic_hidden: tuple[int, ...] = (256, 256)
-    seed: int = 0
-    eval_every: int = 5
-    eval_at_start: bool = True
-    eval_episodes: int = 8
-    checkpoint_every: int = 5
-    logger: str = "csv"
-    num_threads: int | None = 1
-
-    def __post_init__(self) -> None:
-        if self.reward not in REWARD_MODES:
-            raise ValueError(
-                f"StudentPPOConfig.reward must be 'dense' or 'sparse', got {self.reward!r}"
-            )
-        if not isinstance(self.task, str) or not self.task:
-            raise TypeError(f"StudentPPOConfig.task must be a non-empty task id, got {self.task!r}")
-        for name in ("total_frames", "frames_per_batch", "update_epochs", "lora_rank",
-                     "num_minibatches", "checkpoint_every"):  # fmt: skip
-            check_int(getattr(self, name), f"StudentPPOConfig.{name}", low=1)
-        check_int(self.eval_every, "StudentPPOConfig.eval_every", low=0)
-        check_int(self.eval_episodes, "StudentPPOConfig.eval_episodes", low=0)
-        for name in ("max_macro_steps", "num_threads"):
-            if getattr(self, name) is not None:
-                check_int(getattr(self, name), f"StudentPPOConfig.{name}", low=1)
-        check_ppo_floats(self)
-        check_float(self.critic_lr, "StudentPPOConfig.critic_lr", low=0.0, low_open=True)
-        if self.lora_alpha is not None:
-            check_float(self.lora_alpha, "StudentPPOConfig.lora_alpha", low=0.0, low_open=True)
-        self.seed = check_seed(self.seed, "StudentPPOConfig.seed")
-        check_bool(self.eval_at_start, "StudentPPOConfig.eval_at_start")
-        if not isinstance(self.critic_hidden, (list, tuple)) or not self.critic_hidden:
-            raise TypeError(
-                f"StudentPPOConfig.critic_hidden must be a list of widths, got {self.critic_hidden!r}"
-            )
-        for h in self.critic_hidden:
-            check_int(h, "StudentPPOConfig.critic_hidden entry", low=1)
-        if not 1 <= self.num_minibatches <= self.frames_per_batch:
-            raise ValueError(
-                "StudentPPOConfig.num_minibatches must be in [1, frames_per_batch="
-                f"{self.frames_per_batch}], got {self.num_minibatches}"
-            )
-        self.critic_hidden = tuple(int(h) for h in self.critic_hidden)
-
-    def budgets(self, chunk: int, *, budget_unit: str = "env_steps") -> tuple[int, int]:
-        """``(total env control steps, macro-steps per batch)`` for a student of chunk ``H``.
-
-        Args:
-            chunk: ``H``, control steps per macro-step.
-
-        Keyword Args:
-            budget_unit: ``"env_steps"`` (the unit of the fields; both must be multiples
-                of ``H``) or ``"macro_steps"`` (reads them as macro-steps: their meaning
-                before the two PPO runners were merged, kept for old callers).
-
-        Examples:
-            >>> StudentPPOConfig(total_frames=40, frames_per_batch=8).budgets(4, budget_unit="macro_steps")
-            (160, 8)
-            >>> StudentPPOConfig(total_frames=100, frames_per_batch=40).budgets(8)
-            Traceback (most recent call last):
-            ...
-            ValueError: StudentPPOConfig.total_frames=100 counts env control steps and must be a multiple of the student's chunk H=8
-        """
-        check_int(chunk, "chunk", low=1)
-        if budget_unit == "macro_steps":
-            return self.total_frames * chunk, self.frames_per_batch
-        if budget_unit != "env_steps":
-            raise ValueError(
-                f"budget_unit must be 'env_steps' or 'macro_steps', got {budget_unit!r}"
-            )
-        for name in ("total_frames", "frames_per_batch"):
-            if getattr(self, name) % chunk:
-                raise ValueError(
-                    f"StudentPPOConfig.{name}={getattr(self, name)} counts env control steps and "
-                    f"must be a multiple of the student's chunk H={chunk}"
-                )
-        return self.total_frames, self.frames_per_batch // chunk
-
-    def to_dict(self) -> dict[str, Any]:
-        """A JSON-friendly copy."""
-        d = dataclasses.asdict(self)
-        d["critic_hidden"] = list(self.critic_hidden)
-        return d
 
 
 def make_student_env(

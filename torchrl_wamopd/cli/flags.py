@@ -326,7 +326,7 @@ def add_ppo_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParse
         >>> ppo_config_from_args(args).total_frames, ppo_config_from_args(args).num_workers
         (5000, 1)
     """
-    from torchrl_wamopd.baselines.ppo import PPOConfig
+    from torchrl_wamopd.baselines.ppo_config import PPOConfig
 
     _config_option(parser, "PPOConfig")
     add_config_flags(parser, PPOConfig, PPO_FLAGS)
@@ -336,7 +336,7 @@ def add_ppo_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParse
 
 def ppo_config_from_args(args: argparse.Namespace):
     """The :class:`~torchrl_wamopd.baselines.PPOConfig` of :func:`add_ppo_arguments`."""
-    from torchrl_wamopd.baselines.ppo import PPOConfig
+    from torchrl_wamopd.baselines.ppo_config import PPOConfig
 
     return layered_config(PPOConfig, args, _names(PPO_FLAGS))
 
@@ -351,7 +351,7 @@ def add_student_ppo_arguments(parser: argparse.ArgumentParser) -> argparse.Argum
         >>> student_ppo_config_from_args(args).total_frames, args.release
         (400, None)
     """
-    from torchrl_wamopd.baselines.ppo_student import StudentPPOConfig
+    from torchrl_wamopd.baselines.ppo_config import StudentPPOConfig
 
     _config_option(parser, "StudentPPOConfig")
     parser.add_argument("--release", default=None, help="release folder (default: packaged)")
@@ -362,6 +362,6 @@ def add_student_ppo_arguments(parser: argparse.ArgumentParser) -> argparse.Argum
 
 def student_ppo_config_from_args(args: argparse.Namespace):
     """The :class:`~torchrl_wamopd.baselines.StudentPPOConfig` of the ``ppo-student`` options."""
-    from torchrl_wamopd.baselines.ppo_student import StudentPPOConfig
+    from torchrl_wamopd.baselines.ppo_config import StudentPPOConfig
 
     return layered_config(StudentPPOConfig, args, _names(STUDENT_PPO_FLAGS))

@@ -1,4 +1,4 @@
-"""OPD against PPO at matched env-step budgets, evaluated exactly paired (issue #9).
+"""OPD against PPO at matched env-step budgets, evaluated exactly paired.
 
 Methods, all starting from the task's release (``torchrl_wamopd/released/<task>``):
 
@@ -57,10 +57,18 @@ Examples:
     [2000, 8000, 20000]
 """
 
-from torchrl_wamopd.compare.config import METHODS, CompareConfig, log_budgets
-from torchrl_wamopd.compare.report import LABELS, print_summary, write_compare_report
-from torchrl_wamopd.compare.runner import SCHEMA, run_comparison
-from torchrl_wamopd.compare.summary import scene_pairing_check, steps_to_reach
+from torchrl_wamopd.utils.lazy import lazy_exports
+
+# names load on first use: the config imports without torch (the command line reads it)
+lazy_exports(
+    __name__,
+    {
+        "torchrl_wamopd.compare.config": ("METHODS", "CompareConfig", "log_budgets"),
+        "torchrl_wamopd.compare.report": ("LABELS", "print_summary", "write_compare_report"),
+        "torchrl_wamopd.compare.runner": ("SCHEMA", "run_comparison"),
+        "torchrl_wamopd.compare.summary": ("scene_pairing_check", "steps_to_reach"),
+    },
+)
 
 __all__ = [
     "LABELS",

@@ -1,7 +1,20 @@
-"""torchrl_wamopd.models: tensor-only networks (frame codec, shared world-action transformer)."""
+"""torchrl_wamopd.models: tensor-only networks (frame codec, shared world-action transformer).
 
-from torchrl_wamopd.models.codec import CodecConfig, FrameAutoencoder, fit_frame_autoencoder
-from torchrl_wamopd.models.transformer import WAMConfig, WorldActionTransformer
+Names load on first use (:func:`~torchrl_wamopd.utils.lazy.lazy_exports`): the two
+config dataclasses live in torch-free modules, so release configs import without torch.
+"""
+
+from torchrl_wamopd.utils.lazy import lazy_exports
+
+lazy_exports(
+    __name__,
+    {
+        "torchrl_wamopd.models.codec_config": ("CodecConfig",),
+        "torchrl_wamopd.models.codec": ("FrameAutoencoder", "fit_frame_autoencoder"),
+        "torchrl_wamopd.models.wam_config": ("WAMConfig",),
+        "torchrl_wamopd.models.transformer": ("WorldActionTransformer",),
+    },
+)
 
 __all__ = [
     "CodecConfig",

@@ -24,89 +24,19 @@ history entries whose mask is False are never attended. All inputs are in model
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass
+from dataclasses import asdict
 from pathlib import Path
 
 import torch
 import torch.nn.functional as F
 from torch import nn
 
+from torchrl_wamopd.models.wam_config import WAMConfig
+
 __all__ = ["WAMConfig", "WorldActionTransformer"]
 
 _WEIGHTS = "model.safetensors"
 _CONFIG = "config.json"
-
-
-@dataclass
-class WAMConfig:
-    """Configuration that fully determines a :class:`WorldActionTransformer` checkpoint.
-
-    Attributes:
-        num_blocks: N shared transformer blocks.
-        width: token width D.
-        num_heads: attention heads (``width % num_heads == 0``).
-        history: K, number of (latent, executed chunk) history entries.
-        chunk: H, actions per chunk.
-        action_dim: A.
-        latent_channels: C of the codec latent.
-        latent_size: h = w of the codec latent.
-        plan_frames: F, latent frames in a video plan.
-        proprio_dim: P.
-        task_cond_dim: G (0 disables the task token).
-        patch_size: latent patch side p; a frame is ``(h/p)*(w/p)`` tokens.
-        mlp_ratio: MLP hidden width / D.
-        history_actions: attend to the executed chunks of the history. ``False``
-            masks those tokens out, so the next chunk must be read from the frames
-            and proprio: with past actions visible, a behaviour-cloned WAM learns to
-            continue them ("copycat") and ignores the image.
-        plan_residual: the video branch is a world model in *residual* space: its
-            flow runs on the normalised change from the latest history latent, and
-            its head predicts that change's clean value (x0-prediction) rather than
-            a velocity, so a head that outputs zero plans "the latest frame again"
-            (the copy baseline) and every improvement is a prediction of motion.
-            ``False`` is the original velocity head on absolute latents.
-
-    Examples:
-        >>> WAMConfig(num_blocks=1, width=32, num_heads=2).latent_shape
-        (8, 8, 8)
-    """
-
-    num_blocks: int = 4
-    width: int = 128
-    num_heads: int = 4
-    history: int = 4
-    chunk: int = 8
-    action_dim: int = 8
-    latent_channels: int = 8
-    latent_size: int = 8
-    plan_frames: int = 1
-    proprio_dim: int = 18
-    task_cond_dim: int = 3
-    patch_size: int = 2
-    mlp_ratio: float = 4.0
-    history_actions: bool = True
-    plan_residual: bool = False
-
-    def __post_init__(self):
-        if self.width % self.num_heads:
-            raise ValueError(f"width={self.width} is not divisible by num_heads={self.num_heads}")
-        if self.latent_size % self.patch_size:
-            raise ValueError(
-                f"latent_size={self.latent_size} is not divisible by patch_size={self.patch_size}"
-            )
-        for name in ("num_blocks", "history", "chunk", "action_dim", "plan_frames"):
-            if getattr(self, name) < 1:
-                raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
-
-    @property
-    def latent_shape(self) -> tuple[int, int, int]:
-        """``(C, h, w)``."""
-        return (self.latent_channels, self.latent_size, self.latent_size)
-
-    @property
-    def patches_per_frame(self) -> int:
-        """Tokens per latent frame."""
-        return (self.latent_size // self.patch_size) ** 2
 
 
 def timestep_embedding(sigma: torch.Tensor, dim: int) -> torch.Tensor:

@@ -9,10 +9,8 @@ from tensordict import TensorDict, TensorDictBase, TensorDictParams
 from tensordict.utils import NestedKey
 
 from torchrl_wamopd.modules.world_action_model import WorldActionModel, shifted_sigmas
-from torchrl_wamopd.objectives._common import (
-    COEFF_BUFFERS,
-    PENALTIES,
-    ContextKeys,
+from torchrl_wamopd.objectives._common import COEFF_BUFFERS, PENALTIES, ContextKeys
+from torchrl_wamopd.objectives._wam_loss import (
     WAMLoss,
     get_key,
     masked_reduce,

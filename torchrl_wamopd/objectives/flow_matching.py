@@ -9,8 +9,8 @@ from tensordict import TensorDict, TensorDictBase, TensorDictParams
 from tensordict.utils import NestedKey
 
 from torchrl_wamopd.modules.world_action_model import WorldActionModel
-from torchrl_wamopd.objectives._common import (
-    ContextKeys,
+from torchrl_wamopd.objectives._common import ContextKeys
+from torchrl_wamopd.objectives._wam_loss import (
     WAMLoss,
     get_key,
     masked_reduce,

@@ -1,18 +1,30 @@
-"""torchrl_wamopd.trainers: the OPD trainer (TorchRL Trainer + hooks) and the release pipeline."""
+"""torchrl_wamopd.trainers: the OPD trainer (TorchRL Trainer + hooks) and the release pipeline.
 
-from torchrl_wamopd.trainers.config import (
-    CONTEXT_SOURCES,
-    DEFAULT_RECIPE,
-    OPD_RECIPES,
-    OPDConfig,
-    beta_at,
-    extends_rounds,
-    opd_recipe,
+Names load on first use (:func:`~torchrl_wamopd.utils.lazy.lazy_exports`): the config
+modules import without torch, so the command line can read them quickly.
+"""
+
+from torchrl_wamopd.utils.lazy import lazy_exports
+
+lazy_exports(
+    __name__,
+    {
+        "torchrl_wamopd.trainers.config": (
+            "CONTEXT_SOURCES",
+            "DEFAULT_RECIPE",
+            "OPD_RECIPES",
+            "OPDConfig",
+            "beta_at",
+            "extends_rounds",
+            "opd_recipe",
+        ),
+        "torchrl_wamopd.trainers.mixing": ("BetaMixingPolicy",),
+        "torchrl_wamopd.trainers.opd": ("OPDOptimizationStepper", "OPDTrainer", "make_logger"),
+        "torchrl_wamopd.trainers.opd_demos": ("DemoContextSource",),
+        "torchrl_wamopd.trainers.release": ("load_released", "release"),
+        "torchrl_wamopd.trainers.release_config": ("ReleaseConfig",),
+    },
 )
-from torchrl_wamopd.trainers.mixing import BetaMixingPolicy
-from torchrl_wamopd.trainers.opd import OPDOptimizationStepper, OPDTrainer, make_logger
-from torchrl_wamopd.trainers.opd_demos import DemoContextSource
-from torchrl_wamopd.trainers.release import ReleaseConfig, load_released, release
 
 __all__ = [
     "CONTEXT_SOURCES",
