@@ -230,3 +230,26 @@ def test_opd_points_deploy_the_student_at_its_acting_temperature():
                                       "release": release})  # fmt: skip
         scales[recipe] = (points.opd.act_noise_scale, points.policy(Path("unused"), 6).noise_scale)
     assert scales == {"long_iter": (1.0, 1.0), "long_iter_act": (0.4, 0.4), None: (None, 0.6)}
+
+
+def test_off_policy_methods_are_points_with_counted_env_steps(tmp_path):
+    """``off_policy_teacher`` / ``off_policy_demos``: ``opd_iterative``'s run on the
+    teacher's roll-outs / on fresh demonstrations, a point per budget, their env steps
+    those the simulator ran for the contexts (the planner's and the replay's for demos)."""
+    from torchrl_wamopd.compare.config import OFF_POLICY_METHODS
+
+    cfg = CompareConfig(**{**TINY, "methods": tuple(OFF_POLICY_METHODS), "wam_budgets": (32,),
+                           "num_seeds": 1, "opd_screen": False})  # fmt: skip
+    rec = run_comparison(cfg, out_dir=tmp_path, progress=False)
+    assert set(rec["points"]) == {"off_policy_teacher@32", "off_policy_demos@32"}
+    for method, source in OFF_POLICY_METHODS.items():
+        run = json.loads((tmp_path / "runs" / method / "config.json").read_text())
+        assert (run["context_source"], run["mode"], run["contexts"]) == (source, "iterative", 4)
+        p = rec["points"][f"{method}@32"]
+        assert p["env_steps"] == p["env_steps_train"] and p["env_steps_selection"] == 0
+    assert rec["points"]["off_policy_teacher@32"]["env_steps"] == 32  # 4 contexts x H = 8
+    # demos: at least the replayed macro-steps, plus the planner's own control steps
+    assert rec["points"]["off_policy_demos@32"]["env_steps"] > 32
+    md = (tmp_path / "compare.md").read_text()
+    assert "off-policy distillation, teacher roll-outs" in md
+    assert "off-policy distillation, demonstrations" in md
