@@ -134,6 +134,9 @@ def _quickstart(p: argparse.ArgumentParser) -> None:
         choices=sorted(OPD_RECIPES),
         help="named OPD recipe (default: 'default', the same for every task)",
     )
+    p.add_argument("--config", default=None, metavar="FILE",
+                   help="an OPDConfig JSON file (e.g. an OPD recipe file) over --recipe; "
+                        "--contexts / --trajectories / --epochs still win")  # fmt: skip
     p.add_argument("--contexts", type=int, default=None)
     p.add_argument("--trajectories", type=int, default=None)
     p.add_argument("--epochs", type=int, default=None)
