@@ -3,7 +3,7 @@
 Success counts are coarse (a unit is one bit) and, at tens of units, mostly noise.
 The quantity OPD actually minimises is the student's distance to the teacher *on
 the contexts the student itself visits*. :func:`on_policy_disagreement` measures it
-directly (issue 20, item 1):
+directly:
 
 1. roll the student out closed loop (a :class:`~torchrl_wamopd.modules.WAMPolicy`
    on each scene seed x noise bank, the bank's locked noise, exactly as

@@ -1,4 +1,4 @@
-"""A predeclared checkpoint-selection rule, as code (issue 20, item 2).
+"""A predeclared checkpoint-selection rule, as code.
 
 Screening success on a handful of scenes cannot tell checkpoints apart (with a true
 +12.5 pp, 3 scenes pick the better one 40 % of the time). The rule here is written
@@ -259,7 +259,7 @@ def select_checkpoint(
 
 
 def choose_noise_scale(successes: Mapping[float, int]) -> float:
-    """A deployment temperature by the rule of round 24: the most successes wins.
+    """A deployment temperature chosen on screening units: the most successes wins.
 
     ``successes`` maps each noise scale a policy was evaluated at (on screening units,
     never held-out ones) to its success count there. A tie goes to the larger scale, the

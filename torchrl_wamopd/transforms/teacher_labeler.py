@@ -22,8 +22,8 @@ The teacher's noise is chosen by ``noise=``:
   noise the student can never match.
 * ``"shared"``: the teacher's solve starts from exactly the noise the student
   consumed, the stored ``("noise", "video")`` / ``("noise", "action")`` entries that
-  :class:`~torchrl_wamopd.modules.WAMPolicy` writes (issue 20, "label noise
-  pairing"); the paper's own code can share it.
+  :class:`~torchrl_wamopd.modules.WAMPolicy` writes (label-noise pairing); the
+  paper's own code can share it.
 
 ``noise_scale`` (default 1) multiplies that noise before the teacher's solves: the
 teacher's sampling temperature, ``0`` being its deterministic solve.
