@@ -160,12 +160,12 @@ class OPDConfig(JsonConfig):
         selection: the predeclared checkpoint rule. ``"disagreement"``
             (:func:`~torchrl_wamopd.evaluation.select_checkpoint`): lowest on-policy
             action disagreement with the teacher on the screening roll-outs, ties
-            (within 5 %) broken by screening success; ``"screening"``: the round-1
+            (within 5 %) broken by screening success; ``"screening"``: the paper's
             order (success, then progress, then calibration loss). Without
             screening seeds the rule has no data and the last iteration is selected.
         selection_includes_start: the released student (its screening before the
             first update) is a candidate of the rule too, so a run whose every update
-            measures worse keeps it (``False``: round 13's rule, trained iterations only).
+            measures worse keeps it (``False``: trained iterations only).
         disagreement_draws: teacher draws ``K`` per screening context whose mean the
             student's executed chunk is compared with.
         disagreement_noise: ``"independent"`` (the teacher's ``K`` draws use its own
@@ -209,8 +209,8 @@ class OPDConfig(JsonConfig):
             ``"teacher"`` (off-policy distillation): the teacher's closed-loop
             roll-outs, the teacher executing every chunk at scale 1 (the beta fields
             are unused). ``"demos"`` (off-policy distillation): macro-steps of fresh
-            motion-planner demonstrations (:class:`~torchrl_wamopd.trainers.opd_demos.
-            DemoContextSource`). Everything else (adapters, optimiser, teacher labels,
+            motion-planner demonstrations on fresh scenes (``DemoContextSource``).
+            Everything else (adapters, optimiser, teacher labels,
             label count, selection) is OPD's; the env steps of every source are the
             control steps the simulator ran to produce the contexts.
         calibration_trajectories: disjoint student trajectories whose labelled OPD loss
