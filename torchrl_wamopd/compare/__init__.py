@@ -7,6 +7,11 @@ Methods, all starting from the task's release (``torchrl_wamopd/released/<task>`
 * ``opd_iterative``: rounds of fresh collection + labelling + 1 epoch, DAgger
   beta mixing, aggregated; one run, its screening-selected checkpoint after
   every budget's number of rounds;
+* ``off_policy_teacher`` / ``off_policy_demos`` (off-policy distillation, not in
+  :data:`DEFAULT_METHODS`): ``opd_iterative``'s run -- the same adapters, optimiser,
+  teacher, labels per round and selection -- on contexts the student did not
+  visit: the teacher's closed-loop roll-outs / fresh motion-planner demonstrations
+  (``OPDConfig.context_source``);
 * ``ppo_student``: PPO post-training of the same released student through the
   same JointLoRA adapters (:func:`~torchrl_wamopd.baselines.train_student_ppo`),
   one run, checkpointed at the same budgets;
@@ -19,7 +24,9 @@ plus the released teacher and student as reference lines.
 **Env steps** are ManiSkill control steps: a macro-step of chunk ``H`` counts
 ``H``. For OPD they include every roll-out the method makes -- collection,
 calibration trajectories and the screening roll-outs that select its
-checkpoint (reported separately, and all counted on the x-axis). PPO runs train
+checkpoint (reported separately, and all counted on the x-axis); for
+off-policy distillation on demonstrations, the planner's and the replay's control
+steps. PPO runs train
 without intermediate evaluation, so their count is their training frames.
 
 **Evaluation**: every checkpoint is evaluated by
@@ -63,7 +70,13 @@ from torchrl_wamopd.utils.lazy import lazy_exports
 lazy_exports(
     __name__,
     {
-        "torchrl_wamopd.compare.config": ("METHODS", "CompareConfig", "log_budgets"),
+        "torchrl_wamopd.compare.config": (
+            "DEFAULT_METHODS",
+            "METHODS",
+            "OFF_POLICY_METHODS",
+            "CompareConfig",
+            "log_budgets",
+        ),
         "torchrl_wamopd.compare.report": ("LABELS", "print_summary", "write_compare_report"),
         "torchrl_wamopd.compare.runner": ("SCHEMA", "run_comparison"),
         "torchrl_wamopd.compare.summary": ("scene_pairing_check", "steps_to_reach"),
@@ -71,8 +84,10 @@ lazy_exports(
 )
 
 __all__ = [
+    "DEFAULT_METHODS",
     "LABELS",
     "METHODS",
+    "OFF_POLICY_METHODS",
     "SCHEMA",
     "CompareConfig",
     "log_budgets",
