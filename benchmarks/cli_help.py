@@ -10,10 +10,10 @@ Example::
 
     OMP_NUM_THREADS=1 python benchmarks/cli_help.py --repeats 3
 
-Measured on this project's 2-core CPU with two training runs busy on both cores:
-the top-level help in about 0.25 s and each command's in 0.3 to 0.6 s (ratios 0.17
-to 0.4), where every one took about 10 s when the parser imported each command's
-dependencies up front.
+Measured on this project's 2-core CPU with two training runs busy on both cores (load
+about 5): every help in 0.08 to 0.19 s (ratios 0.06 to 0.13), where the same helps took
+8.3 to 10.2 s (ratios 5.5 to 6.8) when the parser imported every command's dependencies
+(torch, TorchRL, ManiSkill) up front.
 """
 
 from __future__ import annotations
