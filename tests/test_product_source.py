@@ -27,7 +27,7 @@ HISTORY = re.compile(
 
 #: Files whose owner is removing their references; each one still listed here is an
 #: expected failure, and a file drops off the list once it is clean.
-PENDING: frozenset[str] = frozenset({"trainers/config.py", "trainers/opd_screening.py"})
+PENDING: frozenset[str] = frozenset({"trainers/opd_screening.py"})
 
 
 def file_references(path: Path) -> list[str]:
