@@ -25,9 +25,8 @@ HISTORY = re.compile(
     re.IGNORECASE,
 )
 
-#: Files whose owner is removing their references; each one still listed here is an
-#: expected failure, and a file drops off the list once it is clean.
-PENDING: frozenset[str] = frozenset({"trainers/opd_screening.py"})
+#: Files allowed to keep history references (none: the package speaks of the product).
+PENDING: frozenset[str] = frozenset()
 
 
 def file_references(path: Path) -> list[str]:
@@ -84,10 +83,3 @@ def test_the_pattern_leaves_product_words(text):
 def test_package_source_has_no_history_references():
     hits = history_references(skip=PENDING)
     assert not hits, "history references in package source:\n" + "\n".join(hits)
-
-
-@pytest.mark.xfail(strict=False, reason="a file owned elsewhere, still being cleaned")
-@pytest.mark.parametrize("rel", sorted(PENDING))
-def test_pending_file_has_no_history_references(rel):
-    hits = file_references(PACKAGE / rel)
-    assert not hits, "history references:\n" + "\n".join(hits)

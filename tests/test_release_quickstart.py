@@ -109,6 +109,13 @@ def test_release_then_quickstart_writes_a_complete_report(tmp_path):
         progress=False,
     )
     assert set(summary["success"]) == {"teacher", "released", "opd"}
+    # every policy at its deployment temperature: the card's, and OPD's collection scale
+    student_scale = loaded.noise_scale("student")
+    assert summary["noise_scales"] == {
+        "teacher": loaded.noise_scale("teacher"),
+        "released": student_scale,
+        "opd": student_scale,
+    }
     assert summary["units"] == 2
     report = out / "report"
     for f in ("paired.json", "paired.md", "paired.png"):

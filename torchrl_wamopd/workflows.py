@@ -341,14 +341,15 @@ def quickstart(
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     rel = _load(task, release_path)
-    student, teacher, codec, card = rel.student, rel.teacher, rel.codec, rel.card
+    teacher, codec, card = rel.teacher, rel.codec, rel.card
     if max_macro_steps is None:
         max_macro_steps = rel.horizon
     overrides = dict(opd_overrides or {})
     overrides.setdefault("screening_macro_steps", max_macro_steps)
     if "num_trajectories" not in overrides:
         overrides.update(opd_trajectories(max_macro_steps, contexts=overrides.get("contexts")))
-    models: dict[str, WorldActionModel] = {"teacher": teacher, "released": student}
+    # every policy at its deployment temperature: the card's for the pair, OPD's own
+    models: dict[str, WAMPolicy] = {"teacher": rel.policy("teacher"), "released": rel.policy()}
     opd_summaries = {}
     for mode in modes:
         fields = _mode_overrides(overrides, mode)
@@ -359,7 +360,8 @@ def quickstart(
         adapted, summary = opd_from_release(
             cfg, out_dir=out / name, release_path=release_path, progress=progress
         )
-        models[name] = adapted
+        scale = cfg.resolved(rel.noise_scale("student")).act_noise_scale
+        models[name] = WAMPolicy(adapted, noise_scale=scale)
         opd_summaries[name] = summary
     seeds = list(range(EVAL_SEED_BASE, EVAL_SEED_BASE + num_seeds))
     result = evaluate_models(
@@ -391,6 +393,7 @@ def quickstart(
             name: disagreement_before_after(sel) for name, sel in opd_summaries.items()
         },
         "opd": opd_summaries,
+        "noise_scales": {name: policy.noise_scale for name, policy in models.items()},
         "release_card": card.get("screening"),
         "wall_s": round(time.time() - t0, 1),
     }

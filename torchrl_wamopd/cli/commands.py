@@ -192,13 +192,15 @@ def _cmd_eval(args) -> int:
             raise ValueError(f"--adapters expects NAME=PATH, got {spec!r}")
         models[name] = load_adapted(args.task, path, release_path=args.release)
     plan_policy = next((n for n in models if n not in ("teacher", "released")), "released")
-    policies = dict(models)
-    scales = sorted({1.0, *(args.noise_scales or [])}, reverse=True)
-    variants = {}  # student -> {scale: its policy's name}; the teacher stays at 1
+    # each policy at the card's deployment temperature; --noise-scales adds NAME@S variants
+    deploy = {n: rel.noise_scale("teacher" if n == "teacher" else "student") for n in models}
+    policies = {n: WAMPolicy(m, noise_scale=deploy[n]) for n, m in models.items()}
+    variants = {}  # student -> {scale: its policy's name}; the teacher stays at its scale
     for name in [n for n in models if n != "teacher"]:
-        variants[name] = {sc: name if sc == 1.0 else f"{name}@{sc:g}" for sc in scales}
+        scales = sorted({deploy[name], *(args.noise_scales or [])}, reverse=True)
+        variants[name] = {sc: name if sc == deploy[name] else f"{name}@{sc:g}" for sc in scales}
         for sc, key in variants[name].items():
-            if sc != 1.0:
+            if key != name:
                 policies[key] = WAMPolicy(models[name], noise_scale=sc)
     first = eval_split(args.split).start + args.first_seed
     seeds = list(range(first, first + args.seeds))

@@ -245,9 +245,12 @@ def run_comparison(
         bar = tqdm(total=len(keys), desc="compare: points", unit="pt", disable=not progress)
         walls = cmp.record.setdefault("method_wall_s", {})
         try:
-            for name, model in (("released", cmp.student), ("teacher", cmp.teacher)):
+            # the references at the card's deployment temperatures
+            refs = (("released", cmp.student, "student"), ("teacher", cmp.teacher, "teacher"))
+            for name, model, role in refs:
                 if not cmp.done(name):
-                    ev = cmp.evaluate(name, WAMPolicy(model), cached=True)
+                    policy = WAMPolicy(model, noise_scale=cmp.release.noise_scale(role))
+                    ev = cmp.evaluate(name, policy, cached=True)
                     cmp.record["references"][name] = {"method": name, "env_steps": 0, **ev}
                     cmp.save()
                 bar.update(1)

@@ -15,7 +15,7 @@ student rather than the least bad change.
 The checkpoint is then chosen by the predeclared rule named by ``OPDConfig.selection``:
 ``"disagreement"`` applies :func:`~torchrl_wamopd.evaluation.select_checkpoint`
 (lowest action disagreement; ties within 5 % broken by screening success on at
-least 10 scenes x 2 banks); ``"screening"`` is round 1's order (success, progress,
+least 10 scenes x 2 banks); ``"screening"`` is the paper's order (success, progress,
 calibration loss).
 """
 
