@@ -84,3 +84,17 @@ def test_bc_ceiling_trains_and_evaluates_on_real_demos(tmp_path, capsys):
     assert res["episodes"] == 2 and res["demos"] == 1
     assert f"PickCube-v1: success {res['successes']}/2, grasped {res['grasped']}/2" in printed
     assert printed.count("'seed': 9000") == 2  # one row per screening seed
+
+
+@pytest.mark.slow
+def test_evaluate_your_policy_example():
+    """Your own TorchRL module against the packaged pair, exactly paired."""
+    cmd = [sys.executable, str(ROOT / "examples" / "evaluate_your_policy.py"), "--scenes", "1",
+           "--banks", "0", "--max-macro-steps", "2"]  # fmt: skip
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=600, cwd=ROOT, env=env)
+    assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-4000:]
+    assert "PushCube-v1: 1 units" in proc.stdout, proc.stdout
+    for name in ("released", "teacher", "yours"):
+        assert re.search(rf"^  {name}\s+success\s+\d", proc.stdout, re.M), proc.stdout
+    assert proc.stdout.count("exact McNemar p = ") == 2, proc.stdout
