@@ -1,6 +1,7 @@
 """The example scripts and benchmarks run end to end and print what they promise."""
 
 import importlib.util
+import json
 import math
 import os
 import re
@@ -98,3 +99,66 @@ def test_evaluate_your_policy_example():
     for name in ("released", "teacher", "yours"):
         assert re.search(rf"^  {name}\s+success\s+\d", proc.stdout, re.M), proc.stdout
     assert proc.stdout.count("exact McNemar p = ") == 2, proc.stdout
+
+
+@pytest.mark.slow
+def test_opd_on_trainer_hook_records_every_optimiser_step(tmp_path):
+    """The user's post_optim_log hook sees each optimiser step once; adapters are saved."""
+    out = tmp_path / "run"
+    cmd = [sys.executable, str(ROOT / "examples" / "opd_on_trainer.py"), "--contexts", "4",
+           "--trajectories", "2", "--rounds", "2", "--epochs", "1", "--batch-size", "2",
+           "--no-screen", "--out", str(out)]  # fmt: skip
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=600, cwd=ROOT, env=env)
+    assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-4000:]
+    assert "iterative OPD, 2 rounds x 4 contexts from 2 trajectories" in proc.stdout, proc.stdout
+    hook = re.findall(r"^hook: step +(\d+) round (\d) adapter_norm=(\S+) lora_B_norm=(\S+) "
+                      r"loss=(\S+)$", proc.stdout, re.M)  # fmt: skip
+    # the buffer aggregates: round 1 trains on 4 contexts (2 steps), round 2 on 8 (4 steps)
+    assert [int(h[0]) for h in hook] == [1, 2, 3, 4, 5, 6], proc.stdout
+    assert [int(h[1]) for h in hook] == [1, 1, 2, 2, 2, 2], proc.stdout
+    values = [float(v) for h in hook for v in h[2:]]
+    assert all(math.isfinite(v) for v in values), proc.stdout
+    b_norms = [float(h[3]) for h in hook]
+    assert b_norms[0] > 0 and len(set(b_norms)) == len(b_norms), proc.stdout  # every step moved B
+    assert "hook recorded 6 optimiser steps (trainer: 6)" in proc.stdout, proc.stdout
+    records = json.loads((out / "hook_records.json").read_text())
+    assert [r["step"] for r in records] == [1, 2, 3, 4, 5, 6]
+    assert [round(r["loss"], 5) for r in records] == [float(h[4]) for h in hook]
+
+    # the trainer's adapters: every round checkpointed, the selected one copied out
+    selected = out / "selected" / "adapters.safetensors"
+    assert f"adapters: {selected}" in proc.stdout, proc.stdout
+    assert selected.is_file()
+    assert (out / "checkpoints" / "iter_002" / "adapters.safetensors").is_file()
+
+
+@pytest.mark.slow
+def test_ppo_baseline_example_trains_and_evaluates():
+    """PPO from scratch in one file: a finite loss per update, a success rate, repeatable."""
+    cmd = [sys.executable, str(ROOT / "examples" / "ppo_baseline.py"), "--frames", "128",
+           "--frames-per-batch", "64", "--epochs", "2", "--minibatches", "4",
+           "--eval-seeds", "2", "--seed", "3"]  # fmt: skip
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=600, cwd=ROOT, env=env)
+    assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-4000:]
+    updates = re.findall(r"^update +(\d+) frames +(\d+) steps +(\d+) loss_objective=(\S+) "
+                         r"loss_critic=(\S+) kl=(\S+)", proc.stdout, re.M)  # fmt: skip
+    assert [(int(u[0]), int(u[1])) for u in updates] == [(1, 64), (2, 128)], proc.stdout
+    # at most 2 epochs x 4 minibatches; the first epoch always runs
+    assert all(4 <= int(u[2]) <= 8 for u in updates), proc.stdout
+    assert all(math.isfinite(float(v)) for u in updates for v in u[3:]), proc.stdout
+    match = re.search(r"eval on 2 held-out scene seeds 1000000\.\.1000001: "
+                      r"success_rate=(\S+) \((\d)/2\)", proc.stdout)  # fmt: skip
+    assert match, proc.stdout
+    assert 0.0 <= float(match.group(1)) <= 1.0
+    assert float(match.group(1)) == int(match.group(2)) / 2
+
+    # explicit seeds: the same command prints the same numbers
+    again = subprocess.run(cmd, capture_output=True, text=True, timeout=600, cwd=ROOT, env=env)
+    assert again.returncode == 0, again.stderr[-4000:]
+
+    def numbers(out):  # the update and evaluation lines (TorchRL's log lines carry times)
+        return [ln for ln in out.splitlines() if ln.startswith(("update ", "eval on "))]
+
+    assert numbers(again.stdout) == numbers(proc.stdout), (proc.stdout, again.stdout)
