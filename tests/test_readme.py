@@ -58,3 +58,17 @@ def test_experiment_configs_are_complete():
         # the card is the authority: every field it records has that value here
         cfg = ReleaseConfig.from_dict(data).to_dict()
         assert {k: cfg[k] for k in card["release_config"]} == card["release_config"], path
+
+
+def test_readme_is_short_and_for_users():
+    """At most 150 lines, none over 120 characters; the results table has <= 6 columns."""
+    lines = README.read_text().splitlines()
+    assert len(lines) <= 150, len(lines)
+    long = [i + 1 for i, line in enumerate(lines) if len(line) > 120]
+    assert not long, f"README lines over 120 characters: {long}"
+    text = README.read_text()
+    start = text.index("## Results\n")
+    table = [ln for ln in text[start:].split("\n## ")[0].splitlines() if ln.startswith("|")]
+    assert table, "no results table"
+    assert all(ln.count("|") - 1 <= 6 for ln in table), table[0]
+    assert lines[2] == "```bash" or "make quickstart" in "\n".join(lines[:6])

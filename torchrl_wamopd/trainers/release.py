@@ -55,7 +55,11 @@ from torchrl_wamopd.trainers.release_card import (  # noqa: F401
 )
 from torchrl_wamopd.trainers.release_config import ReleaseConfig
 from torchrl_wamopd.trainers.release_data import augmented_contexts, demo_contexts, load_demo_data
-from torchrl_wamopd.trainers.release_rule import choose_release_temperatures, teacher_gate
+from torchrl_wamopd.trainers.release_rule import (
+    choose_release_temperatures,
+    paired_screening,
+    teacher_gate,
+)
 from torchrl_wamopd.transforms.wam_env import make_wam_env
 from torchrl_wamopd.utils.io import atomic_write_json, atomic_write_text, read_json
 
@@ -267,20 +271,11 @@ def screen_models(
     on_step=None,
 ):
     """Exact-paired screening of several WAMs on ``task`` (returns a ``PairedResult``)."""
-    from torchrl_wamopd.evaluation import paired_evaluate
-
     cfg = next(iter(models.values())).config
-    return paired_evaluate(
-        {name: WAMPolicy(m) for name, m in models.items()},
-        _wam_env_fn(task, codec, cfg, max_macro_steps),
-        seeds=list(seeds),
-        noise_banks=list(banks),
-        max_macro_steps=max_macro_steps,
-        task=task,
-        out_path=out_path,
-        progress_bar=progress,
-        on_step=on_step,
-    )
+    return paired_screening({name: WAMPolicy(m) for name, m in models.items()},
+                            _wam_env_fn(task, codec, cfg, max_macro_steps), seeds=seeds,
+                            banks=banks, task=task, max_macro_steps=max_macro_steps,
+                            out_path=out_path, progress=progress, on_step=on_step)  # fmt: skip
 
 
 # ---------------------------------------------------------------------- stages

@@ -34,6 +34,7 @@ __all__ = [
     "choose_release_temperatures",
     "choose_student_budget",
     "deployment_temperatures",
+    "paired_screening",
     "rms_plan_reliance",
     "screen_temperatures",
     "teacher_gate",
@@ -138,6 +139,38 @@ def _scale_name(name: str, scale: float) -> str:
     return f"{name}@{float(scale):g}"
 
 
+def paired_screening(
+    policies: Mapping[str, Any],
+    env_fn: Callable[[], Any],
+    *,
+    seeds: Sequence[int],
+    banks: Sequence[int],
+    task: str,
+    max_macro_steps: int | None = None,
+    out_path: str | Path | None = None,
+    progress: bool = True,
+    on_step: Callable[..., Any] | None = None,
+):
+    """One exactly paired screening evaluation (a ``PairedResult``) of ``policies``.
+
+    The release's screening and temperature choices all run through it, so every choice
+    sees the same units the same way.
+    """
+    from torchrl_wamopd.evaluation import paired_evaluate
+
+    return paired_evaluate(
+        dict(policies),
+        env_fn,
+        seeds=list(seeds),
+        noise_banks=list(banks),
+        max_macro_steps=max_macro_steps,
+        task=task,
+        out_path=out_path,
+        progress_bar=progress,
+        on_step=on_step,
+    )
+
+
 def screen_temperatures(
     models: Mapping[str, Any],
     env_fn: Callable[[], Any],
@@ -175,7 +208,6 @@ def screen_temperatures(
     Raises:
         ValueError: no model, no scale, or a negative scale.
     """
-    from torchrl_wamopd.evaluation import paired_evaluate
     from torchrl_wamopd.modules import WAMPolicy
 
     scales = [float(s) for s in scales]
@@ -188,16 +220,9 @@ def screen_temperatures(
         for name, m in models.items()
         for s in scales
     }
-    result = paired_evaluate(
-        policies,
-        env_fn,
-        seeds=list(seeds),
-        noise_banks=list(banks),
-        max_macro_steps=max_macro_steps,
-        task=task,
-        out_path=out_path,
-        progress_bar=progress,
-    )
+    result = paired_screening(policies, env_fn, seeds=seeds, banks=banks, task=task,
+                              max_macro_steps=max_macro_steps, out_path=out_path,
+                              progress=progress)  # fmt: skip
     counts: dict[str, dict[float, int]] = {}
     for name in models:
         counts[name] = {
