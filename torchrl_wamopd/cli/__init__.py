@@ -32,7 +32,9 @@ Examples:
 
 from __future__ import annotations
 
+import os
 import sys
+from pathlib import Path
 
 from torchrl_wamopd.cli.parser import COMMANDS, build_parser, requested_commands
 from torchrl_wamopd.utils.lazy import lazy_exports
@@ -42,13 +44,65 @@ lazy_exports(__name__, {"torchrl_wamopd.cli.resolve": ("resolve_config",)})
 __all__ = ["COMMANDS", "build_parser", "main", "resolve_config"]
 
 
+#: Errors the project raises to refuse bad input (a flag, a file, a value).
+_REFUSALS = (ValueError, KeyError, TypeError, FileNotFoundError, FileExistsError)
+_PACKAGE = Path(__file__).resolve().parent.parent
+
+
+def _raised_by_the_project(exc: BaseException) -> bool:
+    """Whether ``exc`` is a refusal raised by this package's own code (not a dependency's)."""
+    if not isinstance(exc, _REFUSALS):
+        return False
+    tb = exc.__traceback__
+    while tb is not None and tb.tb_next is not None:
+        tb = tb.tb_next
+    return tb is not None and Path(tb.tb_frame.f_code.co_filename).resolve().is_relative_to(
+        _PACKAGE
+    )
+
+
+def refusal_line(exc: BaseException, command: str | None = None) -> str:
+    """The one line ``wamopd`` prints for a refusal: the command, then the message.
+
+    Examples:
+        >>> refusal_line(ValueError("--seeds must be >= 1, got 0"), "eval")
+        'wamopd eval: error: --seeds must be >= 1, got 0'
+        >>> print(refusal_line(KeyError("no 'task' entry in cfg.json")))
+        wamopd: error: no 'task' entry in cfg.json
+    """
+    msg = exc.args[0] if isinstance(exc, KeyError) and exc.args else exc
+    where = f"wamopd {command}" if command else "wamopd"
+    return f"{where}: error: {' '.join(str(msg).split())}"
+
+
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``wamopd`` console script.
 
     Parses with only the named command's options, resolves and validates its config,
     then (unless ``--print-config``) checks the output folder and runs the command.
+
+    Called without ``argv`` (the console script), a refusal raised by the project
+    (bad flag value, file or config) prints one line naming it and returns 2; ``--debug``
+    anywhere on the line, or ``WAMOPD_DEBUG=1``, keeps the traceback, and an unexpected
+    error (one raised inside a dependency) always shows it. Called with a list (from
+    Python or a test), errors propagate as raised.
     """
-    argv = sys.argv[1:] if argv is None else list(argv)
+    if argv is not None:
+        return _run(list(argv))
+    argv = sys.argv[1:]
+    debug = "--debug" in argv or os.environ.get("WAMOPD_DEBUG", "") not in ("", "0")
+    argv = [a for a in argv if a != "--debug"]
+    try:
+        return _run(argv)
+    except _REFUSALS as exc:
+        if debug or not _raised_by_the_project(exc):
+            raise
+        command = next((a for a in argv if a in COMMANDS), None)
+        print(refusal_line(exc, command), file=sys.stderr)
+        return 2
+
+
+def _run(argv: list[str]) -> int:
     parser = build_parser(requested_commands(argv))
     args = parser.parse_args(argv)  # exits here for --help and for bad flags
 
