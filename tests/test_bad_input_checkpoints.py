@@ -356,3 +356,45 @@ def test_checkpoints_of_the_old_layout_still_resume(models, reference, tmp_path)
     resumed = _trainer(models, out, resume=True)
     assert resumed.iteration == 2 and len(resumed.replay_buffer) == 2 * N
     _check_finish(resumed, reference, out)
+
+
+def test_saving_with_a_bad_config_leaves_the_old_checkpoint_whole(tmp_path):
+    """A config that cannot be written is refused before the weights are replaced."""
+    import torch
+
+    from torchrl_wamopd.models import WAMConfig
+    from torchrl_wamopd.models._checkpoint import save_checkpoint
+    from torchrl_wamopd.modules import WorldActionModel
+
+    cfg = WAMConfig(num_blocks=1, width=16, num_heads=2, history=1, chunk=2, action_dim=2,
+                    latent_channels=2, latent_size=4, proprio_dim=3)  # fmt: skip
+    model = WorldActionModel(cfg)
+    model.save_pretrained(tmp_path / "m")
+    before = {f.name: f.read_bytes() for f in (tmp_path / "m").iterdir()}
+    other = WorldActionModel(cfg)
+    with torch.no_grad():
+        for p in other.parameters():
+            p.add_(1.0)
+    with pytest.raises(TypeError, match="not JSON data"):
+        save_checkpoint(other, {"bad": object()}, tmp_path / "m", weights="model.safetensors",
+                        config_name="config.json")  # fmt: skip
+    assert {f.name: f.read_bytes() for f in (tmp_path / "m").iterdir()} == before
+    WorldActionModel.from_pretrained(tmp_path / "m")  # still loads
+
+
+def test_non_finite_weights_are_refused_on_load_naming_the_key(tmp_path):
+    from safetensors.torch import load_file, save_file
+
+    from torchrl_wamopd.models import WAMConfig
+    from torchrl_wamopd.modules import WorldActionModel
+
+    cfg = WAMConfig(num_blocks=1, width=16, num_heads=2, history=1, chunk=2, action_dim=2,
+                    latent_channels=2, latent_size=4, proprio_dim=3)  # fmt: skip
+    WorldActionModel(cfg).save_pretrained(tmp_path / "m")
+    [weights] = [f for f in (tmp_path / "m").iterdir() if f.suffix == ".safetensors"]
+    state = load_file(str(weights))
+    key = next(k for k, v in state.items() if v.is_floating_point())
+    state[key] = state[key].clone().fill_(float("nan"))
+    save_file(state, str(weights))
+    with pytest.raises(ValueError, match=rf"{weights.name}.*{key!r}.*non-finite"):
+        WorldActionModel.from_pretrained(tmp_path / "m")

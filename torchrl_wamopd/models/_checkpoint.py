@@ -18,15 +18,19 @@ def save_checkpoint(
     from safetensors.torch import save_file
 
     directory = Path(directory)
+    try:  # a config that cannot be written is refused before any file is touched
+        text = json.dumps(config, indent=2)
+    except (TypeError, ValueError) as err:
+        raise TypeError(f"{directory / config_name}: the config is not JSON data ({err})") from err
     directory.mkdir(parents=True, exist_ok=True)
     state = {k: v.detach().contiguous() for k, v in module.state_dict().items()}
-    from torchrl_wamopd.utils.io import atomic_write_json
-
-    # weights first, each file replaced whole: a config.json never names missing weights
-    tmp = directory / f".{weights}.tmp"
-    save_file(state, str(tmp))
-    os.replace(tmp, directory / weights)
-    atomic_write_json(directory / config_name, config)
+    # both files written aside first, then each replaced whole (weights first): a folder
+    # never holds new weights under an old config because the config failed to write
+    tmp_w, tmp_c = directory / f".{weights}.tmp", directory / f".{config_name}.tmp"
+    save_file(state, str(tmp_w))
+    tmp_c.write_text(text)
+    os.replace(tmp_w, directory / weights)
+    os.replace(tmp_c, directory / config_name)
     return directory
 
 
@@ -73,6 +77,8 @@ def check_and_load(module: nn.Module, state: dict[str, torch.Tensor], path: Path
             f"{path}: unexpected key(s) {unexpected[:5]}{' ...' if len(unexpected) > 5 else ''}"
         )
     for key, value in state.items():
+        if value.is_floating_point() and not bool(torch.isfinite(value).all()):
+            raise ValueError(f"{path}: key {key!r} holds non-finite values (NaN or inf)")
         if tuple(own[key].shape) != tuple(value.shape):
             raise ValueError(
                 f"{path}: key {key!r} has shape {tuple(value.shape)}, the model expects "
