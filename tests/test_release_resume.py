@@ -66,3 +66,21 @@ def test_a_torn_loop_checkpoint_is_refused_naming_the_file(tmp_path):
         LoopCheckpoint(path, every=1).restore(net, opt, sched, torch.Generator())
     with pytest.raises(ValueError, match="every"):
         LoopCheckpoint(path, every=0)
+
+
+@pytest.mark.slow
+def test_temperature_screening_reuses_outcomes_of_the_same_weights(tmp_path):
+    """A model screened once (under any name) is not rolled out again with a cache."""
+    from torchrl_wamopd.releases import Release
+    from torchrl_wamopd.trainers.release_rule import screen_temperatures
+
+    rel = Release.load("PushCube-v1")
+    env_fn = rel.env_fn(max_macro_steps=2)
+    kw = dict(seeds=[900_100], banks=[0], task="PushCube-v1", scales=(1.0, 0.0),
+              max_macro_steps=2, cache_dir=tmp_path / "cache", progress=False)  # fmt: skip
+    first = screen_temperatures({"student_25": rel.student}, env_fn,
+                                out_path=tmp_path / "a.json", **kw)  # fmt: skip
+    again = screen_temperatures({"student": rel.student}, env_fn,
+                                out_path=tmp_path / "b.json", **kw)  # fmt: skip
+    assert again == {"student": first["student_25"]}
+    assert (tmp_path / "a.json").exists() and not (tmp_path / "b.json").exists()

@@ -25,6 +25,7 @@ from pathlib import Path
 import torch
 
 from torchrl_wamopd.evaluation import paired_evaluate
+from torchrl_wamopd.evaluation.runner import policy_fingerprint
 from torchrl_wamopd.models import FrameAutoencoder
 from torchrl_wamopd.modules import WAMPolicy, WorldActionModel
 from torchrl_wamopd.trainers.release import _wam_env_fn, distill_student
@@ -73,7 +74,9 @@ def main(argv=None) -> dict:
     env_fn = _wam_env_fn(cfg.task, codec, teacher.config, cfg.max_macro_steps)
     counts = screen_temperatures(models, env_fn, task=cfg.task, scales=NOISE_SCALES,
                                  max_macro_steps=cfg.max_macro_steps,
-                                 out_path=folder / "work" / "study_s2.json", **S2)  # fmt: skip
+                                 out_path=folder / "work" / "study_s2.json",
+                                 cache_dir=folder / "work" / "outcome_cache",
+                                 env_key=policy_fingerprint(codec), **S2)  # fmt: skip
     temps = deployment_temperatures(counts)
     policies = {n: WAMPolicy(m, noise_scale=temps[n]) for n, m in models.items()}
     r3 = paired_evaluate(policies, env_fn, seeds=S3["seeds"], noise_banks=S3["banks"],

@@ -42,6 +42,7 @@ from torchrl_wamopd.evaluation.plan_quality import (
     plan_quality,
     recorded_diagnostics,
 )
+from torchrl_wamopd.evaluation.runner import policy_fingerprint
 from torchrl_wamopd.models import FrameAutoencoder, WAMConfig, fit_frame_autoencoder
 from torchrl_wamopd.modules import WAMPolicy, WorldActionModel
 from torchrl_wamopd.objectives import WAMConsistencyLoss, WAMFlowMatchingLoss
@@ -452,6 +453,8 @@ def release(
         cfg, {"teacher": teacher, "student": student},
         _wam_env_fn(cfg.task, codec, teacher.config, cfg.max_macro_steps),
         out_path=out_dir / "work" / "temperatures.json",
+        cache_dir=out_dir / "work" / "outcome_cache",
+        env_key=policy_fingerprint(codec),
         fresh=not (reused == set(_STAGES) and previous is not None and all(
             previous.get(f) == now[f] for f in _TEMPERATURE_FIELDS)),
         progress=progress,

@@ -150,14 +150,31 @@ def paired_screening(
     out_path: str | Path | None = None,
     progress: bool = True,
     on_step: Callable[..., Any] | None = None,
+    cache_dir: str | Path | None = None,
+    env_key: str = "default",
 ):
     """One exactly paired screening evaluation (a ``PairedResult``) of ``policies``.
 
     The release's screening and temperature choices all run through it, so every choice
-    sees the same units the same way.
+    sees the same units the same way. With ``cache_dir`` every policy's per-unit outcomes
+    are kept in an :class:`~torchrl_wamopd.evaluation.cache.OutcomeCache` (keyed by its
+    weights and temperature, the unit, and ``env_key``): a model already screened there,
+    under any name, does not run again.
     """
     from torchrl_wamopd.evaluation import paired_evaluate
 
+    if cache_dir is not None:
+        from torchrl_wamopd.evaluation.cache import OutcomeCache, cached_paired_evaluate
+
+        if on_step is not None:
+            raise ValueError(
+                "paired_screening: on_step needs cache_dir=None (cached units do not run)"
+            )
+        return cached_paired_evaluate(
+            dict(policies), env_fn, cache=OutcomeCache(cache_dir, env_key=env_key),
+            cached=list(policies), task=task, seeds=list(seeds), noise_banks=list(banks),
+            run_path=out_path, max_macro_steps=max_macro_steps, progress_bar=progress,
+        )  # fmt: skip
     return paired_evaluate(
         dict(policies),
         env_fn,
@@ -182,6 +199,8 @@ def screen_temperatures(
     max_macro_steps: int | None = None,
     out_path: str | Path | None = None,
     progress: bool = True,
+    cache_dir: str | Path | None = None,
+    env_key: str = "default",
 ) -> dict[str, dict[float, int]]:
     """Success counts of every model at every noise scale, on exactly paired units.
 
@@ -201,6 +220,7 @@ def screen_temperatures(
         max_macro_steps: the episode cap.
         out_path: the per-unit JSON (finished units of a matching file are reused).
         progress: show a progress bar.
+        cache_dir, env_key: reuse outcomes across calls (see :func:`paired_screening`).
 
     Returns:
         ``{name: {scale: successes}}`` over ``len(seeds) * len(banks)`` units.
@@ -222,7 +242,7 @@ def screen_temperatures(
     }
     result = paired_screening(policies, env_fn, seeds=seeds, banks=banks, task=task,
                               max_macro_steps=max_macro_steps, out_path=out_path,
-                              progress=progress)  # fmt: skip
+                              progress=progress, cache_dir=cache_dir, env_key=env_key)  # fmt: skip
     counts: dict[str, dict[float, int]] = {}
     for name in models:
         counts[name] = {
@@ -298,6 +318,8 @@ def choose_release_temperatures(
     out_path: str | Path | None = None,
     fresh: bool = True,
     progress: bool = True,
+    cache_dir: str | Path | None = None,
+    env_key: str = "default",
 ) -> dict:
     """The card's ``"deployment"`` entry: each model's temperature, chosen on its units.
 
@@ -315,6 +337,7 @@ def choose_release_temperatures(
         out_path: the per-unit JSON; ``fresh`` deletes a stale one first.
         fresh: the models or the units changed since ``out_path`` was written.
         progress: show a progress bar.
+        cache_dir, env_key: reuse outcomes of models screened before (same weights).
 
     Returns:
         ``{"<name>_noise_scale": s, ..., "successes": {name: {scale: n}}, "units",
@@ -332,7 +355,8 @@ def choose_release_temperatures(
                                  banks=config.temperature_banks, task=config.task,
                                  scales=config.noise_scales,
                                  max_macro_steps=config.max_macro_steps, out_path=out_path,
-                                 progress=progress)  # fmt: skip
+                                 progress=progress, cache_dir=cache_dir,
+                                 env_key=env_key)  # fmt: skip
     for name, scale in deployment_temperatures(counts).items():
         out[f"{name}_noise_scale"] = scale
     out["successes"] = {name: {f"{s:g}": n for s, n in c.items()} for name, c in counts.items()}
