@@ -106,14 +106,22 @@ def test_literal_fields_give_their_choices(capsys):
 
 
 def test_opd_trajectories_are_whole_episodes_of_the_release_horizon(tmp_path, capsys):
-    """DrawSVG-v1 (62 macro-steps): 3 whole episodes, unless trajectories are given."""
+    """A release of 62 macro-steps: 3 whole episodes, unless trajectories are given."""
     import json
+    import shutil
 
     from torchrl_wamopd.cli import main
+    from torchrl_wamopd.releases import released_dir
+
+    rel = tmp_path / "rel62"
+    shutil.copytree(released_dir("PushCube-v1"), rel)
+    card = json.loads((rel / "card.json").read_text())
+    card["release_config"]["max_macro_steps"] = 62
+    (rel / "card.json").write_text(json.dumps(card))
 
     def resolved(*extra):
-        assert main(["opd", "--task", "DrawSVG-v1", "--print-config", "--out",
-                     str(tmp_path / "o"), *extra]) == 0  # fmt: skip
+        assert main(["opd", "--task", "PushCube-v1", "--release", str(rel), "--print-config",
+                     "--out", str(tmp_path / "o"), *extra]) == 0  # fmt: skip
         out = json.loads(capsys.readouterr().out)
         return out["num_trajectories"], out["contexts"]
 

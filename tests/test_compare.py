@@ -152,7 +152,9 @@ def test_opd_recipe_runs_what_wamopd_opd_runs():
     # a recipe file's own fields reach OPD (opd_overrides): label draws and shared noise
     k16 = json.loads((RECIPES / "shared_iter_k16.json").read_text())
     draw = CompareConfig(task="DrawSVG-v1", opd_overrides=k16)
-    draw = draw.resolved(release_card("DrawSVG-v1")).opd_config("iterative", 3)
+    card62 = {**release_card("PushCube-v1"), "task": "DrawSVG-v1"}  # a 62-macro-step release
+    card62["release_config"] = {**card62["release_config"], "max_macro_steps": 62}
+    draw = draw.resolved(card62).opd_config("iterative", 3)
     assert (draw.label_draws, draw.label_noise, draw.rounds) == (16, "shared", 3)
     assert (draw.num_trajectories, draw.contexts) == (3, 186)  # whole 62-step episodes
     assert draw.beta_schedule == "none"  # the file's, not the default recipe's

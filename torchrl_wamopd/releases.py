@@ -73,8 +73,8 @@ def release_card(task_or_dir: str | Path | None, *, path: str | Path | None = No
         FileNotFoundError: no ``card.json`` in the folder (names it and the packaged tasks).
 
     Examples:
-        >>> release_horizon(release_card("DrawSVG-v1"))
-        62
+        >>> release_horizon(release_card("PushCube-v1"))
+        20
     """
     folder = _release_folder(task_or_dir, path)
     card_path = folder / "card.json"
