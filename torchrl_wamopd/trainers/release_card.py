@@ -224,6 +224,36 @@ def deployment_lines(card: dict) -> list[str]:
     return lines
 
 
+def heldout_lines(card: dict) -> list[str]:
+    """Markdown of a card's held-out checks (``card["heldout"]``; ``[]`` without them).
+
+    Examples:
+        >>> card = {"heldout": {"units": 160, "seeds": [1000000, 1000079], "banks": [0, 1],
+        ...     "success": {"teacher": 0.9, "student": 0.6}, "noise_scales":
+        ...     {"teacher": 1.0, "student": 0.4}, "difference": 0.3, "mcnemar_p": 1e-9,
+        ...     "ci_low": 0.2, "ci_high": 0.4}}
+        >>> heldout_lines(card)[4]
+        '| teacher | 1 | 90.0 % |'
+    """
+    h = card.get("heldout")
+    if not h:
+        return []
+    return [
+        f"## Held-out checks ({h['units']} units: scenes {h['seeds'][0]}..{h['seeds'][-1]} x banks "
+        f"{h['banks']}; no choice used them)",
+        "",
+        "| model | noise scale | success |",
+        "|---|---|---|",
+        *(f"| {who} | {h['noise_scales'][who]:g} | {100 * h['success'][who]:.1f} % |"
+          for who in ("teacher", "student")),
+        "",
+        f"Teacher - student: {100 * h['difference']:+.1f} pp, exact McNemar p = {h['mcnemar_p']:.2g}, "
+        f"95 % scene-bootstrap CI [{100 * h['ci_low']:+.1f}, {100 * h['ci_high']:+.1f}] pp.",
+        "",
+        *plan_diagnostic_lines(h.get("plan_diagnostics")),
+    ]  # fmt: skip
+
+
 def card_markdown(card: dict) -> str:
     """The Markdown model card (``card.md``) of a card (``card.json``).
 
@@ -264,6 +294,7 @@ def card_markdown(card: dict) -> str:
         *deployment_lines(card),
         *_reliance_lines(card.get("input_reliance")),
         *plan_diagnostic_lines(card.get("plan_diagnostics")),
+        *heldout_lines(card),
         "## Wall time (s)",
         "",
         "| " + " | ".join(card["wall_time_s"]) + " |",
