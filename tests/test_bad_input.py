@@ -710,12 +710,12 @@ def test_opd_recipe_layers_under_config_file_and_typed_flags(tmp_path, capsys):
 
     cfg = tmp_path / "c.json"
     cfg.write_text(_json.dumps({"lr": 1e-4}))
-    argv = ["opd", "--task", "PullCube-v1", "--recipe", "paper", "--config", str(cfg),
+    argv = ["opd", "--task", "PushCube-v1", "--recipe", "paper", "--config", str(cfg),
             "--contexts", "240", "--print-config", "--out", str(tmp_path / "o")]  # fmt: skip
     assert cli_main(argv) == 0
     out = _json.loads(capsys.readouterr().out)
     out = out.get("opd_config", out)
-    # the recipe's trajectories become whole episodes of PullCube's 20-step horizon
+    # the recipe's trajectories become whole episodes of the release's 20-step horizon
     assert (out["contexts"], out["num_trajectories"], out["lr"]) == (240, 12, 1e-4)
     assert out["mode"] == "fixed_package"  # the paper recipe, not the default
     assert not (tmp_path / "o").exists()

@@ -28,7 +28,7 @@ def _same_weights(a: torch.nn.Module, b: torch.nn.Module) -> bool:
 
 
 def test_the_packaged_releases():
-    assert PACKAGED == ["PullCube-v1", "PushCube-v1"]
+    assert PACKAGED == ["PushCube-v1"]
 
 
 @pytest.mark.parametrize("task", PACKAGED)
@@ -93,9 +93,11 @@ def test_env_fn_overrides_reach_make_wam_env():
 
 
 def test_load_takes_a_folder_and_path_wins(tmp_path, monkeypatch):
-    folder = tmp_path / "my_release"
-    shutil.copytree(released_dir("PullCube-v1"), folder)
-    packaged = Release.load("PullCube-v1")
+    folder = tmp_path / "my_release"  # the packaged pair, carded as another task
+    shutil.copytree(released_dir("PushCube-v1"), folder)
+    card = json.loads((folder / "card.json").read_text())
+    (folder / "card.json").write_text(json.dumps({**card, "task": "PullCube-v1"}))
+    packaged = Release.load("PushCube-v1")
     for got in (Release.load(folder), Release.load(str(folder)),
                 Release.load("PushCube-v1", path=folder)):  # fmt: skip
         assert got.path == folder and got.task == "PullCube-v1"
@@ -140,3 +142,27 @@ def test_release_built_from_models_needs_a_task_that_agrees_with_its_card():
     with pytest.raises(ValueError, match="card is for 'PushCube-v1'"):
         Release(student=r.student, teacher=r.teacher, codec=r.codec, card=r.card,
                 task="PullCube-v1")  # fmt: skip
+
+
+@pytest.mark.parametrize("task", PACKAGED)
+def test_every_packaged_pair_passes_the_release_rule(task):
+    """Second generation only: the teacher passed the gate, and the card records both
+    deployment temperatures and the generation's one student budget."""
+    from torchrl_wamopd.trainers.release_rule import NOISE_SCALES, STUDENT_BUDGETS, teacher_gate
+
+    card = Release.load(task).card
+    gate = card["teacher_gate"]
+    assert gate["passed"] and gate["checks"]["plan_reliance"]["value"] >= 2.0
+    # the recorded gate is what the card's own screening numbers give
+    again = teacher_gate(card["screening"]["teacher_success"], card["plan_diagnostics"]["teacher"])
+    assert again == gate
+    dep = card["deployment"]
+    assert dep["scales"] == list(NOISE_SCALES) and dep["units"] >= 20
+    assert not set(dep["seeds"]) & set(card["screening"]["seeds"])  # units of their own
+    for role in ("teacher", "student"):
+        by_scale = {float(k): v for k, v in dep["successes"][role].items()}
+        assert dep[f"{role}_noise_scale"] == max(by_scale, key=lambda s: (by_scale[s], s))
+    assert card["release_config"]["student_steps"] in STUDENT_BUDGETS
+    assert {card["release_config"]["student_steps"]} == {
+        Release.load(t).card["release_config"]["student_steps"] for t in PACKAGED
+    }

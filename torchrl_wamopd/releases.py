@@ -187,7 +187,7 @@ class Release:
             ValueError: the card does not match the stored configs, or holds no task.
 
         Examples:
-            >>> Release.load("PullCube-v1").card["screening"]["units"]
+            >>> Release.load("PushCube-v1").card["screening"]["units"]
             10
             >>> Release.load("NoSuchTask-v1")  # doctest: +ELLIPSIS
             Traceback (most recent call last):
