@@ -20,7 +20,7 @@ the teacher can cut the number much further.
 
 Usage::
 
-    python benchmarks/opd_disagreement.py --task PullCube-v1 --seeds 10 \\
+    python benchmarks/opd_disagreement.py --task PushCube-v1 --seeds 10 \\
         --adapters paper_s0=runs/opd/paper_s0/selected/adapters.safetensors
 """
 

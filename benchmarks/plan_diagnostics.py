@@ -13,7 +13,7 @@ packaged release is measured.
 Usage::
 
     python benchmarks/plan_diagnostics.py                 # every packaged teacher, 20 seeds
-    python benchmarks/plan_diagnostics.py --task PullCube-v1 --seeds 10
+    python benchmarks/plan_diagnostics.py --task PushCube-v1 --seeds 10
     python benchmarks/plan_diagnostics.py --release runs/pull/release --seeds 10 --json out.json
 """
 
