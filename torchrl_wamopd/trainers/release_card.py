@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import platform
 from dataclasses import asdict
 
@@ -154,7 +155,7 @@ def plan_diagnostic_lines(diag: dict | None) -> list[str]:
         ...      "ratio": 0.4, "reliance": {"other_plan_ratio": 3.1, "real_future_ratio": 2.5,
         ...      "reliance": 2.8}}
         >>> plan_diagnostic_lines({"seeds": "screening", "student": d})[-2]
-        '| student | 40 | 0.0200 | 0.0500 | 0.1000 | 0.400 | 3.1 | 2.5 | 2.8 |'
+        '| student | 40 | 0.0200 | 0.0500 | 0.1000 | 0.400 | 3.1 | 1.761 | 2.5 | 2.8 |'
         >>> plan_diagnostic_lines(None)
         []
     """
@@ -165,20 +166,25 @@ def plan_diagnostic_lines(diag: dict | None) -> list[str]:
         f"## Video plan diagnostics (closed-loop roll-outs on the {diag.get('seeds', '')} seeds)",
         "",
         "Plan MSE to the real next latent against copying the latest frame "
-        "(`evaluation.plan_quality`, target ratio <= 0.5); action change under another "
-        "context's plan against two action-noise draws (`evaluation.plan_reliance`, "
-        "target >= 2; reliance 1 = plan ignored).",
+        "(`evaluation.plan_quality`, target ratio <= 0.5); action change (MSE) under another "
+        "context's plan against two action-noise draws (`evaluation.plan_reliance`); its "
+        "square root is the RMS plan reliance (target >= 2; 0 = plan ignored).",
         "",
         "| model | contexts | plan MSE | copy MSE | mean-frame MSE | ratio | other-plan change / "
-        "noise spread | real-future change / noise spread | reliance |",
-        "|---|---|---|---|---|---|---|---|---|",
+        "noise spread | RMS plan reliance | real-future change / noise spread | reliance |",
+        "|---|---|---|---|---|---|---|---|---|---|",
     ]
     for who, d in rows:
         r = d.get("reliance", {})
+        rms = (
+            f"{math.sqrt(max(float(r['other_plan_ratio']), 0.0)):.3f}"
+            if "other_plan_ratio" in r
+            else ""
+        )
         lines.append(
             f"| {who} | {d['contexts']} | {d['plan_mse']:.4f} | {d['copy_mse']:.4f} | "
             f"{d['mean_frame_mse']:.4f} | {d['ratio']:.3f} | {r.get('other_plan_ratio', '')} | "
-            f"{r.get('real_future_ratio', '')} | {r.get('reliance', '')} |"
+            f"{rms} | {r.get('real_future_ratio', '')} | {r.get('reliance', '')} |"
         )
     return [*lines, ""]
 
