@@ -601,7 +601,10 @@ def test_opd_from_release_collects_at_the_cards_student_temperature(tmp_path, mo
         with pytest.raises(Stop):
             workflows.opd_from_release(OPDConfig(task="PushCube-v1", act_noise_scale=scale),
                                        out_dir=tmp_path / "o", release_path=path)  # fmt: skip
-    assert [s for s, _ in seen] == [0.4, 0.7, 1.0]  # the packaged card records none
+    from torchrl_wamopd.releases import Release
+
+    packaged = Release.load("PushCube-v1").noise_scale("student")  # the packaged card's
+    assert [s for s, _ in seen] == [0.4, 0.7, packaged]
     with pytest.raises(Stop):
         workflows.opd_from_release(OPDConfig(task="PushCube-v1", context_source="demos"),
                                    out_dir=tmp_path / "o", release_path=folder)  # fmt: skip

@@ -133,11 +133,14 @@ def test_eval_cli_reuses_the_reference_outcomes(tmp_path):
 
 
 def test_eval_cli_noise_scales_add_the_students_at_their_temperatures(tmp_path):
-    """`wamopd eval --split screening --noise-scales 1 0`: one ``released@0`` entry (scale
-    1 adds none) on a screening scene, acting differently from the released student, and
-    ``temperatures.json`` with each student's successes by scale and the rule's choice."""
+    """`wamopd eval --split screening --noise-scales 1 0`: the released student at its card
+    temperature plus one ``released@S`` entry per other scale, on a screening scene, each
+    acting differently, and ``temperatures.json`` with its successes by scale and the
+    rule's choice."""
     from torchrl_wamopd.cli import main
+    from torchrl_wamopd.releases import Release
 
+    card_scale = Release.load("PushCube-v1").noise_scale("student")
     argv = ["eval", "--task", "PushCube-v1", "--split", "screening", "--first-seed", "100",
             "--seeds", "1", "--banks", "0", "--max-macro-steps", "2", "--noise-scales", "1",
             "0", "--out", str(tmp_path)]  # fmt: skip
@@ -145,15 +148,15 @@ def test_eval_cli_noise_scales_add_the_students_at_their_temperatures(tmp_path):
     (unit,) = json.loads((tmp_path / "paired.json").read_text())["units"]
     assert unit["seed"] == 900100
     out = unit["outcomes"]
-    assert list(out) == ["teacher", "released", "released@0"]
-    assert out["released@0"]["first_obs_sha256"] == out["released"]["first_obs_sha256"]
-    assert out["released@0"]["return"] != out["released"]["return"]
+    scales = sorted({card_scale, 1.0, 0.0}, reverse=True)
+    name = {s: "released" if s == card_scale else f"released@{s:g}" for s in scales}
+    assert list(out) == ["teacher", "released", *(name[s] for s in scales if s != card_scale)]
+    for s in scales:
+        assert out[name[s]]["first_obs_sha256"] == out["released"]["first_obs_sha256"]
+    assert out[name[0.0]]["return"] != out[name[1.0]]["return"]
     assert json.loads((tmp_path / "command.json").read_text())["noise_scales"] == [1.0, 0.0]
     temps = json.loads((tmp_path / "temperatures.json").read_text())
-    wins = {k: int(v["success"]) for k, v in out.items()}
+    wins = {s: int(out[name[s]]["success"]) for s in scales}
     assert temps["split"] == "screening"
-    assert temps["students"]["released"]["successes"] == {"1": wins["released"],
-                                                          "0": wins["released@0"]}  # fmt: skip
-    assert temps["students"]["released"]["chosen"] == (
-        0.0 if wins["released@0"] > wins["released"] else 1.0
-    )
+    assert temps["students"]["released"]["successes"] == {f"{s:g}": w for s, w in wins.items()}
+    assert temps["students"]["released"]["chosen"] == max(wins, key=lambda s: (wins[s], s))

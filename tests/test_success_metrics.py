@@ -35,11 +35,11 @@ def test_rates_json_and_markdown_from_units(tmp_path):
 @pytest.mark.slow
 def test_success_metrics_of_a_tiny_real_evaluation():
     """Released PushCube-v1 pair on 2 held-out scenes: per-unit metrics match the steps."""
-    from torchrl_wamopd.modules import WAMPolicy
-    from torchrl_wamopd.trainers import load_released
+    from torchrl_wamopd.releases import Release
     from torchrl_wamopd.transforms import make_wam_env
 
-    student, teacher, codec, _ = load_released("PushCube-v1")
+    rel = Release.load("PushCube-v1")
+    student, codec = rel.student, rel.codec
     limit = 20
 
     def env_fn():
@@ -51,7 +51,7 @@ def test_success_metrics_of_a_tiny_real_evaluation():
     def on_step(*, seed, policy, td, **_):
         flags.setdefault((seed, policy), []).append(bool(td.get(("next", "info", "success"))))
 
-    res = paired_evaluate({"teacher": WAMPolicy(teacher), "released": WAMPolicy(student)},
+    res = paired_evaluate({"teacher": rel.policy("teacher"), "released": rel.policy()},
                           env_fn, task="PushCube-v1", seeds=[1_000_000, 1_000_001],
                           noise_banks=[0], max_macro_steps=limit, on_step=on_step,
                           progress_bar=False, bootstrap_resamples=1)  # fmt: skip
@@ -66,7 +66,8 @@ def test_success_metrics_of_a_tiny_real_evaluation():
             assert o["success_at_end"] == f[-1]
             assert o["macro_steps"] < limit or not o["success_once"]
             seen.add(o["success_once"])
-    assert seen == {True, False}  # both kinds of episode (measured: teacher fails 1000001)
+    # both kinds of episode (measured at the card temperatures: the student fails 1000000)
+    assert seen == {True, False}
     pol = res.summary()["PushCube-v1"]["policies"]
     md = res.to_markdown()
     for p in ("teacher", "released"):
