@@ -28,9 +28,12 @@ PASSED=$($PY -c "import json; print(' '.join(json.load(open('experiments/release
 after_release() {
   local t=$1 c=${CORE[$1]}
   taskset -c "$c" .venv/bin/wamopd release --config "experiments/releases_gen2/$t.json" --student-steps "$B" \
-    --out "$G/$t" --overwrite > "$G/$t.final.log" 2>&1
+    --out "$G/$t" > "$G/$t.final.log" 2>&1  # (as first run it passed --overwrite, which release lacks)
   taskset -c "$c" .venv/bin/wamopd eval --task "$t" --release "$G/$t" --seeds 80 --banks 0 1 \
     --cache "$G/cache_$t" --out "$G/heldout_$t" > "$G/$t.heldout.log" 2>&1
+  taskset -c "$c" $PY benchmarks/plan_diagnostics.py --release "$G/$t" --seeds 20 --models teacher student \
+    --json "$G/plan_$t.json" > "$G/$t.plan.log" 2>&1
+  $PY experiments/releases_gen2/card_heldout.py "$G/$t" "$G/heldout_$t" "$G/plan_$t.json"
   local adapters=()
   for s in 0 1 2; do
     taskset -c "$c" .venv/bin/wamopd opd --task "$t" --release "$G/$t" --recipe default --seed "$s" \
