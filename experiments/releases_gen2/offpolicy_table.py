@@ -1,0 +1,65 @@
+"""OPD_PROTOCOL.md amendment 1: on-policy minus off-policy, per unit, mean over seeds.
+
+Both `wamopd eval` folders ran on the same units of one machine (same scenes, banks and
+locked noise; the first-observation hashes are checked), so their units pair exactly::
+
+    .venv/bin/python experiments/releases_gen2/offpolicy_table.py runs/gen2/eval_PushCube-v1 \
+        runs/gen2/eval_offp_PushCube-v1
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+from torchrl_wamopd.evaluation.result import PairedResult
+from torchrl_wamopd.evaluation.statistics import seed_mean_difference
+
+
+def _by_unit(result: PairedResult, prefix: str) -> tuple[dict, list[str]]:
+    names = [n for n in result.policies if n.startswith(prefix)]
+    units = {(u["seed"], u["bank"]): u for u in result.units}
+    return units, names
+
+
+def main(argv=None) -> dict:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("on_policy_eval", type=Path)
+    p.add_argument("off_policy_eval", type=Path)
+    args = p.parse_args(argv)
+    on = PairedResult.from_json((args.on_policy_eval / "paired.json").read_text())
+    off = PairedResult.from_json((args.off_policy_eval / "paired.json").read_text())
+    on_units, on_names = _by_unit(on, "opd_s")
+    off_units, off_names = _by_unit(off, "off_s")
+    keys = sorted(on_units)
+    if keys != sorted(off_units):
+        raise ValueError("the two evaluations hold different units")
+    for k in keys:
+        a = on_units[k]["outcomes"]["released"]["first_obs_sha256"]
+        b = off_units[k]["outcomes"]["released"]["first_obs_sha256"]
+        if a != b:
+            raise ValueError(f"unit {k}: the first observations differ between the evaluations")
+
+    def outcomes(units, name):
+        return [bool(units[k]["outcomes"][name]["success"]) for k in keys]
+
+    mean = seed_mean_difference([outcomes(off_units, n) for n in off_names],
+                                [outcomes(on_units, n) for n in on_names],
+                                clusters=[k[0] for k in keys], num_resamples=10_000,
+                                seed=0)  # fmt: skip
+    out = {
+        "units": len(keys),
+        "on_policy": {n: on.success_rate(n) for n in on_names},
+        "off_policy": {n: off.success_rate(n) for n in off_names},
+        "off_policy_vs_released": {n: off.compare(n) for n in off_names},
+        "on_minus_off": mean,
+        "on_policy_beats_off_policy": bool(mean["sign_flip_p"] < 0.05 and mean["difference"] > 0),
+    }
+    (args.off_policy_eval / "offpolicy_table.json").write_text(json.dumps(out, indent=2))
+    print(json.dumps({k: v for k, v in out.items() if k != "off_policy_vs_released"}, indent=1))
+    return out
+
+
+if __name__ == "__main__":
+    main()
