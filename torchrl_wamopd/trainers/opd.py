@@ -44,30 +44,15 @@ from torchrl_wamopd.objectives import OPDLoss
 from torchrl_wamopd.trainers.config import OPDConfig, beta_at, extends_rounds
 from torchrl_wamopd.trainers.mixing import BetaMixingPolicy
 from torchrl_wamopd.trainers.opd_checkpoint import CheckpointMixin
+from torchrl_wamopd.trainers.opd_demos import student_solved
 from torchrl_wamopd.trainers.opd_ema import AdapterEMA
 from torchrl_wamopd.trainers.opd_screening import ScreeningMixin
-from torchrl_wamopd.trainers.opd_source import OPDSource, record_extension
+from torchrl_wamopd.trainers.opd_source import CONTEXT_KEYS, OPDSource, record_extension
 from torchrl_wamopd.trainers.opd_stepper import OPDOptimizationStepper, make_logger, mix_seed
 from torchrl_wamopd.transforms.teacher_labeler import TeacherLabeler
 from torchrl_wamopd.utils.io import read_json
 
 __all__ = ["OPDOptimizationStepper", "OPDTrainer", "make_logger"]
-
-#: Entries of a collected context that OPD keeps (everything the student, the teacher
-#: and the diagnostics read); pixels and the "next" sub-TensorDict are dropped.
-_CONTEXT_KEYS = (
-    ("history", "latents"),
-    ("history", "actions"),
-    ("history", "mask"),
-    "proprio",
-    "task_cond",
-    "video_plan",
-    "action_chunk",
-    ("noise", "video"),
-    ("noise", "action"),
-    "scene_seed",
-    "macro_step",
-)
 
 
 class OPDTrainer(CheckpointMixin, ScreeningMixin, Trainer):
@@ -139,16 +124,12 @@ class OPDTrainer(CheckpointMixin, ScreeningMixin, Trainer):
         config = config if config is not None else OPDConfig()
         if not isinstance(config, OPDConfig):
             raise TypeError(f"OPDTrainer config must be an OPDConfig, got {type(config).__name__}")
-        if config.act_noise_scale is None:
-            raise ValueError(
-                "OPDTrainer config.act_noise_scale is None (the release card's student "
-                "temperature): resolve it first, config.resolved(release.noise_scale('student'))"
-            )
+        if config.act_noise_scale is None:  # the card's student temperature, unresolved
+            raise ValueError("OPDTrainer config.act_noise_scale is None: resolve it first, "
+                             "config.resolved(release.noise_scale('student'))")  # fmt: skip
         if config.context_source == "demos" and not callable(demo_source):
-            raise ValueError(
-                "OPDTrainer config.context_source='demos' needs a demo_source (e.g. "
-                f"DemoContextSource.from_release(release)), got {demo_source!r}"
-            )
+            raise ValueError("OPDTrainer config.context_source='demos' needs a demo_source "
+                             f"(DemoContextSource.from_release(release)), got {demo_source!r}")  # fmt: skip
         self.demo_source = demo_source
         for name, model in (("student", student), ("teacher", teacher)):
             if not isinstance(model, WorldActionModel):
@@ -301,15 +282,17 @@ class OPDTrainer(CheckpointMixin, ScreeningMixin, Trainer):
         student = WAMPolicy(
             self.student, generator=gen, fresh_noise=True, noise_scale=c.act_noise_scale
         )
-        if teacher_acts:  # off-policy: the teacher executes every chunk (beta = 1)
-            teacher = WAMPolicy(self.teacher, generator=gen, fresh_noise=True)
-            return BetaMixingPolicy(student, teacher, beta=1.0, generator=gen), 1.0
         beta = (
-            beta_at(
-                c.beta_schedule, round_index, beta0=c.beta0, rounds=c.rounds, decay=c.beta_decay
+            1.0
+            if teacher_acts
+            # off-policy: the teacher executes every chunk
+            else (
+                beta_at(
+                    c.beta_schedule, round_index, beta0=c.beta0, rounds=c.rounds, decay=c.beta_decay
+                )
+                if c.mode == "iterative"
+                else 0.0
             )
-            if c.mode == "iterative"
-            else 0.0
         )
         if beta <= 0.0:
             return student, 0.0
@@ -371,20 +354,26 @@ class OPDTrainer(CheckpointMixin, ScreeningMixin, Trainer):
         batch = batch.reshape(-1)
         if ("collector", "mask") in batch.keys(True):
             batch = batch[batch.get(("collector", "mask"))]
-        keep = [k for k in _CONTEXT_KEYS if k in batch.keys(True)]
-        out = batch.select(*keep).clone()
-        traj = batch.get(("collector", "traj_ids"), None)
-        if traj is not None:
-            out.set("episode", traj.reshape(-1).long())
-        out.set("success", batch.get(("next", "info", "success")).reshape(-1))
+        return self._contexts(batch, episode=batch.get(("collector", "traj_ids"), None),
+                              success=batch.get(("next", "info", "success")),
+                              executed=batch.get(("mixing", "teacher_executed"), None),
+                              seed=seed, beta=beta, env_steps=int(frames) * self._chunk)  # fmt: skip
+
+    def _contexts(self, td, *, episode, success, executed, seed, beta, env_steps):
+        """``td``'s kept entries with episodes, success, flow noise and the executed flag
+        (``None``: the student's); counts the env steps and records ``beta``."""
+        keep = [k for k in CONTEXT_KEYS if k in td.keys(True)]
+        out = td.select(*keep).clone()
+        if episode is not None:
+            out.set("episode", episode.reshape(-1).long())
+        out.set("success", success.reshape(-1))
         flow_gen = torch.Generator().manual_seed(mix_seed(seed, 3))
         out.set(("noise", "flow"), self._flow_noise(out.shape[0], flow_gen))
-        executed = batch.get(("mixing", "teacher_executed"), None)
-        if executed is None:  # beta = 0: the student executed every chunk
+        if executed is None:
             executed = torch.zeros(out.shape[0], dtype=torch.bool)
         out.set("teacher_executed", executed.reshape(-1))
         self._last_beta = beta
-        self.env_steps += int(frames) * self._chunk
+        self.env_steps += int(env_steps)
         return out
 
     @property
@@ -399,35 +388,18 @@ class OPDTrainer(CheckpointMixin, ScreeningMixin, Trainer):
 
     @torch.no_grad()
     def demo_contexts(self, *, frames: int, seed: int) -> TensorDictBase:
-        """``frames`` contexts from ``demo_source``, in the format of :meth:`rollout_contexts`.
-
-        The student solves its plan and chunk for each demonstration history from fresh
-        noise at ``act_noise_scale`` (what it would have executed there; the
-        shared-noise labeller solves the teacher from the same noise). The env steps
-        the source reports are counted like a roll-out's.
-        """
+        """``frames`` contexts from ``demo_source`` as :meth:`rollout_contexts` gives them
+        (:func:`~torchrl_wamopd.trainers.opd_demos.student_solved`); the source's env
+        steps count like a roll-out's."""
         ctx, steps = self.demo_source(int(frames), seed=mix_seed(seed, 4) % (2**63 - 1))
-        gen = torch.Generator().manual_seed(mix_seed(seed, 1))
-        policy = WAMPolicy(self.student, generator=gen, fresh_noise=True,
-                           noise_scale=self.config.act_noise_scale)  # fmt: skip
-        solved = policy(ctx.clone())
-        keep = [k for k in _CONTEXT_KEYS if k in solved.keys(True)]
-        out = solved.select(*keep).clone()
-        out.set("episode", ctx["episode"].reshape(-1).long())
-        out.set("macro_step", ctx["macro_step"].reshape(-1, 1).long())  # as the env counts
-        out.set("success", ctx["success"].reshape(-1))
-        flow_gen = torch.Generator().manual_seed(mix_seed(seed, 3))
-        out.set(("noise", "flow"), self._flow_noise(out.shape[0], flow_gen))
-        out.set("teacher_executed", torch.zeros(out.shape[0], dtype=torch.bool))
-        self._last_beta = 0.0
-        self.env_steps += int(steps)
-        return out
+        solved = student_solved(self.student, ctx, noise_scale=self.config.act_noise_scale,
+                                seed=mix_seed(seed, 1))  # fmt: skip
+        return self._contexts(solved, episode=ctx["episode"], success=ctx["success"],
+                              executed=None, seed=seed, beta=0.0, env_steps=steps)  # fmt: skip
 
     def collect(self, iteration: int) -> TensorDictBase:
-        """The contexts of one package (fixed) or round (iterative), from
-        ``config.context_source``: the student's roll-outs (OPD), the teacher's, or
-        demonstrations. Calibration trajectories are always the student's (they rank
-        checkpoints by the loss on the student's own contexts)."""
+        """One package's (round's) contexts from ``config.context_source``: the student's
+        roll-outs, the teacher's, or demos. Calibration contexts are always the student's."""
         c = self.config
         if self.calibration is None and c.calibration_trajectories > 0:
             frames = c.calibration_trajectories * c.macro_steps_per_trajectory

@@ -16,7 +16,7 @@ from tensordict import TensorDict
 from torchrl_wamopd.models import FrameAutoencoder
 from torchrl_wamopd.utils.checks import DEMO_SEEDS, check_int
 
-__all__ = ["DEMO_CONTEXT_SEEDS", "DemoContextSource"]
+__all__ = ["DEMO_CONTEXT_SEEDS", "DemoContextSource", "student_solved"]
 
 #: Scene seeds of off-policy demonstrations: inside the demonstration split, above the
 #: first seeds a release trains its teacher on.
@@ -179,3 +179,20 @@ class DemoContextSource:
         stats["episodes"] = len(episodes)
         self.last_stats = stats
         return ctx[:contexts].clone(), stats["planner_steps"] + stats["replay_steps"]
+
+
+@torch.no_grad()
+def student_solved(student, contexts: TensorDict, *, noise_scale: float, seed: int) -> TensorDict:
+    """``contexts`` with the plan, chunk and noise ``student`` would have used there.
+
+    The student's deployment graph runs on each demonstration history from fresh noise
+    (``seed``) at ``noise_scale``, so the shared-noise labeller can solve the teacher
+    from the same noise. ``"macro_step"`` becomes ``[N, 1]``, as the env counts it.
+    """
+    from torchrl_wamopd.modules import WAMPolicy
+
+    gen = torch.Generator().manual_seed(int(seed))
+    policy = WAMPolicy(student, generator=gen, fresh_noise=True, noise_scale=noise_scale)
+    solved = policy(contexts.clone())
+    solved.set("macro_step", contexts["macro_step"].reshape(-1, 1).long())
+    return solved

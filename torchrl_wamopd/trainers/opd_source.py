@@ -14,7 +14,23 @@ from torchrl_wamopd.utils.io import atomic_write_json, read_json
 if TYPE_CHECKING:
     from torchrl_wamopd.trainers.opd import OPDTrainer
 
-__all__ = ["OPDSource", "record_extension"]
+__all__ = ["CONTEXT_KEYS", "OPDSource", "record_extension"]
+
+#: Entries of a collected context that OPD keeps (everything the student, the teacher
+#: and the diagnostics read); pixels and the "next" sub-TensorDict are dropped.
+CONTEXT_KEYS = (
+    ("history", "latents"),
+    ("history", "actions"),
+    ("history", "mask"),
+    "proprio",
+    "task_cond",
+    "video_plan",
+    "action_chunk",
+    ("noise", "video"),
+    ("noise", "action"),
+    "scene_seed",
+    "macro_step",
+)
 
 
 class OPDSource:
