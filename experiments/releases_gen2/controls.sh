@@ -1,0 +1,42 @@
+#!/usr/bin/env bash
+# Issue 41's control rows on the second-generation PushCube-v1 pair (OPD_PROTOCOL.md, amendment 2).
+#   ROWS="action_only fixed_package off_policy_demos" (default) : OPD runs with controls/<row>.json
+#   ROWS=ppo      : PPO post-training of the released student at default OPD's env steps
+#   ROWS=dtf      : distill-then-finetune (3 OPD rounds, then PPO from its adapters)
+#   ROWS=eval     : one evaluation of every finished student on the 160 held-out units
+set -euo pipefail
+cd "$(dirname "$0")/../.."
+export OMP_NUM_THREADS=1 MKL_NUM_THREADS=1
+T=PushCube-v1 G=runs/gen2 CORE=${CORE:-1}
+R=$G/$T C=$G/ctrl_$T
+W="taskset -c $CORE .venv/bin/wamopd"
+mkdir -p "$C"
+for row in ${ROWS:-action_only fixed_package off_policy_demos}; do
+  for s in 0 1 2; do
+    case $row in
+      ppo) [ -f "$C/ppo/seed$s/lora_adapters.safetensors" ] || $W ppo-student --release "$R" --task $T \
+             --reward dense --frames 20800 --seed "$s" --no-progress --out "$C/ppo/seed$s" > "$C/ppo$s.log" 2>&1 ;;
+      dtf) [ -f "$C/dtf_opd/seed$s/selected/adapters.safetensors" ] || $W opd --task $T --release "$R" \
+             --recipe default --rounds 3 --seed "$s" --out "$C/dtf_opd/seed$s" > "$C/dtf_opd$s.log" 2>&1
+           [ -f "$C/dtf/seed$s/lora_adapters.safetensors" ] || $W ppo-student --release "$R" --task $T \
+             --init-adapters "$C/dtf_opd/seed$s/selected/adapters.safetensors" --reward dense --frames 9600 \
+             --seed "$s" --no-progress --out "$C/dtf/seed$s" > "$C/dtf$s.log" 2>&1 ;;
+      eval) ;;
+      *) [ -f "$C/$row/seed$s/selected/adapters.safetensors" ] || $W opd --task $T --release "$R" \
+           --recipe default --config "experiments/releases_gen2/controls/$row.json" --seed "$s" \
+           --out "$C/$row/seed$s" > "$C/$row$s.log" 2>&1 ;;
+    esac
+  done
+done
+if [ "${ROWS:-}" = eval ]; then
+  ads=()
+  for s in 0 1 2; do ads+=("opd_s$s=$G/opd_$T/seed$s/selected/adapters.safetensors"); done
+  for row in action_only fixed_package off_policy_demos; do
+    for s in 0 1 2; do ads+=("${row}_s$s=$C/$row/seed$s/selected/adapters.safetensors"); done
+  done
+  for row in ppo dtf; do
+    for s in 0 1 2; do ads+=("${row}_s$s=$C/$row/seed$s/lora_adapters.safetensors"); done
+  done
+  $W eval --task $T --release "$R" --seeds 80 --banks 0 1 --cache "$G/cache_$T" \
+    --adapters "${ads[@]}" --out "$G/eval_ctrl_$T" > "$C/eval.log" 2>&1
+fi
