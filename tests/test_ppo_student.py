@@ -157,3 +157,59 @@ def test_errors_name_the_problem(tmp_path):
             _tiny(), student=None, codec=codec, out_dir=tmp_path, budget_unit="env_steps"
         )
     assert not (tmp_path / "config.json").exists()  # refused before anything was written
+
+
+def _adapter_file(tmp_path, *, rank, alpha=None, seed=1):
+    from torchrl_wamopd.modules import lora_parameters, save_lora_adapters
+
+    model = apply_joint_lora(_student()[0], rank=rank, alpha=alpha)
+    torch.manual_seed(seed)
+    with torch.no_grad():
+        for _, p in lora_parameters(model):
+            p.normal_()
+    path = tmp_path / f"init_r{rank}.safetensors"
+    save_lora_adapters(model, path)
+    return path, model
+
+
+def test_init_adapters_start_ppo_from_a_distilled_student(tmp_path):
+    """Distill-then-finetune: the PPO adapters start as the file's, exactly."""
+    from torchrl_wamopd.baselines.ppo_student import StudentPPOTrainer
+    from torchrl_wamopd.modules import lora_parameters
+
+    path, donor = _adapter_file(tmp_path, rank=2)
+    student, codec = _student()
+    trainer = StudentPPOTrainer(
+        _tiny(init_adapters=str(path)), student=student, codec=codec, out_dir=tmp_path / "run"
+    )
+    try:
+        mine, theirs = dict(lora_parameters(trainer.model)), dict(lora_parameters(donor))
+        assert mine.keys() == theirs.keys() and all(torch.equal(mine[k], theirs[k]) for k in mine)
+    finally:
+        trainer.parts.eval_env.close()
+    # without init_adapters the adapters start at zero (lora_B), as before
+    fresh = StudentPPOTrainer(_tiny(), student=_student()[0], codec=codec, out_dir=tmp_path / "r2")
+    try:
+        assert all(
+            float(p.detach().abs().sum()) == 0
+            for n, p in lora_parameters(fresh.model)
+            if "lora_B" in n
+        )
+    finally:
+        fresh.parts.eval_env.close()
+
+
+def test_init_adapters_errors_name_the_file_before_writing(tmp_path):
+    student, codec = _student()
+    missing = tmp_path / "nope.safetensors"
+    with pytest.raises(FileNotFoundError, match="init_adapters.*nope.safetensors"):
+        train_student_ppo(_tiny(init_adapters=str(missing)), student=student, codec=codec,
+                          out_dir=tmp_path / "a", budget_unit="env_steps")  # fmt: skip
+    path, _ = _adapter_file(tmp_path, rank=4)
+    with pytest.raises(ValueError, match=r"init_r4.safetensors.*rank 4 / alpha 4.0.*rank 2"):
+        train_student_ppo(_tiny(init_adapters=str(path)), student=student, codec=codec,
+                          out_dir=tmp_path / "b", budget_unit="env_steps")  # fmt: skip
+    assert not (tmp_path / "a" / "config.json").exists()
+    assert not (tmp_path / "b" / "config.json").exists()
+    with pytest.raises(TypeError, match="init_adapters"):
+        StudentPPOConfig(init_adapters=3)

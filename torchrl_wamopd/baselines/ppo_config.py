@@ -12,6 +12,7 @@ Examples:
 from __future__ import annotations
 
 import dataclasses
+import os
 from typing import Any
 
 from torchrl_wamopd.utils.checks import check_bool, check_float, check_int, check_seed
@@ -207,11 +208,16 @@ class StudentPPOConfig:
         reward_scale: multiplies the reward before GAE.
         lora_rank: JointLoRA rank (paper / OPD: 8).
         lora_alpha: JointLoRA alpha (``None``: the rank).
+        init_adapters: a JointLoRA adapter file (as ``wamopd opd`` or ``ppo-student``
+            saves it) that the PPO adapters start from instead of zero: PPO fine-tuning
+            of a distilled student (distill-then-finetune). ``lora_rank`` /
+            ``lora_alpha`` must match the file's. ``None``: fresh adapters.
         init_log_std: initial log of sigma / action std (-1.6: 0.2 action std).
         critic_hidden: MLP widths of the critic.
         seed: seeds the critic init, the collection noise, the scenes and the sampler.
         eval_every: evaluate the mean policy every this many iterations (0: only at the end).
-        eval_at_start: also evaluate before the first update (the released student).
+        eval_at_start: also evaluate before the first update (the released student, or
+            the student with ``init_adapters``).
         eval_episodes: episodes per evaluation.
         checkpoint_every: write the checkpoint every this many iterations (and at the end).
         num_threads: torch intra-op threads while training (restored after);
@@ -243,6 +249,7 @@ class StudentPPOConfig:
     reward_scale: float = 1.0
     lora_rank: int = 8
     lora_alpha: float | None = None
+    init_adapters: str | None = None
     init_log_std: float = -1.6
     critic_hidden: tuple[int, ...] = (256, 256)
     seed: int = 0
@@ -274,6 +281,15 @@ class StudentPPOConfig:
             check_float(self.lora_alpha, "StudentPPOConfig.lora_alpha", low=0.0, low_open=True)
         self.seed = check_seed(self.seed, "StudentPPOConfig.seed")
         check_bool(self.eval_at_start, "StudentPPOConfig.eval_at_start")
+        if self.init_adapters is not None:
+            if not isinstance(self.init_adapters, (str, os.PathLike)) or not str(
+                self.init_adapters
+            ):
+                raise TypeError(
+                    "StudentPPOConfig.init_adapters must be an adapter file path or None, "
+                    f"got {self.init_adapters!r}"
+                )
+            self.init_adapters = str(self.init_adapters)
         if not isinstance(self.critic_hidden, (list, tuple)) or not self.critic_hidden:
             raise TypeError(
                 f"StudentPPOConfig.critic_hidden must be a list of widths, got {self.critic_hidden!r}"

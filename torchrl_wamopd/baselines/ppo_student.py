@@ -163,11 +163,40 @@ class StudentPPOTrainer(PPOTrainer):
         if not isinstance(student, WorldActionModel):
             raise TypeError(f"student must be a WorldActionModel, got {type(student).__name__}")
         self._budgets = self.config.budgets(student.config.chunk, budget_unit=self.budget_unit)
+        self._check_init_adapters()
+
+    def _check_init_adapters(self) -> None:
+        """``config.init_adapters`` exists and has the config's rank and alpha (before any write)."""
+        from torchrl_wamopd.modules import adapter_file_hparams
+
+        c = self.config
+        if c.init_adapters is None:
+            return
+        path = Path(c.init_adapters)
+        if not path.is_file():
+            raise FileNotFoundError(
+                f"StudentPPOConfig.init_adapters: no adapter file {str(path)!r}"
+            )
+        theirs = adapter_file_hparams(path)
+        mine = {"rank": c.lora_rank, "alpha": float(c.lora_alpha or c.lora_rank)}
+        if theirs is not None and (theirs["rank"], float(theirs["alpha"])) != (
+            mine["rank"],
+            mine["alpha"],
+        ):
+            raise ValueError(
+                f"StudentPPOConfig.init_adapters {str(path)!r} holds adapters of rank "
+                f"{theirs['rank']} / alpha {theirs['alpha']}; set lora_rank / lora_alpha to "
+                f"them (the config has rank {mine['rank']} / alpha {mine['alpha']})"
+            )
 
     def _build(self) -> PPOParts:
         c, (student, codec, env_fn) = self.config, self._inputs
         actor, critic = make_student_ppo_modules(student, config=c)
         self.model = student_of(actor)
+        if c.init_adapters is not None:  # distill-then-finetune: PPO goes on from them
+            from torchrl_wamopd.modules import load_lora_adapters
+
+            load_lora_adapters(self.model, c.init_adapters)
         self.head = actor.module[0][1].module
         env_fn = env_fn or functools.partial(
             make_student_env, c, codec=codec, model_config=self.model.config, seed=c.seed

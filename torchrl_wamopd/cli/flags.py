@@ -131,6 +131,8 @@ STUDENT_PPO_FLAGS = (
     Flag("max_macro_steps"),
     Flag("lr"),
     Flag("lora_rank"),
+    Flag("lora_alpha"),
+    Flag("init_adapters"),
     Flag("eval_every"),
     Flag("eval_episodes"),
     Flag("seed"),
