@@ -19,6 +19,7 @@ Writes ``<folder>/work/study.json``. Usage (one core)::
 from __future__ import annotations
 
 import argparse
+import functools
 import time
 from pathlib import Path
 
@@ -28,7 +29,7 @@ from torchrl_wamopd.evaluation import paired_evaluate
 from torchrl_wamopd.evaluation.runner import policy_fingerprint
 from torchrl_wamopd.models import FrameAutoencoder
 from torchrl_wamopd.modules import WAMPolicy, WorldActionModel
-from torchrl_wamopd.trainers.release import _wam_env_fn, distill_student
+from torchrl_wamopd.trainers.release import distill_student
 from torchrl_wamopd.trainers.release_config import ReleaseConfig
 from torchrl_wamopd.trainers.release_data import demo_contexts, load_demo_data
 from torchrl_wamopd.trainers.release_rule import (
@@ -38,6 +39,7 @@ from torchrl_wamopd.trainers.release_rule import (
     screen_temperatures,
     teacher_gate,
 )
+from torchrl_wamopd.transforms import make_wam_env
 from torchrl_wamopd.utils.io import atomic_write_json, read_json
 
 S2 = {"seeds": list(range(900_100, 900_120)), "banks": [0]}
@@ -71,7 +73,8 @@ def main(argv=None) -> dict:
                                          seed=cfg.seed, progress=False)  # fmt: skip
             student.save_pretrained(out)
         models[f"student_{b}"] = student
-    env_fn = _wam_env_fn(cfg.task, codec, teacher.config, cfg.max_macro_steps)
+    env_fn = functools.partial(make_wam_env, cfg.task, codec=codec, config=teacher.config,
+                               max_macro_steps=cfg.max_macro_steps)  # fmt: skip
     counts = screen_temperatures(models, env_fn, task=cfg.task, scales=NOISE_SCALES,
                                  max_macro_steps=cfg.max_macro_steps,
                                  out_path=folder / "work" / "study_s2.json",

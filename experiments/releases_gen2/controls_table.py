@@ -1,0 +1,139 @@
+"""OPD_PROTOCOL.md amendment 2: issue 41's control rows and the default's choice.
+
+Reads one ``wamopd eval`` folder holding every student of the table (names
+``<row>_s<seed>``, default OPD as ``opd_s<seed>``; teacher and released from the shared
+cache) and the OPD run folders' ``selected/selection.json`` for the choice rule::
+
+    .venv/bin/python experiments/releases_gen2/controls_table.py runs/gen2/eval_ctrl_PushCube-v1 \
+        --default-runs runs/gen2/opd_PushCube-v1 --control-runs runs/gen2/ctrl_PushCube-v1
+
+Writes ``controls_table.json`` beside the evaluation and prints the table.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+from torchrl_wamopd.evaluation.result import PairedResult
+from torchrl_wamopd.evaluation.statistics import seed_mean_difference
+
+ROWS = ("opd", "action_only", "fixed_package", "off_policy_demos", "ppo", "dtf")
+#: the candidates of the default's choice, the current default first (it wins ties)
+CANDIDATES = ("opd", "action_only", "fixed_package")
+
+
+def seed_names(result: PairedResult, row: str) -> list[str]:
+    """The evaluated policies of one row, ``<row>_s0``, ``<row>_s1``, ... in seed order."""
+    names = [
+        n
+        for n in result.policies
+        if n.rsplit("_s", 1)[0] == row and n.rsplit("_s", 1)[-1].isdigit()
+    ]
+    return sorted(names, key=lambda n: int(n.rsplit("_s", 1)[1]))
+
+
+def screening_successes(run_root: Path, seeds=(0, 1, 2)) -> list[int]:
+    """``screening_successes`` of each seed's selected checkpoint (screening units only)."""
+    out = []
+    for s in seeds:
+        sel = json.loads((run_root / f"seed{s}" / "selected" / "selection.json").read_text())
+        out.append(int(sel["selected"]["screening_successes"]))
+    return out
+
+
+def choose_default(totals: dict[str, int | None]) -> str:
+    """The candidate with the most screening successes; ties (and missing rows) keep the first.
+
+    Examples:
+        >>> choose_default({"opd": 50, "action_only": 50, "fixed_package": 49})
+        'opd'
+        >>> choose_default({"opd": 50, "action_only": 52, "fixed_package": None})
+        'action_only'
+    """
+    best = CANDIDATES[0]
+    for name in CANDIDATES[1:]:
+        if totals.get(name) is not None and totals[name] > totals[best]:
+            best = name
+    return best
+
+
+def table(result: PairedResult) -> dict:
+    """Per row: seeds' success, each seed vs released, seed mean vs released and vs OPD."""
+    units = result.units
+    keys = [(u["seed"], u["bank"]) for u in units]
+    clusters = [k[0] for k in keys]
+
+    def outcomes(name):
+        return [bool(u["outcomes"][name]["success"]) for u in units]
+
+    released = outcomes(result.reference)
+    opd = [outcomes(n) for n in seed_names(result, "opd")]
+    rows = {}
+    for row in ROWS:
+        names = seed_names(result, row)
+        if not names:
+            continue
+        mine = [outcomes(n) for n in names]
+        entry = {
+            "seeds": {n: result.success_rate(n) for n in names},
+            "vs_released_per_seed": {
+                n: {
+                    k: result.compare(n)[k]
+                    for k in ("difference", "mcnemar_p", "ci_low", "ci_high")
+                }
+                for n in names
+            },
+        }
+        if len(names) >= 2:  # a mean over fewer than two seeds is not reported as a mean
+            entry["mean_vs_released"] = seed_mean_difference(released, mine, clusters=clusters,
+                                                             num_resamples=10_000, seed=0)  # fmt: skip
+            if row != "opd" and len(opd) >= 2:
+                entry["mean_vs_default_opd"] = seed_mean_difference(opd, mine, clusters=clusters,
+                                                                    num_resamples=10_000, seed=0)  # fmt: skip
+        rows[row] = entry
+    return {
+        "units": len(units),
+        "teacher": result.success_rate("teacher"),
+        "released": result.success_rate(result.reference),
+        "rows": rows,
+    }
+
+
+def main(argv=None) -> dict:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("eval_dir", type=Path)
+    p.add_argument("--default-runs", type=Path, required=True)
+    p.add_argument("--control-runs", type=Path, required=True)
+    args = p.parse_args(argv)
+    result = PairedResult.from_json((args.eval_dir / "paired.json").read_text())
+    out = table(result)
+    roots = {"opd": args.default_runs, "action_only": args.control_runs / "action_only",
+             "fixed_package": args.control_runs / "fixed_package"}  # fmt: skip
+    per_seed = {}
+    for name, root in roots.items():
+        try:
+            per_seed[name] = screening_successes(root)
+        except FileNotFoundError:
+            per_seed[name] = None
+    totals = {k: (sum(v) if v is not None else None) for k, v in per_seed.items()}
+    out["default_choice"] = {
+        "screening_successes": per_seed,
+        "totals": totals,
+        "units_per_candidate": 60,
+        "chosen": choose_default(totals),
+    }
+    (args.eval_dir / "controls_table.json").write_text(json.dumps(out, indent=2))
+    print(json.dumps({k: v for k, v in out.items() if k != "rows"}, indent=1))
+    for row, e in out["rows"].items():
+        m = e.get("mean_vs_released", {})
+        d = e.get("mean_vs_default_opd", {})
+        print(f"{row:18s} seeds {[round(v * 100, 1) for v in e['seeds'].values()]} "
+              f"vs released {m.get('difference', float('nan')) * 100:+.1f} pp p={m.get('sign_flip_p')} "
+              f"vs OPD {d.get('difference', float('nan')) * 100:+.1f} pp p={d.get('sign_flip_p')}")  # fmt: skip
+    return out
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,126 @@
+"""Every analysis script under experiments/releases_gen2 recomputes its committed record.
+
+Each script runs on a copy of the small records it read (160-unit evaluations, studies,
+cards); its output must equal the numbers committed beside them, so a change to the
+statistics or to the public API the scripts use fails here.
+"""
+
+import importlib.util
+import json
+import shutil
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+GEN2 = ROOT / "experiments" / "releases_gen2"
+PUSH = GEN2 / "PushCube-v1"
+
+
+def _script(name):
+    spec = importlib.util.spec_from_file_location(f"gen2_{name}", GEN2 / f"{name}.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def _eval_dir(tmp_path, src, name):
+    d = tmp_path / name
+    d.mkdir()
+    shutil.copy(src / "paired.json", d / "paired.json")
+    return d
+
+
+def _close(a, b, keys):
+    return all(a[k] == pytest.approx(b[k], abs=1e-12) for k in keys)
+
+
+def test_opd_table_recomputes_the_record(tmp_path, capsys):
+    out = _script("opd_table").main([str(_eval_dir(tmp_path, PUSH / "opd", "opd"))])
+    ref = json.loads((PUSH / "opd" / "opd_table.json").read_text())
+    assert out["units"] == ref["units"] == 160
+    assert out["success"] == ref["success"]
+    assert _close(out["mean_vs_released"], ref["mean_vs_released"],
+                  ("difference", "ci_low", "ci_high", "sign_flip_p"))  # fmt: skip
+    assert out["target_met"] is ref["target_met"]
+
+
+def test_offpolicy_table_recomputes_the_record(tmp_path, capsys):
+    on = _eval_dir(tmp_path, PUSH / "opd", "on")
+    off = _eval_dir(tmp_path, PUSH / "offpolicy", "off")
+    out = _script("offpolicy_table").main([str(on), str(off)])
+    ref = json.loads((PUSH / "offpolicy" / "offpolicy_table.json").read_text())
+    assert out["off_policy"] == ref["off_policy"]
+    assert _close(out["on_minus_off"], ref["on_minus_off"], ("difference", "sign_flip_p"))
+    # units that do not pair are refused, not silently matched
+    bad = json.loads((off / "paired.json").read_text())
+    bad["units"] = bad["units"][:-1]
+    (off / "paired.json").write_text(json.dumps(bad))
+    with pytest.raises(ValueError, match="different units"):
+        _script("offpolicy_table").main([str(on), str(off)])
+
+
+def test_choose_budget_recomputes_the_record(tmp_path, capsys):
+    folders = []
+    for task in ("PushCube-v1", "PullCube-v1"):
+        work = tmp_path / task / "work"
+        work.mkdir(parents=True)
+        shutil.copy(GEN2 / task / "study.json", work / "study.json")
+        folders.append(str(tmp_path / task))
+    out = _script("choose_budget").main([*folders, "--out", str(tmp_path / "budget.json")])
+    ref = json.loads((GEN2 / "budget.json").read_text())
+    assert out["student_budget"] == ref["student_budget"] == 200
+    assert out["tasks"] == ref["tasks"] == ["PushCube-v1"]
+    assert out["gate_failed"] == ["PullCube-v1"]
+
+
+def test_card_heldout_recomputes_the_card(tmp_path, capsys):
+    release = tmp_path / "release"
+    release.mkdir()
+    card = json.loads((PUSH / "card.json").read_text())
+    committed = card.pop("heldout")
+    (release / "card.json").write_text(json.dumps(card))
+    held = _script("card_heldout").main(
+        [str(release), str(PUSH / "heldout"), str(PUSH / "heldout" / "plan_diagnostics.json")]
+    )
+    assert _close(held, committed, ("difference", "mcnemar_p", "ci_low", "ci_high"))
+    assert held["successes"] == committed["successes"] == {"teacher": 137, "student": 102}
+    assert json.loads((release / "card.json").read_text())["heldout"]["units"] == 160
+    assert "held-out" in (release / "card.md").read_text().lower()
+
+
+def test_controls_table_rows_and_the_default_choice(tmp_path, capsys):
+    mod = _script("controls_table")
+    # a record with the table's names: default OPD and, standing in for a control row,
+    # the off-policy seeds renamed (the statistics only read names and outcomes)
+    on = json.loads((PUSH / "opd" / "paired.json").read_text())
+    off = json.loads((PUSH / "offpolicy" / "paired.json").read_text())
+    off_units = {(u["seed"], u["bank"]): u for u in off["units"]}
+    for u in on["units"]:
+        for s in range(3):
+            u["outcomes"][f"action_only_s{s}"] = off_units[(u["seed"], u["bank"])]["outcomes"][
+                f"off_s{s}"
+            ]
+    on["config"]["policies"] = [*on["config"]["policies"], *[f"action_only_s{s}" for s in range(3)]]
+    ev = tmp_path / "eval"
+    ev.mkdir()
+    (ev / "paired.json").write_text(json.dumps(on))
+    runs = {"opd": tmp_path / "opd", "action_only": tmp_path / "ctrl" / "action_only"}
+    for row, root in runs.items():
+        src = "opd" if row == "opd" else "offpolicy"
+        for s in range(3):
+            (root / f"seed{s}" / "selected").mkdir(parents=True)
+            shutil.copy(PUSH / src / f"selection_seed{s}.json",
+                        root / f"seed{s}" / "selected" / "selection.json")  # fmt: skip
+    out = mod.main([str(ev), "--default-runs", str(runs["opd"]),
+                    "--control-runs", str(tmp_path / "ctrl")])  # fmt: skip
+    assert set(out["rows"]) == {"opd", "action_only"}
+    ref = json.loads((PUSH / "offpolicy" / "offpolicy_table.json").read_text())["on_minus_off"]
+    # action-only here is the off-policy record: its mean vs default OPD is off - on
+    got = out["rows"]["action_only"]["mean_vs_default_opd"]
+    assert got["difference"] == pytest.approx(-ref["difference"], abs=1e-12)
+    choice = out["default_choice"]
+    assert choice["totals"]["fixed_package"] is None  # no runs: not a candidate
+    totals = {k: v for k, v in choice["totals"].items() if v is not None}
+    assert choice["chosen"] == mod.choose_default(choice["totals"])
+    assert totals[choice["chosen"]] == max(totals.values())
