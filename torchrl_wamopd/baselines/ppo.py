@@ -67,6 +67,7 @@ from torchrl_wamopd.baselines.ppo_parts import (
     ppo_update,
 )
 from torchrl_wamopd.baselines.ppo_runner import CHECKPOINT_NAME, PPOParts, PPOTrainer
+from torchrl_wamopd.models._checkpoint import load_torch_file, validate_state
 
 __all__ = [
     "PPOConfig",
@@ -135,14 +136,14 @@ def load_ppo_checkpoint(path: str | Path) -> dict[str, Any]:
     path = Path(path)
     if path.is_dir():
         path = path / CHECKPOINT_NAME
-    if not path.is_file():
-        raise ValueError(f"no PPO checkpoint at {str(path)!r}")
-    ckpt = torch.load(path, map_location="cpu", weights_only=True)
+    ckpt = load_torch_file(path, what="PPO checkpoint")
     _check_checkpoint_keys(ckpt, path)
     return ckpt
 
 
 def _check_checkpoint_keys(ckpt: dict, path: Path) -> None:
+    if not isinstance(ckpt, dict):
+        raise ValueError(f"PPO checkpoint {str(path)!r} holds a {type(ckpt).__name__}, not a dict")
     missing = {"config", "actor", "critic", "optimizer", "iteration", "frames"} - set(ckpt)
     if missing:
         raise KeyError(f"PPO checkpoint {str(path)!r} lacks {sorted(missing)}")
@@ -273,6 +274,9 @@ class StatePPOTrainer(PPOTrainer):
 
     def _load_ppo_state(self, state: dict[str, Any]) -> None:
         _check_checkpoint_keys(state, self.checkpoint_path)
+        src = self.checkpoint_path
+        validate_state(self.parts.actor.state_dict(), state["actor"], f"{src} actor")
+        validate_state(self.parts.critic.state_dict(), state["critic"], f"{src} critic")
         self.parts.actor.load_state_dict(state["actor"])
         self.parts.critic.load_state_dict(state["critic"])
 

@@ -50,7 +50,8 @@ from torchrl_wamopd.baselines.ppo_parts import (
     evaluate_policy,
     make_collector,
 )
-from torchrl_wamopd.utils.io import atomic_write_json, read_json
+from torchrl_wamopd.models._checkpoint import load_torch_file
+from torchrl_wamopd.utils.io import atomic_file, atomic_write_json, read_json
 
 __all__ = ["RESUME_FREE", "PPOParts", "PPOTrainer", "check_resume_config", "read_resume_state"]
 
@@ -119,9 +120,7 @@ def read_resume_state(
         ValueError: no checkpoint at ``path``; another config; another budget unit.
     """
     path = Path(path)
-    if not path.is_file():
-        raise ValueError(f"no {kind} checkpoint at {str(path)!r}")
-    state = torch.load(path, map_location="cpu", weights_only=True)
+    state = load_torch_file(path, what=f"{kind} checkpoint")
     if not isinstance(state, dict) or "config" not in state:
         raise ValueError(f"{kind} checkpoint {str(path)!r} holds no 'config'")
     requested = config.to_dict()
@@ -262,7 +261,8 @@ class PPOTrainer(Trainer):
             progress_bar=progress,
             num_epochs=c.update_epochs,
             log_interval=2**62,  # rows are logged by _end_iteration, at their env step
-            save_trainer_interval=2**62,  # checkpoints are written by _end_iteration
+            # no save_trainer_file / checkpoint: TorchRL's trainer saving has nowhere to
+            # write and never runs; the checkpoints are written by _end_iteration
             auto_log_optim_steps=False,
         )
         self.stepper = stepper
@@ -402,9 +402,8 @@ class PPOTrainer(Trainer):
             "env_steps": int(self.collected_frames),
             "budget_unit": self.budget_unit,
         }
-        tmp = self.checkpoint_path.with_name(CHECKPOINT_NAME + ".tmp")
-        torch.save(state, tmp)
-        tmp.replace(self.checkpoint_path)
+        with atomic_file(self.checkpoint_path) as tmp:
+            torch.save(state, tmp)
         self._after_save()
         self._saved_iteration = self.iteration
         return self.checkpoint_path

@@ -225,12 +225,16 @@ class StudentPPOTrainer(PPOTrainer):
                 "critic": self.parts.critic.state_dict()}  # fmt: skip
 
     def _load_ppo_state(self, state: dict[str, Any]) -> None:
+        from torchrl_wamopd.models._checkpoint import validate_state
         from torchrl_wamopd.modules import load_lora_adapters
         from torchrl_wamopd.modules.lora import load_lora_state_dict
 
         missing = sorted({"head", "critic", "optimizer", "iteration", "frames"} - set(state))
         if missing:
             raise KeyError(f"student-PPO checkpoint {str(self.checkpoint_path)!r} lacks {missing}")
+        src = self.checkpoint_path  # every part checked before the first is copied
+        validate_state(self.head.state_dict(), state["head"], f"{src} head")
+        validate_state(self.parts.critic.state_dict(), state["critic"], f"{src} critic")
         if "lora" in state:  # the adapters of the checkpoint itself (one atomic file)
             load_lora_state_dict(self.model, state["lora"], source=str(self.checkpoint_path))
         else:  # checkpoints written before the adapters moved inside them

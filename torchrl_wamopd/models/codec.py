@@ -135,10 +135,11 @@ class FrameAutoencoder(nn.Module):
     @classmethod
     def from_pretrained(cls, directory: str | Path) -> FrameAutoencoder:
         """Load a codec written by :meth:`save_pretrained` (frozen, eval mode)."""
-        from torchrl_wamopd.models._checkpoint import load_config, load_state
+        from torchrl_wamopd.models._checkpoint import build_config, load_config, load_state
 
         directory = Path(directory)
-        config = CodecConfig(**load_config(directory / _CONFIG, CodecConfig))
+        path = directory / _CONFIG
+        config = build_config(load_config(path, CodecConfig), CodecConfig, path)
         codec = cls(config)
         load_state(codec, directory / _WEIGHTS)
         return codec.freeze()

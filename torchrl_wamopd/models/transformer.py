@@ -386,9 +386,10 @@ class WorldActionTransformer(nn.Module):
     @classmethod
     def from_pretrained(cls, directory: str | Path) -> WorldActionTransformer:
         """Load a network written by :meth:`save_pretrained`."""
-        from torchrl_wamopd.models._checkpoint import load_config, load_state
+        from torchrl_wamopd.models._checkpoint import build_config, load_config, load_state
 
         directory = Path(directory)
-        net = cls(WAMConfig(**load_config(directory / _CONFIG, WAMConfig)))
+        path = directory / _CONFIG
+        net = cls(build_config(load_config(path, WAMConfig), WAMConfig, path))
         load_state(net, directory / _WEIGHTS)
         return net

@@ -8,7 +8,6 @@ stay frozen. Adapters save / load alone as safetensors.
 
 from __future__ import annotations
 
-import os
 from collections.abc import Iterable
 from pathlib import Path
 
@@ -17,6 +16,7 @@ from torch import nn
 
 from torchrl_wamopd.models.transformer import WorldActionTransformer
 from torchrl_wamopd.utils.checks import check_float, check_int
+from torchrl_wamopd.utils.io import atomic_file
 
 #: ``format`` entry of an adapter file's safetensors metadata.
 _FORMAT = "torchrl_wamopd.joint_lora"
@@ -186,12 +186,9 @@ def save_lora_adapters(model: nn.Module, path: str | Path) -> Path:
         raise ValueError("the model has no LoRA adapters to save")
     meta = {k: str(v) for k, v in lora_hparams(model).items()}
     meta["format"] = _FORMAT
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp")
-    save_file(state, str(tmp), metadata=meta)
-    os.replace(tmp, path)
-    return path
+    with atomic_file(path) as tmp:
+        save_file(state, str(tmp), metadata=meta)
+    return Path(path)
 
 
 def adapter_file_hparams(path: str | Path) -> dict[str, float | int] | None:

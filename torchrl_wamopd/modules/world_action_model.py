@@ -16,7 +16,6 @@ Normalisation convention (one rule, everywhere):
 from __future__ import annotations
 
 import copy
-import json
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Literal
@@ -483,18 +482,16 @@ class WorldActionModel(TensorDictModuleBase):
     @classmethod
     def from_pretrained(cls, directory: str | Path, **sampler_overrides) -> WorldActionModel:
         """Load a model written by :meth:`save_pretrained`; keywords override the sampler settings."""
-        from torchrl_wamopd.models._checkpoint import check_and_load, load_tensors
+        from torchrl_wamopd.models._checkpoint import build_config, load_config, load_state
 
-        directory = Path(directory)
-        path = directory / _CONFIG
-        if not path.is_file():
-            raise ValueError(f"missing config file {path}")
+        path = Path(directory) / _CONFIG
+        cfg = load_config(path, fields=("network", "sampler"))
+        if "network" not in cfg or not isinstance(cfg.get("sampler", {}), dict):
+            raise ValueError(f"config file {path} needs a 'network' object (and a 'sampler' one)")
+        network_cfg = build_config(cfg["network"], WAMConfig, path)
         try:
-            cfg = json.loads(path.read_text())
-            network_cfg = WAMConfig(**cfg["network"])
-            sampler = {**cfg.get("sampler", {}), **sampler_overrides}
-        except (json.JSONDecodeError, KeyError, TypeError) as err:
-            raise ValueError(f"corrupt or mismatched config file {path}: {err!r}") from err
-        model = cls(network_cfg, **sampler)
-        check_and_load(model, load_tensors(directory / _WEIGHTS), directory / _WEIGHTS)
+            model = cls(network_cfg, **{**cfg.get("sampler", {}), **sampler_overrides})
+        except (TypeError, ValueError) as err:
+            raise type(err)(f"config file {path} (sampler): {err}") from err
+        load_state(model, path.parent / _WEIGHTS)
         return model

@@ -11,11 +11,12 @@ with ``torch.load(weights_only=True)``.
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 from typing import Any
 
 import torch
+
+from torchrl_wamopd.utils.io import atomic_file
 
 __all__ = ["LoopCheckpoint"]
 
@@ -96,10 +97,8 @@ class LoopCheckpoint:
         }
         if loss_generator is not None:
             state["loss_generator"] = loss_generator.get_state()
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = self.path.with_name(self.path.name + ".tmp")
-        torch.save(state, tmp)
-        os.replace(tmp, self.path)
+        with atomic_file(self.path) as tmp:
+            torch.save(state, tmp)
         return True
 
     def remove(self) -> None:

@@ -1,8 +1,13 @@
 """Atomic writes: a reader sees the old file (or folder) or the new one, never a torn one.
 
-A JSON file is written to a temporary file in the same folder, flushed, ``fsync``-ed
-and moved over the target with :func:`os.replace` (atomic on POSIX and Windows). A
-folder is built under a temporary name and renamed into place the same way.
+Every writer of the package goes through these helpers. A file is written to a
+temporary name in the same folder, flushed, ``fsync``-ed and moved over the target
+with :func:`os.replace` (atomic on POSIX and Windows); several files that belong
+together (weights and their config) are written aside first and then replaced one by
+one, the earlier ones put back if a later one fails. A folder is built under a
+temporary name and renamed into place the same way. An ``OSError`` on the way (a full
+disk, a read-only folder) is raised with the target file's name and the previous
+version is left as it was.
 """
 
 from __future__ import annotations
@@ -16,7 +21,140 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
-__all__ = ["atomic_dir", "atomic_write_json", "atomic_write_text", "read_json"]
+__all__ = [
+    "atomic_dir",
+    "atomic_file",
+    "atomic_files",
+    "atomic_write_json",
+    "atomic_write_text",
+    "read_json",
+]
+
+
+def _named(err: OSError, target: Path | str, tmp: Path | str | None = None) -> OSError:
+    """``err`` again, naming ``target`` (not the temporary file) and what was kept."""
+    name = err.filename
+    if name is not None and tmp is not None and str(name) != str(tmp):
+        return err  # about another file (e.g. a parent folder): its own name says it
+    reason = err.strerror or str(err) or type(err).__name__
+    new = OSError(err.errno, f"{reason} (writing {Path(target).name}; the previous version is "
+                  "kept)", str(target))  # fmt: skip
+    return new if err.errno is not None else type(err)(f"{target}: {reason}")
+
+
+def _mktemp(path: Path) -> Path:
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    os.close(fd)
+    try:  # the mode a plain open() would give (mkstemp makes 0600 files)
+        os.chmod(tmp, path.stat().st_mode & 0o777 if path.exists() else 0o644)
+    except OSError:
+        pass
+    return Path(tmp)
+
+
+def _fsync(path: Path) -> None:
+    fd = os.open(path, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
+def _commit(pairs: list[tuple[Path, Path]]) -> None:
+    """Move each temporary file over its target; a failure puts the earlier ones back."""
+    replaced: list[tuple[Path, Path | None]] = []
+    backups: list[Path] = []
+    try:
+        for tmp, target in pairs:
+            backup = None
+            if len(pairs) > 1 and target.exists():  # kept until all are replaced
+                backup = target.with_name(f".{target.name}.old.{os.getpid()}")
+                backup.unlink(missing_ok=True)
+                backups.append(backup)
+                try:
+                    os.link(target, backup)
+                except OSError:
+                    shutil.copy2(target, backup)
+            os.replace(tmp, target)
+            replaced.append((target, backup))
+    except BaseException:
+        for target, backup in reversed(replaced):
+            if backup is not None:
+                os.replace(backup, target)
+            else:
+                target.unlink(missing_ok=True)
+        raise
+    finally:
+        for backup in backups:
+            backup.unlink(missing_ok=True)
+
+
+@contextlib.contextmanager
+def atomic_files(*paths: str | Path) -> Iterator[list[Path]]:
+    """Write several files all-or-nothing: yields one temporary path per target.
+
+    The caller writes each temporary file; on leaving the block they are ``fsync``-ed
+    and replace their targets. If the block raises (or a replace fails) the temporary
+    files are removed and every target keeps its previous contents.
+
+    Raises:
+        OSError: a write or a replace failed (a full disk, a read-only folder); the
+            message names the target file.
+
+    Examples:
+        >>> import tempfile
+        >>> from pathlib import Path
+        >>> d = Path(tempfile.mkdtemp())
+        >>> with atomic_files(d / "a.txt", d / "b.txt") as (a, b):
+        ...     _ = a.write_text("1"), b.write_text("2")
+        >>> sorted(p.name for p in d.iterdir()), (d / "b.txt").read_text()
+        (['a.txt', 'b.txt'], '2')
+    """
+    targets = [Path(p) for p in paths]
+    for t in targets:
+        t.parent.mkdir(parents=True, exist_ok=True)
+    tmps: list[Path] = []
+    current: Path | None = None
+    try:
+        for t in targets:
+            tmps.append(_mktemp(t))
+        yield list(tmps)
+        for tmp, t in zip(tmps, targets):
+            current = t
+            _fsync(tmp)
+        current = None
+        _commit(list(zip(tmps, targets)))
+    except BaseException as err:
+        for tmp in tmps:
+            tmp.unlink(missing_ok=True)
+        if isinstance(err, OSError):
+            failed = current or _which(err, tmps, targets)
+            raise _named(err, failed, dict(zip(targets, tmps)).get(failed)) from err
+        raise
+
+
+def _which(err: OSError, tmps: list[Path], targets: list[Path]) -> Path:
+    for tmp, t in zip(tmps, targets):
+        if err.filename is not None and str(err.filename) in (str(tmp), str(t)):
+            return t
+    return targets[0] if len(targets) == 1 else targets[0].parent
+
+
+@contextlib.contextmanager
+def atomic_file(path: str | Path) -> Iterator[Path]:
+    """Write one file atomically: yields the temporary path to write (see :func:`atomic_files`).
+
+    Examples:
+        >>> import tempfile
+        >>> from pathlib import Path
+        >>> p = Path(tempfile.mkdtemp()) / "w.bin"
+        >>> with atomic_file(p) as tmp:
+        ...     _ = tmp.write_bytes(b"xyz")
+        >>> p.read_bytes()
+        b'xyz'
+    """
+    with atomic_files(path) as (tmp,):
+        yield tmp
 
 
 def atomic_write_json(
@@ -48,11 +186,18 @@ def atomic_write_json(
         >>> sorted(f.name for f in p.parent.iterdir())  # no temporary file left behind
         ['state.json']
     """
-    return atomic_write_text(path, json.dumps(data, indent=indent, default=default))
+    try:
+        text = json.dumps(data, indent=indent, default=default)
+    except (TypeError, ValueError) as err:
+        raise type(err)(f"{path}: the data is not JSON data ({err}); nothing written") from err
+    return atomic_write_text(path, text)
 
 
 def atomic_write_text(path: str | Path, text: str) -> Path:
     """Write ``text`` to ``path`` atomically (temporary file, fsync, ``os.replace``).
+
+    Raises:
+        OSError: the write failed (e.g. a full disk); names ``path``, which is unchanged.
 
     Examples:
         >>> import tempfile
@@ -62,18 +207,14 @@ def atomic_write_text(path: str | Path, text: str) -> Path:
         '# card'
     """
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w") as f:
-            f.write(text)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        with contextlib.suppress(FileNotFoundError):
-            os.unlink(tmp)
-        raise
+    data = memoryview(text.encode("utf-8"))
+    with atomic_file(path) as tmp:
+        fd = os.open(tmp, os.O_WRONLY | os.O_TRUNC)
+        try:
+            while data:
+                data = data[os.write(fd, data) :]
+        finally:
+            os.close(fd)
     return path
 
 
@@ -131,8 +272,10 @@ def atomic_dir(path: str | Path) -> Iterator[Path]:
     tmp = Path(tempfile.mkdtemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent))
     try:
         yield tmp
-    except BaseException:
+    except BaseException as err:
         shutil.rmtree(tmp, ignore_errors=True)
+        if isinstance(err, OSError) and (err.filename is None or str(tmp) in str(err.filename)):
+            raise _named(err, path) from err
         raise
     old = None
     if path.exists():
