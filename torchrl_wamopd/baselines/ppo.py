@@ -116,8 +116,8 @@ def make_ppo_env(
     """
     base = (base_env_fn or _maniskill_env)(config)
     transforms: list[Transform] = [SnapshotKeys()]
-    if config.reward_scale != 1.0:
-        transforms.append(RewardScaling(loc=0.0, scale=config.reward_scale))
+    if config.update.reward_scale != 1.0:
+        transforms.append(RewardScaling(loc=0.0, scale=config.update.reward_scale))
     transforms += [RewardSum(), StepCounter()]
     return TransformedEnv(base, Compose(*transforms))
 
@@ -226,8 +226,8 @@ class StatePPOTrainer(PPOTrainer):
 
     Examples:
         >>> import tempfile
-        >>> cfg = PPOConfig(total_frames=100, frames_per_batch=100, num_workers=1,
-        ...                 num_minibatches=2, hidden=(16,), eval_episodes=0)
+        >>> cfg = PPOConfig(total_frames=100, frames_per_batch=100, num_workers=1, hidden=(16,),
+        ...                 update={"num_minibatches": 2}, run={"eval_episodes": 0})
         >>> summary = StatePPOTrainer(cfg, out_dir=tempfile.mkdtemp(), progress=False).train()
         >>> summary["env_steps"], summary["iterations"], len(summary["history"])
         (100, 1, 1)
@@ -267,7 +267,7 @@ class StatePPOTrainer(PPOTrainer):
 
     def _param_groups(self, loss_module) -> list[dict[str, Any]]:
         params = [p for p in loss_module.parameters() if p.requires_grad]
-        return [{"params": params, "lr": self.config.lr}]
+        return [{"params": params, "lr": self.config.update.lr}]
 
     def _ppo_state(self) -> dict[str, Any]:
         return {"actor": self.parts.actor.state_dict(), "critic": self.parts.critic.state_dict()}
@@ -299,7 +299,7 @@ def train_ppo(
 
     Runs :class:`StatePPOTrainer` with torch's global RNG seeded from
     ``config.seed`` (the caller's RNG state is restored after) and
-    ``config.num_threads`` intra-op threads.
+    ``config.run.num_threads`` intra-op threads.
 
     Args:
         config: hyper-parameters (see :class:`PPOConfig`).
@@ -319,7 +319,7 @@ def train_ppo(
         (one dict of logged scalars per iteration, with ``frames``).
     """
     # actions are sampled from torch's global RNG: seed it, and leave the caller's untouched
-    with num_threads(config.num_threads), torch.random.fork_rng(devices=[]):
+    with num_threads(config.run.num_threads), torch.random.fork_rng(devices=[]):
         torch.manual_seed(config.seed)
         trainer = StatePPOTrainer(
             config, out_dir=out_dir, resume=resume, progress=progress, env_fn=env_fn

@@ -214,21 +214,26 @@ class PPOTrainer(Trainer):
         atomic_write_json(out / "config.json", config.to_dict())
         c = config
         self.parts = p = self._build()
-        if not 1 <= c.num_minibatches <= p.frames_per_batch:
+        if not 1 <= c.update.num_minibatches <= p.frames_per_batch:
             raise ValueError(
                 f"{type(c).__name__}.num_minibatches must be in [1, {p.frames_per_batch}] (the "
-                f"TorchRL frames of one batch), got {c.num_minibatches}"
+                f"TorchRL frames of one batch), got {c.update.num_minibatches}"
             )
         entropy = float(getattr(c, "entropy_coeff", 0.0))
-        self.gae = GAE(gamma=c.gamma, lmbda=c.gae_lambda, value_network=p.critic, average_gae=False)
+        self.gae = GAE(
+            gamma=c.update.gamma,
+            lmbda=c.update.gae_lambda,
+            value_network=p.critic,
+            average_gae=False,
+        )
         loss = ClipPPOLoss(
             p.actor,
             p.critic,
-            clip_epsilon=c.clip_epsilon,
+            clip_epsilon=c.update.clip_epsilon,
             entropy_bonus=entropy > 0,
             entropy_coeff=entropy if entropy > 0 else None,
             # CleanRL's value loss is vf_coef * 0.5 * (V - R)^2; TorchRL's "l2" has no 1/2
-            critic_coeff=0.5 * c.vf_coeff,
+            critic_coeff=0.5 * c.update.vf_coeff,
             loss_critic_type="l2",
             normalize_advantage=True,
             functional=p.functional_loss,
@@ -237,7 +242,9 @@ class PPOTrainer(Trainer):
         optimizer = torch.optim.Adam(groups, eps=1e-5)
         self._base_lrs = [g["lr"] for g in optimizer.param_groups]
         params = [q for g in groups for q in g["params"]]
-        stepper = PPOStepper(params=params, max_grad_norm=c.max_grad_norm, target_kl=c.target_kl)
+        stepper = PPOStepper(
+            params=params, max_grad_norm=c.update.max_grad_norm, target_kl=c.update.target_kl
+        )
         self.iteration = self.frames = env_steps = 0
         if state is not None:
             self._load_ppo_state(state)
@@ -245,21 +252,21 @@ class PPOTrainer(Trainer):
             self.iteration, self.frames = int(state["iteration"]), int(state["frames"])
             env_steps = int(state.get("env_steps", self.frames * p.frame_skip))
         logger = get_logger(
-            c.logger, logger_name=str(out / "logs"), experiment_name=self.experiment_name
+            c.run.logger, logger_name=str(out / "logs"), experiment_name=self.experiment_name
         )
         super().__init__(
             collector=None,  # built by train(), from the resumed counters
             total_frames=p.total_env_steps,
             frame_skip=p.frame_skip,
-            optim_steps_per_batch=c.num_minibatches,
+            optim_steps_per_batch=c.update.num_minibatches,
             loss_module=loss,
             optimizer=optimizer,
             optimization_stepper=stepper,
             logger=logger,
             clip_grad_norm=True,
-            clip_norm=c.max_grad_norm,
+            clip_norm=c.update.max_grad_norm,
             progress_bar=progress,
-            num_epochs=c.update_epochs,
+            num_epochs=c.update.update_epochs,
             log_interval=2**62,  # rows are logged by _end_iteration, at their env step
             # no save_trainer_file / checkpoint: TorchRL's trainer saving has nowhere to
             # write and never runs; the checkpoints are written by _end_iteration
@@ -270,7 +277,7 @@ class PPOTrainer(Trainer):
         self.replay_buffer = TensorDictReplayBuffer(
             storage=LazyTensorStorage(p.frames_per_batch),
             sampler=SamplerWithoutReplacement(drop_last=True),
-            batch_size=p.frames_per_batch // c.num_minibatches,
+            batch_size=p.frames_per_batch // c.update.num_minibatches,
         )
         self.replay_buffer.set_rng(torch.Generator().manual_seed(c.seed + self.iteration))
         p.eval_env.set_seed(c.seed + 10_000)
@@ -342,7 +349,7 @@ class PPOTrainer(Trainer):
 
     def _end_epoch(self) -> None:
         if not self._kl_stop:
-            self._kl_stop = self.stepper.end_epoch(self.config.num_minibatches)
+            self._kl_stop = self.stepper.end_epoch(self.config.update.num_minibatches)
 
     def _end_iteration(self) -> None:
         c = self.config
@@ -357,14 +364,14 @@ class PPOTrainer(Trainer):
         )
         self._t_last = now
         last = self.collected_frames >= self.total_frames
-        if (c.eval_every and self.iteration % c.eval_every == 0) or last:
+        if (c.run.eval_every and self.iteration % c.run.eval_every == 0) or last:
             self.final_eval = self.evaluate()
             row.update({f"eval/{k}": v for k, v in self.final_eval.items()})
         for k, v in row.items():
             if k not in ("frames", "env_steps"):
                 self.logger.log_scalar(k, v, step=self.collected_frames)
         self.history.append(row)
-        if self.iteration % c.checkpoint_every == 0 or last:
+        if self.iteration % c.run.checkpoint_every == 0 or last:
             self.save_checkpoint()
         self._in_iteration = False
 
@@ -383,11 +390,11 @@ class PPOTrainer(Trainer):
 
     # ------------------------------------------------------------ public
     def evaluate(self) -> dict[str, float]:
-        """Success rate, return and length of the mean policy on ``config.eval_episodes`` episodes."""
+        """Success rate, return and length of the mean policy on ``config.run.eval_episodes`` episodes."""
         return evaluate_policy(
             self.parts.eval_env,
             self._eval_policy(),
-            episodes=self.config.eval_episodes,
+            episodes=self.config.run.eval_episodes,
             max_steps=self.eval_max_steps,
         )
 
@@ -424,7 +431,11 @@ class PPOTrainer(Trainer):
         c, p = self.config, self.parts
         t_start, steps_at_start = time.time(), int(self.collected_frames)
         try:
-            if getattr(c, "eval_at_start", False) and self.iteration == 0 and c.eval_episodes > 0:
+            if (
+                getattr(c, "eval_at_start", False)
+                and self.iteration == 0
+                and c.run.eval_episodes > 0
+            ):
                 self.initial_eval = self.evaluate()
                 for k, v in self.initial_eval.items():
                     self.logger.log_scalar(f"eval/{k}", v, step=0)

@@ -31,8 +31,8 @@ the next, so without redrawing, a policy that reuses noise found in its input
 would act with the first step's noise forever.)
 
 Examples:
-    >>> cfg = StudentPPOConfig(total_frames=3200, frames_per_batch=320, num_minibatches=4)
-    >>> cfg.budgets(chunk=8), cfg.budgets(chunk=8)[1] // cfg.num_minibatches
+    >>> cfg = StudentPPOConfig(total_frames=3200, frames_per_batch=320, update={"num_minibatches": 4})
+    >>> cfg.budgets(chunk=8), cfg.budgets(chunk=8)[1] // cfg.update.num_minibatches
     ((3200, 40), 10)
 """
 
@@ -96,8 +96,8 @@ def make_student_env(
         reward_mode=REWARD_MODES[config.reward],
     )
     env.append_transform(SnapshotKeys())  # the env's success flag is a view of mutable state
-    if config.reward_scale != 1.0:
-        env.append_transform(RewardScaling(loc=0.0, scale=config.reward_scale))
+    if config.update.reward_scale != 1.0:
+        env.append_transform(RewardScaling(loc=0.0, scale=config.update.reward_scale))
     env.append_transform(RewardSum())
     return env
 
@@ -215,7 +215,7 @@ class StudentPPOTrainer(PPOTrainer):
 
         policy = [p for _, p in lora_parameters(self.model)] + [self.head.log_std]
         critic = list(self.parts.critic.parameters())
-        return [{"params": policy, "lr": self.config.lr},
+        return [{"params": policy, "lr": self.config.update.lr},
                 {"params": critic, "lr": self.config.critic_lr}]  # fmt: skip
 
     def _ppo_state(self) -> dict[str, Any]:
@@ -276,7 +276,7 @@ def train_student_ppo(
 
     Runs :class:`StudentPPOTrainer` (see it for the files written to ``out_dir``)
     with torch's global RNG seeded from ``config.seed`` (the caller's RNG state is
-    restored after) and ``config.num_threads`` intra-op threads.
+    restored after) and ``config.run.num_threads`` intra-op threads.
 
     Args:
         config: hyper-parameters.
@@ -310,7 +310,7 @@ def train_student_ppo(
         )
         budget_unit = "macro_steps"
     # actions are sampled from torch's global RNG: seed it, and leave the caller's untouched
-    with num_threads(config.num_threads), torch.random.fork_rng(devices=[]):
+    with num_threads(config.run.num_threads), torch.random.fork_rng(devices=[]):
         torch.manual_seed(config.seed)
         trainer = StudentPPOTrainer(
             config,

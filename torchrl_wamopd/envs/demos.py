@@ -43,6 +43,7 @@ from torchrl.envs.utils import step_mdp
 from torchrl_wamopd.envs.compat import repair_stick_planner
 from torchrl_wamopd.envs.maniskill import ManiSkillEnv, check_task_assets
 from torchrl_wamopd.envs.tasks import TASKS, get_task_spec
+from torchrl_wamopd.utils.io import atomic_write_json
 
 __all__ = ["generate_demos", "load_demos", "read_demo_metadata", "plan_demo", "DEMO_TASKS"]
 
@@ -293,6 +294,7 @@ def generate_demos(
         storage=LazyMemmapStorage(data.shape[0], scratch_dir=out_dir / "storage")
     )
     rb.extend(data)
+    (out_dir / _META).unlink(missing_ok=True)  # a half-replaced set is never read as whole
     rb.dumps(out_dir)
     meta = dict(
         task=task,
@@ -314,7 +316,7 @@ def generate_demos(
         replay_seconds=replay_s,
         **stats,
     )
-    (out_dir / _META).write_text(json.dumps(meta, indent=2))
+    atomic_write_json(out_dir / _META, meta)  # last: a demos.json means a whole set
     return rb
 
 

@@ -10,12 +10,13 @@ ManiSkill's state dict in one ``torch.cat``.
 from __future__ import annotations
 
 import math
+import numbers
 
 import numpy as np
 import torch
 from torchrl.data import Bounded, Categorical, Composite, Unbounded
 
-from torchrl_wamopd.utils.checks import SEED_HIGH, check_seed
+from torchrl_wamopd.utils.checks import SEED_HIGH
 
 __all__ = ["action_bounds", "check_action", "flat_state", "make_specs", "reset_seeds"]
 
@@ -152,6 +153,7 @@ def check_action(action, shape: torch.Size, device: torch.device) -> torch.Tenso
     """``action`` as a float32 tensor of ``shape`` on ``device``, else a clear error.
 
     Raises:
+        KeyError: no action (``None``).
         TypeError: not a tensor, or not floating point.
         ValueError: wrong shape, or NaN / inf entries.
 
@@ -163,6 +165,8 @@ def check_action(action, shape: torch.Size, device: torch.device) -> torch.Tenso
         ...
         ValueError: 'action' has shape (1, 7), expected (1, 8) (batch 1, ..., action dim 8)
     """
+    if action is None:
+        raise KeyError("'action' is missing from the step's input TensorDict")
     if not isinstance(action, torch.Tensor):
         raise TypeError(f"'action' must be a torch.Tensor, got {type(action).__name__}")
     if not action.is_floating_point():
@@ -182,10 +186,52 @@ def check_action(action, shape: torch.Size, device: torch.device) -> torch.Tenso
     return action
 
 
+def misuse(env, call: str, *, closed: bool) -> RuntimeError:
+    """The error of ``env.<call>()`` on a closed env, or a step before the first reset.
+
+    Examples:
+        >>> misuse(type("Env", (), {"task": "PushCube-v1"})(), "step", closed=False)
+        RuntimeError('Env(PushCube-v1): step() before reset(); call env.reset() first')
+    """
+    name = f"{type(env).__name__}({getattr(env, 'task', '?')})"
+    if closed:
+        return RuntimeError(f"{name}: {call}() after close(); build a new env")
+    return RuntimeError(f"{name}: {call}() before reset(); call env.reset() first")
+
+
 def _check_seed_tensor(seeds: torch.Tensor, name: str) -> None:
     bad = (seeds < 0) | (seeds >= SEED_HIGH)
     if bool(bad.any()):
         raise ValueError(f"{name} must be in [0, 2**32), got {seeds[bad].tolist()}")
+
+
+def _seed_tensor(seed) -> torch.Tensor:
+    """An explicit reset seed (an int, a sequence or an integer tensor) as int64 (CPU)."""
+    what = "reset seed must be an int, a sequence of ints or an integer tensor"
+    if isinstance(seed, torch.Tensor):
+        if seed.dtype.is_floating_point or seed.dtype.is_complex or seed.dtype == torch.bool:
+            raise TypeError(f"{what}, got a tensor of dtype {seed.dtype}")
+        return seed.detach().to("cpu", torch.int64).reshape(-1)
+    if isinstance(seed, (bool, float, str, bytes, dict)) or seed is Ellipsis:
+        raise TypeError(f"{what}, got {seed!r} ({type(seed).__name__})")
+    try:
+        arr = np.asarray(seed)
+    except (TypeError, ValueError) as err:
+        raise TypeError(f"{what}, got {seed!r}") from err
+    if (
+        arr.dtype.kind == "O"
+        and arr.size
+        and all(
+            isinstance(s, numbers.Integral) and not isinstance(s, bool) for s in arr.reshape(-1)
+        )
+    ):  # ints numpy cannot hold (beyond 64 bits): out of range
+        raise ValueError(f"reset seed must be in [0, 2**32), got {seed!r}")
+    if arr.dtype.kind not in "iu" or arr.size == 0:
+        raise TypeError(f"{what}, got {seed!r} (dtype {arr.dtype})")
+    if arr.size and (int(arr.min()) < 0 or int(arr.max()) >= SEED_HIGH):
+        bad = arr[(arr < 0) | (arr >= SEED_HIGH)].reshape(-1).tolist()
+        raise ValueError(f"reset seed must be in [0, 2**32), got {bad if arr.ndim else bad[0]}")
+    return torch.as_tensor(arr.astype(np.int64)).reshape(-1)
 
 
 def reset_seeds(seed, tensordict, num_envs: int, rng: np.random.Generator) -> torch.Tensor:
@@ -205,11 +251,7 @@ def reset_seeds(seed, tensordict, num_envs: int, rng: np.random.Generator) -> to
         ValueError: reset seed has 2 entries, expected 1 or 3
     """
     if seed is not None:
-        if isinstance(seed, (bool, float, str)):
-            raise TypeError(f"reset seed must be an int or a list of ints, got {seed!r}")
-        for s in [seed] if isinstance(seed, int) else []:
-            check_seed(s, "reset seed")  # before torch's int64 cast can overflow
-        seeds = torch.as_tensor(seed, dtype=torch.int64).reshape(-1)
+        seeds = _seed_tensor(seed)
         if seeds.numel() == 1:
             seeds = seeds + torch.arange(num_envs)
         if seeds.numel() != num_envs:
@@ -217,7 +259,14 @@ def reset_seeds(seed, tensordict, num_envs: int, rng: np.random.Generator) -> to
         _check_seed_tensor(seeds, "reset seed")
         return seeds
     if tensordict is not None and "scene_seed" in tensordict.keys():
-        seeds = tensordict.get("scene_seed").reshape(num_envs).to(torch.int64)
+        seeds = tensordict.get("scene_seed")
+        if seeds.dtype.is_floating_point or seeds.dtype in (torch.bool, torch.complex64):
+            raise TypeError(f"'scene_seed' must be an integer tensor, got dtype {seeds.dtype}")
+        if seeds.numel() != num_envs:
+            raise ValueError(
+                f"'scene_seed' has shape {tuple(seeds.shape)}, expected {num_envs} entries"
+            )
+        seeds = seeds.reshape(num_envs).to(torch.int64)
         _check_seed_tensor(seeds, "'scene_seed'")
         return seeds
     return torch.as_tensor(rng.integers(0, _DRAW_HIGH, size=num_envs), dtype=torch.int64)

@@ -22,7 +22,7 @@ from torchrl.envs import EnvBase
 
 from torchrl_wamopd.envs import compat
 from torchrl_wamopd.envs.build import SUPPORTED_OBS_MODES, registered_envs
-from torchrl_wamopd.envs.specs import check_action, flat_state, make_specs, reset_seeds
+from torchrl_wamopd.envs.specs import check_action, flat_state, make_specs, misuse, reset_seeds
 from torchrl_wamopd.envs.tasks import get_task_spec
 from torchrl_wamopd.utils.checks import check_seed
 
@@ -38,12 +38,12 @@ def _ordinal(device) -> torch.device:
 
 
 class _Tally:
-    """A wrapper's counters, outside ``nn.Module.__setattr__`` (each write on a Module costs checks)."""
+    """A wrapper's counters and state (0 new, 1 reset, 2 closed), outside ``nn.Module``."""
 
-    __slots__ = ("render_count", "control_steps")
+    __slots__ = ("render_count", "control_steps", "state")
 
     def __init__(self):
-        self.render_count = self.control_steps = 0
+        self.render_count = self.control_steps = self.state = 0
 
 
 class ManiSkillWrapper(EnvBase):
@@ -384,6 +384,8 @@ class ManiSkillWrapper(EnvBase):
         self._seed_rng = np.random.default_rng(seed)
 
     def _reset(self, tensordict: TensorDictBase | None = None, *, seed=None, **kwargs):
+        if self._tally.state == 2:
+            raise misuse(self, "reset", closed=True)
         base, B = self._base, self.num_envs
         mask = None
         if tensordict is not None and "_reset" in tensordict.keys():
@@ -398,7 +400,7 @@ class ManiSkillWrapper(EnvBase):
             obs, info = base.reset(seed=int(new[0]))
         else:
             obs, info = base.reset(seed=new.tolist(), options={"env_idx": idx})
-        self._scene_seed = new
+        self._scene_seed, self._tally.state = new, 1
         self._success[idx] = False
         spec = self._task_spec
         if spec.distance is not None and self.task_info:
@@ -413,6 +415,8 @@ class ManiSkillWrapper(EnvBase):
         return self._to_td(data)
 
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
+        if self._tally.state != 1:
+            raise misuse(self, "step", closed=self._tally.state == 2)
         base, H = self._base, self.action_chunk
         actions = check_action(tensordict.get("action"), self._action_shape, self._ms_device)
         # ``actions``: [B, A] for H = 1, [B, H, A] otherwise
@@ -484,7 +488,9 @@ class ManiSkillWrapper(EnvBase):
         return tensordict
 
     def close(self, *, raise_if_closed: bool = True):
-        env = getattr(self, "_env", None)
+        env, tally = getattr(self, "_env", None), getattr(self, "_tally", None)
+        if tally is not None:
+            tally.state = 2
         if env is not None:
             env.close()
             self._env = None

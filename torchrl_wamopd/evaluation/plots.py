@@ -26,13 +26,21 @@ def _pyplot():
 
 
 def save_figure(fig, path: str | Path) -> Path:
-    """Lay out ``fig``, write it to ``path`` (parents created, 120 dpi), close it."""
+    """Lay out ``fig``, write it to ``path`` (atomically, 120 dpi), close it.
+
+    The format is the suffix's (``.png`` when there is none); a failed write leaves
+    any previous ``path`` as it was.
+    """
+    from torchrl_wamopd.utils.io import atomic_file
+
     plt = _pyplot()
     fig.tight_layout()
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+    try:
+        with atomic_file(path) as tmp:
+            fig.savefig(tmp, dpi=120, format=path.suffix[1:].lower() or "png")
+    finally:
+        plt.close(fig)
     return path
 
 

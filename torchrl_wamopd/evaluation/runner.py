@@ -24,6 +24,8 @@ import torch
 from tensordict import TensorDict, TensorDictBase
 from tensordict.utils import NestedKey
 
+from torchrl_wamopd.utils.keys import encode_parts
+
 __all__ = ["UnitRunner", "default_reset", "policy_fingerprint", "rebuild_scene", "success_now"]
 
 _OUTCOME_FIELDS = (
@@ -37,6 +39,10 @@ _OUTCOME_FIELDS = (
     "first_obs_sha256",
 )
 _NO_LIMIT = 100_000
+
+
+#: names the fingerprint's encoding: one of another encoding never equals one of this
+_FINGERPRINT_FORMAT = "policy_fingerprint/2"
 
 
 def policy_fingerprint(policy: Any) -> str:
@@ -53,16 +59,19 @@ def policy_fingerprint(policy: Any) -> str:
         >>> policy_fingerprint(a) == policy_fingerprint(a), policy_fingerprint(a) == policy_fingerprint(b)
         (True, False)
     """
-    h = hashlib.sha256(f"{type(policy).__module__}.{type(policy).__qualname__}".encode())
+    # every part length-prefixed (encode_parts): class "m.A" with a key "bc.w" and class
+    # "m.Ab" with "c.w", or a key holding ":", never hash alike
+    h = hashlib.sha256(encode_parts(_FINGERPRINT_FORMAT, type(policy).__module__,
+                                    type(policy).__qualname__))  # fmt: skip
     if isinstance(policy, torch.nn.Module):
         for name, t in sorted(policy.state_dict().items()):
             t = t.detach().cpu().contiguous()
-            h.update(f"{name}:{t.dtype}:{tuple(t.shape)}".encode())
-            h.update(t.view(torch.uint8).numpy().tobytes() if t.numel() else b"")
+            raw = t.view(torch.uint8).numpy().tobytes() if t.numel() else b""
+            h.update(encode_parts(str(name), str(t.dtype), *map(int, t.shape), b"|", raw))
     extras = getattr(policy, "fingerprint_extras", None)
     extras = extras() if callable(extras) else None
     if extras:
-        h.update(json.dumps(extras, sort_keys=True).encode())
+        h.update(encode_parts("extras", json.dumps(extras, sort_keys=True)))
     return h.hexdigest()
 
 

@@ -11,6 +11,7 @@ from tensordict import TensorDict
 from tensordict.utils import NestedKey
 
 from torchrl_wamopd.utils.checks import check_int
+from torchrl_wamopd.utils.keys import encode_parts
 
 __all__ = ["LockedNoiseBank"]
 
@@ -72,11 +73,16 @@ class LockedNoiseBank:
             raise TypeError(f"LockedNoiseBank role must be a non-empty str, got {role!r}")
         chunk_index = check_int(chunk_index, "LockedNoiseBank chunk_index", low=-1)
         shape = _check_shape(shape)
-        text = "|".join(
-            [self.task, str(self.bank_id), str(int(seed)), str(role), str(int(chunk_index)),
-             "x".join(str(int(s)) for s in shape)]
-        )  # fmt: skip
-        digest = hashlib.sha256(text.encode("utf-8")).digest()
+        names = (self.task, str(self.bank_id), role)
+        if any("|" in n for n in names):  # length-prefixed: "a|b" + "c" is not "a" + "b|c"
+            # (0xff never occurs in UTF-8 text, so these never meet the plain keys below)
+            data = b"\xff" + encode_parts(*names, int(seed), int(chunk_index), *map(int, shape))
+        else:  # names without the separator: the original text, so banks keep their noise
+            data = "|".join(
+                [self.task, str(self.bank_id), str(int(seed)), role, str(int(chunk_index)),
+                 "x".join(str(int(s)) for s in shape)]
+            ).encode("utf-8")  # fmt: skip
+        digest = hashlib.sha256(data).digest()
         return int.from_bytes(digest[:8], "little") & ((1 << 63) - 1)
 
     def noise(

@@ -74,6 +74,9 @@ class LoopCheckpoint:
             raise ValueError(f"{self.path}: not a loop checkpoint (no 'step' entry)")
         if state.get("key") != self.key:
             return 0, []
+        from torchrl_wamopd.models._checkpoint import validate_state
+
+        validate_state(module.state_dict(), state.get("module"), f"{self.path} module")
         module.load_state_dict(state["module"])
         opt.load_state_dict(state["optimizer"])
         sched.load_state_dict(state["scheduler"])
