@@ -58,7 +58,7 @@ def main() -> None:
     import torch
 
     torch.set_num_threads(1)
-    from torchrl_wamopd.evaluation import paired_evaluate
+    from torchrl_wamopd.evaluation import PairedSpec, paired_evaluate
     from torchrl_wamopd.modules import WAMPolicy
     from torchrl_wamopd.trainers import load_released
     from torchrl_wamopd.transforms import make_wam_env
@@ -94,19 +94,18 @@ def main() -> None:
             watcher = threading.Thread(target=_watch, args=(out, stamps, stop), daemon=True)
             watcher.start()
             t0 = time.perf_counter()
-            res = paired_evaluate(
-                policies,
+            spec = PairedSpec(
                 env_fn,
                 task=task,
                 seeds=seeds,
                 noise_banks=banks,
                 max_macro_steps=steps,
-                out_path=out,
                 progress_bar=False,
                 backend=backend,
                 num_workers=workers,
                 bootstrap_resamples=100,
             )
+            res = paired_evaluate(policies, spec, out_path=out)
             wall = time.perf_counter() - t0
             stop.set()
             watcher.join()

@@ -16,7 +16,7 @@ import argparse
 import torch
 from tensordict.nn import TensorDictModule
 
-from torchrl_wamopd.evaluation import paired_evaluate
+from torchrl_wamopd.evaluation import PairedSpec, paired_evaluate
 from torchrl_wamopd.releases import Release
 from torchrl_wamopd.utils.gc_freeze import freeze_long_lived
 
@@ -49,14 +49,14 @@ policies = {
 
 # -- evaluate: one env factory, exactly paired units ------------------------------------------
 horizon = args.max_macro_steps or release.horizon
-result = paired_evaluate(
-    policies,
+spec = PairedSpec(
     release.env_fn(max_macro_steps=horizon),
-    seeds=list(range(1_000_000, 1_000_000 + args.scenes)),
+    seeds=range(1_000_000, 1_000_000 + args.scenes),
     noise_banks=args.banks,
     max_macro_steps=horizon,
     task=release.task,
 )
+result = paired_evaluate(policies, spec)
 
 # -- report: success, and each policy against the released student ----------------------------
 print(f"{release.task}: {len(result.units)} units "

@@ -8,7 +8,7 @@ import torch
 from tensordict.nn import TensorDictModule
 
 from torchrl_wamopd.envs import ManiSkillEnv
-from torchrl_wamopd.evaluation import PairedResult, paired_evaluate
+from torchrl_wamopd.evaluation import PairedResult, PairedSpec, paired_evaluate
 from torchrl_wamopd.modules import LockedNoiseBank
 
 CHUNK = 4
@@ -59,17 +59,12 @@ def _strip_time(result):
     ]
 
 
-def _run(env, policies, **kw):
+def _run(env, policies, *, out_path=None, on_step=None, **kw):
     kw.setdefault("max_macro_steps", 3)
-    return paired_evaluate(
-        policies,
-        lambda: env,
-        seeds=SEEDS,
-        noise_banks=BANKS,
-        close_envs=False,
-        progress_bar=False,
-        **kw,
+    spec = PairedSpec(
+        lambda: env, seeds=SEEDS, noise_banks=BANKS, close_envs=False, progress_bar=False, **kw
     )
+    return paired_evaluate(policies, spec, out_path=out_path, on_step=on_step)
 
 
 @pytest.mark.slow
@@ -199,8 +194,8 @@ class _PlanPolicy(torch.nn.Module):
 
 
 @pytest.mark.slow
-def test_evaluate_and_report_with_plan_strips(tmp_path):
-    from torchrl_wamopd.evaluation import PlanStripRecorder, evaluate_and_report
+def test_evaluate_then_report_with_plan_strips(tmp_path):
+    from torchrl_wamopd.evaluation import PlanStripRecorder, write_report
 
     env = ManiSkillEnv("PushCube-v1", obs_mode="rgb", image_size=32, action_chunk=CHUNK)
     act_dim = env.action_spec.shape[-1]
@@ -211,16 +206,16 @@ def test_evaluate_and_report_with_plan_strips(tmp_path):
         teacher_plan=lambda td: teacher(td).get("video_plan"),
         max_units=1,
     )
-    r = evaluate_and_report(
+    spec = PairedSpec(lambda: env, seeds=[0], noise_banks=[0, 1], max_macro_steps=3,
+                      progress_bar=False)  # fmt: skip
+    r = paired_evaluate(
         {"released": _PlanPolicy(act_dim, 0.0), "student": _PlanPolicy(act_dim, 0.1)},
-        lambda: env,
-        seeds=[0],
-        noise_banks=[0, 1],
-        out_dir=tmp_path,
-        max_macro_steps=3,
-        plan_recorder=rec,
-        progress_bar=False,
+        spec,
+        out_path=tmp_path / "paired.json",
+        on_step=rec,
     )
+    write_report(r, tmp_path)
+    rec.save(tmp_path / "plan_strips")
     assert len(r.units) == 2
     assert {p.name for p in tmp_path.iterdir()} >= {"paired.json", "paired.md", "paired.png"}
     strips = sorted((tmp_path / "plan_strips").iterdir())

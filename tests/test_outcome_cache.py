@@ -7,8 +7,8 @@ import torch
 from tensordict.nn import TensorDictModule
 
 from torchrl_wamopd.envs import ManiSkillEnv
-from torchrl_wamopd.evaluation import paired_evaluate
-from torchrl_wamopd.evaluation.cache import OutcomeCache, cached_paired_evaluate
+from torchrl_wamopd.evaluation import PairedSpec, paired_evaluate
+from torchrl_wamopd.evaluation.cache import OutcomeCache
 
 CHUNK, OBS_DIM, ACT_DIM = 4, 35, 8
 SEEDS, BANKS = [0, 1], [0]
@@ -47,72 +47,89 @@ KW = dict(task="PushCube-v1", seeds=SEEDS, noise_banks=BANKS, max_macro_steps=2,
           progress_bar=False)  # fmt: skip
 
 
+def _full(policies, **kw):
+    return paired_evaluate(policies, PairedSpec(_env_fn, **kw))
+
+
+def _cached(policies, *, cache, cached, **kw):
+    """The outcome-cache path of paired_evaluate: ``cache`` in the spec, ``cached`` per call."""
+    return paired_evaluate(policies, PairedSpec(_env_fn, cache=cache, **kw), cached=cached)
+
+
 def test_cached_policies_are_not_rerun_and_give_the_full_run(tmp_path):
     ref, new = _policy(0), _policy(1)
-    full = paired_evaluate({"released": ref, "opd": new}, _env_fn, **KW)
+    full = _full({"released": ref, "opd": new}, **KW)
     cache = OutcomeCache(tmp_path / "cache", env_key="state")
-    first = cached_paired_evaluate({"released": ref, "opd": new}, _env_fn, cache=cache,
-                                   cached=["released"], **KW)  # fmt: skip
+    first = _cached({"released": ref, "opd": new}, cache=cache, cached=["released"], **KW)
     assert first.config["cached"] == []
     assert _strip(first) == _strip(full)
     calls = ref.module.calls
     # a second comparison with another variant: the released policy is not called again
     other = _policy(2)
-    second = cached_paired_evaluate({"released": ref, "opd2": other}, _env_fn,
-                                    cache=OutcomeCache(tmp_path / "cache", env_key="state"),
-                                    cached=["released"], **KW)  # fmt: skip
+    second = _cached(
+        {"released": ref, "opd2": other},
+        cache=OutcomeCache(tmp_path / "cache", env_key="state"),
+        cached=["released"],
+        **KW,
+    )
     assert ref.module.calls == calls and other.module.calls > 0
     assert second.config["cached"] == ["released"]
     assert [u["released"] for u in _strip(second)] == [u["released"] for u in _strip(full)]
     assert second.compare("opd2", reference="released")["n_units"] == len(SEEDS) * len(BANKS)
     # other settings are other keys: nothing is reused for a longer episode cap
-    third = cached_paired_evaluate({"released": ref, "opd": new}, _env_fn, cache=cache,
-                                   cached=["released"], **{**KW, "max_macro_steps": 3})  # fmt: skip
+    third = _cached(
+        {"released": ref, "opd": new},
+        cache=cache,
+        cached=["released"],
+        **{**KW, "max_macro_steps": 3},
+    )
     assert third.config["cached"] == []
 
 
 def test_a_partly_cached_baseline_runs_only_on_the_scenes_it_lacks(tmp_path):
     ref, teacher = _policy(0), _policy(3)
-    full = paired_evaluate({"teacher": teacher, "released": ref}, _env_fn, **KW)
+    full = _full({"teacher": teacher, "released": ref}, **KW)
     full_calls = ref.module.calls  # both scenes
     cache = OutcomeCache(tmp_path / "cache")
     both = {"teacher": teacher, "released": ref}
-    cached_paired_evaluate(both, _env_fn, cache=cache, cached=["teacher", "released"],
-                           **{**KW, "seeds": SEEDS[:1]})  # fmt: skip
+    _cached(both, cache=cache, cached=["teacher", "released"], **{**KW, "seeds": SEEDS[:1]})
     first_scene = ref.module.calls - full_calls
     calls = ref.module.calls
-    extended = cached_paired_evaluate(both, _env_fn, cache=OutcomeCache(tmp_path / "cache"),
-                                      cached=["teacher", "released"], **KW)  # fmt: skip
+    extended = _cached(
+        both, cache=OutcomeCache(tmp_path / "cache"), cached=["teacher", "released"], **KW
+    )
     # only the second scene ran
     assert 0 < ref.module.calls - calls == full_calls - first_scene
     calls = ref.module.calls
     assert _strip(extended) == _strip(full)
     # now the whole grid is cached: nothing runs
-    again = cached_paired_evaluate(both, _env_fn, cache=OutcomeCache(tmp_path / "cache"),
-                                   cached=["teacher", "released"], **KW)  # fmt: skip
+    again = _cached(
+        both, cache=OutcomeCache(tmp_path / "cache"), cached=["teacher", "released"], **KW
+    )
     assert ref.module.calls == calls and again.config["cached"] == ["teacher", "released"]
 
 
 def test_a_cache_from_another_env_is_refused(tmp_path):
     ref, new = _policy(0), _policy(1)
     cache = OutcomeCache(tmp_path / "cache")
-    cached_paired_evaluate({"released": ref, "opd": new}, _env_fn, cache=cache,
-                           cached=["released"], **KW)  # fmt: skip
+    _cached({"released": ref, "opd": new}, cache=cache, cached=["released"], **KW)
     [f] = list((tmp_path / "cache" / "PushCube-v1").glob("*.json"))
     data = json.loads(f.read_text())
     for v in data.values():
         v["first_obs_sha256"] = "0" * 64
     f.write_text(json.dumps(data))
     with pytest.raises(ValueError, match="another first observation"):
-        cached_paired_evaluate({"released": ref, "opd": new}, _env_fn,
-                               cache=OutcomeCache(tmp_path / "cache"), cached=["released"],
-                               **KW)  # fmt: skip
+        _cached(
+            {"released": ref, "opd": new},
+            cache=OutcomeCache(tmp_path / "cache"),
+            cached=["released"],
+            **KW,
+        )
 
 
 def test_bad_cached_names():
     with pytest.raises(KeyError, match="teacher"):
-        cached_paired_evaluate({"released": _policy(0)}, _env_fn, cache=OutcomeCache("/tmp/x"),
-                               cached=["teacher"], **KW)  # fmt: skip
+        _cached({"released": _policy(0)}, cache=OutcomeCache("/tmp/x"), cached=["teacher"], **KW)
 
 
 @pytest.mark.slow

@@ -8,7 +8,7 @@ import torch
 from tensordict.nn import TensorDictModule
 
 from torchrl_wamopd.envs import ManiSkillEnv
-from torchrl_wamopd.evaluation import PairedResult, paired_evaluate
+from torchrl_wamopd.evaluation import PairedResult, PairedSpec, paired_evaluate
 from torchrl_wamopd.evaluation.workers import EvaluationWorkerError
 
 CHUNK = 4
@@ -81,9 +81,8 @@ def _strip(units):
     ]
 
 
-def _run(policies, seeds=SEEDS, banks=BANKS, **kw):
-    return paired_evaluate(
-        policies,
+def _run(policies, seeds=SEEDS, banks=BANKS, *, out_path=None, on_step=None, **kw):
+    spec = PairedSpec(
         _env_fn,
         task="PushCube-v1",
         seeds=seeds,
@@ -92,6 +91,7 @@ def _run(policies, seeds=SEEDS, banks=BANKS, **kw):
         progress_bar=False,
         **kw,
     )
+    return paired_evaluate(policies, spec, out_path=out_path, on_step=on_step)
 
 
 @pytest.fixture(scope="module")
@@ -177,11 +177,11 @@ def test_killed_worker_is_named_and_resume_loses_nothing(serial, tmp_path):
 
 
 @pytest.mark.slow
-def test_evaluate_models_with_workers_equals_one_process(tmp_path):
+def test_wam_eval_with_workers_equals_one_process(tmp_path):
     """The ``wamopd eval --workers N`` path: WAM policies, rgb env, plan strips."""
     from torchrl_wamopd.models import FrameAutoencoder, WAMConfig
     from torchrl_wamopd.modules import WorldActionModel
-    from torchrl_wamopd.workflows import evaluate_models
+    from torchrl_wamopd.workflows import save_plan_strips, wam_spec
 
     cfg = WAMConfig(num_blocks=1, width=32, num_heads=2, history=2, chunk=4, action_dim=8,
                     latent_channels=8, latent_size=8, proprio_dim=18, patch_size=4)  # fmt: skip
@@ -189,17 +189,25 @@ def test_evaluate_models_with_workers_equals_one_process(tmp_path):
     codec = FrameAutoencoder(hidden=4).freeze()
     teacher = WorldActionModel(cfg, sampler="euler", video_steps=2, action_steps=2)
     student = WorldActionModel(cfg, sampler="consistency")
-    kw = dict(seeds=[5, 6], banks=(0, 1), max_macro_steps=2, reference="released",
-              teacher=teacher, plan_policy="released", plan_units=2, progress=False)  # fmt: skip
+    kw = dict(seeds=[5, 6], banks=(0, 1), max_macro_steps=2, progress=False)
     models = {"teacher": teacher, "released": student}
-    one = evaluate_models("PushCube-v1", models, codec, out_dir=tmp_path / "one", **kw)
-    two = evaluate_models("PushCube-v1", models, codec, out_dir=tmp_path / "two", workers=2, **kw)
+
+    def evaluate(out, workers):
+        spec = wam_spec("PushCube-v1", codec, cfg, workers=workers, **kw)
+        with torch.no_grad():
+            res = paired_evaluate(models, spec, reference="released", out_path=out / "paired.json")
+        save_plan_strips(models["released"], "released", spec, codec=codec,
+                         teacher=teacher, out_dir=out, units=2)  # fmt: skip
+        return res
+
+    one = evaluate(tmp_path / "one", 1)
+    two = evaluate(tmp_path / "two", 2)
     assert _strip(two.units) == _strip(one.units)
     for d in ("one", "two"):
         strips = sorted(p.name for p in (tmp_path / d / "plan_strips").iterdir())
         assert strips == [f"plan_strip_PushCube-v1_seed5_bank{b}.png" for b in (0, 1)]
     with pytest.raises(ValueError, match="workers"):
-        evaluate_models("PushCube-v1", models, codec, out_dir=tmp_path / "x", workers=0, **kw)
+        wam_spec("PushCube-v1", codec, cfg, workers=0, **kw)
 
 
 @pytest.mark.slow

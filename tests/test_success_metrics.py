@@ -4,7 +4,7 @@ import json
 
 import pytest
 
-from torchrl_wamopd.evaluation import PairedResult, paired_evaluate
+from torchrl_wamopd.evaluation import PairedResult, PairedSpec, paired_evaluate
 
 
 def _units():
@@ -51,10 +51,10 @@ def test_success_metrics_of_a_tiny_real_evaluation():
     def on_step(*, seed, policy, td, **_):
         flags.setdefault((seed, policy), []).append(bool(td.get(("next", "info", "success"))))
 
-    res = paired_evaluate({"teacher": rel.policy("teacher"), "released": rel.policy()},
-                          env_fn, task="PushCube-v1", seeds=[1_000_000, 1_000_001],
-                          noise_banks=[0], max_macro_steps=limit, on_step=on_step,
-                          progress_bar=False, bootstrap_resamples=1)  # fmt: skip
+    spec = PairedSpec(env_fn, task="PushCube-v1", seeds=[1_000_000, 1_000_001], noise_banks=[0],
+                      max_macro_steps=limit, progress_bar=False, bootstrap_resamples=1)  # fmt: skip
+    res = paired_evaluate({"teacher": rel.policy("teacher"), "released": rel.policy()}, spec,
+                          on_step=on_step)  # fmt: skip
     seen = set()
     for u in res.units:
         for p, o in u["outcomes"].items():

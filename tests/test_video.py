@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import torch
 
-from torchrl_wamopd.evaluation import paired_evaluate
+from torchrl_wamopd.evaluation import PairedSpec, paired_evaluate
 from torchrl_wamopd.evaluation.video import EpisodeVideoRecorder, read_mp4, write_mp4
 from torchrl_wamopd.models import FrameAutoencoder, WAMConfig
 from torchrl_wamopd.modules import WAMPolicy, WorldActionModel
@@ -56,9 +56,9 @@ def test_videos_of_a_tiny_real_evaluation(tmp_path):
         reals.setdefault(key, []).append(kw["td"].get(("next", "pixels"))[0].numpy())
 
     with torch.no_grad():
-        res = paired_evaluate(policies, env_fn, task="PushCube-v1", seeds=[7, 8], noise_banks=[0],
-                              max_macro_steps=STEPS, on_step=on_step, progress_bar=False,
-                              bootstrap_resamples=1)  # fmt: skip
+        spec = PairedSpec(env_fn, task="PushCube-v1", seeds=[7, 8], noise_banks=[0],
+                          max_macro_steps=STEPS, progress_bar=False, bootstrap_resamples=1)  # fmt: skip
+        res = paired_evaluate(policies, spec, on_step=on_step)
     paths = rec.save(tmp_path / "videos", fps=5)
     names = sorted(p.name for p in paths)
     assert names == sorted(f"PushCube-v1_seed{s}_bank0_{p}.mp4" for s in (7, 8) for p in policies)

@@ -10,17 +10,19 @@ from __future__ import annotations
 import copy
 import time
 from dataclasses import replace
+from functools import partial
 from pathlib import Path
 
 import torch
 
 from torchrl_wamopd.evaluation import (
-    PairedResult,
+    PairedSpec,
     PlanStripRecorder,
-    evaluate_and_report,
     paired_evaluate,
+    write_report,
 )
-from torchrl_wamopd.models import FrameAutoencoder
+from torchrl_wamopd.evaluation.cache import OutcomeCache
+from torchrl_wamopd.models import FrameAutoencoder, WAMConfig
 from torchrl_wamopd.modules import (
     LockedNoiseBank,
     WAMPolicy,
@@ -32,17 +34,21 @@ from torchrl_wamopd.modules import (
 from torchrl_wamopd.releases import Release, release_horizon
 from torchrl_wamopd.trainers import DEFAULT_RECIPE, DemoContextSource, OPDConfig, OPDTrainer
 from torchrl_wamopd.transforms import TeacherLabeler, make_wam_env
+from torchrl_wamopd.utils.checks import check_int
 from torchrl_wamopd.utils.io import atomic_write_json
 
 __all__ = [
+    "CACHED_POLICIES",
     "EVAL_SEED_BASE",
-    "evaluate_models",
+    "cached_policies",
     "gap_recovery",
     "load_adapted",
     "opd_from_release",
     "opd_trajectories",
     "quickstart",
     "release_horizon",
+    "save_plan_strips",
+    "wam_spec",
 ]
 
 EVAL_SEED_BASE = 1_000_000
@@ -131,143 +137,131 @@ def gap_recovery(teacher: float, student: float, opd: float) -> float | None:
     return None if gap <= 0 else round((opd - student) / gap, 6)
 
 
-def evaluate_models(
+#: The policies of ``wamopd eval`` whose outcomes an outcome cache keeps: they do not
+#: change between evaluations of adapted students.
+CACHED_POLICIES = ("teacher", "released")
+
+
+def cached_policies(policies, spec: PairedSpec) -> tuple[str, ...]:
+    """The :data:`CACHED_POLICIES` among ``policies`` when ``spec`` has a cache, else none.
+
+    Examples:
+        >>> spec = PairedSpec(lambda: None, task="T", seeds=[0], noise_banks=[0])
+        >>> cached_policies({"teacher": 0, "opd": 1}, spec)
+        ()
+    """
+    return () if spec.cache is None else tuple(n for n in CACHED_POLICIES if n in policies)
+
+
+def wam_spec(
     task: str,
-    models: dict[str, WorldActionModel | WAMPolicy],
     codec: FrameAutoencoder,
+    config: WAMConfig,
     *,
     seeds,
     banks=(0, 1),
-    out_dir: str | Path,
     max_macro_steps: int = 20,
-    reference: str | None = None,
-    teacher: WorldActionModel | None = None,
-    plan_policy: str | None = None,
-    plan_units: int = 2,
-    progress: bool = True,
     workers: int = 1,
     cache_dir: str | Path | None = None,
-) -> PairedResult:
-    """Exact-paired evaluation of several WAMs; writes ``paired.{json,md,png}`` and plan strips.
+    progress: bool = True,
+) -> PairedSpec:
+    """The :class:`~torchrl_wamopd.evaluation.PairedSpec` of World Action Models in ``make_wam_env``.
 
-    ``cache_dir``: reuse the per-unit outcomes of ``"teacher"`` and ``"released"`` from
-    earlier evaluations on this machine (:class:`~torchrl_wamopd.evaluation.cache.
-    OutcomeCache`, keyed by their weights, the codec's weights, the unit and the
-    episode cap); only the other models run where the cache has them.
+    The env of ``wamopd eval``: ``make_wam_env(task, codec=codec, config=config,
+    max_macro_steps=max_macro_steps)``, locked noise banks ``banks``.
 
-    ``plan_policy`` names the model whose decoded plans are drawn next to the
-    ``teacher``'s plan for the same history and the real next frame.
+    Args:
+        task: the ManiSkill task.
+        codec: the release's frame codec.
+        config: the models' :class:`~torchrl_wamopd.models.WAMConfig`.
 
-    A ``models`` entry may also be a :class:`~torchrl_wamopd.modules.WAMPolicy` (e.g.
-    one with a ``noise_scale``), used as given; a model is wrapped in a default one.
+    Keyword Args:
+        seeds: scene seeds.
+        banks: noise bank ids.
+        max_macro_steps: the episode length in macro-steps.
+        workers: ``> 1`` shards the units over that many worker processes
+            (``backend="process"``; the per-unit outcomes are those of one process).
+        cache_dir: an :class:`~torchrl_wamopd.evaluation.cache.OutcomeCache` folder
+            (keyed by the codec's weights) for the outcomes of unchanging policies
+            (pass ``cached=cached_policies(policies, spec)`` to :func:`paired_evaluate`).
+        progress: show a progress bar.
 
-    ``workers > 1`` shards the units over that many worker processes
-    (``paired_evaluate(backend="process")``; the per-unit outcomes are those of one
-    process). The plan strips then come from a short serial roll-out of
-    ``plan_policy`` alone on the first units, which is the same roll-out as in the
-    paired run (a unit's outcome depends only on the unit).
+    Examples:
+        >>> from torchrl_wamopd.models import WAMConfig
+        >>> spec = wam_spec("PushCube-v1", FrameAutoencoder(hidden=4), WAMConfig(),
+        ...                 seeds=[1000000, 1000001], workers=2)
+        >>> spec.backend, spec.num_workers, spec.noise_banks, spec.max_macro_steps
+        ('process', 2, (0, 1), 20)
+        >>> wam_spec("PushCube-v1", None, WAMConfig(), seeds=[0], workers=0)
+        Traceback (most recent call last):
+        ...
+        ValueError: workers must be >= 1, got 0
     """
-    if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
-        raise ValueError(f"workers must be an int >= 1, got {workers!r}")
-    policies = {n: m if isinstance(m, WAMPolicy) else WAMPolicy(m) for n, m in models.items()}
-    cfg = next(iter(policies.values())).model.config
-
-    def env_fn():
-        return make_wam_env(task, codec=codec, config=cfg, max_macro_steps=max_macro_steps)
-
-    recorder = None
-    if plan_policy is not None:
-        labeler = (
-            TeacherLabeler(teacher, noise_bank=LockedNoiseBank(task, "plan-strip"))
-            if teacher
-            else None
-        )
-
-        def teacher_plan(td):
-            ctx = td.select(*teacher.in_keys).clone()
-            return labeler.label(ctx).get(("teacher", "video_plan"))
-
-        def decode(z):
-            return codec.decode(z.reshape(-1, *codec.config.latent_shape))
-
-        recorder = PlanStripRecorder(
-            plan_policy,
-            decode=decode,
-            teacher_plan=teacher_plan if teacher is not None else None,
-            max_units=plan_units,
-        )
-    parallel = {"backend": "process", "num_workers": workers} if workers > 1 else {}
-    with torch.no_grad():
-        if cache_dir is not None:
-            return _evaluate_cached(task, policies, env_fn, codec, seeds=seeds, banks=banks,
-                                    out_dir=out_dir, max_macro_steps=max_macro_steps,
-                                    reference=reference, recorder=recorder,
-                                    plan_policy=plan_policy, plan_units=plan_units,
-                                    progress=progress, cache_dir=cache_dir, **parallel)  # fmt: skip
-        result = evaluate_and_report(
-            policies,
-            env_fn,
-            seeds=list(seeds),
-            noise_banks=list(banks),
-            out_dir=out_dir,
-            plan_recorder=None if parallel else recorder,
-            max_macro_steps=max_macro_steps,
-            task=task,
-            reference=reference,
-            progress_bar=progress,
-            **parallel,
-        )
-        if parallel and recorder is not None:
-            _plan_strips(recorder, policies[plan_policy], plan_policy, env_fn, seeds, banks,
-                         plan_units, max_macro_steps, task, out_dir)  # fmt: skip
-    return result
-
-
-def _plan_strips(recorder, policy, name, env_fn, seeds, banks, plan_units, max_macro_steps,
-                 task, out_dir) -> None:  # fmt: skip
-    """Plan strips from a short serial roll-out of one policy on the first units."""
-    banks = list(banks)
-    n_seeds = max(1, -(-int(plan_units) // len(banks)))  # ceil: enough for plan_units
-    paired_evaluate(
-        {name: policy},
-        env_fn,
-        seeds=list(seeds)[:n_seeds],
-        noise_banks=banks,
-        on_step=recorder,
-        max_macro_steps=max_macro_steps,
-        task=task,
-        progress_bar=False,
-        bootstrap_resamples=1,
+    workers = check_int(workers, "workers", low=1)
+    cache = None if cache_dir is None else OutcomeCache.for_codec(cache_dir, codec)
+    env_fn = partial(
+        make_wam_env, task, codec=codec, config=config, max_macro_steps=max_macro_steps
     )
-    recorder.save(Path(out_dir) / "plan_strips")
-
-
-def _evaluate_cached(task, policies, env_fn, codec, *, seeds, banks, out_dir, max_macro_steps,
-                     reference, recorder, plan_policy, plan_units, progress, cache_dir,
-                     **parallel) -> PairedResult:  # fmt: skip
-    from torchrl_wamopd.evaluation import write_report
-    from torchrl_wamopd.evaluation.cache import OutcomeCache, cached_paired_evaluate
-
-    cache = OutcomeCache.for_codec(cache_dir, codec)
-    result = cached_paired_evaluate(
-        policies,
+    return PairedSpec(
         env_fn,
-        cache=cache,
-        cached=[n for n in ("teacher", "released") if n in policies],
-        task=task,
         seeds=list(seeds),
         noise_banks=list(banks),
+        task=task,
         max_macro_steps=max_macro_steps,
-        reference=reference,
+        backend="process" if workers > 1 else "serial",
+        num_workers=workers,
+        cache=cache,
         progress_bar=progress,
-        run_path=Path(out_dir) / "paired_run.json",
-        **parallel,
     )
-    write_report(result, out_dir)
-    if recorder is not None:
-        _plan_strips(recorder, policies[plan_policy], plan_policy, env_fn, seeds, banks,
-                     plan_units, max_macro_steps, task, out_dir)  # fmt: skip
-    return result
+
+
+def save_plan_strips(
+    policy: WAMPolicy | WorldActionModel,
+    name: str,
+    spec: PairedSpec,
+    *,
+    codec: FrameAutoencoder,
+    out_dir: str | Path,
+    teacher: WorldActionModel | None = None,
+    units: int = 2,
+) -> list[Path]:
+    """Plan strips of ``policy`` on the first ``units`` units of ``spec``, in ``out_dir/plan_strips``.
+
+    A short serial roll-out of ``policy`` alone, which is its roll-out in the paired
+    evaluation of ``spec`` (a unit's outcome depends only on the unit). Each strip shows
+    the decoded plan next to the ``teacher``'s plan for the same history (when given)
+    and the real next frame.
+
+    Returns:
+        The strip images, ``plan_strip_{task}_seed{seed}_bank{bank}.png``.
+    """
+    labeler = (
+        TeacherLabeler(teacher, noise_bank=LockedNoiseBank(spec.task, "plan-strip"))
+        if teacher is not None
+        else None
+    )
+
+    def teacher_plan(td):
+        ctx = td.select(*teacher.in_keys).clone()
+        return labeler.label(ctx).get(("teacher", "video_plan"))
+
+    def decode(z):
+        return codec.decode(z.reshape(-1, *codec.config.latent_shape))
+
+    recorder = PlanStripRecorder(
+        name,
+        decode=decode,
+        teacher_plan=teacher_plan if teacher is not None else None,
+        max_units=units,
+    )
+    n_seeds = max(1, -(-int(units) // len(spec.noise_banks)))  # ceil: enough for units
+    scale = {k: v for k, v in (spec.noise_scales or {}).items() if k == name}
+    short = replace(spec, seeds=spec.seeds[:n_seeds], backend="serial", num_workers=1,
+                    noise_scales=scale or None, cache=None, progress_bar=False,
+                    bootstrap_resamples=1)  # fmt: skip
+    with torch.no_grad():
+        paired_evaluate({name: policy}, short, on_step=recorder)
+    return recorder.save(Path(out_dir) / "plan_strips")
 
 
 def opd_trajectories(horizon: int, *, contexts: int | None = None) -> dict:
@@ -333,7 +327,7 @@ def quickstart(
     for a given ``contexts``).
 
     ``workers > 1`` runs the paired evaluation in that many worker processes (see
-    :func:`evaluate_models`).
+    :func:`wam_spec`).
 
     Returns a summary with per-policy success, paired statistics and gap recovery.
     """
@@ -364,20 +358,15 @@ def quickstart(
         models[name] = WAMPolicy(adapted, noise_scale=scale)
         opd_summaries[name] = summary
     seeds = list(range(EVAL_SEED_BASE, EVAL_SEED_BASE + num_seeds))
-    result = evaluate_models(
-        task,
-        models,
-        codec,
-        seeds=seeds,
-        banks=banks,
-        out_dir=out / "report",
-        max_macro_steps=max_macro_steps,
-        reference="released",
-        teacher=teacher,
-        plan_policy="opd" if "opd" in models else next(iter(models)),
-        progress=progress,
-        workers=workers,
-    )
+    spec = wam_spec(task, codec, models["teacher"].model.config, seeds=seeds, banks=banks,
+                    max_macro_steps=max_macro_steps, workers=workers, progress=progress)  # fmt: skip
+    with torch.no_grad():
+        result = paired_evaluate(models, spec, reference="released",
+                                 out_path=out / "report" / "paired.json")  # fmt: skip
+    write_report(result, out / "report")
+    plan_policy = "opd" if "opd" in models else next(iter(models))
+    save_plan_strips(models[plan_policy], plan_policy, spec, codec=codec, teacher=teacher,
+                     out_dir=out / "report")  # fmt: skip
     rates = {name: result.success_rate(name) for name in models}
     summary = {
         "task": task,

@@ -25,7 +25,7 @@ from pathlib import Path
 
 import torch
 
-from torchrl_wamopd.evaluation import paired_evaluate
+from torchrl_wamopd.evaluation import PairedSpec, paired_evaluate
 from torchrl_wamopd.evaluation.runner import policy_fingerprint
 from torchrl_wamopd.models import FrameAutoencoder
 from torchrl_wamopd.modules import WAMPolicy, WorldActionModel
@@ -82,9 +82,9 @@ def main(argv=None) -> dict:
                                  env_key=policy_fingerprint(codec), **S2)  # fmt: skip
     temps = deployment_temperatures(counts)
     policies = {n: WAMPolicy(m, noise_scale=temps[n]) for n, m in models.items()}
-    r3 = paired_evaluate(policies, env_fn, seeds=S3["seeds"], noise_banks=S3["banks"],
-                         max_macro_steps=cfg.max_macro_steps, task=cfg.task,
-                         out_path=folder / "work" / "study_s3.json")  # fmt: skip
+    spec = PairedSpec(env_fn, seeds=S3["seeds"], noise_banks=S3["banks"],
+                      max_macro_steps=cfg.max_macro_steps, task=cfg.task)  # fmt: skip
+    r3 = paired_evaluate(policies, spec, out_path=folder / "work" / "study_s3.json")
     units = len(S3["seeds"]) * len(S3["banks"])
     s3 = {n: r3.success_rate(n) for n in models}
     gaps = {b: round(100 * (s3["teacher"] - s3[f"student_{b}"]), 2) for b in args.budgets}

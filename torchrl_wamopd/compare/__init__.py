@@ -32,7 +32,7 @@ without intermediate evaluation, so their count is their training frames.
 **Evaluation**: every checkpoint is evaluated by
 :func:`~torchrl_wamopd.evaluation.paired_evaluate` on the held-out scene seeds
 ``EVAL_SEED_BASE + first_seed + i`` x the locked noise banks, exactly as
-:func:`~torchrl_wamopd.workflows.evaluate_models` does (WAM env of
+``wamopd eval`` does (:func:`~torchrl_wamopd.workflows.wam_spec`: WAM env of
 ``max_macro_steps`` macro-steps, ``LockedNoiseBank(task, bank)``). Each point is
 its own evaluation call (resumable unit by unit); the WAM points must reproduce
 the released student's first observation on every unit (checked). PPO from

@@ -133,8 +133,8 @@ class _Comparison:
         ``cached``: a deterministic reference, read from (and added to) ``cache_dir``'s
         :class:`~torchrl_wamopd.evaluation.cache.OutcomeCache` where one is configured.
         """
-        from torchrl_wamopd.evaluation import paired_evaluate
-        from torchrl_wamopd.evaluation.cache import OutcomeCache, cached_paired_evaluate
+        from torchrl_wamopd.evaluation import PairedSpec, paired_evaluate
+        from torchrl_wamopd.evaluation.cache import OutcomeCache
 
         c = self.config
         t0 = time.time()
@@ -153,11 +153,11 @@ class _Comparison:
         with torch.no_grad():
             if cached and c.cache_dir is not None:
                 cache = OutcomeCache.for_codec(c.cache_dir, self.codec)
-                result = cached_paired_evaluate(
-                    {key: policy}, env_fn, cache=cache, cached=[key], run_path=run_path, **settings
-                )
+                spec = PairedSpec(env_fn, cache=cache, **settings)
+                result = paired_evaluate({key: policy}, spec, out_path=run_path, cached=[key])
             else:
-                result = paired_evaluate({key: policy}, env_fn, out_path=run_path, **settings)
+                spec = PairedSpec(env_fn, **settings)
+                result = paired_evaluate({key: policy}, spec, out_path=run_path)
         units = [
             {
                 "seed": u["seed"],

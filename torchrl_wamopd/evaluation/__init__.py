@@ -12,13 +12,14 @@ from torchrl_wamopd.evaluation.plan_quality import PlanRecorder, plan_quality, p
 from torchrl_wamopd.evaluation.plan_strips import PlanStripRecorder, to_uint8_frames
 from torchrl_wamopd.evaluation.plots import plot_plan_strip, plot_success_bars
 from torchrl_wamopd.evaluation.reliance import ABLATIONS, input_reliance
-from torchrl_wamopd.evaluation.report import evaluate_and_report, write_report
+from torchrl_wamopd.evaluation.report import write_report
 from torchrl_wamopd.evaluation.selection import (
     Candidate,
     SelectionRule,
     choose_noise_scale,
     select_checkpoint,
 )
+from torchrl_wamopd.evaluation.spec import PairedSpec
 from torchrl_wamopd.evaluation.statistics import (
     binomial_cdf,
     binomial_two_sided_p,
@@ -33,6 +34,7 @@ __all__ = [
     "Candidate",
     "OnPolicyDisagreement",
     "PairedResult",
+    "PairedSpec",
     "PlanRecorder",
     "PlanStripRecorder",
     "SelectionRule",
@@ -41,7 +43,6 @@ __all__ = [
     "choose_noise_scale",
     "clopper_pearson",
     "discordant_counts",
-    "evaluate_and_report",
     "input_reliance",
     "mcnemar_exact",
     "on_policy_disagreement",

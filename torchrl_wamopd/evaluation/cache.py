@@ -4,9 +4,9 @@ A unit's outcome depends only on the policy's weights, the unit (task, scene see
 noise bank) and the evaluation settings (episode cap, noise role, fresh scene, thread
 count) on one machine: the teacher and the released student of a task give the same
 160 outcomes in every comparison of OPD variants. :class:`OutcomeCache` stores them
-per ``(task, policy fingerprint)``; :func:`cached_paired_evaluate` runs only the
-policies (and units) it lacks and merges the rest into one
-:class:`~torchrl_wamopd.evaluation.result.PairedResult`.
+per ``(task, policy fingerprint)``; :func:`~torchrl_wamopd.evaluation.paired_evaluate`
+with ``PairedSpec(cache=...)`` runs only the policies (and units) it lacks and merges
+the rest into one :class:`~torchrl_wamopd.evaluation.result.PairedResult`.
 
 A cached outcome is used only where its key matches exactly, and, whenever another
 policy runs on the same unit, only if its first-observation hash equals that run's:
@@ -17,18 +17,20 @@ unit. Float kernels differ between machines, so keep one cache per machine.
 from __future__ import annotations
 
 import json
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Mapping, Sequence
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
-from torchrl_wamopd.evaluation.paired import paired_evaluate
+from torchrl_wamopd.evaluation.paired import _evaluate
 from torchrl_wamopd.evaluation.result import PairedResult
 from torchrl_wamopd.evaluation.runner import policy_fingerprint
+from torchrl_wamopd.evaluation.spec import PairedSpec
 from torchrl_wamopd.utils.io import atomic_write_json, read_json
 
-__all__ = ["OutcomeCache", "cached_paired_evaluate"]
+__all__ = ["OutcomeCache"]
 
-#: ``paired_evaluate`` settings a unit's outcome depends on (with their defaults).
+#: ``PairedSpec`` fields a unit's outcome depends on (with their defaults).
 _SETTINGS = {"max_macro_steps": None, "noise_role": None, "fresh_scene": True, "num_threads": 1}
 
 
@@ -135,61 +137,26 @@ class OutcomeCache:
         return sum(len(v) for v in per.values())
 
 
-def cached_paired_evaluate(
+def _with_cache(
     policies: Mapping[str, Any],
-    env_fn: Callable[[], Any],
+    spec: PairedSpec,
     *,
-    cache: OutcomeCache,
     cached: Sequence[str],
-    task: str,
-    seeds: Sequence[int],
-    noise_banks: Sequence[Any],
-    reference: str | None = None,
-    run_path: str | Path | None = None,
-    **kwargs,
+    reference: str | None,
+    run_path: str | Path | None,
 ) -> PairedResult:
-    """:func:`paired_evaluate` that reuses the cached outcomes of the ``cached`` policies.
+    """The outcome-cache path of :func:`~torchrl_wamopd.evaluation.paired_evaluate`.
 
-    Policies named in ``cached`` run only where the cache lacks one of their units, and
-    their outcomes are stored afterwards; every other policy always runs. Where only
-    partly cached policies run (a cached baseline extended to more units), they run on
-    just the scenes with a missing unit; where another policy runs too, they run
-    beside it on every unit. The merged result
-    lists all policies in the given order, with their fingerprints, and
-    ``config["cached"]`` names the policies whose outcomes came from the cache.
-
-    Args:
-        policies: ``name -> policy`` as for :func:`paired_evaluate`.
-        env_fn: one env factory (a single task).
-
-    Keyword Args:
-        cache: the :class:`OutcomeCache`.
-        cached: names of deterministic policies worth caching (e.g. the teacher and
-            the released student).
-        task: the task name (the cache is per task).
-        seeds, noise_banks, reference: as for :func:`paired_evaluate`.
-        run_path: the ``out_path`` of the policies that run (resumable: a rerun after
-            an interruption evaluates only their unfinished units).
-        **kwargs: the other :func:`paired_evaluate` arguments (``max_macro_steps``,
-            ``backend``, ``num_workers``, ...; not ``out_path`` or ``policy_ids``).
-
-    Returns:
-        The merged :class:`PairedResult`.
+    ``spec.cache`` gives the outcomes of the ``cached`` policies where it has them; the
+    policies that run do so under ``spec`` (restricted to the scenes they lack when only
+    cached policies run), resumably into ``run_path``.
 
     Raises:
         KeyError: a ``cached`` name is not a policy.
         ValueError: a cached outcome's first observation differs from the one the
             running policies saw on that unit.
-
-    Examples:
-        >>> res = cached_paired_evaluate({"teacher": t, "released": s, "opd": o}, env_fn,
-        ...     cache=OutcomeCache("outputs/cache"), cached=["teacher", "released"],
-        ...     task="PullCube-v1", seeds=range(1000000, 1000080),
-        ...     noise_banks=[0, 1])  # doctest: +SKIP
     """
-    for bad in ("out_path", "policy_ids", "on_step"):
-        if bad in kwargs:
-            raise ValueError(f"cached_paired_evaluate does not take {bad}=")
+    cache, task = spec.cache, spec.task
     names = list(policies)
     missing = [c for c in cached if c not in policies]
     if missing:
@@ -197,9 +164,8 @@ def cached_paired_evaluate(
     reference = names[0] if reference is None else reference
     if reference not in policies:
         raise KeyError(f"reference {reference!r} is not among the policies {names}")
-    seeds = [int(s) for s in seeds]
-    banks = list(noise_banks)
-    settings = {k: kwargs.get(k, v) for k, v in _SETTINGS.items()}
+    seeds, banks = list(spec.seeds), list(spec.noise_banks)
+    settings = {k: getattr(spec, k) for k in _SETTINGS}
     prints = {n: policy_fingerprint(p) for n, p in policies.items()}
     keys = {(s, str(b)): cache.unit_key(s, b, settings) for s in seeds for b in banks}
     hits = {
@@ -219,15 +185,13 @@ def cached_paired_evaluate(
         run_seeds = [s for s in seeds if s in lacking]
     config: dict[str, Any] = {}
     if to_run:
-        run = paired_evaluate(
+        run = _evaluate(
             {n: policies[n] for n in to_run},
-            env_fn,
-            task=task,
-            seeds=run_seeds,
-            noise_banks=banks,
+            replace(spec, seeds=run_seeds, cache=None),
             reference=reference if reference in to_run else to_run[0],
             out_path=run_path,
-            **kwargs,
+            on_step=None,
+            policy_ids=None,
         )
         config = dict(run.config)
         ran = {(int(u["seed"]), str(u["bank"])) for u in run.units}

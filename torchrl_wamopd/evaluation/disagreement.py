@@ -274,7 +274,7 @@ def on_policy_disagreement(
         ...                            banks=[0, 1], num_teacher_draws=4)  # doctest: +SKIP
         >>> d.action, d.plan, d.num_contexts  # doctest: +SKIP
     """
-    from torchrl_wamopd.evaluation.paired import paired_evaluate
+    from torchrl_wamopd.evaluation.paired import PairedSpec, paired_evaluate
 
     s_model = _model(student, "student")
     t_model = _model(teacher, "teacher")
@@ -299,18 +299,17 @@ def on_policy_disagreement(
         captured.append(td.select(*keep, strict=True).clone().reshape(-1))
         ids.append((int(seed), bank, int(macro_step)))
 
-    result = paired_evaluate(
-        {"student": WAMPolicy(s_model)},
+    spec = PairedSpec(
         env_fn,
         seeds=seeds,
         noise_banks=list(banks),
         max_macro_steps=max_macro_steps,
         task=task,
-        on_step=on_step,
         progress_bar=progress_bar,
         close_envs=close_envs,
         bootstrap_resamples=1,
     )
+    result = paired_evaluate({"student": WAMPolicy(s_model)}, spec, on_step=on_step)
     if not captured:
         raise ValueError("the student visited no context (no macro-step was run)")
     contexts = torch.cat(captured)

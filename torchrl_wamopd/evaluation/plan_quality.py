@@ -192,19 +192,20 @@ def plan_quality(
         "reencode_real"}``; MSEs in the codec's normalised latent space. Every plan
         frame is compared with the latent at the end of the chunk.
     """
-    from torchrl_wamopd.evaluation import paired_evaluate
+    from torchrl_wamopd.evaluation import PairedSpec, paired_evaluate
     from torchrl_wamopd.modules import WAMPolicy
 
     rec = PlanRecorder("model", context_keys=model.in_keys if reliance else None)
-    paired_evaluate(
-        {"model": policy if policy is not None else WAMPolicy(model)},
+    spec = PairedSpec(
         env_fn,
         seeds=list(seeds),
         noise_banks=list(banks),
         max_macro_steps=max_macro_steps,
         task=task,
-        on_step=rec,
         progress_bar=progress,
+    )
+    paired_evaluate(
+        {"model": policy if policy is not None else WAMPolicy(model)}, spec, on_step=rec
     )
     out = recorded_diagnostics(model, rec, codec)
     out["units"] = len(list(seeds)) * len(list(banks))

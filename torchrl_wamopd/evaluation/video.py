@@ -184,39 +184,36 @@ class EpisodeVideoRecorder:
 
 def record_videos(
     policies: Mapping[str, Any],
-    env_fn: Callable[[], Any],
+    spec: Any,
     *,
-    seeds: Sequence[int],
-    noise_banks: Sequence[Any],
     num_units: int,
     out_dir: str | Path,
     decode: Callable[[torch.Tensor], Any] | None = None,
     fps: int = 5,
     logger: Any = None,
-    **paired_kwargs: Any,
 ) -> list[Path]:
     """Record every policy on the first ``num_units`` units (plan order) and write the videos.
 
     Runs :func:`~torchrl_wamopd.evaluation.paired_evaluate` serially on the first units
-    of ``seeds x noise_banks`` with an :class:`EpisodeVideoRecorder`; other keyword
-    arguments (``task``, ``max_macro_steps``, ``noise_role``, ...) go to it and must be
-    those of the evaluation the videos illustrate.
+    of ``spec.seeds x spec.noise_banks`` with an :class:`EpisodeVideoRecorder`. ``spec``
+    is the :class:`~torchrl_wamopd.evaluation.PairedSpec` of the evaluation the videos
+    illustrate (its task, episode cap, noise role, ...); its backend, cache and progress
+    bar are not used.
 
     Returns:
         The mp4 paths, ``{task}_seed{seed}_bank{bank}_{policy}.mp4`` in ``out_dir``.
 
     Examples:
-        >>> paths = record_videos({"released": pi}, env_fn, seeds=seeds, noise_banks=[0, 1],
-        ...                       num_units=2, out_dir="videos", decode=codec.decode)  # doctest: +SKIP
+        >>> paths = record_videos({"released": pi}, spec, num_units=2, out_dir="videos",
+        ...                       decode=codec.decode)  # doctest: +SKIP
     """
+    from dataclasses import replace
+
     from torchrl_wamopd.evaluation.paired import paired_evaluate
 
     if isinstance(num_units, bool) or not isinstance(num_units, int) or num_units < 1:
         raise ValueError(f"record_videos num_units must be an int >= 1, got {num_units!r}")
-    for key in ("on_step", "out_path", "backend", "num_workers"):
-        if key in paired_kwargs:
-            raise TypeError(f"record_videos runs its own serial evaluation; do not pass {key}=")
-    seeds, banks = [int(s) for s in seeds], list(noise_banks)
+    seeds, banks = list(spec.seeds), list(spec.noise_banks)
     # the first units of the plan (seed-major): fewer banks than one seed has, or
     # enough whole seeds
     if num_units < len(banks):
@@ -224,16 +221,9 @@ def record_videos(
     else:
         seeds = seeds[: -(-num_units // len(banks))]
     recorder = EpisodeVideoRecorder(decode, max_units=num_units)
-    paired_kwargs.setdefault("progress_bar", False)
-    paired_kwargs.setdefault("bootstrap_resamples", 1)
-    paired_evaluate(
-        policies,
-        env_fn,
-        seeds=seeds,
-        noise_banks=banks,
-        on_step=recorder,
-        **paired_kwargs,
-    )
+    serial = replace(spec, seeds=seeds, noise_banks=banks, backend="serial", num_workers=1,
+                     cache=None, progress_bar=False, bootstrap_resamples=1)  # fmt: skip
+    paired_evaluate(policies, serial, on_step=recorder)
     return recorder.save(out_dir, fps=fps, logger=logger)
 
 
@@ -251,9 +241,10 @@ def record_model_videos(
 ) -> list[Path]:
     """:func:`record_videos` for World Action Models in ``make_wam_env`` (``wamopd eval --video``).
 
-    Each model runs as ``WAMPolicy(model)`` in the env ``evaluate_models`` builds, and its
+    Each model runs as ``WAMPolicy(model)`` in the env ``wamopd eval`` builds, and its
     plans are decoded with ``codec``: the videos are those episodes of the evaluation.
     """
+    from torchrl_wamopd.evaluation.spec import PairedSpec
     from torchrl_wamopd.modules import WAMPolicy
     from torchrl_wamopd.transforms import make_wam_env
 
@@ -266,15 +257,14 @@ def record_model_videos(
         return codec.decode(z.reshape(-1, *codec.config.latent_shape))
 
     with torch.no_grad():
+        spec = PairedSpec(
+            env_fn, seeds=seeds, noise_banks=banks, task=task, max_macro_steps=max_macro_steps
+        )
         return record_videos(
             {name: WAMPolicy(m) for name, m in models.items()},
-            env_fn,
-            seeds=seeds,
-            noise_banks=banks,
+            spec,
             num_units=num_units,
             out_dir=out_dir,
             decode=decode,
             fps=fps,
-            task=task,
-            max_macro_steps=max_macro_steps,
         )

@@ -161,31 +161,16 @@ def paired_screening(
     weights and temperature, the unit, and ``env_key``): a model already screened there,
     under any name, does not run again.
     """
-    from torchrl_wamopd.evaluation import paired_evaluate
+    from torchrl_wamopd.evaluation import PairedSpec, paired_evaluate
+    from torchrl_wamopd.evaluation.cache import OutcomeCache
 
-    if cache_dir is not None:
-        from torchrl_wamopd.evaluation.cache import OutcomeCache, cached_paired_evaluate
-
-        if on_step is not None:
-            raise ValueError(
-                "paired_screening: on_step needs cache_dir=None (cached units do not run)"
-            )
-        return cached_paired_evaluate(
-            dict(policies), env_fn, cache=OutcomeCache(cache_dir, env_key=env_key),
-            cached=list(policies), task=task, seeds=list(seeds), noise_banks=list(banks),
-            run_path=out_path, max_macro_steps=max_macro_steps, progress_bar=progress,
-        )  # fmt: skip
-    return paired_evaluate(
-        dict(policies),
-        env_fn,
-        seeds=list(seeds),
-        noise_banks=list(banks),
-        max_macro_steps=max_macro_steps,
-        task=task,
-        out_path=out_path,
-        progress_bar=progress,
-        on_step=on_step,
-    )
+    if cache_dir is not None and on_step is not None:
+        raise ValueError("paired_screening: on_step needs cache_dir=None (cached units do not run)")
+    cache = None if cache_dir is None else OutcomeCache(cache_dir, env_key=env_key)
+    spec = PairedSpec(env_fn, seeds=list(seeds), noise_banks=list(banks), task=task,
+                      max_macro_steps=max_macro_steps, progress_bar=progress, cache=cache)  # fmt: skip
+    cached = list(policies) if cache is not None else ()
+    return paired_evaluate(dict(policies), spec, out_path=out_path, cached=cached, on_step=on_step)
 
 
 def screen_temperatures(

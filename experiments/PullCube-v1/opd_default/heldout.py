@@ -16,9 +16,10 @@ from pathlib import Path
 
 import torch
 
+from torchrl_wamopd.evaluation import paired_evaluate, write_report
 from torchrl_wamopd.releases import Release
 from torchrl_wamopd.utils.checks import HELD_OUT_SEEDS, SCREENING_SEEDS
-from torchrl_wamopd.workflows import evaluate_models, load_adapted
+from torchrl_wamopd.workflows import cached_policies, load_adapted, save_plan_strips, wam_spec
 
 
 def main() -> None:
@@ -69,20 +70,17 @@ def main() -> None:
             )
     split = SCREENING_SEEDS if a.split == "screening" else HELD_OUT_SEEDS
     first = split.start + a.first_seed
-    evaluate_models(
-        a.task,
-        models,
-        rel.codec,
-        seeds=range(first, first + a.seeds),
-        banks=(0, 1),
-        out_dir=a.out,
-        max_macro_steps=rel.horizon,
-        reference="released",
-        teacher=rel.teacher,
-        plan_policy=next((m for m in models if m not in ("teacher", "released")), "released"),
-        workers=a.workers,
-        cache_dir=a.cache,
-    )
+    spec = wam_spec(a.task, rel.codec, rel.student.config, seeds=range(first, first + a.seeds),
+                    banks=(0, 1), max_macro_steps=rel.horizon, workers=a.workers,
+                    cache_dir=a.cache)  # fmt: skip
+    out = Path(a.out)
+    run_file = out / ("paired.json" if spec.cache is None else "paired_run.json")
+    with torch.no_grad():
+        result = paired_evaluate(models, spec, reference="released", out_path=run_file,
+                                 cached=cached_policies(models, spec))  # fmt: skip
+    write_report(result, out)
+    plan = next((m for m in models if m not in ("teacher", "released")), "released")
+    save_plan_strips(models[plan], plan, spec, codec=rel.codec, teacher=rel.teacher, out_dir=out)
 
 
 if __name__ == "__main__":

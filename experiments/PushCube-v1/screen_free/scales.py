@@ -19,10 +19,11 @@ from pathlib import Path
 
 import torch
 
+from torchrl_wamopd.evaluation import paired_evaluate, write_report
 from torchrl_wamopd.modules import WAMPolicy
 from torchrl_wamopd.releases import Release
 from torchrl_wamopd.utils.checks import HELD_OUT_SEEDS, SCREENING_SEEDS
-from torchrl_wamopd.workflows import evaluate_models, load_adapted
+from torchrl_wamopd.workflows import cached_policies, load_adapted, wam_spec
 
 TASK = "PushCube-v1"
 
@@ -52,18 +53,14 @@ def main() -> None:
         for scale in a.scales:
             models[f"{name}@{scale:g}"] = WAMPolicy(student, noise_scale=scale)
     split = SCREENING_SEEDS.start + 100 if a.split == "screening" else HELD_OUT_SEEDS.start
-    evaluate_models(
-        a.task,
-        models,
-        rel.codec,
-        seeds=range(split, split + 80),
-        banks=(0, 1),
-        out_dir=a.out,
-        max_macro_steps=rel.horizon,
-        reference="released" if a.split == "heldout" else next(iter(models)),
-        workers=a.workers,
-        cache_dir=a.cache,
-    )
+    spec = wam_spec(a.task, rel.codec, rel.student.config, seeds=range(split, split + 80), banks=(0, 1),
+                    max_macro_steps=rel.horizon, workers=a.workers, cache_dir=a.cache)  # fmt: skip
+    out = Path(a.out)
+    run_file = out / ("paired.json" if spec.cache is None else "paired_run.json")
+    with torch.no_grad():
+        result = paired_evaluate(models, spec, reference="released" if a.split == "heldout" else next(iter(models)), out_path=run_file,
+                                 cached=cached_policies(models, spec))  # fmt: skip
+    write_report(result, out)
 
 
 if __name__ == "__main__":

@@ -16,10 +16,11 @@ from pathlib import Path
 
 import torch
 
+from torchrl_wamopd.evaluation import paired_evaluate, write_report
 from torchrl_wamopd.modules import WAMPolicy
 from torchrl_wamopd.releases import Release
 from torchrl_wamopd.utils.checks import HELD_OUT_SEEDS, SCREENING_SEEDS
-from torchrl_wamopd.workflows import evaluate_models, load_adapted
+from torchrl_wamopd.workflows import cached_policies, load_adapted, wam_spec
 
 TASK = "PushCube-v1"
 
@@ -48,18 +49,14 @@ def main() -> None:
         first, reference = SCREENING_SEEDS.start + 100, "long_iter_s0@1"
     else:
         first, reference = HELD_OUT_SEEDS.start, "released"
-    evaluate_models(
-        TASK,
-        models,
-        rel.codec,
-        seeds=range(first, first + 80),
-        banks=(0, 1),
-        out_dir=a.out,
-        max_macro_steps=rel.horizon,
-        reference=reference,
-        workers=a.workers,
-        cache_dir=a.cache,
-    )
+    spec = wam_spec(TASK, rel.codec, rel.student.config, seeds=range(first, first + 80), banks=(0, 1),
+                    max_macro_steps=rel.horizon, workers=a.workers, cache_dir=a.cache)  # fmt: skip
+    out = Path(a.out)
+    run_file = out / ("paired.json" if spec.cache is None else "paired_run.json")
+    with torch.no_grad():
+        result = paired_evaluate(models, spec, reference=reference, out_path=run_file,
+                                 cached=cached_policies(models, spec))  # fmt: skip
+    write_report(result, out)
 
 
 if __name__ == "__main__":

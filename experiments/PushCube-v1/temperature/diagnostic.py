@@ -11,13 +11,15 @@ units 1000000-1000079 x banks 0, 1 (descriptive).
 """
 
 import argparse
+from pathlib import Path
 
 import torch
 
+from torchrl_wamopd.evaluation import paired_evaluate, write_report
 from torchrl_wamopd.modules import WAMPolicy
 from torchrl_wamopd.releases import Release
 from torchrl_wamopd.utils.checks import HELD_OUT_SEEDS, SCREENING_SEEDS
-from torchrl_wamopd.workflows import evaluate_models
+from torchrl_wamopd.workflows import wam_spec
 
 TASK = "PushCube-v1"
 FIRST, SCENES = 100, 80  # offsets into SCREENING_SEEDS: 900100-900179
@@ -41,17 +43,14 @@ def main() -> None:
         for s in scales
     }
     first = SCREENING_SEEDS.start + FIRST if a.split == "screening" else HELD_OUT_SEEDS.start
-    evaluate_models(
-        TASK,
-        policies,
-        rel.codec,
-        seeds=range(first, first + SCENES),
-        banks=(0, 1),
-        out_dir=a.out,
-        max_macro_steps=rel.horizon,
-        reference="teacher_s1",
-        workers=a.workers,
-    )
+    spec = wam_spec(TASK, rel.codec, rel.teacher.config, seeds=range(first, first + SCENES),
+                    banks=(0, 1), max_macro_steps=rel.horizon, workers=a.workers)  # fmt: skip
+    out = Path(a.out)
+    with torch.no_grad():
+        result = paired_evaluate(
+            policies, spec, reference="teacher_s1", out_path=out / "paired.json"
+        )
+    write_report(result, out)
 
 
 if __name__ == "__main__":
