@@ -178,9 +178,12 @@ def _cmd_opd(args) -> int:
 
 
 def _cmd_eval(args) -> int:
+    import torch
+
+    from torchrl_wamopd.evaluation import paired_evaluate, write_report
     from torchrl_wamopd.modules import WAMPolicy
     from torchrl_wamopd.releases import Release
-    from torchrl_wamopd.workflows import evaluate_models, load_adapted
+    from torchrl_wamopd.workflows import cached_policies, load_adapted, save_plan_strips, wam_spec
 
     rel = Release.load(args.task, path=args.release)
     student, teacher, codec = rel.student, rel.teacher, rel.codec
@@ -206,20 +209,16 @@ def _cmd_eval(args) -> int:
     seeds = list(range(first, first + args.seeds))
     out = Path(args.out)
     _write_config(out, args)
-    result = evaluate_models(
-        args.task,
-        policies,
-        codec,
-        seeds=seeds,
-        banks=args.banks,
-        out_dir=out,
-        max_macro_steps=horizon,
-        reference="released",
-        teacher=teacher,
-        plan_policy=plan_policy,
-        workers=args.workers,
-        cache_dir=args.cache,
-    )
+    spec = wam_spec(args.task, codec, teacher.config, seeds=seeds, banks=args.banks,
+                    max_macro_steps=horizon, workers=args.workers, cache_dir=args.cache)  # fmt: skip
+    # with a cache, the models that run keep their own resumable file beside the report
+    run_file = out / ("paired.json" if args.cache is None else "paired_run.json")
+    with torch.no_grad():
+        result = paired_evaluate(policies, spec, reference="released", out_path=run_file,
+                                 cached=cached_policies(policies, spec))  # fmt: skip
+    write_report(result, out)
+    save_plan_strips(policies[plan_policy], plan_policy, spec, codec=codec, teacher=teacher,
+                     out_dir=out)  # fmt: skip
     if args.video:
         from torchrl_wamopd.evaluation.video import record_model_videos
 

@@ -69,7 +69,7 @@ class ScreeningMixin:
         ``screening_successes`` / ``_scenes`` / ``_banks``, ``calibration_loss`` and
         ``calibration_loss_*`` per term.
         """
-        from torchrl_wamopd.evaluation import on_policy_disagreement, paired_evaluate
+        from torchrl_wamopd.evaluation import PairedSpec, on_policy_disagreement, paired_evaluate
 
         c = self.config
         res: dict[str, Any] = {"success": None, "progress": None}
@@ -93,10 +93,11 @@ class ScreeningMixin:
                 res["action_floor"] = d.action_floor
                 res["disagreement_contexts"] = d.num_contexts
             else:
+                spec = PairedSpec(self.env_fn, noise_banks=list(c.screening_banks),
+                                  progress_bar=False, **common)  # fmt: skip
                 result = paired_evaluate(
-                    {"student": WAMPolicy(self.student, noise_scale=c.act_noise_scale)}, self.env_fn,
-                    noise_banks=list(c.screening_banks), progress_bar=False, **common,
-                )  # fmt: skip
+                    {"student": WAMPolicy(self.student, noise_scale=c.act_noise_scale)}, spec
+                )
             succ = result.outcomes("student", "success")
             res["success"] = result.success_rate("student")
             res["screening_successes"] = sum(bool(s) for s in succ)
