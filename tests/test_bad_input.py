@@ -123,11 +123,11 @@ def test_opd_config_files_unknown_keys_and_torn_json(tmp_path):
 @pytest.mark.parametrize(
     "cls, field, value, error",
     [
-        (PPOConfig, "gamma", 1.5, ValueError),
+        (PPOConfig, "update.gamma", 1.5, ValueError),
         (PPOConfig, "seed", -1, ValueError),
         (PPOConfig, "hidden", (), TypeError),
-        (PPOConfig, "lr", -3e-4, ValueError),
-        (PPOConfig, "eval_episodes", -1, ValueError),
+        (PPOConfig, "update.lr", -3e-4, ValueError),
+        (PPOConfig, "run.eval_episodes", -1, ValueError),
         (PPOConfig, "total_frames", 1.5e5, TypeError),
         (StudentPPOConfig, "critic_lr", 0.0, ValueError),
         (StudentPPOConfig, "seed", 2**32, ValueError),
@@ -137,7 +137,7 @@ def test_opd_config_files_unknown_keys_and_torn_json(tmp_path):
 )
 def test_ppo_configs_name_the_field(cls, field, value, error):
     with pytest.raises(error, match=f"{cls.__name__}.{field}"):
-        cls(**{field: value})
+        cls.from_dict({field.rpartition(".")[2]: value})  # a section's field, flat
 
 
 # ---------------------------------------------------------------------- env
@@ -608,7 +608,7 @@ def test_cli_missing_config_file(tmp_path):
         (["opd", "--epochs", "0"], ValueError, "OPDConfig.epochs"),
         (["opd", "--seed", "-1"], ValueError, "OPDConfig.seed"),
         (["ppo", "--seed", "4294967296"], ValueError, "PPOConfig.seed"),
-        (["ppo-student", "--lr", "0"], ValueError, "StudentPPOConfig.lr"),
+        (["ppo-student", "--lr", "0"], ValueError, "StudentPPOConfig.update.lr"),
         (["smoke", "--steps", "0"], ValueError, "--steps"),
         (["opd", "--release", "/no/such/release"], FileNotFoundError, "--release"),
         (["train-teacher", "--codec", "/no/codec"], FileNotFoundError, "--codec"),
@@ -692,11 +692,13 @@ def test_a_non_finite_training_step_is_skipped_and_counted():
 def test_ppo_student_refuses_to_resume_with_another_config_before_writing(tmp_path):
     from torchrl_wamopd.baselines import train_student_ppo
 
-    cfg = StudentPPOConfig(total_frames=12, frames_per_batch=6, num_minibatches=2)
+    cfg = StudentPPOConfig(total_frames=12, frames_per_batch=6, update={"num_minibatches": 2})
     torch.save({"config": cfg.to_dict()}, tmp_path / "checkpoint.pt")
     (tmp_path / "config.json").write_text(json.dumps(cfg.to_dict()))
     before = _tree(tmp_path)
-    other = StudentPPOConfig(total_frames=12, frames_per_batch=6, num_minibatches=2, lr=5e-4)
+    other = StudentPPOConfig(
+        total_frames=12, frames_per_batch=6, update={"num_minibatches": 2, "lr": 5e-4}
+    )
     with pytest.raises(ValueError, match=r"config differs .* in \['lr'\]"):
         train_student_ppo(other, student=None, codec=None, out_dir=tmp_path, resume=True)
     assert _tree(tmp_path) == before

@@ -3,6 +3,7 @@
 import argparse
 import dataclasses
 import json
+import operator
 
 import pytest
 
@@ -45,7 +46,7 @@ def test_every_flag_sets_its_field_with_the_field_type(command, tmp_path):
     for flag in table:
         action = options[flag.dest]
         assert flag.option_string in action.option_strings
-        value = getattr(default, flag.field)
+        value = operator.attrgetter(flag.field)(default)  # a dotted path into a section
         if flag.negate:
             assert action.const is False and value is True
         elif isinstance(value, bool):

@@ -25,7 +25,7 @@ def _tiny(**kw) -> PPOConfig:
         seed=0,
     )
     base.update(kw)
-    return PPOConfig(**base)
+    return PPOConfig.from_dict(base)
 
 
 def _adam_steps(ckpt) -> int:
@@ -99,7 +99,11 @@ def test_cli_helpers_round_trip():
     args = parser.parse_args(["--task", "PickCube-v1", "--frames", "1234", "--reward", "sparse"])
     cfg = ppo_config_from_args(args)
     assert (cfg.task, cfg.total_frames, cfg.reward) == ("PickCube-v1", 1234, "sparse")
-    assert cfg.gamma == 0.8 and cfg.gae_lambda == 0.9 and cfg.control_mode == "pd_joint_delta_pos"
+    assert (
+        cfg.update.gamma == 0.8
+        and cfg.update.gae_lambda == 0.9
+        and cfg.control_mode == "pd_joint_delta_pos"
+    )
 
 
 def test_config_errors_name_the_field():

@@ -41,7 +41,7 @@ def _state_cfg(**kw) -> PPOConfig:
     base = dict(task="PushCube-v1", total_frames=200, frames_per_batch=100, num_workers=1,
                 num_minibatches=2, update_epochs=1, hidden=(16,), eval_every=0,
                 eval_episodes=0, checkpoint_every=1, seed=0)  # fmt: skip
-    return PPOConfig(**(base | kw))
+    return PPOConfig.from_dict(base | kw)
 
 
 def _student_cfg(**kw) -> StudentPPOConfig:
@@ -49,7 +49,7 @@ def _student_cfg(**kw) -> StudentPPOConfig:
                 frames_per_batch=3 * CHUNK, num_minibatches=1, update_epochs=1, lora_rank=2,
                 critic_hidden=(16,), eval_every=0, eval_at_start=False, eval_episodes=0,
                 checkpoint_every=1, target_kl=None, reward="dense")  # fmt: skip
-    return StudentPPOConfig(**(base | kw))
+    return StudentPPOConfig.from_dict(base | kw)
 
 
 def _student():

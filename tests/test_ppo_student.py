@@ -57,7 +57,7 @@ def _tiny(**kw):
         reward="dense",
     )
     base.update(kw)
-    return StudentPPOConfig(**base)
+    return StudentPPOConfig.from_dict(base)
 
 
 @pytest.mark.slow

@@ -27,7 +27,13 @@ from torchrl_wamopd.utils.lazy import lazy_exports
 lazy_exports(
     __name__,
     {
-        "torchrl_wamopd.baselines.ppo_config": ("PPOConfig", "StudentPPOConfig"),
+        "torchrl_wamopd.baselines.ppo_config": (
+            "PPOBaseConfig",
+            "PPOConfig",
+            "PPORunConfig",
+            "PPOUpdateConfig",
+            "StudentPPOConfig",
+        ),
         "torchrl_wamopd.baselines.ppo": (
             "SnapshotKeys",
             "StatePPOTrainer",
@@ -54,8 +60,11 @@ lazy_exports(
 __all__ = [
     "ChunkGaussianScale",
     "HistoryCritic",
+    "PPOBaseConfig",
     "PPOConfig",
+    "PPORunConfig",
     "PPOTrainer",
+    "PPOUpdateConfig",
     "SnapshotKeys",
     "StatePPOTrainer",
     "StudentPPOConfig",

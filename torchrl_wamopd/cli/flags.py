@@ -111,15 +111,15 @@ PPO_FLAGS = (
     Flag("num_workers", "--workers"),
     Flag("reward", choices=("dense", "sparse")),
     Flag("max_episode_steps"),
-    Flag("lr"),
-    Flag("gamma"),
-    Flag("gae_lambda"),
-    Flag("update_epochs"),
-    Flag("num_minibatches"),
-    Flag("eval_every"),
-    Flag("eval_episodes"),
+    Flag("update.lr", "--lr"),
+    Flag("update.gamma", "--gamma"),
+    Flag("update.gae_lambda", "--gae-lambda"),
+    Flag("update.update_epochs", "--update-epochs"),
+    Flag("update.num_minibatches", "--num-minibatches"),
+    Flag("run.eval_every", "--eval-every"),
+    Flag("run.eval_episodes", "--eval-episodes"),
     Flag("seed"),
-    Flag("logger"),
+    Flag("run.logger", "--logger"),
 )
 
 #: ``wamopd ppo-student`` -> :class:`~torchrl_wamopd.baselines.StudentPPOConfig`.
@@ -129,14 +129,14 @@ STUDENT_PPO_FLAGS = (
     Flag("frames_per_batch"),
     Flag("reward", choices=("dense", "sparse")),
     Flag("max_macro_steps"),
-    Flag("lr"),
+    Flag("update.lr", "--lr"),
     Flag("lora_rank"),
     Flag("lora_alpha"),
     Flag("init_adapters"),
-    Flag("eval_every"),
-    Flag("eval_episodes"),
+    Flag("run.eval_every", "--eval-every"),
+    Flag("run.eval_episodes", "--eval-episodes"),
     Flag("seed"),
-    Flag("logger"),
+    Flag("run.logger", "--logger"),
 )
 
 

@@ -73,11 +73,60 @@ def read_config_file(path: str | Path, cls: type) -> dict[str, Any]:
     data = read_json(path, what="--config")
     if not isinstance(data, dict):
         raise ValueError(f"--config {path} must hold a JSON object, got {type(data).__name__}")
-    known = {f.name for f in dataclasses.fields(cls)}
+    known = {f.name for f in dataclasses.fields(cls)} | set(_flat_keys(cls))
     unknown = sorted(set(data) - known)
     if unknown:
         raise KeyError(f"--config {path}: unknown {cls.__name__} fields {unknown}")
     return data
+
+
+def _flat_keys(cls: type) -> tuple[str, ...]:
+    """The keys a sectioned config's ``from_dict`` reads beside its fields (``flat_keys()``)."""
+    keys = getattr(cls, "flat_keys", None)
+    return tuple(keys()) if keys is not None else ()
+
+
+def _nest(data: dict[str, Any]) -> dict[str, Any]:
+    """``data`` with its dotted keys (``"opd.lr"``) merged into nested mappings, over them.
+
+    Examples:
+        >>> _nest({"opd": {"lr": 1.0, "epochs": 2}, "opd.lr": 3.0, "seed": 0})
+        {'opd': {'lr': 3.0, 'epochs': 2}, 'seed': 0}
+    """
+    out = {k: v for k, v in data.items() if "." not in k}
+    for key, value in data.items():
+        if "." not in key:
+            continue
+        node = out
+        *heads, leaf = key.split(".")
+        for head in heads:
+            inner = node.get(head)
+            inner = dict(inner) if isinstance(inner, Mapping) else {}
+            node[head] = inner
+            node = inner
+        node[leaf] = value
+    return out
+
+
+def _leaf(cls: type, path: str) -> tuple[type, Any, dict, str]:
+    """``(owner class, owner default, owner type hints, leaf name)`` of a dotted field path.
+
+    The owner default is the section of a default ``cls()`` (its fields' defaults are the
+    section's, which a config may set apart from the section class's own).
+    """
+    *heads, leaf = path.split(".")
+    owner, default = cls, None
+    for depth, head in enumerate(heads):
+        names = {f.name for f in dataclasses.fields(owner)}
+        if head not in names:
+            raise KeyError(f"{owner.__name__} has no field {head!r} (flag field {path!r})")
+        if depth == 0:
+            default = cls()
+        default = getattr(default, head)
+        owner = type(default)
+        if not dataclasses.is_dataclass(owner):
+            raise TypeError(f"{path!r}: {head!r} is not a config section")
+    return owner, default, typing.get_type_hints(owner), leaf
 
 
 def layered_config(
@@ -85,8 +134,9 @@ def layered_config(
     args: argparse.Namespace,
     names: Mapping[str, str],
     base: Mapping[str, Any] | None = None,
+    above: Mapping[str, Any] | None = None,
 ):
-    """Build dataclass ``cls`` from flag defaults < ``base`` < ``--config`` file < flags passed.
+    """Build dataclass ``cls`` from flag defaults < ``base`` < ``--config`` < ``above`` < flags passed.
 
     Args:
         cls: the config dataclass.
@@ -95,6 +145,10 @@ def layered_config(
             counts as given.
         names: flag ``dest`` -> ``cls`` field.
         base: fields of a named preset (e.g. an OPD recipe), above the flag defaults.
+        above: fields over the ``--config`` file, under the flags passed (e.g. another
+            file's). A field may be a dotted path into a section (``"opd.lr"``), as a
+            flag's may: the config is then built by ``cls.from_dict`` from the nested
+            data, as it is for a class with ``flat_keys()`` (a config with sections).
 
     Examples:
         >>> @dataclasses.dataclass
@@ -119,12 +173,15 @@ def layered_config(
     data = {**defaults, **(base or {})}
     if path:
         data.update(read_config_file(path, cls))
+    data.update(above or {})
     data.update(given)
     hints = typing.get_type_hints(cls)
     for name, value in data.items():
         if isinstance(value, list) and name in hints and _is_tuple(hints[name]):
             data[name] = tuple(value)  # tuple fields stay tuples (JSON and flags give lists)
     try:
+        if _flat_keys(cls) or any("." in k for k in data):  # a config with sections
+            return cls.from_dict(_nest(data))
         return cls(**data)
     except (TypeError, ValueError) as err:
         where = f" (from --config {path} and the flags)" if path else ""
@@ -139,8 +196,9 @@ class Flag:
     """One command-line option that sets one field of a config dataclass.
 
     Attributes:
-        field: the dataclass field.
-        option: the option string; ``None``: ``--`` + the field with dashes.
+        field: the dataclass field, or a dotted path into a section of it
+            (``"opd.lr"``: field ``lr`` of the ``opd`` section).
+        option: the option string; ``None``: ``--`` + the field with dashes (dots too).
         choices: allowed values (the type still comes from the field).
         negate: for a ``bool`` field whose default is ``True``: a plain switch that
             sets it to ``False`` (e.g. ``--no-opd-screen``).
@@ -159,7 +217,7 @@ class Flag:
     @property
     def option_string(self) -> str:
         """The option as typed: ``option``, or ``--`` + the field with dashes."""
-        return self.option or "--" + self.field.replace("_", "-")
+        return self.option or "--" + self.field.replace(".", "-").replace("_", "-")
 
     @property
     def dest(self) -> str:
@@ -270,26 +328,25 @@ def add_config_flags(
         >>> layered_config(Cfg, ns, names)
         Cfg(banks=(3, 4), screen=False)
     """
-    hints = typing.get_type_hints(cls)
-    docs = field_docs(cls)
-    defaults = {f.name: f for f in dataclasses.fields(cls)}
     names: dict[str, str] = {}
     for spec in flags:
         spec = Flag(spec) if isinstance(spec, str) else spec
-        if spec.field not in defaults:
-            raise KeyError(
-                f"{cls.__name__} has no field {spec.field!r} (flag {spec.option_string})"
-            )
-        f = defaults[spec.field]
+        owner, section, hints, leaf = _leaf(cls, spec.field)
+        defaults = {f.name: f for f in dataclasses.fields(owner)}
+        if leaf not in defaults:
+            raise KeyError(f"{owner.__name__} has no field {leaf!r} (flag {spec.option_string})")
+        f = defaults[leaf]
         default = f.default if f.default is not dataclasses.MISSING else None
+        if section is not None:
+            default = getattr(section, leaf)
         if spec.default is not None:
             default = spec.default
         option, dest = spec.option_string, spec.dest
-        elem, seq = _field_type(hints[spec.field])
-        text = spec.help if spec.help is not None else docs.get(spec.field, "")
+        elem, seq = _field_type(hints[leaf])
+        text = spec.help if spec.help is not None else field_docs(owner).get(leaf, "")
         if spec.negate:
             if elem is not bool or default is not True:
-                raise ValueError(f"{cls.__name__}.{spec.field}: negate needs a bool default True")
+                raise ValueError(f"{owner.__name__}.{leaf}: negate needs a bool default True")
             parser.add_argument(option, dest=dest, action="store_const", const=False,
                                 default=None, help=text)  # fmt: skip
         else:
@@ -300,7 +357,7 @@ def add_config_flags(
                 kw["type"] = elem
                 if seq:
                     kw["nargs"] = "*" if default == () else "+"
-            choices = spec.choices or _literal_choices(hints[spec.field])
+            choices = spec.choices or _literal_choices(hints[leaf])
             if choices is not None:
                 kw["choices"] = list(choices)
             shown = list(default) if isinstance(default, tuple) else default
