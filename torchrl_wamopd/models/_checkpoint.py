@@ -19,7 +19,7 @@ from typing import Any
 import torch
 from torch import nn
 
-from torchrl_wamopd.utils.io import atomic_files
+from torchrl_wamopd.utils.io import atomic_files, writing
 
 __all__ = [
     "build_config",
@@ -59,8 +59,10 @@ def save_checkpoint(
         raise TypeError(f"{directory / config_name}: the config is not JSON data ({err})") from err
     state = {k: v.detach().contiguous() for k, v in module.state_dict().items()}
     with atomic_files(directory / weights, directory / config_name) as (tmp_w, tmp_c):
-        save_file(state, str(tmp_w))
-        tmp_c.write_text(text)
+        with writing(directory / weights):
+            save_file(state, str(tmp_w))
+        with writing(directory / config_name):
+            tmp_c.write_text(text)
     return directory
 
 

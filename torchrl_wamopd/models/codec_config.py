@@ -32,6 +32,14 @@ class CodecConfig:
     camera_fov: float | None = None
 
     def __post_init__(self):
+        from torchrl_wamopd.utils.checks import check_float, check_int
+
+        for name in ("image_size", "latent_channels", "latent_size", "hidden"):
+            setattr(self, name, check_int(getattr(self, name), f"CodecConfig.{name}", low=1))
+        if self.camera_fov is not None:
+            self.camera_fov = check_float(
+                self.camera_fov, "CodecConfig.camera_fov", low=0.0, low_open=True, high=3.2
+            )
         ratio = self.image_size // max(self.latent_size, 1)
         if ratio < 1 or ratio * self.latent_size != self.image_size or ratio & (ratio - 1):
             raise ValueError(

@@ -61,15 +61,22 @@ class WAMConfig:
     plan_residual: bool = False
 
     def __post_init__(self):
+        from torchrl_wamopd.utils.checks import check_bool, check_float, check_int
+
+        for name in ("num_blocks", "width", "num_heads", "history", "chunk", "action_dim",
+                     "latent_channels", "latent_size", "plan_frames", "patch_size"):  # fmt: skip
+            setattr(self, name, check_int(getattr(self, name), f"WAMConfig.{name}", low=1))
+        for name in ("proprio_dim", "task_cond_dim"):
+            setattr(self, name, check_int(getattr(self, name), f"WAMConfig.{name}", low=0))
+        self.mlp_ratio = check_float(self.mlp_ratio, "WAMConfig.mlp_ratio", low=0.0, low_open=True)
+        for name in ("history_actions", "plan_residual"):
+            check_bool(getattr(self, name), f"WAMConfig.{name}")
         if self.width % self.num_heads:
             raise ValueError(f"width={self.width} is not divisible by num_heads={self.num_heads}")
         if self.latent_size % self.patch_size:
             raise ValueError(
                 f"latent_size={self.latent_size} is not divisible by patch_size={self.patch_size}"
             )
-        for name in ("num_blocks", "history", "chunk", "action_dim", "plan_frames"):
-            if getattr(self, name) < 1:
-                raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
 
     @property
     def latent_shape(self) -> tuple[int, int, int]:

@@ -28,6 +28,7 @@ __all__ = [
     "atomic_write_json",
     "atomic_write_text",
     "read_json",
+    "writing",
 ]
 
 
@@ -75,7 +76,10 @@ def _commit(pairs: list[tuple[Path, Path]]) -> None:
                     os.link(target, backup)
                 except OSError:
                     shutil.copy2(target, backup)
-            os.replace(tmp, target)
+            try:
+                os.replace(tmp, target)
+            except OSError as err:
+                raise _named(err, target, tmp) from err
             replaced.append((target, backup))
     except BaseException:
         for target, backup in reversed(replaced):
@@ -138,6 +142,24 @@ def _which(err: OSError, tmps: list[Path], targets: list[Path]) -> Path:
         if err.filename is not None and str(err.filename) in (str(tmp), str(t)):
             return t
     return targets[0] if len(targets) == 1 else targets[0].parent
+
+
+@contextlib.contextmanager
+def writing(path: str | Path) -> Iterator[None]:
+    """Re-raise an ``OSError`` of the block (e.g. a full disk) naming ``path``.
+
+    Examples:
+        >>> import errno
+        >>> with writing("m/model.safetensors"):
+        ...     raise OSError(errno.ENOSPC, "No space left on device")
+        Traceback (most recent call last):
+        ...
+        OSError: [Errno 28] No space left on device (writing model.safetensors; ...
+    """
+    try:
+        yield
+    except OSError as err:
+        raise _named(err, path) from err
 
 
 @contextlib.contextmanager
