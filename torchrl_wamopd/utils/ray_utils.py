@@ -1,7 +1,7 @@
 """Ray set-up in one place: a local cluster on the loopback address, and clear errors.
 
 Ray is an optional extra (``pip install -e ".[ray]"``). Everything in this package that
-uses it -- ``paired_evaluate(backend="ray")`` and ``OPDConfig(collector_backend="ray")``
+uses it -- ``PairedSpec(backend="ray")`` and ``OPDConfig(collector_backend="ray")``
 -- goes through :func:`init_ray`, which handles what was found to go wrong on one
 machine:
 
