@@ -27,6 +27,7 @@ from torchrl_wamopd.evaluation.result import PairedResult
 from torchrl_wamopd.evaluation.runner import policy_fingerprint
 from torchrl_wamopd.evaluation.spec import PairedSpec
 from torchrl_wamopd.utils.io import atomic_write_json, read_json
+from torchrl_wamopd.utils.keys import path_component
 
 __all__ = ["OutcomeCache"]
 
@@ -83,7 +84,9 @@ class OutcomeCache:
         return json.dumps([int(seed), str(bank), s, self.env_key], sort_keys=True)
 
     def _file(self, task: str, fingerprint: str) -> Path:
-        return self.root / str(task) / f"{fingerprint}.json"
+        # plain task ids and hex fingerprints keep their paths; other names (a "/", "..")
+        # become hashes, so ("a/b", "c") and ("a", "b/c") never share a file
+        return self.root / path_component(task) / f"{path_component(fingerprint)}.json"
 
     def _entries(self, task: str, fingerprint: str) -> dict:
         k = (task, fingerprint)
