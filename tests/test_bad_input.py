@@ -603,7 +603,7 @@ def test_cli_missing_config_file(tmp_path):
             ValueError,
             "screening eval seeds",
         ),
-        (["eval", "--noise-scales", "0.6", "0.6"], ValueError, "--noise-scales has repeats"),
+        (["eval", "--noise-scales", "0.6", "0.6"], ValueError, r"\(--noise-scales\) has repeats"),
         (["quickstart", "--contexts", "0"], ValueError, "--contexts"),
         (["opd", "--epochs", "0"], ValueError, "OPDConfig.epochs"),
         (["opd", "--seed", "-1"], ValueError, "OPDConfig.seed"),

@@ -19,7 +19,10 @@ def _wamopd(*args, env=None):
 def test_a_refusal_is_one_line_naming_the_flag(tmp_path):
     out = _wamopd("eval", "--seeds", "0", "--out", str(tmp_path / "e"))
     assert out.returncode == 2
-    assert out.stderr.strip() == "wamopd eval: error: --seeds must be >= 1, got 0"
+    assert (
+        out.stderr.strip()
+        == "wamopd eval: error: EvalConfig.num_seeds (--seeds) must be >= 1, got 0"
+    )
     assert not (tmp_path / "e").exists()  # refused before anything is written
 
 
@@ -34,7 +37,10 @@ def test_debug_keeps_the_traceback(tmp_path, how):
     args = ["eval", "--seeds", "0", "--out", str(tmp_path / "e")]
     out = _wamopd(*args, "--debug") if how == "flag" else _wamopd(*args, env={"WAMOPD_DEBUG": "1"})
     assert out.returncode == 1
-    assert "Traceback" in out.stderr and "ValueError: --seeds must be >= 1, got 0" in out.stderr
+    assert (
+        "Traceback" in out.stderr
+        and "ValueError: EvalConfig.num_seeds (--seeds) must be >= 1, got 0" in out.stderr
+    )
 
 
 def test_an_error_raised_outside_the_project_keeps_its_traceback(monkeypatch, tmp_path):

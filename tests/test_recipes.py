@@ -74,7 +74,7 @@ def test_every_recipe_file_gives_one_config_over_either_recipe(path):
 
 
 def test_quickstart_reads_a_recipe_file_under_its_flags(tmp_path, monkeypatch, capsys):
-    """``wamopd quickstart --config FILE`` runs the file's fields over the recipe; the
+    """``wamopd quickstart --opd-config FILE`` runs the file's fields over the recipe; the
     flags typed still win."""
     import torchrl_wamopd.workflows as workflows
     from torchrl_wamopd.cli import main
@@ -88,7 +88,7 @@ def test_quickstart_reads_a_recipe_file_under_its_flags(tmp_path, monkeypatch, c
         return {"gap_recovery": {}, "disagreement": {}, "wall_s": 0.0}
 
     monkeypatch.setattr(workflows, "quickstart", fake_quickstart)
-    argv = ["quickstart", "--config", str(RECIPES / "long_iter_act.json"), "--epochs", "1",
+    argv = ["quickstart", "--opd-config", str(RECIPES / "long_iter_act.json"), "--epochs", "1",
             "--out", str(tmp_path / "q")]  # fmt: skip
     assert main(argv) == 0
     assert (seen["act_noise_scale"], seen["rounds"], seen["epochs"]) == (0.4, 6, 1)

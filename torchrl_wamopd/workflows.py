@@ -36,6 +36,7 @@ from torchrl_wamopd.trainers import DEFAULT_RECIPE, DemoContextSource, OPDConfig
 from torchrl_wamopd.transforms import TeacherLabeler, make_wam_env
 from torchrl_wamopd.utils.checks import check_int
 from torchrl_wamopd.utils.io import atomic_write_json
+from torchrl_wamopd.workflow_config import ITERATIVE_FIELDS, mode_overrides
 
 __all__ = [
     "CACHED_POLICIES",
@@ -287,16 +288,6 @@ def opd_trajectories(horizon: int, *, contexts: int | None = None) -> dict:
     return {"num_trajectories": n, "contexts": n * horizon}
 
 
-#: OPDConfig fields that only an iterative run has.
-_ITERATIVE_FIELDS = ("rounds", "aggregate", "beta_schedule", "beta0", "beta_decay")
-
-
-def _mode_overrides(overrides: dict, mode: str) -> dict:
-    """A recipe's fields for ``mode``: its own mode dropped, iterative fields only if iterative."""
-    drop = ("task", "mode") + (_ITERATIVE_FIELDS if mode == "fixed_package" else ())
-    return {k: v for k, v in overrides.items() if k not in drop}
-
-
 def quickstart(
     task: str = "PushCube-v1",
     *,
@@ -312,9 +303,10 @@ def quickstart(
 ) -> dict:
     """Load the released pair, run OPD, evaluate exactly paired, write a report.
 
-    ``opd_overrides`` are :class:`OPDConfig` fields (the CLI passes its ``--recipe``,
-    by default :data:`~torchrl_wamopd.trainers.config.DEFAULT_RECIPE`, under its
-    ``--config``); with one mode the adapted model is called ``"opd"``, with both
+    ``opd_overrides`` are :class:`OPDConfig` fields (the CLI passes
+    :meth:`~torchrl_wamopd.workflow_config.QuickstartConfig.opd_overrides`: its recipe,
+    by default :data:`~torchrl_wamopd.trainers.config.DEFAULT_RECIPE`, under its ``opd``
+    section); with one mode the adapted model is called ``"opd"``, with both
     ``"opd"`` and ``"opd_iterative"``. An iterative mode of overrides that set no
     ``rounds`` (a fixed-package recipe) takes the iterative fields of
     :data:`~torchrl_wamopd.trainers.config.DEFAULT_RECIPE`.
@@ -346,9 +338,9 @@ def quickstart(
     models: dict[str, WAMPolicy] = {"teacher": rel.policy("teacher"), "released": rel.policy()}
     opd_summaries = {}
     for mode in modes:
-        fields = _mode_overrides(overrides, mode)
+        fields = mode_overrides(overrides, mode)
         if mode == "iterative" and "rounds" not in overrides:
-            fields = {**{k: DEFAULT_RECIPE[k] for k in _ITERATIVE_FIELDS}, **fields}
+            fields = {**{k: DEFAULT_RECIPE[k] for k in ITERATIVE_FIELDS}, **fields}
         cfg = OPDConfig(**fields, task=task, mode=mode)
         name = "opd" if len(modes) == 1 or mode == "fixed_package" else "opd_iterative"
         adapted, summary = opd_from_release(

@@ -21,7 +21,6 @@ from torchrl_wamopd.cli.flags import (
     release_config_from_args,
     student_ppo_config_from_args,
 )
-from torchrl_wamopd.utils.checks import check_int
 from torchrl_wamopd.utils.io import atomic_write_json
 
 #: ``args`` entries that are not part of a command's config (run control, plumbing).
@@ -180,36 +179,34 @@ def _cmd_opd(args) -> int:
 def _cmd_eval(args) -> int:
     import torch
 
+    from torchrl_wamopd.cli.resolve import eval_config
     from torchrl_wamopd.evaluation import paired_evaluate, write_report
     from torchrl_wamopd.modules import WAMPolicy
     from torchrl_wamopd.releases import Release
     from torchrl_wamopd.workflows import cached_policies, load_adapted, save_plan_strips, wam_spec
 
-    rel = Release.load(args.task, path=args.release)
+    cfg = eval_config(args)
+    rel = Release.load(cfg.task, path=cfg.release)
     student, teacher, codec = rel.student, rel.teacher, rel.codec
-    horizon = args.max_macro_steps or rel.horizon
+    horizon = cfg.max_macro_steps or rel.horizon
     models = {"teacher": teacher, "released": student}
-    for spec in args.adapters or []:
-        name, _, path = spec.partition("=")
-        if not path:
-            raise ValueError(f"--adapters expects NAME=PATH, got {spec!r}")
-        models[name] = load_adapted(args.task, path, release_path=args.release)
+    for name, path in cfg.adapter_paths().items():
+        models[name] = load_adapted(cfg.task, path, release_path=cfg.release)
     plan_policy = next((n for n in models if n not in ("teacher", "released")), "released")
     # each policy at the card's deployment temperature; --noise-scales adds NAME@S variants
     deploy = {n: rel.noise_scale("teacher" if n == "teacher" else "student") for n in models}
     policies = {n: WAMPolicy(m, noise_scale=deploy[n]) for n, m in models.items()}
     variants = {}  # student -> {scale: its policy's name}; the teacher stays at its scale
     for name in [n for n in models if n != "teacher"]:
-        scales = sorted({deploy[name], *(args.noise_scales or [])}, reverse=True)
+        scales = sorted({deploy[name], *cfg.noise_scales}, reverse=True)
         variants[name] = {sc: name if sc == deploy[name] else f"{name}@{sc:g}" for sc in scales}
         for sc, key in variants[name].items():
             if key != name:
                 policies[key] = WAMPolicy(models[name], noise_scale=sc)
-    first = eval_split(args.split).start + args.first_seed
-    seeds = list(range(first, first + args.seeds))
+    seeds = cfg.seeds
     out = Path(args.out)
     _write_config(out, args)
-    spec = wam_spec(args.task, codec, teacher.config, seeds=seeds, banks=args.banks,
+    spec = wam_spec(cfg.task, codec, teacher.config, seeds=seeds, banks=list(cfg.banks),
                     max_macro_steps=horizon, workers=args.workers, cache_dir=args.cache)  # fmt: skip
     # with a cache, the models that run keep their own resumable file beside the report
     run_file = out / ("paired.json" if args.cache is None else "paired_run.json")
@@ -222,21 +219,14 @@ def _cmd_eval(args) -> int:
     if args.video:
         from torchrl_wamopd.evaluation.video import record_model_videos
 
-        videos = record_model_videos(args.task, models, codec, seeds=seeds, banks=args.banks,
+        videos = record_model_videos(cfg.task, models, codec, seeds=seeds, banks=list(cfg.banks),
                                      num_units=args.video, out_dir=out / "videos",
                                      max_macro_steps=horizon)  # fmt: skip
         print(f"{len(videos)} videos in {out / 'videos'}")
     print(result.to_markdown())
-    if args.noise_scales:
-        _write_temperatures(out, result, variants, args.split)
+    if cfg.noise_scales:
+        _write_temperatures(out, result, variants, cfg.split)
     return 0
-
-
-def eval_split(name: str) -> range:
-    """The scene seeds of ``wamopd eval --split NAME`` (``heldout`` or ``screening``)."""
-    from torchrl_wamopd.utils.checks import HELD_OUT_SEEDS, SCREENING_SEEDS
-
-    return SCREENING_SEEDS if name == "screening" else HELD_OUT_SEEDS
 
 
 def _write_temperatures(out: Path, result, variants: dict, split: str) -> None:
@@ -260,34 +250,21 @@ def _write_temperatures(out: Path, result, variants: dict, split: str) -> None:
 
 
 def _cmd_quickstart(args) -> int:
-    from torchrl_wamopd.trainers.config import OPD_RECIPES, OPDConfig
-    from torchrl_wamopd.utils.cliargs import read_config_file
+    from torchrl_wamopd.cli.resolve import quickstart_config
     from torchrl_wamopd.workflows import quickstart
 
-    args.recipe = args.recipe or "default"
-    # the recipe's trajectory count is for 20-step episodes: quickstart fits it to the horizon
-    overrides = {k: v for k, v in OPD_RECIPES[args.recipe].items() if k != "num_trajectories"}
-    if getattr(args, "config", None):  # an OPDConfig JSON file over the recipe
-        overrides.update(read_config_file(args.config, OPDConfig))
-    mode = args.mode or overrides.get("mode", "fixed_package")  # the recipe's, unless passed
-    modes = ["fixed_package", "iterative"] if mode == "both" else [mode]
-    for flag, field in (("contexts", "contexts"), ("trajectories", "num_trajectories"),
-                        ("epochs", "epochs")):  # fmt: skip
-        if getattr(args, flag) is not None:
-            overrides[field] = getattr(args, flag)
-    if args.no_screen:
-        overrides["screening_seeds"] = ()
+    cfg = quickstart_config(args)
     out = Path(args.out)
     _write_config(out, args)
     summary = quickstart(
-        args.task,
+        cfg.task,
         out_dir=out,
-        num_seeds=args.seeds,
-        banks=args.banks,
-        modes=modes,
-        release_path=args.release,
-        opd_overrides=overrides,
-        max_macro_steps=args.max_macro_steps,
+        num_seeds=cfg.num_seeds,
+        banks=list(cfg.banks),
+        modes=cfg.modes,
+        release_path=cfg.release,
+        opd_overrides=cfg.opd_overrides(),
+        max_macro_steps=cfg.max_macro_steps,
         workers=args.workers,
     )
     print((out / "report" / "paired.md").read_text())
@@ -353,17 +330,3 @@ def _cmd_compare(args) -> int:
     _write_config(out, args)  # after the run: compare.json refuses another config first
     print_summary(record, out)
     return 0
-
-
-def _check_banks(banks, name: str = "--banks") -> None:
-    if not banks:
-        raise ValueError(f"{name} needs at least one noise bank, got {banks!r}")
-    for b in banks:
-        check_int(b, f"{name} entry", low=0)
-    if len(set(banks)) != len(banks):
-        raise ValueError(f"{name} has repeated banks: {banks}")
-
-
-def _check_max_macro_steps(value) -> None:
-    if value is not None:
-        check_int(value, "--max-macro-steps", low=1)

@@ -26,8 +26,10 @@ from torchrl_wamopd.utils.cliargs import Flag, add_config_flags, layered_config
 
 __all__ = [
     "add_compare_arguments",
+    "add_eval_arguments",
     "add_opd_arguments",
     "add_ppo_arguments",
+    "add_quickstart_arguments",
     "add_release_arguments",
     "add_student_ppo_arguments",
     "compare_config_from_args",
@@ -137,6 +139,41 @@ STUDENT_PPO_FLAGS = (
     Flag("run.eval_episodes", "--eval-episodes"),
     Flag("seed"),
     Flag("run.logger", "--logger"),
+)
+
+#: ``wamopd eval`` -> :class:`~torchrl_wamopd.workflow_config.EvalConfig`.
+EVAL_FLAGS = (
+    Flag("task"),
+    Flag("release", help="release folder (default: packaged)"),
+    Flag("adapters", help="NAME=PATH of OPD adapters (safetensors)"),
+    Flag("num_seeds", "--seeds"),
+    Flag("first_seed"),
+    Flag("split"),
+    Flag("banks"),
+    Flag("max_macro_steps"),
+    Flag("noise_scales"),
+)
+
+#: ``wamopd quickstart`` -> :class:`~torchrl_wamopd.workflow_config.QuickstartConfig`; the
+#: OPD flags (:data:`QUICKSTART_OPD_FLAGS`) set its ``opd`` section.
+QUICKSTART_FLAGS = (
+    Flag("task"),
+    Flag("release", help="release folder (default: packaged)"),
+    Flag("mode"),
+    Flag("num_seeds", "--seeds", help="held-out scene seeds (x banks)"),
+    Flag("banks"),
+    Flag("recipe"),
+    Flag("max_macro_steps"),
+    Flag("screen", "--no-screen", negate=True, help="skip screening"),
+)
+QUICKSTART_OPD_FLAGS = (
+    Flag("contexts", help="OPDConfig.contexts (default: the recipe's)"),
+    Flag(
+        "num_trajectories",
+        "--trajectories",
+        help="OPDConfig.num_trajectories (default: whole episodes of --max-macro-steps)",
+    ),  # fmt: skip
+    Flag("epochs", help="OPDConfig.epochs (default: the recipe's)"),
 )
 
 
@@ -367,3 +404,55 @@ def student_ppo_config_from_args(args: argparse.Namespace):
     from torchrl_wamopd.baselines.ppo_config import StudentPPOConfig
 
     return layered_config(StudentPPOConfig, args, _names(STUDENT_PPO_FLAGS))
+
+
+# ---------------------------------------------------------------------- eval, quickstart
+def add_eval_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
+    """The ``wamopd eval`` options: :data:`EVAL_FLAGS`, ``--config`` and run control.
+
+    Examples:
+        >>> import argparse
+        >>> args = add_eval_arguments(argparse.ArgumentParser()).parse_args(
+        ...     ["--out", "/tmp/e", "--seeds", "3", "--split", "screening"])
+        >>> args.seeds, args.split, args.banks, args.workers
+        (3, 'screening', None, 1)
+    """
+    from torchrl_wamopd.workflow_config import EvalConfig
+
+    _config_option(parser, "EvalConfig")
+    add_config_flags(parser, EvalConfig, EVAL_FLAGS)
+    parser.add_argument("--out", required=True, help="output folder")
+    parser.add_argument("--workers", type=int, default=1, help="evaluation worker processes")
+    parser.add_argument("--video", type=int, default=0, metavar="N",
+                        help="write an mp4 per policy for each of the first N units (real "
+                             "frames beside the decoded plan) into OUT/videos")  # fmt: skip
+    parser.add_argument("--cache", default=None, metavar="DIR",
+                        help="reuse the teacher's and the released student's per-unit "
+                             "outcomes from earlier evaluations on this machine (stored in "
+                             "DIR)")  # fmt: skip
+    return parser
+
+
+def add_quickstart_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
+    """The ``wamopd quickstart`` options: :data:`QUICKSTART_FLAGS`, the OPD flags, the files.
+
+    Examples:
+        >>> import argparse
+        >>> args = add_quickstart_arguments(argparse.ArgumentParser()).parse_args(
+        ...     ["--no-screen", "--epochs", "1", "--opd-config", "recipe.json"])
+        >>> args.no_screen, args.epochs, args.opd_config, args.out
+        (False, 1, 'recipe.json', 'outputs/quickstart')
+    """
+    from torchrl_wamopd.trainers.config import OPDConfig
+    from torchrl_wamopd.workflow_config import QuickstartConfig
+
+    _config_option(parser, "QuickstartConfig")
+    parser.add_argument("--opd-config", dest="opd_config", default=None, metavar="FILE",
+                        help="an OPDConfig JSON file (e.g. an OPD recipe file) over --recipe "
+                             "and the --config file's opd section; --contexts / --trajectories "
+                             "/ --epochs still win")  # fmt: skip
+    add_config_flags(parser, QuickstartConfig, QUICKSTART_FLAGS)
+    add_config_flags(parser, OPDConfig, QUICKSTART_OPD_FLAGS)
+    parser.add_argument("--out", default="outputs/quickstart", help="output folder")
+    parser.add_argument("--workers", type=int, default=1, help="evaluation worker processes")
+    return parser

@@ -91,63 +91,6 @@ def _opd(p: argparse.ArgumentParser) -> None:
     p.set_defaults(func=_body("_cmd_opd"))
 
 
-def _eval(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--task", default="PushCube-v1")
-    p.add_argument("--release", default=None)
-    p.add_argument("--adapters", nargs="*", help="NAME=PATH of OPD adapters (safetensors)")
-    p.add_argument("--seeds", type=int, default=20)
-    p.add_argument("--first-seed", dest="first_seed", type=int, default=0,
-                   help="offset into the split's scene seeds")  # fmt: skip
-    p.add_argument("--split", default="heldout", choices=["heldout", "screening"],
-                   help="held-out scenes (1000000 on) or screening scenes (900000 on, for "
-                        "choices such as --noise-scales that must not see held-out ones)")  # fmt: skip
-    p.add_argument("--banks", type=int, nargs="+", default=[0, 1])
-    p.add_argument("--max-macro-steps", dest="max_macro_steps", type=int, default=None,
-                   help="episode length in macro-steps (default: the release's horizon)")  # fmt: skip
-    p.add_argument("--out", required=True)
-    p.add_argument("--workers", type=int, default=1, help="evaluation worker processes")
-    p.add_argument("--video", type=int, default=0, metavar="N",
-                   help="write an mp4 per policy for each of the first N units (real frames "
-                        "beside the decoded plan) into OUT/videos")  # fmt: skip
-    p.add_argument("--cache", default=None, metavar="DIR",
-                   help="reuse the teacher's and the released student's per-unit outcomes "
-                        "from earlier evaluations on this machine (stored in DIR)")  # fmt: skip
-    p.add_argument("--noise-scales", dest="noise_scales", type=float, nargs="+", default=None,
-                   metavar="S", help="also evaluate the released student and every --adapters "
-                   "student at these deployment temperatures (the noise times S; 0: the "
-                   "deterministic solve), named NAME@S; the teacher stays at 1")  # fmt: skip
-    p.set_defaults(func=_body("_cmd_eval"))
-
-
-def _quickstart(p: argparse.ArgumentParser) -> None:
-    from torchrl_wamopd.trainers.config import OPD_RECIPES
-
-    p.add_argument("--task", default="PushCube-v1")
-    p.add_argument("--release", default=None)
-    p.add_argument("--mode", default=None, choices=["fixed_package", "iterative", "both"],
-                   help="OPD mode (default: the recipe's)")  # fmt: skip
-    p.add_argument("--seeds", type=int, default=10, help="held-out scene seeds (x banks)")
-    p.add_argument("--banks", type=int, nargs="+", default=[0, 1])
-    p.add_argument(
-        "--recipe",
-        default=None,
-        choices=sorted(OPD_RECIPES),
-        help="named OPD recipe (default: 'default', the same for every task)",
-    )
-    p.add_argument("--config", default=None, metavar="FILE",
-                   help="an OPDConfig JSON file (e.g. an OPD recipe file) over --recipe; "
-                        "--contexts / --trajectories / --epochs still win")  # fmt: skip
-    p.add_argument("--contexts", type=int, default=None)
-    p.add_argument("--trajectories", type=int, default=None)
-    p.add_argument("--epochs", type=int, default=None)
-    p.add_argument("--max-macro-steps", dest="max_macro_steps", type=int, default=None,
-                   help="episode length in macro-steps (default: the release's horizon)")  # fmt: skip
-    p.add_argument("--no-screen", dest="no_screen", action="store_true", help="skip screening")
-    p.add_argument("--out", default="outputs/quickstart")
-    p.add_argument("--workers", type=int, default=1, help="evaluation worker processes")
-    p.set_defaults(func=_body("_cmd_quickstart"))
-
-
 def _from_flags(adder: str, body: str):
     """The builder of a command whose options are all in :mod:`~torchrl_wamopd.cli.flags`."""
 
@@ -168,8 +111,8 @@ _BUILDERS: dict[str, Callable[[argparse.ArgumentParser], None]] = {
     "distill-student": _release_stage("_cmd_distill_student", codec=True, teacher=True),
     "release": _release_stage("_cmd_release"),
     "opd": _opd,
-    "eval": _eval,
-    "quickstart": _quickstart,
+    "eval": _from_flags("add_eval_arguments", "_cmd_eval"),
+    "quickstart": _from_flags("add_quickstart_arguments", "_cmd_quickstart"),
     "compare": _from_flags("add_compare_arguments", "_cmd_compare"),
     "ppo": _from_flags("add_ppo_arguments", "_cmd_ppo"),
     "ppo-student": _from_flags("add_student_ppo_arguments", "_cmd_ppo_student"),

@@ -2,22 +2,28 @@
 
 The resolution order is the flags' defaults, then ``--config FILE.json`` (where a
 command has a config class), then the flags given on the command line
-(:mod:`torchrl_wamopd.cli.flags`); :func:`guard_out` then refuses an output folder
-that another config wrote. Only the parsed command's modules are imported.
+(:mod:`torchrl_wamopd.cli.flags`); :func:`resolve_layers` (``eval``, ``quickstart``)
+puts the release card and a named recipe under the file. :func:`guard_out` then
+refuses an output folder that another config wrote. Only the parsed command's
+modules are imported.
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
+import re
+from collections.abc import Callable, Mapping
 from pathlib import Path
 
 from torchrl_wamopd.cli import commands, flags
 from torchrl_wamopd.cli.parser import GUARDED
-from torchrl_wamopd.utils.checks import check_float, check_int, check_seed, check_seeds
+from torchrl_wamopd.utils.checks import check_int, check_seed
+from torchrl_wamopd.utils.cliargs import read_config_file
 from torchrl_wamopd.utils.io import read_json
 
-__all__ = ["guard_out", "resolve_config"]
+__all__ = ["eval_config", "guard_out", "quickstart_config", "resolve_config", "resolve_layers"]
 
 # ---------------------------------------------------------------------- helpers
 
@@ -85,6 +91,167 @@ def guard_out(args: argparse.Namespace, resolved: dict) -> None:
     )
 
 
+# ---------------------------------------------------------------------- the resolver
+def _merge(data: dict, layer: Mapping) -> dict:
+    """``data`` updated by ``layer``; a dict-valued section is updated key by key."""
+    for key, value in layer.items():
+        if isinstance(value, Mapping) and isinstance(data.get(key), Mapping):
+            data[key] = {**data[key], **value}
+        else:
+            data[key] = value
+    return data
+
+
+def _nested(field: str, value) -> dict:
+    """``{"opd": {"contexts": 4}}`` of ``("opd.contexts", 4)``; a plain field as it is."""
+    section, _, key = field.partition(".")
+    return {section: {key: value}} if key else {field: value}
+
+
+def _naming(err: Exception, cls: type, origins: Mapping[str, str]) -> Exception:
+    """``err`` with the flag or file that set the field it names (``Cls.field (--flag)``)."""
+    msg = err.args[0] if isinstance(err, KeyError) and err.args else str(err)
+    m = re.match(rf"{cls.__name__}\.([\w.]+)(\[\d+\])?", msg)
+    field = m.group(1) if m else None
+    while field and field not in origins and "." in field:
+        field = field.rpartition(".")[0]
+    if field in origins:
+        msg = f"{m.group(0)} ({origins[field]}){msg[m.end() :]}"
+    return type(err)(msg)
+
+
+def resolve_layers(cls: type, args: argparse.Namespace, names: Mapping[str, str], *,
+                   recipe: Mapping | None = None, card: Callable[[dict], dict] | None = None,
+                   files: Mapping[str, tuple[str, type]] | None = None):  # fmt: skip
+    """The config ``cls`` of a command: release card < named recipe < ``--config`` < typed flags.
+
+    Every layer replaces the fields it sets; a dict-valued field (a section, e.g.
+    ``QuickstartConfig.opd``) is updated key by key.
+
+    Args:
+        cls: the config dataclass.
+        args: the parsed options; ``args.config`` is the ``--config`` file and
+            ``args._explicit`` (set by ``wamopd``'s ``main``) names the flags typed;
+            without it every flag that is not ``None`` counts as typed.
+        names: flag ``dest`` -> field, ``"section.key"`` for a key of a section.
+
+    Keyword Args:
+        recipe: the named recipe's fields.
+        card: the fields read from the release card, given the fields of the layers
+            above it (task, release); it fills only the fields no other layer sets.
+        files: ``dest`` -> ``(section, section class)`` of files that set a section,
+            over the ``--config`` file's (e.g. ``--opd-config``).
+
+    Raises:
+        TypeError, ValueError, KeyError: a bad value, or a file's unknown field; the
+            message names the field and the flag or file that set it.
+
+    Examples:
+        >>> from torchrl_wamopd.workflow_config import EvalConfig
+        >>> ns = argparse.Namespace(config=None, seeds=3, split=None)
+        >>> resolve_layers(EvalConfig, ns, {"seeds": "num_seeds", "split": "split"}).num_seeds
+        3
+        >>> resolve_layers(EvalConfig, argparse.Namespace(config=None, seeds=0), {"seeds": "num_seeds"})
+        Traceback (most recent call last):
+        ...
+        ValueError: EvalConfig.num_seeds (--seeds) must be >= 1, got 0
+    """
+    explicit = getattr(args, "_explicit", None)
+    origins: dict[str, str] = {}
+    defaults, layers = {}, []
+    if recipe:
+        layers.append(dict(recipe))
+        origins.update(dict.fromkeys(recipe, "the recipe"))
+    path = getattr(args, "config", None)
+    if path:
+        layers.append(read_config_file(path, cls))
+        origins.update(dict.fromkeys(layers[-1], f"--config {path}"))
+    for dest, (section, section_cls) in (files or {}).items():
+        if getattr(args, dest, None):
+            flag = "--" + dest.replace("_", "-")
+            try:
+                fields = read_config_file(getattr(args, dest), section_cls)
+            except (KeyError, ValueError) as err:
+                msg = err.args[0] if isinstance(err, KeyError) else str(err)
+                raise type(err)(msg.replace("--config", flag, 1)) from err
+            layers.append({section: fields})
+            origins.update({f"{section}.{k}": f"{flag} {getattr(args, dest)}" for k in fields})
+    typed = {}
+    for dest, field in names.items():
+        value = getattr(args, dest, None)
+        if value is None:
+            continue
+        if explicit is None or dest in explicit:
+            _merge(typed, _nested(field, value))
+            origins[field] = "--" + dest.replace("_", "-")  # a Flag's dest is its option
+        else:
+            _merge(defaults, _nested(field, value))
+    layers.append(typed)
+    above: dict = {}
+    for layer in layers:
+        _merge(above, layer)
+    data = dict(defaults)
+    if card is not None:
+        derived = card({**defaults, **above})
+        _merge(data, {k: v for k, v in derived.items() if k not in above})
+    _merge(data, above)
+    try:
+        return cls(**data)
+    except (TypeError, ValueError, KeyError) as err:
+        raise _naming(err, cls, origins) from err
+
+
+def _card_horizon(fields: dict) -> dict:
+    """The release card's episode length, ``max_macro_steps`` (``{}``: no card to read)."""
+    from torchrl_wamopd.releases import release_card, release_horizon
+
+    try:
+        card = release_card(fields.get("task", "PushCube-v1"), path=fields.get("release"))
+    except FileNotFoundError:  # no release: the command that loads it says so
+        return {}
+    return {"max_macro_steps": release_horizon(card)}
+
+
+def eval_config(args: argparse.Namespace):
+    """The :class:`~torchrl_wamopd.workflow_config.EvalConfig` of ``wamopd eval``'s options."""
+    from torchrl_wamopd.workflow_config import EvalConfig
+
+    cfg = getattr(args, "_config", None)
+    if not isinstance(cfg, EvalConfig):
+        names = {f.dest: f.field for f in flags.EVAL_FLAGS}
+        cfg = args._config = resolve_layers(EvalConfig, args, names, card=_card_horizon)
+    return cfg
+
+
+def quickstart_config(args: argparse.Namespace):
+    """The :class:`~torchrl_wamopd.workflow_config.QuickstartConfig` of ``wamopd quickstart``.
+
+    Its ``opd`` section: the ``--config`` file's, then ``--opd-config FILE`` (an
+    ``OPDConfig`` JSON file), then ``--contexts`` / ``--trajectories`` / ``--epochs``;
+    the named recipe goes under all of them (:meth:`QuickstartConfig.opd_overrides`).
+    """
+    from torchrl_wamopd.trainers.config import OPDConfig
+    from torchrl_wamopd.workflow_config import QuickstartConfig
+
+    cfg = getattr(args, "_config", None)
+    if isinstance(cfg, QuickstartConfig):
+        return cfg
+    path = getattr(args, "config", None)
+    if path:  # the --config of an OPDConfig file before QuickstartConfig had one
+        data = read_json(Path(path), what="--config")
+        opd_fields = {f.name for f in dataclasses.fields(OPDConfig)}
+        known = {f.name for f in dataclasses.fields(QuickstartConfig)}
+        if isinstance(data, dict) and set(data) - known and set(data) <= opd_fields:
+            raise KeyError(f"--config {path} holds OPDConfig fields, not a QuickstartConfig: "
+                           "pass an OPD recipe file as --opd-config")  # fmt: skip
+    names = {f.dest: f.field for f in flags.QUICKSTART_FLAGS}
+    names |= {f.dest: f"opd.{f.field}" for f in flags.QUICKSTART_OPD_FLAGS}
+    cfg = resolve_layers(QuickstartConfig, args, names, card=_card_horizon,
+                         files={"opd_config": ("opd", OPDConfig)})  # fmt: skip
+    args._config = cfg
+    return cfg
+
+
 # ---------------------------------------------------------------------- resolved configs
 def _resolve_smoke(args) -> dict:
     check_int(args.steps, "--steps", low=1)
@@ -120,37 +287,17 @@ def _resolve_opd(args) -> dict:
 
 def _resolve_eval(args) -> dict:
     _check_inputs(args)
-    check_int(args.seeds, "--seeds", low=1)
-    check_int(args.first_seed, "--first-seed", low=0)
-    split = commands.eval_split(args.split)
-    base = split.start + args.first_seed
-    check_seeds(range(base, base + args.seeds), f"{args.split} eval seeds", split=split)
-    commands._check_banks(args.banks)
-    commands._check_max_macro_steps(args.max_macro_steps)
-    check_int(args.video, "--video", low=0)
-    for spec in args.adapters or []:
-        name, _, path = spec.partition("=")
-        if not name or not path:
-            raise ValueError(f"--adapters expects NAME=PATH, got {spec!r}")
-        if name in ("teacher", "released"):
-            raise ValueError(f"--adapters name {name!r} is taken by a reference model")
+    cfg = eval_config(args)
+    for name, path in cfg.adapter_paths().items():
         if not Path(path).is_file():
             raise FileNotFoundError(f"--adapters {name}={path}: no such file")
-    scales = [check_float(x, "--noise-scales", low=0.0) for x in args.noise_scales or []]
-    if len(set(scales)) != len(scales):
-        raise ValueError(f"--noise-scales has repeats: {args.noise_scales}")
-    return _flags_config(args)
+    check_int(args.video, "--video", low=0)
+    return cfg.to_dict()
 
 
 def _resolve_quickstart(args) -> dict:
     _check_inputs(args)
-    check_int(args.seeds, "--seeds", low=1)
-    commands._check_banks(args.banks)
-    commands._check_max_macro_steps(args.max_macro_steps)
-    for flag in ("contexts", "trajectories", "epochs"):
-        if getattr(args, flag) is not None:
-            check_int(getattr(args, flag), f"--{flag}", low=1)
-    return _flags_config(args)
+    return quickstart_config(args).to_dict()
 
 
 def _resolve_ppo(args) -> dict:
