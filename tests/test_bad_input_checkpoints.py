@@ -100,15 +100,15 @@ def _iterate(trainer: OPDTrainer) -> None:
     """One round as the trainer's hooks run it, minus the roll-out."""
     batch = _contexts(trainer.iteration)
     batch.set_non_tensor("fresh", True)
-    trainer._write_batch(batch)  # labels on write
-    trainer._start_epoch(batch)
+    trainer.write_batch(batch)  # labels on write
+    trainer.start_epoch(batch)
     while True:
         try:
-            sub = trainer._next_minibatch(batch)
+            sub = trainer.next_minibatch(batch)
         except StopIteration:
             break
         trainer.stepper.step(trainer, sub)
-    trainer._end_iteration()  # checkpoint + selection
+    trainer.end_iteration()  # checkpoint + selection
 
 
 def _run(trainer: OPDTrainer, until: int = 3) -> OPDTrainer:
@@ -284,7 +284,7 @@ def test_fixed_package_and_non_aggregating_runs_store_what_they_need(models, tmp
     trainer = _trainer(models, tmp_path / "fixed", config=fixed)
     _iterate(trainer)  # the package
     for _ in range(2):  # two more epochs over it: no new contexts
-        trainer._end_iteration()
+        trainer.end_iteration()
     ckpt = tmp_path / "fixed" / "checkpoints"
     assert [p.name for p in sorted(ckpt.glob("iter_*/buffer"))] == ["buffer"]
     assert read_json(ckpt / "iter_003" / "state.json")["buffer_parts"] == ["iter_001/buffer"]

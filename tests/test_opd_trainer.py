@@ -329,7 +329,7 @@ def test_selection_keeps_the_released_student_when_every_update_is_worse(
             trainer.student, trainer.checkpoint_dir / f"iter_{it:03d}" / "adapters.safetensors"
         )
     trainer.history = [_entry(0, 0.010, 9), _entry(1, 0.013, 12), _entry(2, 0.012, 11)]
-    trainer._write_selection()
+    trainer.write_selection()
     sel = json.loads((tmp_path / "run" / "selected" / "selection.json").read_text())
     chosen = load_file(str(tmp_path / "run" / "selected" / "adapters.safetensors"))
     if includes_start:

@@ -1,22 +1,29 @@
-"""OPDTrainer: WAM-OPD as a TorchRL algorithm on ``torchrl.trainers.Trainer`` and its hooks.
+"""OPDTrainer: WAM-OPD as a TorchRL algorithm, with TorchRL ``Trainer`` hook stages.
 
 One outer trainer iteration is one *epoch* over a fixed package (``mode="fixed_package"``,
 the paper's recipe) or one *round* of fresh student collection, teacher labelling and
 bounded updates (``mode="iterative"``, the paper's stated next step). With
 ``config.context_source`` ``"teacher"`` or ``"demos"`` the same trainer is off-policy
 distillation: the contexts come from the teacher's roll-outs or from motion-planner
-demonstrations instead of the student's. Hooks:
+demonstrations instead of the student's.
 
-* ``batch_process``       -- write fresh contexts into the replay buffer; the
-  :class:`~torchrl_wamopd.transforms.TeacherLabeler` labels them on write;
-* ``pre_epoch``           -- a permutation of the buffer drawn from ``(seed, iteration,
-  epoch)``, so sampling is reproducible and resumable;
-* ``process_optim_batch`` -- the next minibatch of that permutation (``StopIteration``
-  ends the epoch);
-* the optimisation stepper -- :class:`OPDOptimizationStepper` (OPD loss, gradient
-  interaction diagnostic, clipping, AdamW on the LoRA parameters only);
-* ``post_steps``          -- checkpoint (adapters, optimiser, RNG, buffer, config),
-  screening evaluation, checkpoint selection, logging.
+The trainer owns its collaborators and runs the loop:
+:class:`~torchrl_wamopd.trainers.opd_source.ContextSource` (a package's / round's
+contexts, from TorchRL collectors built from the student as it is now), a TorchRL
+replay buffer whose :class:`~torchrl_wamopd.transforms.TeacherLabeler` labels contexts
+on write, :class:`OPDOptimizationStepper` (one AdamW step of the OPD loss on the LoRA
+parameters), :class:`~torchrl_wamopd.trainers.opd_screening.Screener` and
+:class:`~torchrl_wamopd.trainers.opd_screening.CheckpointSelector` (screening and the
+predeclared checkpoint choice) and :class:`~torchrl_wamopd.trainers.opd_checkpoint.
+OPDCheckpointer` (atomic per-iteration checkpoints, resuming).
+
+Its own steps are hooks at stages of ``torchrl.trainers.Trainer.register_op``
+(:class:`~torchrl_wamopd.trainers.hooks.TrainerHooks`), registered first, so yours at
+the same stage run after them: ``batch_process`` (:meth:`OPDTrainer.write_batch`:
+contexts into the buffer), ``pre_epoch`` (:meth:`OPDTrainer.start_epoch`: a
+permutation of the buffer drawn from ``(seed, iteration, epoch)``, so sampling is
+reproducible and resumable), ``process_optim_batch`` (:meth:`OPDTrainer.next_minibatch`)
+and ``post_steps`` (:meth:`OPDTrainer.end_iteration`: screening, checkpoint, selection).
 """
 
 from __future__ import annotations
@@ -27,27 +34,24 @@ from pathlib import Path
 from typing import Any
 
 import torch
-from tensordict import TensorDictBase
-from torchrl.collectors import Collector
+from tensordict import TensorDict, TensorDictBase
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
-from torchrl.trainers import Trainer
 
 from torchrl_wamopd.modules import (
     LockedNoiseBank,
-    WAMPolicy,
     WorldActionModel,
     apply_joint_lora,
     has_lora,
     lora_parameters,
+    save_lora_adapters,
 )
 from torchrl_wamopd.objectives import OPDLoss
-from torchrl_wamopd.trainers.config import OPDConfig, beta_at, extends_rounds
-from torchrl_wamopd.trainers.mixing import BetaMixingPolicy
-from torchrl_wamopd.trainers.opd_checkpoint import CheckpointMixin
-from torchrl_wamopd.trainers.opd_demos import student_solved
+from torchrl_wamopd.trainers.config import OPDConfig
+from torchrl_wamopd.trainers.hooks import TrainerHooks
+from torchrl_wamopd.trainers.opd_checkpoint import OPDCheckpointer, store_config
 from torchrl_wamopd.trainers.opd_ema import AdapterEMA
-from torchrl_wamopd.trainers.opd_screening import ScreeningMixin
-from torchrl_wamopd.trainers.opd_source import CONTEXT_KEYS, OPDSource, record_extension
+from torchrl_wamopd.trainers.opd_screening import CheckpointSelector, Screener
+from torchrl_wamopd.trainers.opd_source import ContextSource, check_opd_inputs
 from torchrl_wamopd.trainers.opd_stepper import OPDOptimizationStepper, make_logger, mix_seed
 from torchrl_wamopd.transforms.teacher_labeler import TeacherLabeler
 from torchrl_wamopd.utils.io import read_json
@@ -55,7 +59,7 @@ from torchrl_wamopd.utils.io import read_json
 __all__ = ["OPDOptimizationStepper", "OPDTrainer", "make_logger"]
 
 
-class OPDTrainer(CheckpointMixin, ScreeningMixin, Trainer):
+class OPDTrainer:
     """On-policy distillation of a one-step WAM student from a frozen many-step teacher.
 
     The student acts (its deployment graph; optionally DAgger beta-mixed with the
@@ -77,6 +81,12 @@ class OPDTrainer(CheckpointMixin, ScreeningMixin, Trainer):
     checkpoint chosen by the predeclared ``config.selection`` rule is copied to
     ``selected/adapters.safetensors`` (see :mod:`~torchrl_wamopd.trainers.opd_screening`).
 
+    Hooks are registered as on a TorchRL ``Trainer``: :meth:`register_op` with one of
+    its stage names (``"post_optim_log"``, ``"post_steps"``, ...); a mapping returned by
+    a ``*_log`` hook is logged at the current optimiser step. The trainer is not a
+    ``torchrl.trainers.Trainer``: its data come from a :class:`ContextSource`, not a
+    collector, and it checkpoints itself (TorchRL's trainer saving is not used).
+
     Args:
         student: the released student (``sampler="consistency"``); JointLoRA is
             applied here if it has none.
@@ -93,7 +103,7 @@ class OPDTrainer(CheckpointMixin, ScreeningMixin, Trainer):
             beta schedule other than ``linear``): that extends a finished run exactly
             as a fresh run with those rounds would have gone on, and is logged in
             ``out_dir/extensions.json``.
-        progress: tqdm progress bars.
+        progress: a tqdm progress bar over the iterations.
         logger: a TorchRL logger (default: ``make_logger(config.logger, out_dir)``).
         screen: run the screening evaluation each iteration (disable for speed).
         demo_source: with ``config.context_source="demos"``, the callable
@@ -122,47 +132,10 @@ class OPDTrainer(CheckpointMixin, ScreeningMixin, Trainer):
         demo_source: Callable[..., tuple[TensorDictBase, int]] | None = None,
     ):
         config = config if config is not None else OPDConfig()
-        if not isinstance(config, OPDConfig):
-            raise TypeError(f"OPDTrainer config must be an OPDConfig, got {type(config).__name__}")
-        if config.act_noise_scale is None:  # the card's student temperature, unresolved
-            raise ValueError("OPDTrainer config.act_noise_scale is None: resolve it first, "
-                             "config.resolved(release.noise_scale('student'))")  # fmt: skip
-        if config.context_source == "demos" and not callable(demo_source):
-            raise ValueError("OPDTrainer config.context_source='demos' needs a demo_source "
-                             f"(DemoContextSource.from_release(release)), got {demo_source!r}")  # fmt: skip
-        self.demo_source = demo_source
-        for name, model in (("student", student), ("teacher", teacher)):
-            if not isinstance(model, WorldActionModel):
-                raise TypeError(
-                    f"OPDTrainer {name} must be a WorldActionModel, got {type(model).__name__}"
-                )
-        if student is teacher:
-            raise ValueError("OPDTrainer student and teacher must be two models, got the same one")
-        if not callable(env_fn):
-            raise TypeError(f"OPDTrainer env_fn must be an env factory (callable), got {env_fn!r}")
-        if student.config.chunk != teacher.config.chunk or (
-            student.noise_shapes != teacher.noise_shapes
-        ):
-            raise ValueError(
-                f"OPDTrainer student and teacher disagree on their outputs: student "
-                f"{student.noise_shapes}, teacher {teacher.noise_shapes}"
-            )
+        check_opd_inputs(student, teacher, env_fn, config=config, demo_source=demo_source)
         out_dir = Path(out_dir)
         out_dir.mkdir(parents=True, exist_ok=True)
-        cfg_path = out_dir / "config.json"
-        if resume and cfg_path.exists():
-            stored = OPDConfig.load(cfg_path)
-            if stored != config:
-                if not extends_rounds(stored, config):
-                    now = config.to_dict()
-                    diff = {k: (v, now[k]) for k, v in stored.to_dict().items() if now[k] != v}
-                    raise ValueError(
-                        f"cannot resume {out_dir}: config differs from the stored one {diff}"
-                        " (only more rounds of an iterative run whose beta schedule does not"
-                        " depend on the round count may be added)"
-                    )
-                record_extension(out_dir, stored.rounds, config.rounds)
-        config.save(cfg_path)
+        store_config(out_dir, config, resume=resume)
 
         if not has_lora(student):
             # LoRA's A matrices are initialised randomly: seed that from the config too.
@@ -176,7 +149,11 @@ class OPDTrainer(CheckpointMixin, ScreeningMixin, Trainer):
             p.requires_grad_(False)
         teacher.eval()
 
-        loss = OPDLoss(
+        self.config = config
+        self.out_dir = out_dir
+        self.student, self.teacher = student, teacher
+        self.env_fn, self.demo_source = env_fn, demo_source
+        self.loss_module = OPDLoss(
             student,
             video_coeff=config.video_coeff,
             action_coeff=config.action_coeff,
@@ -185,16 +162,11 @@ class OPDTrainer(CheckpointMixin, ScreeningMixin, Trainer):
             penalty=config.penalty,
             action_only=config.action_only,
         )
-        optimizer = torch.optim.AdamW(params, lr=config.lr, weight_decay=config.weight_decay)
-        self.config = config
-        self.out_dir = out_dir
-        self.student, self.teacher = student, teacher
-        self.env_fn = env_fn
-        self.screen_enabled = screen
-        self.iteration = 0
-        self.env_steps = 0  # control steps of collection (and calibration) roll-outs
-        self.screen_env_steps = 0  # control steps of screening roll-outs
-        self.history: list[dict] = []
+        self.optimizer = torch.optim.AdamW(params, lr=config.lr, weight_decay=config.weight_decay)
+        self.logger = logger if logger is not None else make_logger(config.logger, out_dir)
+        self.progress = progress
+        #: epochs of updates per outer iteration (a fixed package's iteration is one epoch)
+        self.num_epochs = 1 if config.mode == "fixed_package" else config.epochs
         shared = config.label_noise == "shared"
         self.labeler = TeacherLabeler(
             teacher,
@@ -205,56 +177,56 @@ class OPDTrainer(CheckpointMixin, ScreeningMixin, Trainer):
             batch_size=config.label_batch_size,
         )
         capacity = config.contexts * config.label_draws * (config.rounds if config.aggregate else 1)
-        buffer = self._make_buffer(capacity)
-        self.calibration: TensorDictBase | None = None
-        # what the last checkpoint stored (see save_checkpoint)
-        self._buffer_parts: list[str] = []
-        self._saved_len = 0
-        self._calibration_part: str | None = None
-        self._perm: torch.Tensor | None = None
-        self._cursor = 0
-        self._epoch = 0
-        logger = logger if logger is not None else make_logger(config.logger, out_dir)
+        self.replay_buffer = TensorDictReplayBuffer(
+            storage=LazyTensorStorage(capacity), batch_size=config.batch_size
+        )
+        self.replay_buffer.append_transform(self.labeler, invert=True)  # label on write, once
         #: the adapters' moving average, the policy when ``config.ema_decay > 0``
         self.ema = (
             AdapterEMA(lora_parameters(student), decay=config.ema_decay)
             if config.ema_decay > 0
             else None
         )
-        stepper = OPDOptimizationStepper(
+        self.stepper = OPDOptimizationStepper(
             params=params,
             grad_interaction_every=config.grad_interaction_every,
             clip_norm=config.grad_clip,
             ema=self.ema,
+            log_scalars=self.log_scalars,
         )
-        super().__init__(
-            collector=OPDSource(self),
-            total_frames=config.iterations * config.contexts,
-            frame_skip=1,
-            optim_steps_per_batch=None,
-            loss_module=loss,
-            optimizer=optimizer,
-            optimization_stepper=stepper,
-            logger=logger,
-            clip_grad_norm=config.grad_clip is not None,
-            clip_norm=config.grad_clip,
-            progress_bar=progress,
-            num_epochs=1 if config.mode == "fixed_package" else config.epochs,
-            log_interval=1,
-            save_trainer_interval=10**12,
-            auto_log_optim_steps=False,
+        self.source = ContextSource(student, teacher, env_fn, config=config,
+                                    demo_source=demo_source)  # fmt: skip
+        self.screener = Screener(student, teacher, env_fn, config=config,
+                                 loss_module=self.loss_module, enabled=screen)  # fmt: skip
+        self.checkpointer = OPDCheckpointer(
+            out_dir / "checkpoints",
+            config=config,
+            student=student,
+            optimizer=self.optimizer,
+            replay_buffer=self.replay_buffer,
+            ema=self.ema,
         )
-        self.stepper = stepper
-        self.replay_buffer = buffer  # after Trainer.__init__, which resets the attribute
-        self.register_op("batch_process", self._write_batch)
-        self.register_op("pre_epoch", self._start_epoch)
-        self.register_op("process_optim_batch", self._next_minibatch)
-        self.register_op("post_steps", self._end_iteration)
-        self._last_beta = 0.0
+        self.selector = CheckpointSelector(
+            out_dir, config=config, adapters_path=self.checkpointer.adapters_path
+        )
+
+        self.iteration = 0
+        self.collected_frames = 0  # contexts handed to the loop (one package per epoch)
+        self.history: list[dict] = []
+        #: the labelled calibration contexts (student roll-outs), collected once
+        self.calibration: TensorDictBase | None = None
         self.stop_after = config.iterations
+        self._perm: torch.Tensor | None = None
+        self._cursor = 0
+        self._epoch = 0
         self._t0 = time.time()
+        self.hooks = TrainerHooks(log=self._log_hook_values)
+        self.register_op("batch_process", self.write_batch)
+        self.register_op("pre_epoch", self.start_epoch)
+        self.register_op("process_optim_batch", self.next_minibatch)
+        self.register_op("post_steps", self.end_iteration)
         if resume:
-            self._resume()
+            self._restore()
 
     # ------------------------------------------------------------------ constructors
     @classmethod
@@ -269,193 +241,90 @@ class OPDTrainer(CheckpointMixin, ScreeningMixin, Trainer):
         """Build a trainer from an env factory and the two models (TorchRL ``from_env`` style)."""
         return cls(student, teacher, env_fn, config=config, **kwargs)
 
-    def _make_buffer(self, capacity: int) -> TensorDictReplayBuffer:
-        rb = TensorDictReplayBuffer(
-            storage=LazyTensorStorage(capacity), batch_size=self.config.batch_size
-        )
-        rb.append_transform(self.labeler, invert=True)  # label on write, stored once
-        return rb
+    # ------------------------------------------------------------------ hooks
+    def register_op(self, dest: str, op: Callable, **kwargs) -> None:
+        """Call ``op`` at stage ``dest`` of the loop, as ``torchrl.trainers.Trainer.register_op``.
+
+        The stages are :data:`~torchrl_wamopd.trainers.hooks.HOOK_STAGES`; hooks of a
+        stage run in the order they were registered, after the trainer's own.
+        """
+        self.hooks.register(dest, op, **kwargs)
+
+    register_hook = register_op
+
+    def register_module(self, module_name: str, module: Any) -> None:
+        """Keep a hook object by name (for TorchRL ``TrainerHookBase.register``)."""
+        self.hooks.register_module(module_name, module)
 
     # ------------------------------------------------------------------ collection
-    def _policy(self, round_index: int, gen: torch.Generator, *, teacher_acts: bool = False):
-        c = self.config
-        student = WAMPolicy(
-            self.student, generator=gen, fresh_noise=True, noise_scale=c.act_noise_scale
-        )
-        beta = (
-            1.0
-            if teacher_acts
-            # off-policy: the teacher executes every chunk
-            else (
-                beta_at(
-                    c.beta_schedule, round_index, beta0=c.beta0, rounds=c.rounds, decay=c.beta_decay
-                )
-                if c.mode == "iterative"
-                else 0.0
-            )
-        )
-        if beta <= 0.0:
-            return student, 0.0
-        teacher = WAMPolicy(self.teacher, generator=gen, fresh_noise=True)
-        return BetaMixingPolicy(student, teacher, beta=beta, generator=gen), beta
-
-    @torch.no_grad()
-    def rollout_contexts(
-        self, *, frames: int, seed: int, round_index: int = 0, teacher_acts: bool = False
-    ) -> TensorDictBase:
-        """Collect ``frames`` student macro-steps with a TorchRL :class:`Collector`.
-
-        Scene seeds and policy noise derive from ``seed``; returns the kept context
-        entries (flat ``[frames]``), with ``"episode"`` ids and the executed flag.
-        ``teacher_acts``: the teacher executes every chunk (off-policy distillation on
-        its roll-outs); the stored plan, chunk and noise stay the student's, solved for
-        the histories the teacher visited.
-        """
-        gen = torch.Generator().manual_seed(mix_seed(seed, 1))
-        policy, beta = self._policy(round_index, gen, teacher_acts=teacher_acts)
-        if self.config.collector_backend == "ray":
-            from torchrl.collectors.distributed import RayCollector
-
-            from torchrl_wamopd.utils.ray_utils import init_ray
-
-            # the running cluster, or a local one, left up for the next rounds
-            init_ray()
-            collector = RayCollector(
-                [self.env_fn],
-                policy,
-                frames_per_batch=frames,
-                total_frames=frames,
-                max_frames_per_traj=self.config.macro_steps_per_trajectory,
-                num_collectors=1,
-                sync=True,
-                collector_kwargs={"auto_register_policy_transforms": False},
-                remote_configs={"num_cpus": 1},
-            )
-            collector.update_policy_weights_(policy)  # the student's weights as they are now
-            reset = lambda: collector.map_fn("reset")  # noqa: E731
-        else:
-            collector = Collector(
-                self.env_fn,
-                policy,
-                frames_per_batch=frames,
-                total_frames=frames,
-                max_frames_per_traj=self.config.macro_steps_per_trajectory,
-                auto_register_policy_transforms=False,
-            )
-            reset = collector.reset
-        # The collector reset its env once at construction, with an unseeded scene:
-        # seed the env, then reset again so every scene derives from ``seed``.
-        collector.set_seed(mix_seed(seed, 2) % (2**31 - 1))
-        reset()
-        try:
-            batch = next(iter(collector))
-        finally:
-            collector.shutdown()
-        batch = batch.reshape(-1)
-        if ("collector", "mask") in batch.keys(True):
-            batch = batch[batch.get(("collector", "mask"))]
-        return self._contexts(batch, episode=batch.get(("collector", "traj_ids"), None),
-                              success=batch.get(("next", "info", "success")),
-                              executed=batch.get(("mixing", "teacher_executed"), None),
-                              seed=seed, beta=beta, env_steps=int(frames) * self._chunk)  # fmt: skip
-
-    def _contexts(self, td, *, episode, success, executed, seed, beta, env_steps):
-        """``td``'s kept entries with episodes, success, flow noise and the executed flag
-        (``None``: the student's); counts the env steps and records ``beta``."""
-        keep = [k for k in CONTEXT_KEYS if k in td.keys(True)]
-        out = td.select(*keep).clone()
-        if episode is not None:
-            out.set("episode", episode.reshape(-1).long())
-        out.set("success", success.reshape(-1))
-        flow_gen = torch.Generator().manual_seed(mix_seed(seed, 3))
-        out.set(("noise", "flow"), self._flow_noise(out.shape[0], flow_gen))
-        if executed is None:
-            executed = torch.zeros(out.shape[0], dtype=torch.bool)
-        out.set("teacher_executed", executed.reshape(-1))
-        self._last_beta = beta
-        self.env_steps += int(env_steps)
-        return out
+    @property
+    def env_steps(self) -> int:
+        """Control steps of the collection (and calibration) roll-outs so far."""
+        return self.source.env_steps
 
     @property
-    def _chunk(self) -> int:
-        return self.student.config.chunk
+    def screen_env_steps(self) -> int:
+        """Control steps of the screening roll-outs so far."""
+        return self.screener.env_steps
 
-    def _flow_noise(self, n: int, generator: torch.Generator) -> torch.Tensor:
-        """``eps_a`` of the flow-matching term for ``n`` contexts, stored with them so
-        training is replayable."""
-        c = self.student.config
-        return torch.randn(n, c.chunk, c.action_dim, generator=generator)
+    def rollout_contexts(self, *, frames: int, seed: int, round_index: int = 0,
+                         teacher_acts: bool = False) -> TensorDictBase:  # fmt: skip
+        """:meth:`ContextSource.rollout_contexts` of the trainer's source."""
+        return self.source.rollout_contexts(frames=frames, seed=seed, round_index=round_index,
+                                            teacher_acts=teacher_acts)  # fmt: skip
 
-    @torch.no_grad()
     def demo_contexts(self, *, frames: int, seed: int) -> TensorDictBase:
-        """``frames`` contexts from ``demo_source`` as :meth:`rollout_contexts` gives them
-        (:func:`~torchrl_wamopd.trainers.opd_demos.student_solved`); the source's env
-        steps count like a roll-out's."""
-        ctx, steps = self.demo_source(int(frames), seed=mix_seed(seed, 4) % (2**63 - 1))
-        solved = student_solved(self.student, ctx, noise_scale=self.config.act_noise_scale,
-                                seed=mix_seed(seed, 1))  # fmt: skip
-        return self._contexts(solved, episode=ctx["episode"], success=ctx["success"],
-                              executed=None, seed=seed, beta=0.0, env_steps=steps)  # fmt: skip
+        """:meth:`ContextSource.demo_contexts` of the trainer's source."""
+        return self.source.demo_contexts(frames=frames, seed=seed)
 
     def collect(self, iteration: int) -> TensorDictBase:
         """One package's (round's) contexts from ``config.context_source``: the student's
-        roll-outs, the teacher's, or demos. Calibration contexts are always the student's."""
-        c = self.config
-        if self.calibration is None and c.calibration_trajectories > 0:
-            frames = c.calibration_trajectories * c.macro_steps_per_trajectory
-            calib = self.rollout_contexts(frames=frames, seed=mix_seed(c.seed, 10_000))
-            self.calibration = self.labeler.label(calib)
-        seed = mix_seed(c.seed, iteration)
-        if c.context_source == "demos":
-            return self.demo_contexts(frames=c.contexts, seed=seed)
-        return self.rollout_contexts(frames=c.contexts, seed=seed, round_index=iteration,
-                                     teacher_acts=c.context_source == "teacher")  # fmt: skip
+        roll-outs, the teacher's, or demos. The calibration contexts (always the
+        student's) are collected and labelled first, once."""
+        if self.calibration is None and self.config.calibration_trajectories > 0:
+            self.calibration = self.labeler.label(self.source.calibration_contexts())
+        return self.source.contexts(iteration)
 
-    @torch.no_grad()
     def with_noise_draws(self, data: TensorDictBase) -> TensorDictBase:
-        """``data`` followed by ``label_draws - 1`` copies of it with fresh student noise.
+        """:meth:`ContextSource.with_noise_draws` at the current iteration."""
+        return self.source.with_noise_draws(data, self.iteration)
 
-        Each copy draws new video, action and flow noise (seeded by ``(seed, iteration)``)
-        and the student re-solves its ``"video_plan"`` / ``"action_chunk"`` from it: what
-        it would have executed there with that noise, which the shared-noise labeller
-        then solves the teacher from. All else is the collected context's.
-        """
-        k = self.config.label_draws
-        if k == 1:
-            return data
-        gen = torch.Generator().manual_seed(mix_seed(self.config.seed, 11, self.iteration))
-        policy = WAMPolicy(self.student, generator=gen, fresh_noise=True,
-                           noise_scale=self.config.act_noise_scale)  # fmt: skip
-        keys = list(data.keys(True, True))
-        copies = [data]
-        for _ in range(k - 1):
-            copy = policy(data.clone()).select(*keys)
-            copies.append(copy.set(("noise", "flow"), self._flow_noise(copy.shape[0], gen)))
-        return torch.cat(copies)
+    def _next_batch(self) -> TensorDictBase:
+        """The loop's item of this iteration: fresh contexts (``batch["fresh"]``), or an
+        empty marker for a later epoch of a fixed package (the data is in the buffer)."""
+        fresh = self.config.mode == "iterative" or len(self.replay_buffer) == 0
+        if fresh:
+            batch = self.collect(self.iteration)
+        else:
+            batch = TensorDict({}, batch_size=[self.config.contexts])
+        batch.set_non_tensor("fresh", fresh)
+        return batch
 
-    # ------------------------------------------------------------------ hooks
-    def _write_batch(self, batch: TensorDictBase) -> TensorDictBase:
+    # ------------------------------------------------------------------ the trainer's hooks
+    def write_batch(self, batch: TensorDictBase) -> TensorDictBase:
+        """``batch_process``: fresh contexts (and their noise draws) into the buffer."""
         if batch.get_non_tensor("fresh"):
             if not self.config.aggregate:
                 self.replay_buffer.empty()
-                self._buffer_parts, self._saved_len = [], 0
+                self.checkpointer.buffer_emptied()
             data = batch.exclude("fresh")
             n_traj = int(torch.unique(data["episode"]).numel()) if "episode" in data.keys() else -1
             stored = self.with_noise_draws(data)
             self.replay_buffer.extend(stored)  # TeacherLabeler labels on write
-            self._log_scalars(
+            self.log_scalars(
                 {
                     "collect/contexts": data.shape[0],
                     "collect/labelled_contexts": stored.shape[0],
                     "collect/trajectories": n_traj,
                     "collect/student_success_rate": float(data["success"].float().mean()),
-                    "collect/beta": self._last_beta,
+                    "collect/beta": self.source.last_beta,
                     "collect/buffer_size": len(self.replay_buffer),
                 }
             )
         return batch
 
-    def _start_epoch(self, batch: TensorDictBase) -> TensorDictBase:
+    def start_epoch(self, batch: TensorDictBase) -> TensorDictBase:
+        """``pre_epoch``: this epoch's permutation of the buffer."""
         if self.ema is not None:  # the optimiser steps the raw adapters, not the average
             self.ema.restore()
         n = len(self.replay_buffer)
@@ -467,18 +336,119 @@ class OPDTrainer(CheckpointMixin, ScreeningMixin, Trainer):
         self._epoch += 1
         return batch
 
-    def _next_minibatch(self, batch: TensorDictBase) -> TensorDictBase:
+    def next_minibatch(self, batch: TensorDictBase) -> TensorDictBase:
+        """``process_optim_batch``: the permutation's next minibatch; ``StopIteration`` at its end."""
         if self._perm is None or self._cursor >= self._perm.numel():
             raise StopIteration
         idx = self._perm[self._cursor : self._cursor + self.config.batch_size]
         self._cursor += self.config.batch_size
         return self.replay_buffer.storage[idx]
 
-    def _log_scalars(self, values: dict[str, float], step: int | None = None) -> None:
+    def end_iteration(self) -> None:
+        """``post_steps``: screen, log, checkpoint and select after an iteration."""
+        if self.ema is not None:  # the average is the policy: screened, saved, next to act
+            self.ema.to_model()
+        self.iteration += 1
+        screen = self._screen_entry(round(time.time() - self._t0, 2))
+        self.log_scalars(
+            {f"screen/{k}": v for k, v in screen.items() if v is not None}
+            | {"env_steps": self.env_steps, "wall_s": self.history[-1]["wall_s"]}
+        )
+        self.save_checkpoint()
+        self.write_selection()
+
+    def log_scalars(self, values: dict[str, float], step: int | None = None) -> None:
+        """Log ``values`` to the logger at ``step`` (default: the optimiser step)."""
         step = self.stepper.steps if step is None else step
         if self.logger is not None:
             for k, v in values.items():
                 self.logger.log_scalar(k, float(v), step=step)
+
+    # ------------------------------------------------------------------ screening, selection
+    @property
+    def selection_rule(self):
+        """The rule of ``selection="disagreement"`` (:attr:`CheckpointSelector.rule`)."""
+        return self.selector.rule
+
+    selection_key = staticmethod(CheckpointSelector.selection_key)
+
+    def calibration_terms(self) -> dict[str, float] | None:
+        """Each ``loss_*`` term of the OPD loss on the calibration contexts (no gradient)."""
+        return self.screener.calibration_terms(self.calibration)
+
+    def calibration_loss(self) -> float | None:
+        """The OPD loss on the disjoint calibration trajectories (no gradient)."""
+        terms = self.calibration_terms()
+        return None if terms is None else float(sum(terms.values()))
+
+    def screen(self) -> dict[str, Any]:
+        """:meth:`Screener.screen` of the student as it is now (see there for the keys)."""
+        return self.screener.screen(self.calibration)
+
+    def select(self) -> dict[str, Any]:
+        """:meth:`CheckpointSelector.select` over :attr:`history`."""
+        return self.selector.select(self.history)
+
+    def write_selection(self) -> None:
+        """Copy the selected checkpoint's adapters to ``selected/`` (:meth:`CheckpointSelector.write`)."""
+        self.selector.write(self.history)
+
+    @property
+    def start_adapters_path(self) -> Path:
+        """The released student's adapters, saved before the first update."""
+        return self.checkpointer.adapters_path(0)
+
+    def _screen_baseline(self) -> None:
+        """Measure the student before any update (history entry ``iteration = 0``)."""
+        if self.history or self.iteration or not self.screener.rolls_out:
+            return
+        save_lora_adapters(self.student, self.start_adapters_path)
+        screen = self._screen_entry(0.0)
+        self.log_scalars({f"before/{k}": v for k, v in screen.items() if v is not None}, step=0)
+
+    def _screen_entry(self, wall_s: float) -> dict[str, Any]:
+        """Screen the student now, append its :attr:`history` entry; returns the screening."""
+        screen = self.screen()
+        self.history.append({"iteration": self.iteration, "optim_steps": int(self.stepper.steps),
+                             "env_steps": int(self.env_steps),
+                             "screen_env_steps": int(self.screen_env_steps), "wall_s": wall_s,
+                             **screen})  # fmt: skip
+        return screen
+
+    # ------------------------------------------------------------------ checkpoints
+    @property
+    def checkpoint_dir(self) -> Path:
+        """``out_dir/checkpoints``."""
+        return self.checkpointer.root
+
+    def save_checkpoint(self) -> Path:
+        """Checkpoint this iteration (:meth:`OPDCheckpointer.save`) with the trainer's counters."""
+        state = {
+            "optim_steps": int(self.stepper.steps),
+            "collected_frames": int(self.collected_frames),
+            "env_steps": int(self.env_steps),
+            "screen_env_steps": int(self.screen_env_steps),
+            "epoch_counter": self._epoch,
+            "stepper": self.stepper.state_dict(),
+            "history": self.history,
+        }
+        return self.checkpointer.save(self.iteration, state=state, calibration=self.calibration)
+
+    def _restore(self) -> None:
+        restored = self.checkpointer.restore()
+        if restored is None:
+            return
+        state = restored.state
+        self.calibration = restored.calibration
+        self.iteration = state["iteration"]
+        self.collected_frames = state["collected_frames"]
+        self.source.env_steps = state["env_steps"]
+        self.screener.env_steps = int(state.get("screen_env_steps", 0))
+        self._epoch = state["epoch_counter"]
+        self.stepper.load_state_dict(state["stepper"])
+        self.history = state["history"]
+        # a crash between the checkpoint and the selection left selected/ one step behind
+        self.write_selection()
 
     # ------------------------------------------------------------------ run
     def train(self, *, max_iterations: int | None = None) -> dict:
@@ -493,8 +463,38 @@ class OPDTrainer(CheckpointMixin, ScreeningMixin, Trainer):
         self.stop_after = self.iteration + todo
         if todo > 0:
             self._screen_baseline()
-            super().train()
+            self._loop()
         sel = self.out_dir / "selected" / "selection.json"
         if sel.exists():
             return read_json(sel, what="checkpoint selection")
         return {"history": self.history}
+
+    def _loop(self) -> None:
+        """TorchRL ``Trainer.train``'s stages, one outer iteration per item of the source."""
+        from tqdm.auto import tqdm
+
+        hooks = self.hooks
+        bar = tqdm(total=self.stop_after, initial=self.iteration, disable=not self.progress)
+        hooks.call("setup")
+        try:
+            while self.iteration < min(self.config.iterations, self.stop_after):
+                batch = hooks.transform("batch_process", self._next_batch())
+                self.collected_frames += batch.numel()
+                hooks.log("pre_steps_log", batch)
+                self.optim_steps(batch)
+                hooks.call("post_steps")
+                hooks.log("post_steps_log", batch)
+                bar.update(1)
+        finally:
+            hooks.call("shutdown")
+            bar.close()
+
+    def optim_steps(self, batch: TensorDictBase) -> None:
+        """``num_epochs`` epochs of optimiser steps (:meth:`TrainerHooks.optim_steps`)."""
+        self.hooks.optim_steps(batch, num_epochs=self.num_epochs,
+                               step=lambda sub_batch: self.stepper.step(self, sub_batch),
+                               optim_steps=lambda: self.stepper.steps)  # fmt: skip
+
+    def _log_hook_values(self, values: dict[str, Any]) -> None:
+        """Log what a ``*_log`` hook returned (TorchRL's ``log_pbar`` flag is dropped)."""
+        self.log_scalars({k: v for k, v in values.items() if k != "log_pbar"})

@@ -13,18 +13,20 @@ with ``weights_only=True``.
 from __future__ import annotations
 
 import shutil
+import time
 import warnings
+from dataclasses import dataclass
 from pathlib import Path
 
 import torch
 from tensordict import TensorDict, TensorDictBase
 
-from torchrl_wamopd.modules import load_lora_adapters, save_lora_adapters
+from torchrl_wamopd.modules import WorldActionModel, load_lora_adapters, save_lora_adapters
 from torchrl_wamopd.trainers.config import OPDConfig, extends_rounds
-from torchrl_wamopd.trainers.opd_ema import TRAIN_ADAPTERS
+from torchrl_wamopd.trainers.opd_ema import TRAIN_ADAPTERS, AdapterEMA
 from torchrl_wamopd.utils.io import atomic_dir, atomic_write_json, read_json
 
-__all__ = ["CheckpointMixin"]
+__all__ = ["OPDCheckpointer", "Restored", "record_extension", "store_config"]
 
 #: The file in ``checkpoints/`` naming the last complete checkpoint (written last).
 _POINTER = "latest.json"
@@ -32,21 +34,86 @@ _STATE_KEYS = ("iteration", "optim_steps", "collected_frames", "env_steps", "epo
                "stepper", "history")  # fmt: skip
 
 
-class CheckpointMixin:
-    """Checkpoint writing and resuming for :class:`OPDTrainer` (needs its attributes)."""
+@dataclass
+class Restored:
+    """What :meth:`OPDCheckpointer.restore` read back for the trainer.
 
-    @property
-    def checkpoint_dir(self) -> Path:
-        return self.out_dir / "checkpoints"
+    Attributes:
+        path: the checkpoint folder.
+        state: its ``state.json`` (the trainer's counters and history).
+        calibration: its labelled calibration set (``None``: none was stored).
+    """
 
-    def save_checkpoint(self) -> Path:
-        """Write adapters, optimiser, RNG state, buffer and counters for this iteration.
+    path: Path
+    state: dict
+    calibration: TensorDictBase | None
+
+
+class OPDCheckpointer:
+    """Writes and restores :class:`~torchrl_wamopd.trainers.OPDTrainer`'s checkpoints.
+
+    The checkpointer owns what it saves of the run's learning state (the student's
+    adapters, the adapter average, the optimiser, the global torch RNG and the replay
+    buffer) and the bookkeeping of which buffer parts are on disk; the trainer hands it
+    its counters at each :meth:`save` and gets them back from :meth:`restore`.
+
+    Args:
+        root: the ``checkpoints/`` folder.
+
+    Keyword Args:
+        config: the run's :class:`~torchrl_wamopd.trainers.OPDConfig` (stored with each
+            checkpoint; a checkpoint of another config is never restored).
+        student: the student whose LoRA adapters are saved.
+        optimizer: the adapters' optimiser.
+        replay_buffer: the labelled contexts.
+        ema: the adapter moving average (``None``: none).
+    """
+
+    def __init__(
+        self,
+        root: str | Path,
+        *,
+        config: OPDConfig,
+        student: WorldActionModel,
+        optimizer: torch.optim.Optimizer,
+        replay_buffer,
+        ema: AdapterEMA | None = None,
+    ):
+        self.root = Path(root)
+        self.config = config
+        self.student, self.optimizer, self.replay_buffer = student, optimizer, replay_buffer
+        self.ema = ema
+        # what the last checkpoint stored: the buffer parts, how many contexts they hold
+        # and the calibration set's folder (each checkpoint adds only what is new)
+        self._buffer_parts: list[str] = []
+        self._saved_len = 0
+        self._calibration_part: str | None = None
+
+    def adapters_path(self, iteration: int) -> Path:
+        """The policy adapters of ``iteration`` (0: the released student's, ``start/``)."""
+        if iteration == 0:
+            return self.root / "start" / "adapters.safetensors"
+        return self.root / f"iter_{iteration:03d}" / "adapters.safetensors"
+
+    def buffer_emptied(self) -> None:
+        """The replay buffer was emptied: the next checkpoint stores it from scratch."""
+        self._buffer_parts, self._saved_len = [], 0
+
+    def save(self, iteration: int, *, state: dict, calibration: TensorDictBase | None) -> Path:
+        """Write adapters, optimiser, RNG state, buffer and ``state`` for ``iteration``.
 
         The checkpoint is built in a temporary folder and renamed to
-        ``checkpoints/iter_XXX`` (atomic), then ``checkpoints/latest.json`` is pointed
-        at it: a crash at any point leaves the previous checkpoint whole and in use.
+        ``iter_XXX`` (atomic), then ``latest.json`` is pointed at it: a crash at any
+        point leaves the previous checkpoint whole and in use.
+
+        Args:
+            iteration: the iteration just completed.
+
+        Keyword Args:
+            state: the trainer's counters and history (JSON data), stored in ``state.json``.
+            calibration: the labelled calibration set (stored once, then referenced).
         """
-        d = self.checkpoint_dir / f"iter_{self.iteration:03d}"
+        d = self.root / f"iter_{iteration:03d}"
         with atomic_dir(d) as tmp:
             save_lora_adapters(self.student, tmp / "adapters.safetensors")  # the policy
             if self.ema is not None:  # and the raw adapters the optimiser goes on from
@@ -61,35 +128,60 @@ class CheckpointMixin:
             if n > self._saved_len:
                 self.replay_buffer.storage[self._saved_len : n].memmap(tmp / "buffer")
                 parts.append(f"{d.name}/buffer")
-            calibration = self._calibration_part
-            if self.calibration is not None and calibration is None:
-                self.calibration.memmap(tmp / "calibration")
-                calibration = f"{d.name}/calibration"
-            state = {
-                "iteration": self.iteration,
-                "optim_steps": int(self.stepper.steps),
-                "collected_frames": int(self.collected_frames),
-                "env_steps": int(self.env_steps),
-                "screen_env_steps": int(self.screen_env_steps),
-                "epoch_counter": self._epoch,
-                "stepper": self.stepper.state_dict(),
+            calibration_part = self._calibration_part
+            if calibration is not None and calibration_part is None:
+                calibration.memmap(tmp / "calibration")
+                calibration_part = f"{d.name}/calibration"
+            full = {
+                "iteration": iteration,
+                **state,
                 "ema_updates": None if self.ema is None else self.ema.updates,
-                "history": self.history,
                 "buffer_size": n,
                 "buffer_parts": parts,
-                "calibration": calibration,
+                "calibration": calibration_part,
                 "config": self.config.to_dict(),
             }
-            atomic_write_json(tmp / "state.json", state)
-        atomic_write_json(
-            self.checkpoint_dir / _POINTER, {"iteration": self.iteration, "path": d.name}
-        )
-        self._buffer_parts, self._saved_len, self._calibration_part = parts, n, calibration
+            atomic_write_json(tmp / "state.json", full)
+        atomic_write_json(self.root / _POINTER, {"iteration": iteration, "path": d.name})
+        self._buffer_parts, self._saved_len = parts, n
+        self._calibration_part = calibration_part
         return d
 
-    def _checkpoint_candidates(self) -> list[Path]:
+    def restore(self) -> Restored | None:
+        """Load the last usable checkpoint into the student, the adapter average, the
+        optimiser, the RNG and the (empty) replay buffer.
+
+        Candidates are tried newest first (the pointer's, then every complete one); an
+        unusable one is reported with its file and skipped for the one before.
+
+        Returns:
+            What the trainer restores itself from, or ``None`` when no checkpoint is usable.
+        """
+        # folders of a checkpoint that was being written when the last run was killed
+        for tmp in self.root.glob(".iter_*"):
+            shutil.rmtree(tmp, ignore_errors=True)
+        errors = []
+        for d in self._candidates():
+            try:
+                state, data, calibration = self._read(d)
+            except (FileNotFoundError, ValueError) as err:
+                errors.append(str(err))
+                continue
+            if errors:
+                warnings.warn(
+                    f"skipped unusable checkpoint(s): {errors}; resuming from {d}", stacklevel=3
+                )
+            self._load(d, state, data)
+            return Restored(d, state, calibration)
+        if errors:
+            warnings.warn(
+                f"no usable checkpoint in {self.root} ({errors}); starting afresh", stacklevel=3
+            )
+        return None
+
+    def _candidates(self) -> list[Path]:
         """Checkpoint folders to try, newest first: the pointer's, then every complete one."""
-        root = self.checkpoint_dir
+        root = self.root
         done = sorted(
             (p for p in root.glob("iter_*") if (p / "state.json").is_file()), reverse=True
         )
@@ -100,16 +192,16 @@ class CheckpointMixin:
             except (ValueError, KeyError, TypeError) as err:
                 warnings.warn(
                     f"{pointer} is unreadable ({err}); using the newest complete checkpoint",
-                    stacklevel=3,
+                    stacklevel=4,
                 )
             else:
                 done = [target] + [p for p in done if p != target]
         return done
 
-    def _read_checkpoint(self, d: Path) -> tuple[dict, TensorDictBase, TensorDictBase | None]:
+    def _read(self, d: Path) -> tuple[dict, TensorDictBase, TensorDictBase | None]:
         """State, buffer and calibration set of checkpoint ``d``, checked against this run.
 
-        Nothing of the trainer changes here; errors name the file.
+        Nothing is loaded here; errors name the file.
         """
         path = d / "state.json"
         state = read_json(path, what="checkpoint state")
@@ -131,7 +223,7 @@ class CheckpointMixin:
                 raise ValueError(f"checkpoint {d} lacks {f}")
         parts = state.get("buffer_parts")
         if parts is None:  # checkpoints of version <= 0.1.0 kept one shared buffer folder
-            folders = [d / "buffer" if (d / "buffer").exists() else self.out_dir / "buffer"]
+            folders = [d / "buffer" if (d / "buffer").exists() else self.root.parent / "buffer"]
             cal = d / "calibration"
         else:
             folders = [self._part(p, path) for p in parts]
@@ -154,36 +246,13 @@ class CheckpointMixin:
         return state, data, calibration
 
     def _part(self, name: str, path: Path) -> Path:
-        """A buffer part named in a ``state.json``: ``iter_XXX/buffer`` inside ``checkpoints/``."""
+        """A buffer part named in a ``state.json``: ``iter_XXX/buffer`` inside the root."""
         parts = Path(str(name)).parts
         if len(parts) != 2 or not parts[0].startswith("iter_") or ".." in parts:
             raise ValueError(f"checkpoint state {path} names a bad buffer part {name!r}")
-        return self.checkpoint_dir / name
+        return self.root / name
 
-    def _resume(self) -> None:
-        # folders of a checkpoint that was being written when the last run was killed
-        for tmp in self.checkpoint_dir.glob(".iter_*"):
-            shutil.rmtree(tmp, ignore_errors=True)
-        errors = []
-        for d in self._checkpoint_candidates():
-            try:
-                state, data, calibration = self._read_checkpoint(d)
-            except (FileNotFoundError, ValueError) as err:
-                errors.append(str(err))
-                continue
-            if errors:
-                warnings.warn(
-                    f"skipped unusable checkpoint(s): {errors}; resuming from {d}", stacklevel=3
-                )
-            self._load_checkpoint(d, state, data, calibration)
-            return
-        if errors:
-            warnings.warn(
-                f"no usable checkpoint in {self.checkpoint_dir} ({errors}); starting afresh",
-                stacklevel=3,
-            )
-
-    def _load_checkpoint(self, d: Path, state: dict, data, calibration) -> None:
+    def _load(self, d: Path, state: dict, data: TensorDictBase | None) -> None:
         load_lora_adapters(self.student, d / "adapters.safetensors")
         if self.ema is not None:  # the file above is the average; the raw adapters are here
             self.ema.load(d / TRAIN_ADAPTERS, updates=int(state.get("ema_updates") or 0))
@@ -192,18 +261,39 @@ class CheckpointMixin:
         # Stored contexts carry their labels: the labeller passes them through unchanged.
         if data is not None:
             self.replay_buffer.extend(data)
-        self.calibration = calibration
         legacy = "buffer_parts" not in state  # the next checkpoint then stores everything
         self._buffer_parts = [] if legacy else list(state["buffer_parts"])
         self._saved_len = 0 if legacy else int(state["buffer_size"])
         self._calibration_part = None if legacy else state.get("calibration")
-        self.iteration = state["iteration"]
-        self._optim_count = state["optim_steps"]
-        self.collected_frames = state["collected_frames"]
-        self.env_steps = state["env_steps"]
-        self.screen_env_steps = int(state.get("screen_env_steps", 0))
-        self._epoch = state["epoch_counter"]
-        self.stepper.load_state_dict(state["stepper"])
-        self.history = state["history"]
-        # a crash between the checkpoint and the selection left selected/ one step behind
-        self._write_selection()
+
+
+def store_config(out_dir: Path, config: OPDConfig, *, resume: bool) -> None:
+    """Write ``out_dir/config.json``; resuming, first check ``config`` against the stored one.
+
+    Raises:
+        ValueError: resuming with a config that is neither the stored one nor the stored
+            one with more rounds (:func:`~torchrl_wamopd.trainers.extends_rounds`); the
+            message lists the fields that differ. Nothing is written then.
+    """
+    cfg_path = out_dir / "config.json"
+    if resume and cfg_path.exists():
+        stored = OPDConfig.load(cfg_path)
+        if stored != config:
+            if not extends_rounds(stored, config):
+                now = config.to_dict()
+                diff = {k: (v, now[k]) for k, v in stored.to_dict().items() if now[k] != v}
+                raise ValueError(
+                    f"cannot resume {out_dir}: config differs from the stored one {diff}"
+                    " (only more rounds of an iterative run whose beta schedule does not"
+                    " depend on the round count may be added)"
+                )
+            record_extension(out_dir, stored.rounds, config.rounds)
+    config.save(cfg_path)
+
+
+def record_extension(out_dir: Path, old: int, new: int) -> None:
+    """Append the extension to ``out_dir/extensions.json`` (what ``config.json`` no longer says)."""
+    path = out_dir / "extensions.json"
+    done = read_json(path) if path.exists() else []
+    done.append({"from_rounds": old, "to_rounds": new, "time": time.strftime("%Y-%m-%d %H:%M:%S")})
+    atomic_write_json(path, done)

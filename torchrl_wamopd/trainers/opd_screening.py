@@ -24,43 +24,73 @@ from __future__ import annotations
 import math
 import os
 import shutil
-import time
 import warnings
+from collections.abc import Callable
+from pathlib import Path
 from typing import Any
 
 import torch
+from tensordict import TensorDictBase
 
 from torchrl_wamopd.evaluation.selection import Candidate, SelectionRule, select_checkpoint
-from torchrl_wamopd.modules import WAMPolicy, save_lora_adapters
+from torchrl_wamopd.modules import WAMPolicy, WorldActionModel
+from torchrl_wamopd.trainers.config import OPDConfig
 from torchrl_wamopd.utils.io import atomic_write_json
 
-__all__ = ["ScreeningMixin"]
+__all__ = ["CheckpointSelector", "Screener"]
 
 
-class ScreeningMixin:
-    """Screening, disagreement and selection for :class:`OPDTrainer` (needs its attributes)."""
+class Screener:
+    """Screening roll-outs, on-policy disagreement and calibration terms of the student.
 
-    #: The rule of ``selection="disagreement"`` (declared here, not tuned per run).
-    selection_rule = SelectionRule()
+    Args:
+        student: the student WAM (screened with its adapters as they are).
+        teacher: the teacher WAM (the disagreement's reference).
+        env_fn: factory of the env a WAM policy runs in.
 
-    def calibration_terms(self) -> dict[str, float] | None:
-        """Each ``loss_*`` term of the OPD loss on the calibration trajectories.
+    Keyword Args:
+        config: the run's :class:`~torchrl_wamopd.trainers.OPDConfig` (screening seeds,
+            banks and episode length, the selection rule's measurements).
+        loss_module: the OPD loss (the calibration terms).
+        enabled: roll out on the screening split (``False``: only calibration terms).
+
+    The control steps of the screening roll-outs are counted in :attr:`env_steps`.
+    """
+
+    def __init__(
+        self,
+        student: WorldActionModel,
+        teacher: WorldActionModel,
+        env_fn: Callable[[], Any],
+        *,
+        config: OPDConfig,
+        loss_module: torch.nn.Module,
+        enabled: bool = True,
+    ):
+        self.student, self.teacher, self.env_fn = student, teacher, env_fn
+        self.config = config
+        self.loss_module = loss_module
+        self.enabled = enabled
+        self.env_steps = 0  # control steps of screening roll-outs
+
+    @property
+    def rolls_out(self) -> bool:
+        """Whether :meth:`screen` rolls the student out (enabled, with screening seeds)."""
+        return bool(self.enabled and self.config.screening_seeds)
+
+    def calibration_terms(self, calibration: TensorDictBase | None) -> dict[str, float] | None:
+        """Each ``loss_*`` term of the OPD loss on the labelled ``calibration`` contexts.
 
         Logged apart because the sum hides them: on PullCube-v1 the video term was 97 %
-        of it and hid a 25 % drop of the action term.
+        of it and hid a 25 % drop of the action term. ``None`` without a calibration set.
         """
-        if self.calibration is None:
+        if calibration is None:
             return None
         with torch.no_grad():
-            out = self.loss_module(self.calibration.clone())
+            out = self.loss_module(calibration.clone())
         return {k: float(v) for k, v in out.items() if k.startswith("loss_")}
 
-    def calibration_loss(self) -> float | None:
-        """The OPD loss on the disjoint calibration trajectories (no gradient)."""
-        terms = self.calibration_terms()
-        return None if terms is None else float(sum(terms.values()))
-
-    def screen(self) -> dict[str, Any]:
+    def screen(self, calibration: TensorDictBase | None = None) -> dict[str, Any]:
         """Screening success / progress, on-policy disagreement and calibration terms.
 
         Returns a flat dict of numbers (``None`` where not measured): ``success``,
@@ -73,7 +103,7 @@ class ScreeningMixin:
 
         c = self.config
         res: dict[str, Any] = {"success": None, "progress": None}
-        if self.screen_enabled and c.screening_seeds:
+        if self.rolls_out:
             common = dict(
                 seeds=list(c.screening_seeds),
                 max_macro_steps=c.screening_episode_steps,
@@ -104,14 +134,40 @@ class ScreeningMixin:
             res["screening_scenes"] = len(c.screening_seeds)
             res["screening_banks"] = len(c.screening_banks)
             steps = sum(int(m) for m in result.outcomes("student", "macro_steps"))
-            self.screen_env_steps += steps * self._chunk
+            self.env_steps += steps * self.student.config.chunk
             prog = [p for p in result.outcomes("student", "progress") if p is not None]
             res["progress"] = float(sum(prog) / len(prog)) if prog else None
-        terms = self.calibration_terms()
+        terms = self.calibration_terms(calibration)
         res["calibration_loss"] = None if terms is None else float(sum(terms.values()))
         for k, v in (terms or {}).items():
             res[f"calibration_{k}"] = v
         return res
+
+
+class CheckpointSelector:
+    """The predeclared rule ``config.selection`` over the screened iterations, and the
+    copy of the chosen adapters to ``selected/``.
+
+    Args:
+        out_dir: the run folder (``selected/`` is written in it).
+
+    Keyword Args:
+        config: the run's :class:`~torchrl_wamopd.trainers.OPDConfig` (``selection``,
+            ``selection_includes_start``).
+        adapters_path: ``iteration -> adapters file`` of a checkpoint (0: the released
+            student's), e.g. :meth:`~torchrl_wamopd.trainers.opd_checkpoint.
+            OPDCheckpointer.adapters_path`.
+    """
+
+    #: The rule of ``selection="disagreement"`` (declared here, not tuned per run).
+    rule = SelectionRule()
+
+    def __init__(
+        self, out_dir: str | Path, *, config: OPDConfig, adapters_path: Callable[[int], Path]
+    ):
+        self.out_dir = Path(out_dir)
+        self.config = config
+        self.adapters_path = adapters_path
 
     @staticmethod
     def selection_key(entry: dict) -> tuple:
@@ -126,54 +182,12 @@ class ScreeningMixin:
             -val(entry.get("calibration_loss"), math.inf),
         )
 
-    def _screen_baseline(self) -> None:
-        """Measure the student before any update (history entry ``iteration = 0``)."""
-        if (
-            self.history
-            or self.iteration
-            or not (self.screen_enabled and self.config.screening_seeds)
-        ):
-            return
-        save_lora_adapters(self.student, self.start_adapters_path)
-        screen = self.screen()
-        entry = {"iteration": 0, "optim_steps": 0, "env_steps": int(self.env_steps),
-                 "screen_env_steps": int(self.screen_env_steps), "wall_s": 0.0, **screen}  # fmt: skip
-        self.history.append(entry)
-        self._log_scalars({f"before/{k}": v for k, v in screen.items() if v is not None}, step=0)
+    def start_is_candidate(self) -> bool:
+        """Whether the released student (iteration 0) competes: configured, and saved."""
+        return bool(self.config.selection_includes_start) and self.adapters_path(0).is_file()
 
-    def _end_iteration(self) -> None:
-        if self.ema is not None:  # the average is the policy: screened, saved, next to act
-            self.ema.to_model()
-        self.iteration += 1
-        screen = self.screen()
-        entry = {
-            "iteration": self.iteration,
-            "optim_steps": int(self.stepper.steps),
-            "env_steps": int(self.env_steps),
-            "screen_env_steps": int(self.screen_env_steps),
-            "wall_s": round(time.time() - self._t0, 2),
-            **screen,
-        }
-        self.history.append(entry)
-        self._log_scalars(
-            {f"screen/{k}": v for k, v in screen.items() if v is not None}
-            | {"env_steps": self.env_steps, "wall_s": entry["wall_s"]}
-        )
-        self.save_checkpoint()
-        self._write_selection()
-
-    @property
-    def start_adapters_path(self):
-        """The released student's adapters, saved before the first update."""
-        return self.checkpoint_dir / "start" / "adapters.safetensors"
-
-    def _adapters_of(self, iteration: int):
-        if iteration == 0:
-            return self.start_adapters_path
-        return self.checkpoint_dir / f"iter_{iteration:03d}" / "adapters.safetensors"
-
-    def select(self) -> dict[str, Any]:
-        """Apply the configured rule to the iterations so far.
+    def select(self, history: list[dict]) -> dict[str, Any]:
+        """Apply the configured rule to the iterations of ``history``.
 
         The candidates are the trained iterations and, with
         ``config.selection_includes_start`` (and its adapters on disk), the released
@@ -181,11 +195,14 @@ class ScreeningMixin:
 
         Returns ``{"selected": history entry, "rule": ..., "reason": ...}`` (plus the
         ranking for the disagreement rule).
+
+        Raises:
+            ValueError: ``history`` holds no trained iteration.
         """
-        if not any(e["iteration"] >= 1 for e in self.history):
+        if not any(e["iteration"] >= 1 for e in history):
             raise ValueError("no trained iteration to select from yet")
-        first = 0 if self._start_is_candidate() else 1
-        cands = [e for e in self.history if e["iteration"] >= first]
+        first = 0 if self.start_is_candidate() else 1
+        cands = [e for e in history if e["iteration"] >= first]
         if self.config.selection == "screening":
             best = max(cands, key=self.selection_key)
             return {"selected": best, "rule": "screening: success, progress, calibration loss",
@@ -194,7 +211,7 @@ class ScreeningMixin:
             cands = [e for e in cands if e["iteration"] >= 1]
             return {"selected": cands[-1], "rule": "disagreement",
                     "reason": "no screening roll-outs: the last iteration"}  # fmt: skip
-        rule = self.selection_rule
+        rule = self.rule
         full = all(
             e["screening_scenes"] >= rule.min_scenes and e["screening_banks"] >= rule.min_banks
             for e in cands
@@ -218,26 +235,27 @@ class ScreeningMixin:
         best = next(e for e in cands if f"iter_{e['iteration']:03d}" == pick["selected"])
         return {"selected": best, **{k: v for k, v in pick.items() if k != "selected"}}
 
-    def _start_is_candidate(self) -> bool:
-        return bool(self.config.selection_includes_start) and self.start_adapters_path.is_file()
+    def write(self, history: list[dict]) -> None:
+        """Copy the selected checkpoint's adapters to ``selected/`` (each file atomically),
+        with ``selection.json`` (the choice, the start's entry and ``history``).
 
-    def _write_selection(self) -> None:
-        """Copy the selected checkpoint's adapters to ``selected/`` (each file atomically)."""
-        if not any(e["iteration"] >= 1 for e in self.history):
+        Nothing is written before the first trained iteration.
+        """
+        if not any(e["iteration"] >= 1 for e in history):
             return
-        choice = self.select()
+        choice = self.select(history)
         best = choice["selected"]
         sel = self.out_dir / "selected"
         sel.mkdir(exist_ok=True)
-        src = self._adapters_of(best["iteration"])
+        src = self.adapters_path(best["iteration"])
         if not src.is_file():
             warnings.warn(f"cannot select iteration {best['iteration']}: no {src}", stacklevel=2)
             return
         tmp = sel / ".adapters.safetensors.tmp"
         shutil.copyfile(src, tmp)
         os.replace(tmp, sel / "adapters.safetensors")
-        before = next((e for e in self.history if e["iteration"] == 0), None)
+        before = next((e for e in history if e["iteration"] == 0), None)
         atomic_write_json(
             sel / "selection.json",
-            {**choice, "before": before, "history": self.history},
+            {**choice, "before": before, "history": history},
         )

@@ -5,12 +5,12 @@ step on TorchRL's ``OptimizationStepper``, its logger factory and its seed mixer
 from __future__ import annotations
 
 import hashlib
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 import torch
 from tensordict import TensorDictBase
-from torchrl.trainers import Trainer
 from torchrl.trainers.trainers import OptimizationStepper
 
 from torchrl_wamopd.objectives import gradient_interaction
@@ -57,6 +57,11 @@ class OPDOptimizationStepper(OptimizationStepper):
         clip_norm: gradient-norm clipping (``None``: no clipping).
         ema: an :class:`~torchrl_wamopd.trainers.opd_ema.AdapterEMA` updated after
             every step (``None``: no averaging).
+        log_scalars: ``(values, step=...) -> None`` that logs each step's scalars as
+            ``train/*`` (``None``: they are only returned), e.g.
+            :meth:`~torchrl_wamopd.trainers.OPDTrainer.log_scalars`.
+
+    :meth:`step` reads the trainer's ``loss_module`` and ``optimizer``.
 
     A step whose loss or gradient norm is NaN / inf updates nothing; it is counted in
     ``skipped`` and logged as ``train/skipped_nonfinite``.
@@ -69,15 +74,17 @@ class OPDOptimizationStepper(OptimizationStepper):
         grad_interaction_every: int = 10,
         clip_norm: float | None = 1.0,
         ema=None,
+        log_scalars: Callable[..., None] | None = None,
     ):
         self.params = list(params)
+        self.log_scalars = log_scalars
         self.grad_interaction_every = int(grad_interaction_every)
         self.clip_norm = clip_norm
         self.ema = ema
         self.steps = 0
         self.skipped = 0  # steps skipped for a non-finite loss or gradient
 
-    def step(self, trainer: Trainer, sub_batch: TensorDictBase) -> TensorDictBase:
+    def step(self, trainer: Any, sub_batch: TensorDictBase) -> TensorDictBase:
         losses = trainer.loss_module(sub_batch)
         metrics = {}
         if self.grad_interaction_every and self.steps % self.grad_interaction_every == 0:
@@ -106,11 +113,10 @@ class OPDOptimizationStepper(OptimizationStepper):
         out = losses.detach().clone()
         out.set("loss_total", total.detach())
         out.set("grad_norm", torch.as_tensor(float(gn)))
-        log = getattr(trainer, "_log_scalars", None)
-        if log is not None:
+        if self.log_scalars is not None:
             scalars = {k: v for k, v in out.items() if v.numel() == 1} | metrics
-            log({f"train/{k}": float(v) for k, v in scalars.items()}, step=self.steps)
-        # (the every-N metrics are logged, not returned: the Trainer averages the returned
+            self.log_scalars({f"train/{k}": float(v) for k, v in scalars.items()}, step=self.steps)
+        # (the every-N metrics are logged, not returned: a trainer averages the returned
         # entries over an epoch's steps and needs the same keys at every step)
         return out
 
