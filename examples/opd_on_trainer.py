@@ -1,10 +1,11 @@
-"""OPD on TorchRL's ``Trainer``, with a hook of your own registered by ``register_op``.
+"""OPD with TorchRL's ``Trainer`` hook stages, and a hook of your own registered by ``register_op``.
 
-:class:`~torchrl_wamopd.trainers.OPDTrainer` is a ``torchrl.trainers.Trainer``: it runs
-the package's ``default`` recipe (iterative OPD: rounds of fresh student collection at
-the release card's temperature, DAgger-mixed with the teacher, labelled on write by the
-teacher, then epochs of AdamW on rank-8 JointLoRA adapters) through the Trainer's hook
-stages. Anything else you want to happen during training is one more hook. Here it is
+:class:`~torchrl_wamopd.trainers.OPDTrainer` runs the package's ``default`` recipe
+(iterative OPD: rounds of fresh student collection at the release card's temperature,
+DAgger-mixed with the teacher, labelled on write by the teacher, then epochs of AdamW on
+rank-8 JointLoRA adapters) through the hook stages of ``torchrl.trainers.Trainer``
+(``trainer.register_op(stage, hook)``, the same stage names and call signatures).
+Anything else you want to happen during training is one more hook. Here it is
 ``AdapterMonitor``, registered at ``"post_optim_log"`` (called after every optimiser
 step with the minibatch it used): it records the adapters' weight norm and the OPD loss
 of that minibatch after the update, prints a line, and the script saves the records.
