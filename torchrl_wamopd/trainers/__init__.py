@@ -1,4 +1,4 @@
-"""torchrl_wamopd.trainers: the OPD trainer (TorchRL Trainer + hooks) and the release pipeline.
+"""torchrl_wamopd.trainers: the OPD trainer (TorchRL Trainer hook stages) and the release pipeline.
 
 Names load on first use (:func:`~torchrl_wamopd.utils.lazy.lazy_exports`): the config
 modules import without torch, so the command line can read them quickly.
