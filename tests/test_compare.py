@@ -29,6 +29,13 @@ TINY = dict(
     ppo_frames_per_batch=200,
     ppo_num_minibatches=4,
 )
+"""The tiny comparison in the flat layout of the earlier configs (it loads through
+``CompareConfig.from_dict``, as old records do)."""
+
+
+def tiny(**kw) -> CompareConfig:
+    """:data:`TINY` with ``kw`` (flat fields or sections) over it."""
+    return CompareConfig.from_dict({**TINY, **kw})
 
 
 def _check_point(name, p, n_units):
@@ -46,7 +53,7 @@ def _check_point(name, p, n_units):
 
 @pytest.mark.slow
 def test_tiny_comparison_writes_complete_consistent_report(tmp_path):
-    cfg = CompareConfig(**TINY)
+    cfg = tiny()
     rec = run_comparison(cfg, out_dir=tmp_path, progress=False)
 
     for f in ("compare.json", "compare.md", "compare.png", "paired_all.json"):
@@ -107,7 +114,7 @@ def test_tiny_comparison_writes_complete_consistent_report(tmp_path):
     }
     # ... and refuses a different config in the same folder
     with pytest.raises(ValueError, match="another config"):
-        run_comparison(CompareConfig(**{**TINY, "num_seeds": 3}), out_dir=tmp_path)
+        run_comparison(tiny(num_seeds=3), out_dir=tmp_path)
 
 
 def test_budget_helpers():
@@ -115,14 +122,14 @@ def test_budget_helpers():
     pts = [{"env_steps": 5, "success_rate": 0.5}, {"env_steps": 1, "success_rate": 0.0}]
     assert steps_to_reach(pts, 0.5) == {"reached": True, "env_steps": 5, "max_env_steps": 5}
     with pytest.raises(ValueError, match="linear"):
-        CompareConfig(iterative_beta_schedule="linear")
-    cfg = CompareConfig(opd_trajectories=2, opd_screening_scenes=2)
+        CompareConfig(opd={"beta_schedule": "linear"})
+    cfg = CompareConfig.from_dict({"opd_trajectories": 2, "opd_screening_scenes": 2})
     assert cfg.opd_config("fixed_package").screening_seeds == (900_000, 900_001)
-    assert CompareConfig(opd_trajectories=2).opd_config("iterative").screening_seeds == tuple(
-        range(900_000, 900_010)
-    )  # the default: OPDConfig's 10 screening scenes
-    with pytest.raises(ValueError, match="opd_screening_scenes"):
-        CompareConfig(opd_screening_scenes=0)
+    assert CompareConfig(opd={"num_trajectories": 2}).opd_config(
+        "iterative"
+    ).screening_seeds == tuple(range(900_000, 900_010))  # OPDConfig's 10 screening scenes
+    with pytest.raises(ValueError, match="screening scenes"):
+        CompareConfig.from_dict({"opd_screening_scenes": 0})
     with pytest.raises(ValueError, match="unknown methods"):
         CompareConfig(methods=("dagger",))
 
@@ -137,7 +144,7 @@ def test_opd_recipe_runs_what_wamopd_opd_runs():
 
     card = release_card("PushCube-v1")
     cfg = CompareConfig(task="PushCube-v1", opd_recipe="default").resolved(card)
-    assert cfg.opd_recipe == "default" and cfg.opd_contexts == 160
+    assert cfg.opd_recipe == "default" and cfg.opd.contexts == 160
     args = add_opd_arguments(argparse.ArgumentParser()).parse_args(
         ["--task", "PushCube-v1", "--out", "unused"]
     )
@@ -151,7 +158,7 @@ def test_opd_recipe_runs_what_wamopd_opd_runs():
     )  # fmt: skip
     # a recipe file's own fields reach OPD (opd_overrides): label draws and shared noise
     k16 = json.loads((RECIPES / "shared_iter_k16.json").read_text())
-    draw = CompareConfig(task="DrawSVG-v1", opd_overrides=k16)
+    draw = CompareConfig(task="DrawSVG-v1", opd_recipe="default", opd=k16)
     card62 = {**release_card("PushCube-v1"), "task": "DrawSVG-v1"}  # a 62-macro-step release
     card62["release_config"] = {**card62["release_config"], "max_macro_steps": 62}
     draw = draw.resolved(card62).opd_config("iterative", 3)
@@ -161,10 +168,10 @@ def test_opd_recipe_runs_what_wamopd_opd_runs():
     assert cfg.wam_rounds(8) == [1, 3, 10]  # budgets in rounds of the recipe's 160 contexts
     with pytest.raises(ValueError, match=r"opd_recipe 'long_iter' is not a named recipe"):
         CompareConfig(opd_recipe="long_iter")  # an old name: now a recipe file
-    with pytest.raises(ValueError, match=r"\['opd_lr', 'iterative_beta0'\] must stay"):
-        CompareConfig(opd_recipe="default", opd_lr=1e-3, iterative_beta0=0.3)
+    with pytest.raises(ValueError, match=r"\['opd_lr', 'iterative_beta0'\] set"):
+        CompareConfig.from_dict({"opd_recipe": "default", "opd_lr": 1e-3, "iterative_beta0": 0.3})
     with pytest.raises(KeyError, match="unknown OPDConfig fields"):
-        CompareConfig(opd_overrides={"learning_rate": 1e-3})
+        CompareConfig(opd={"learning_rate": 1e-3})
     with pytest.raises(ValueError, match="eval_workers"):
         CompareConfig(eval_workers=0)
     # --refs-only: the references alone (methods may differ on a rerun of a folder)
@@ -180,7 +187,7 @@ def test_opd_recipe_runs_what_wamopd_opd_runs():
 @pytest.mark.slow
 def test_cached_references_and_parallel_evaluation_match_a_serial_run(tmp_path):
     """References come from ``cache_dir`` in a second run; 2 workers give the serial units."""
-    cfg = CompareConfig(**{**TINY, "methods": ("ppo_scratch",), "ppo_budgets": (200,)})
+    cfg = tiny(methods=("ppo_scratch",), ppo_budgets=(200,))
     cache_dir = tmp_path / "cache"
     serial = run_comparison(
         replace_cfg(cfg, cache_dir=str(cache_dir)), out_dir=tmp_path / "a", progress=False
@@ -226,7 +233,7 @@ def test_opd_points_deploy_the_student_at_its_acting_temperature():
     for recipe in ("long_iter", "long_iter_act", None):
         points = _OPDPoints.__new__(_OPDPoints)  # only what policy() reads
         fields = json.loads((RECIPES / f"{recipe}.json").read_text()) if recipe else None
-        cfg = CompareConfig(task="PushCube-v1", opd_recipe="default", opd_overrides=fields)
+        cfg = CompareConfig(task="PushCube-v1", opd_recipe="default", opd=fields)
         points.opd = cfg.resolved(card).opd_config("iterative", rounds=6)
         points.cmp = type("Cmp", (), {"adapted": staticmethod(lambda path, rank, alpha: release.student),
                                       "release": release})  # fmt: skip
@@ -240,8 +247,8 @@ def test_off_policy_methods_are_points_with_counted_env_steps(tmp_path):
     those the simulator ran for the contexts (the planner's and the replay's for demos)."""
     from torchrl_wamopd.compare.config import OFF_POLICY_METHODS
 
-    cfg = CompareConfig(**{**TINY, "methods": tuple(OFF_POLICY_METHODS), "wam_budgets": (32,),
-                           "num_seeds": 1, "opd_screen": False})  # fmt: skip
+    cfg = tiny(methods=tuple(OFF_POLICY_METHODS), wam_budgets=(32,), num_seeds=1,
+               opd_screen=False)  # fmt: skip
     rec = run_comparison(cfg, out_dir=tmp_path, progress=False)
     assert set(rec["points"]) == {"off_policy_teacher@32", "off_policy_demos@32"}
     for method, source in OFF_POLICY_METHODS.items():

@@ -80,30 +80,29 @@ COMPARE_FLAGS = (
     Flag("banks"),
     Flag("max_macro_steps"),
     Flag("methods", choices=METHODS),
-    Flag("wam_budgets"),
-    Flag("opd_trajectories"),
-    Flag("opd_contexts"),
-    Flag("opd_epochs"),
-    Flag("opd_batch_size"),
-    Flag("opd_lr"),
-    Flag("opd_calibration_trajectories", "--opd-calibration"),
+    Flag("train_seeds"),
+    Flag("training.wam_budgets", "--wam-budgets"),
+    Flag("opd.num_trajectories", "--opd-trajectories"),
+    Flag("opd.contexts", "--opd-contexts"),
+    Flag("training.opd_fixed_epochs", "--opd-epochs"),
+    Flag("opd.batch_size", "--opd-batch-size"),
+    Flag("opd.lr", "--opd-lr"),
+    Flag("opd.calibration_trajectories", "--opd-calibration"),
     Flag("opd_recipe", choices=tuple(sorted(OPD_RECIPES))),
-    Flag("opd_screen", "--no-opd-screen", negate=True, help="OPD without screening selection"),
-    Flag("opd_screening_scenes", "--opd-screening-scenes"),
-    Flag("iterative_beta_schedule", "--beta-schedule", choices=("none", "constant", "exponential")),
-    Flag("iterative_beta0", "--beta0"),
-    Flag("ppo_student_reward", choices=("dense", "sparse")),
-    Flag("ppo_student_lr"),
-    Flag("ppo_budgets"),
-    Flag("ppo_frames"),
-    Flag("ppo_points"),
-    Flag("ppo_frames_per_batch"),
-    Flag("ppo_num_minibatches", "--ppo-minibatches"),
-    Flag("seed"),
-    Flag("num_threads", "--threads"),
+    Flag("opd.beta_schedule", "--beta-schedule", choices=("none", "constant", "exponential")),
+    Flag("opd.beta0", "--beta0"),
+    Flag("ppo_student.reward", "--ppo-student-reward", choices=("dense", "sparse")),
+    Flag("ppo_student.update.lr", "--ppo-student-lr"),
+    Flag("training.ppo_budgets", "--ppo-budgets"),
+    Flag("ppo_scratch.total_frames", "--ppo-frames"),
+    Flag("training.ppo_points", "--ppo-points"),
+    Flag("ppo_scratch.frames_per_batch", "--ppo-frames-per-batch"),
+    Flag("ppo_scratch.update.num_minibatches", "--ppo-minibatches"),
+    Flag("training.num_threads", "--threads"),
     Flag("eval_workers", "--workers"),
     Flag("cache_dir", "--cache"),
 )
+
 
 #: ``wamopd ppo`` -> :class:`~torchrl_wamopd.baselines.PPOConfig`.
 PPO_FLAGS = (
@@ -307,16 +306,26 @@ def add_compare_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentP
         >>> p = add_compare_arguments(argparse.ArgumentParser())
         >>> args = p.parse_args(["--seeds", "2", "--wam-budgets", "1280", "--ppo-frames", "4000"])
         >>> cfg = compare_config_from_args(args)
-        >>> cfg.num_seeds, cfg.wam_budgets, cfg.ppo_frames, set(cfg.methods) < set(METHODS)
-        (2, (1280,), 4000, True)
+        >>> cfg.num_seeds, cfg.training.wam_budgets, cfg.ppo_scratch.total_frames
+        (2, (1280,), 4000)
+        >>> set(cfg.methods) < set(METHODS), cfg.to_dict()["schema"]
+        (True, 'torchrl_wamopd.compare_config/v2')
     """
     from torchrl_wamopd.compare.config import CompareConfig
 
     _config_option(parser, "CompareConfig")
     add_config_flags(parser, CompareConfig, COMPARE_FLAGS)
+    parser.add_argument("--seed", type=int, default=None,
+                        help="one training seed (--train-seeds SEED)")  # fmt: skip
+    parser.add_argument("--no-opd-screen", dest="no_opd_screen", action="store_true",
+                        help="OPD without screening selection (opd.screening_seeds empty)")  # fmt: skip
+    parser.add_argument("--opd-screening-scenes", type=int, default=None, metavar="N",
+                        help="screening scenes per OPD run: the first N screening seeds "
+                             "(default: OPDConfig's 10)")  # fmt: skip
     parser.add_argument("--opd-config", dest="opd_config", default=None, metavar="FILE",
-                        help="an OPDConfig JSON file (e.g. an OPD recipe file) whose fields "
-                             "override --opd-recipe for every OPD method (opd_overrides)")  # fmt: skip
+                        help="an OPDConfig JSON file (e.g. an OPD recipe file): the opd "
+                             "section's fields over --opd-recipe (default: default) and the "
+                             "--config file's; the --opd-* flags still win")  # fmt: skip
     parser.add_argument("--refs-only", action="store_true",
                         help="evaluate only the teacher and the released student (e.g. to fill "
                              "--cache before several comparisons run side by side)")  # fmt: skip
@@ -327,8 +336,11 @@ def add_compare_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentP
 def compare_config_from_args(args: argparse.Namespace):
     """The :class:`~torchrl_wamopd.compare.CompareConfig` of :func:`add_compare_arguments`.
 
-    ``--opd-config FILE`` (an ``OPDConfig`` JSON file) becomes ``opd_overrides``, over
-    any the ``--config`` file holds.
+    Flag defaults < ``--config`` < ``--opd-config FILE`` (``OPDConfig`` fields of the
+    ``opd`` section; the recipe under it is ``default`` unless one is named),
+    ``--no-opd-screen`` / ``--opd-screening-scenes`` (``opd.screening_seeds``) and
+    ``--seed`` (one training seed) < the flags passed. The ``--opd-*`` flags set fields of
+    the ``opd`` section, the ``--ppo-*`` ones of the PPO sections and ``training``.
 
     Examples:
         >>> import argparse, json, tempfile
@@ -336,19 +348,30 @@ def compare_config_from_args(args: argparse.Namespace):
         >>> _ = open(path, "w").write(json.dumps({"act_noise_scale": 0.4}))
         >>> p = add_compare_arguments(argparse.ArgumentParser())
         >>> cfg = compare_config_from_args(p.parse_args(["--opd-config", path]))
-        >>> cfg.opd_overrides, cfg.recipe()["rounds"], cfg.recipe()["act_noise_scale"]
-        ({'act_noise_scale': 0.4}, 6, 0.4)
+        >>> cfg.opd_recipe, cfg.opd.rounds, cfg.opd.act_noise_scale
+        ('default', 6, 0.4)
     """
     from dataclasses import replace
 
     from torchrl_wamopd.compare.config import CompareConfig
     from torchrl_wamopd.trainers.config import OPDConfig
+    from torchrl_wamopd.utils.checks import screening_seeds
     from torchrl_wamopd.utils.cliargs import read_config_file
 
-    cfg = layered_config(CompareConfig, args, _names(COMPARE_FLAGS))
+    above = {}
     path = getattr(args, "opd_config", None)
-    if path:
-        cfg = replace(cfg, opd_overrides=read_config_file(path, OPDConfig))
+    if path:  # an OPD recipe file: the opd section's fields over the --config file's
+        above.update({f"opd.{k}": v for k, v in read_config_file(path, OPDConfig).items()})
+        named = getattr(args, "config", None) and read_config_file(args.config, CompareConfig)
+        if args.opd_recipe is None and not (named or {}).get("opd_recipe"):
+            above["opd_recipe"] = "default"  # a recipe file's fields go over the default
+    if getattr(args, "no_opd_screen", False):
+        above["opd.screening_seeds"] = ()
+    elif getattr(args, "opd_screening_scenes", None) is not None:
+        above["opd.screening_seeds"] = screening_seeds(args.opd_screening_scenes)
+    if getattr(args, "seed", None) is not None:
+        above["train_seeds"] = (args.seed,)
+    cfg = layered_config(CompareConfig, args, _names(COMPARE_FLAGS), above=above)
     if getattr(args, "refs_only", False):
         cfg = replace(cfg, methods=())  # ``methods`` may differ on a rerun of the folder
     return cfg

@@ -12,6 +12,10 @@ Methods, all starting from the task's release (``torchrl_wamopd/released/<task>`
   teacher, labels per round and selection -- on contexts the student did not
   visit: the teacher's closed-loop roll-outs / fresh motion-planner demonstrations
   (``OPDConfig.context_source``);
+* ``opd_action_only`` (not in :data:`DEFAULT_METHODS`): ``opd_iterative``'s run with
+  the action loss only (``OPDConfig.action_only``);
+* ``distill_then_finetune`` (not in :data:`DEFAULT_METHODS`): OPD for the first half of
+  each budget's rounds, then PPO post-training from its selected adapters for the rest;
 * ``ppo_student``: PPO post-training of the same released student through the
   same JointLoRA adapters (:func:`~torchrl_wamopd.baselines.train_student_ppo`),
   one run, checkpointed at the same budgets;
@@ -60,7 +64,7 @@ options are in :mod:`torchrl_wamopd.cli.flags`.
 
 Examples:
     >>> from torchrl_wamopd.compare import CompareConfig, log_budgets
-    >>> CompareConfig(ppo_frames=20_000, ppo_points=3).scratch_budgets()
+    >>> CompareConfig(ppo_scratch={"total_frames": 20_000}, training={"ppo_points": 3}).scratch_budgets()
     [2000, 8000, 20000]
 """
 
@@ -75,6 +79,7 @@ lazy_exports(
             "METHODS",
             "OFF_POLICY_METHODS",
             "CompareConfig",
+            "CompareTraining",
             "log_budgets",
         ),
         "torchrl_wamopd.compare.report": ("LABELS", "print_summary", "write_compare_report"),
@@ -90,6 +95,7 @@ __all__ = [
     "OFF_POLICY_METHODS",
     "SCHEMA",
     "CompareConfig",
+    "CompareTraining",
     "log_budgets",
     "print_summary",
     "run_comparison",

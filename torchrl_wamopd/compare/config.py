@@ -2,7 +2,12 @@
 
 :class:`CompareConfig` says what :func:`~torchrl_wamopd.compare.run_comparison`
 does; a rerun into the same output folder must match it (except the fields in
-``runner._FREE``). :func:`log_budgets` spaces the PPO-from-scratch budgets.
+``runner._FREE``). It holds the OPD run as an :class:`~torchrl_wamopd.trainers.OPDConfig`
+section (``opd``, resolved from a named recipe), the two PPO baselines as
+:class:`~torchrl_wamopd.baselines.StudentPPOConfig` / :class:`~torchrl_wamopd.baselines.PPOConfig`
+sections and the budgets as :class:`CompareTraining`. :func:`log_budgets` spaces the
+PPO-from-scratch budgets. Flat configs of the earlier layout load through
+:mod:`~torchrl_wamopd.compare.config_legacy`.
 
 Examples:
     >>> from torchrl_wamopd.compare.config import DEFAULT_METHODS, METHODS, CompareConfig
@@ -12,24 +17,46 @@ Examples:
 
 from __future__ import annotations
 
+import dataclasses
 import math
-from dataclasses import dataclass, replace
+from collections.abc import Mapping
+from dataclasses import dataclass, field, replace
 
-from torchrl_wamopd.trainers.config import JsonConfig
-from torchrl_wamopd.utils.checks import screening_seeds
+from torchrl_wamopd.baselines.ppo_config import PPOConfig, StudentPPOConfig
+from torchrl_wamopd.compare.config_legacy import FLAT_FIELDS, nest_flat_fields
+from torchrl_wamopd.trainers.config import OPD_RECIPES, JsonConfig, OPDConfig
+from torchrl_wamopd.utils.checks import check_int, check_seed
 
-__all__ = ["DEFAULT_METHODS", "METHODS", "OFF_POLICY_METHODS", "CompareConfig", "log_budgets"]
+__all__ = [
+    "COMPARE_OPD",
+    "CONFIG_SCHEMA",
+    "DEFAULT_METHODS",
+    "METHODS",
+    "OFF_POLICY_METHODS",
+    "CompareConfig",
+    "CompareTraining",
+    "log_budgets",
+]
 
+#: The ``schema`` a :class:`CompareConfig`'s JSON form records (flat files have none).
+CONFIG_SCHEMA = "torchrl_wamopd.compare_config/v2"
 #: Off-policy distillation: ``opd_iterative`` with the labelled contexts taken from the
 #: teacher's roll-outs / from motion-planner demonstrations (``OPDConfig.context_source``).
 OFF_POLICY_METHODS = {"off_policy_teacher": "teacher", "off_policy_demos": "demos"}
 #: The methods a comparison can run, in report order.
-METHODS = ("opd_fixed", "opd_iterative", *OFF_POLICY_METHODS, "ppo_student", "ppo_scratch")
+METHODS = ("opd_fixed", "opd_iterative", "opd_action_only", *OFF_POLICY_METHODS,
+           "distill_then_finetune", "ppo_student", "ppo_scratch")  # fmt: skip
 #: The methods a comparison runs unless ``methods`` names others.
 DEFAULT_METHODS = ("opd_fixed", "opd_iterative", "ppo_student", "ppo_scratch")
-#: The fields an ``opd_recipe`` replaces (they must stay at their defaults beside one).
-_RECIPE_FIELDS = ("opd_contexts", "opd_epochs", "opd_batch_size", "opd_lr", "iterative_epochs",
-                  "iterative_beta_schedule", "iterative_beta0", "iterative_beta_decay")  # fmt: skip
+#: The ``opd`` section without ``opd_recipe``: ``OPDConfig`` fields over its defaults (the
+#: paper's package) for iterative rounds of 1 epoch with exponential DAgger mixing.
+COMPARE_OPD = {"mode": "iterative", "epochs": 1, "beta_schedule": "exponential",
+               "beta0": 0.5, "beta_decay": 0.5}  # fmt: skip
+#: ``OPDConfig`` fields only an iterative run has (``opd_fixed`` takes their defaults).
+_ITERATIVE = ("rounds", "aggregate", "beta_schedule", "beta0", "beta_decay")
+#: The comparison's default PPO sections (the runs' budgets and cadence are set per point).
+_STUDENT_PPO = {"reward": "dense"}
+_SCRATCH_PPO = {"num_workers": 1}
 
 
 def log_budgets(max_frames: int, points: int, *, step: int) -> list[int]:
@@ -63,12 +90,65 @@ def log_budgets(max_frames: int, points: int, *, step: int) -> list[int]:
     return sorted(set(out))
 
 
-@dataclass
+@dataclass(kw_only=True)
+class CompareTraining:
+    """How long every method trains, and on how many threads.
+
+    Attributes:
+        wam_budgets: training env-step budgets of the OPD methods (but ``opd_fixed``)
+            and ``ppo_student``, each rounded up to whole OPD rounds (``opd.contexts x H``
+            env steps).
+        ppo_budgets: env-step budgets of ``ppo_scratch``; empty: ``ppo_points``
+            log-spaced up to ``ppo_scratch.total_frames`` (:func:`log_budgets`).
+        ppo_points: see ``ppo_budgets``.
+        opd_fixed_epochs: epochs over ``opd_fixed``'s one package (the paper's 3);
+            ``None``: the ``opd`` section's epochs (per round).
+        num_threads: torch intra-op threads during the run (``None``: leave).
+
+    Examples:
+        >>> CompareTraining(wam_budgets=[64]).wam_budgets
+        (64,)
+    """
+
+    wam_budgets: tuple[int, ...] = (1280, 3840, 12800)
+    ppo_budgets: tuple[int, ...] = ()
+    ppo_points: int = 5
+    opd_fixed_epochs: int | None = 3
+    num_threads: int | None = 1
+
+    def __post_init__(self) -> None:
+        n = type(self).__name__
+        for name in ("wam_budgets", "ppo_budgets"):
+            value = getattr(self, name)
+            if isinstance(value, (str, bytes)) or not isinstance(value, (list, tuple)):
+                raise TypeError(f"{n}.{name} must be a list of env-step budgets, got {value!r}")
+            setattr(self, name, tuple(check_int(b, f"{n}.{name} entry", low=1) for b in value))
+        check_int(self.ppo_points, f"{n}.ppo_points", low=1)
+        for name in ("opd_fixed_epochs", "num_threads"):
+            if getattr(self, name) is not None:
+                check_int(getattr(self, name), f"{n}.{name}", low=1)
+
+
+def _section(owner: str, name: str, cls: type, value, base: dict):
+    """A section given as an instance, or as a mapping of its fields over ``base``."""
+    if isinstance(value, cls):
+        return value
+    if value is not None and not isinstance(value, Mapping):
+        raise TypeError(f"{owner}.{name} must be a {cls.__name__} or a mapping, got {value!r}")
+    data = {**base, **(value or {})}
+    try:
+        return cls.from_dict(data) if hasattr(cls, "from_dict") else cls(**data)
+    except (KeyError, TypeError, ValueError) as err:
+        raise type(err)(f"{owner}.{name}: {err}") from err
+
+
+@dataclass(kw_only=True)
 class CompareConfig(JsonConfig):
     """What a comparison run does; a rerun into the same folder must match it.
 
     Attributes:
-        task: ManiSkill task with a release (``Release.load(task)``).
+        task: ManiSkill task with a release (``Release.load(task)``); the sections'
+            ``task`` is this.
         release: a release folder instead of the task's packaged one.
         num_seeds, first_seed: held-out scene seeds
             ``EVAL_SEED_BASE + first_seed + i``, ``i < num_seeds``.
@@ -78,58 +158,48 @@ class CompareConfig(JsonConfig):
             release's horizon (:func:`~torchrl_wamopd.releases.release_horizon`).
         methods: which of :data:`METHODS` to run (default :data:`DEFAULT_METHODS`).
             ``off_policy_teacher`` / ``off_policy_demos`` are off-policy distillation:
-            ``opd_iterative``'s run (adapters, optimiser, teacher, labels per round,
-            selection) with its contexts from the teacher's closed-loop roll-outs /
-            from fresh motion-planner demonstrations; their env steps are the control
-            steps the simulator ran to produce the contexts.
-        wam_budgets: training env-step budgets of ``opd_iterative``, the off-policy
-            methods and ``ppo_student``, each rounded up to whole OPD rounds
-            (``opd_contexts x H`` env steps).
-        opd_trajectories, opd_contexts, opd_epochs, opd_batch_size, opd_lr: the OPD
-            recipe (paper: 8, 160, 3, 4, 2e-5); contexts / trajectories is the
-            collection episode length in macro-steps. ``opd_trajectories=None``:
-            ``opd_contexts // max_macro_steps`` (8 at the usual horizon of 20), as
-            :func:`~torchrl_wamopd.workflows.quickstart` does.
-        opd_recipe: a named OPD recipe (``"default"`` or ``"paper"``,
-            :data:`~torchrl_wamopd.trainers.OPD_RECIPES`) instead of the ``opd_*`` /
-            ``iterative_*`` fields, which must then stay at their defaults. Its fields
-            (contexts, lr, epochs, batch, DAgger beta, label noise and draws, acting
-            temperature, ...) drive every OPD method; ``opd_fixed`` takes them as one
-            package without beta mixing, ``opd_iterative`` runs as many rounds as the
-            largest budget needs. ``None``: the ``opd_*`` fields.
-        opd_overrides: ``OPDConfig`` fields over ``opd_recipe`` (``"default"`` when
-            that is ``None``), e.g. the content of an OPD recipe JSON file (``wamopd
-            compare --opd-config FILE``). ``None``: none.
-        opd_screen: select OPD checkpoints on the screening seeds (paper recipe);
-            the screening roll-outs count as env steps.
-        opd_screening_scenes: screening scenes per OPD run (the first of
-            ``OPDConfig``'s screening seeds, 900000 + i; each on OPD's screening
-            banks). Below 10 the selection rule ranks by disagreement alone.
-        opd_calibration_trajectories: OPD calibration trajectories (selection tie-break).
-        iterative_epochs, iterative_beta_schedule, iterative_beta0, iterative_beta_decay:
-            per-round epochs and DAgger mixing of ``opd_iterative``.
-        ppo_student_reward: ``"dense"`` or ``"sparse"`` reward of ``ppo_student``.
-        ppo_student_lr: its adapter / log-std learning rate.
-        ppo_budgets: env-step budgets of ``ppo_scratch``; empty: ``ppo_points``
-            log-spaced up to ``ppo_frames`` (:func:`log_budgets`).
-        ppo_frames, ppo_points: see ``ppo_budgets``.
-        ppo_frames_per_batch, ppo_num_minibatches: PPO-from-scratch batch
-            (budgets are rounded up to whole batches).
-        seed: seeds every training run.
-        num_threads: torch intra-op threads during the run (``None``: leave).
+            ``opd_iterative``'s run with its contexts from the teacher's closed-loop
+            roll-outs / from fresh motion-planner demonstrations; ``opd_action_only`` is
+            ``opd_iterative``'s run with the action loss only (``OPDConfig.action_only``);
+            ``distill_then_finetune`` runs OPD for the first half of each budget's
+            rounds, then PPO post-training from its selected adapters for the rest of
+            the budget's env steps.
+        train_seeds: every method trains once per seed (the sections' ``seed`` is each in
+            turn); the report gives per-seed rows and, with several, their mean against
+            the released student.
+        training: budgets and threads (:class:`CompareTraining`; a mapping: its fields).
+        opd_recipe: the named OPD recipe (``"default"`` or ``"paper"``,
+            :data:`~torchrl_wamopd.trainers.OPD_RECIPES`) under the ``opd`` section;
+            ``None``: :data:`COMPARE_OPD`.
+        opd: the OPD run of every OPD method (an ``OPDConfig``, or a mapping of
+            ``OPDConfig`` fields over the recipe). ``opd_iterative`` runs as many rounds
+            as the largest budget needs, ``opd_fixed`` one package of its contexts
+            without beta mixing. Its trajectories are whole evaluation episodes: where
+            ``contexts`` is not ``num_trajectories x`` the horizon, they become the
+            fewest whole episodes holding ``contexts``. Screening seeds ``()``: no
+            checkpoint selection (the screening roll-outs count as env steps).
+        ppo_student: PPO post-training of the student (a ``StudentPPOConfig`` or a
+            mapping over the comparison's: dense reward); its budgets, horizon, batch
+            (one OPD round, a minibatch per 40 contexts) and cadence are set per point.
+        ppo_scratch: PPO from scratch (a ``PPOConfig`` or a mapping over the
+            comparison's: one worker); ``total_frames`` is the largest log-spaced budget.
         eval_workers: evaluation worker processes (1: in this process); the per-unit
             outcomes are the same for any number.
         cache_dir: an :class:`~torchrl_wamopd.evaluation.cache.OutcomeCache` folder for
             the teacher's and the released student's outcomes (shared with
-            ``wamopd eval --cache`` and with other comparisons, e.g. of other
-            training seeds); ``None``: evaluate them in every run.
+            ``wamopd eval --cache`` and with other comparisons); ``None``: evaluate them
+            in every run.
 
     Examples:
-        >>> cfg = CompareConfig(wam_budgets=(1000, 4000), ppo_frames=20_000, ppo_points=3)
+        >>> cfg = CompareConfig(training={"wam_budgets": (1000, 4000), "ppo_points": 3},
+        ...                     ppo_scratch={"total_frames": 20_000})
         >>> cfg.wam_rounds(chunk=8), cfg.scratch_budgets()
         ([1, 4], [2000, 8000, 20000])
-        >>> CompareConfig.from_dict(cfg.to_dict()) == cfg
-        True
+        >>> CompareConfig.from_dict(cfg.to_dict()) == cfg, cfg.to_dict()["schema"]
+        (True, 'torchrl_wamopd.compare_config/v2')
+        >>> old = CompareConfig.from_dict({"opd_contexts": 8, "opd_trajectories": 2})
+        >>> old.opd.contexts, old.opd.num_trajectories, old.opd.epochs
+        (8, 2, 1)
     """
 
     task: str = "PushCube-v1"
@@ -139,150 +209,115 @@ class CompareConfig(JsonConfig):
     banks: tuple[int, ...] = (0, 1)
     max_macro_steps: int | None = None
     methods: tuple[str, ...] = DEFAULT_METHODS
-    wam_budgets: tuple[int, ...] = (1280, 3840, 12800)
-    opd_trajectories: int | None = None
-    opd_contexts: int = 160
-    opd_epochs: int = 3
-    opd_batch_size: int = 4
-    opd_lr: float = 2e-5
+    train_seeds: tuple[int, ...] = (0,)
+    training: CompareTraining = field(default_factory=CompareTraining)
     opd_recipe: str | None = None
-    opd_overrides: dict | None = None
-    opd_screen: bool = True
-    opd_screening_scenes: int = 10
-    opd_calibration_trajectories: int = 2
-    iterative_epochs: int = 1
-    iterative_beta_schedule: str = "exponential"
-    iterative_beta0: float = 0.5
-    iterative_beta_decay: float = 0.5
-    ppo_student_reward: str = "dense"
-    ppo_student_lr: float = 1e-4
-    ppo_budgets: tuple[int, ...] = ()
-    ppo_frames: int = 100_000
-    ppo_points: int = 5
-    ppo_frames_per_batch: int = 2000
-    ppo_num_minibatches: int = 32
-    seed: int = 0
-    num_threads: int | None = 1
+    opd: OPDConfig | None = None
+    ppo_student: StudentPPOConfig | None = None
+    ppo_scratch: PPOConfig | None = None
     eval_workers: int = 1
     cache_dir: str | None = None
 
     def __post_init__(self) -> None:
+        n = type(self).__name__
         self.banks = tuple(int(b) for b in self.banks)
         self.methods = tuple(str(m) for m in self.methods)
-        self.wam_budgets = tuple(int(b) for b in self.wam_budgets)
-        self.ppo_budgets = tuple(int(b) for b in self.ppo_budgets)
         unknown = [m for m in self.methods if m not in METHODS]
         if unknown:
             raise ValueError(f"unknown methods {unknown}; known: {list(METHODS)}")
-        if self.opd_screening_scenes < 1:
-            raise ValueError(f"opd_screening_scenes must be >= 1, got {self.opd_screening_scenes}")
+        if isinstance(self.train_seeds, int) or not self.train_seeds:
+            raise ValueError(f"{n}.train_seeds must be a non-empty list of seeds")
+        self.train_seeds = tuple(check_seed(s, f"{n}.train_seeds entry") for s in self.train_seeds)
+        if len(set(self.train_seeds)) != len(self.train_seeds):
+            raise ValueError(f"{n}.train_seeds has repeats: {self.train_seeds}")
         if self.num_seeds < 1 or not self.banks:
             raise ValueError("need num_seeds >= 1 and at least one bank")
         if self.max_macro_steps is not None and self.max_macro_steps < 1:
             raise ValueError(f"max_macro_steps must be >= 1, got {self.max_macro_steps}")
-        if any(b < 1 for b in self.wam_budgets + self.ppo_budgets):
-            raise ValueError("budgets must be >= 1 env step")
-        if self.ppo_student_reward not in ("dense", "sparse"):
-            raise ValueError(
-                f"ppo_student_reward must be 'dense' or 'sparse', got {self.ppo_student_reward!r}"
-            )
         if self.eval_workers < 1:
             raise ValueError(f"eval_workers must be >= 1, got {self.eval_workers}")
-        if self.opd_overrides is not None:
-            from torchrl_wamopd.trainers.config import OPDConfig
-
-            if not isinstance(self.opd_overrides, dict):
-                raise TypeError(
-                    f"opd_overrides must be a dict of OPDConfig fields, got {self.opd_overrides!r}"
-                )
-            known = set(OPDConfig.__dataclass_fields__)
-            unknown = sorted(set(self.opd_overrides) - known)
-            if unknown:
-                raise KeyError(f"opd_overrides: unknown OPDConfig fields {unknown}")
-            self.opd_overrides = dict(self.opd_overrides)
-        if self.opd_recipe is not None or self.opd_overrides is not None:
-            self._check_recipe()
-        if self.iterative_beta_schedule == "linear":
-            # a prefix of a linear schedule depends on the total number of rounds
-            raise ValueError(
-                "iterative_beta_schedule='linear' depends on the total rounds, so the "
-                "checkpoints of one run would not be the shorter runs; use 'exponential', "
-                "'constant' or 'none'"
-            )
-
-    def _check_recipe(self) -> None:
-        from torchrl_wamopd.trainers.config import OPD_RECIPES
-
+        self.training = _section(n, "training", CompareTraining, self.training, {})
         if self.opd_recipe is not None and self.opd_recipe not in OPD_RECIPES:
             raise ValueError(
                 f"opd_recipe {self.opd_recipe!r} is not a named recipe; known: "
-                f"{sorted(OPD_RECIPES)} (any other OPD setting goes in opd_overrides, e.g. "
+                f"{sorted(OPD_RECIPES)} (any other OPD setting goes in the opd section, e.g. "
                 "from an OPD recipe JSON file with --opd-config)"
             )
-        defaults = CompareConfig.__dataclass_fields__
-        clash = [f for f in _RECIPE_FIELDS if getattr(self, f) != defaults[f].default]
-        if clash:
+        seed = self.train_seeds[0]
+        base = OPD_RECIPES[self.opd_recipe] if self.opd_recipe else COMPARE_OPD
+        opd = _section(n, "opd", OPDConfig, self.opd, {**base, "task": self.task, "seed": seed})
+        self.opd = replace(opd, task=self.task, seed=seed)
+        if self.opd.beta_schedule == "linear":
+            # a prefix of a linear schedule depends on the total number of rounds
             raise ValueError(
-                f"opd_recipe={self.opd_recipe!r} / opd_overrides set the OPD recipe, so "
-                f"{clash} must stay at their defaults; drop them or drop the recipe"
+                f"{n}.opd.beta_schedule='linear' depends on the total rounds, so the "
+                "checkpoints of one run would not be the shorter runs; use 'exponential', "
+                "'constant' or 'none'"
             )
+        for name, cls, over in (("ppo_student", StudentPPOConfig, _STUDENT_PPO),
+                                ("ppo_scratch", PPOConfig, _SCRATCH_PPO)):  # fmt: skip
+            value = getattr(self, name)
+            if isinstance(value, Mapping):  # fields over the comparison's section
+                value = {**cls.from_dict(over).to_dict(), **value}
+            sec = _section(n, name, cls, value, over)
+            setattr(self, name, replace(sec, task=self.task, seed=seed))
 
+    # --- JSON
+    def to_dict(self) -> dict:
+        """JSON-able: the sections nested (``opd``'s every field), ``schema`` first."""
+        out = {"schema": CONFIG_SCHEMA}
+        for f in dataclasses.fields(self):
+            value = getattr(self, f.name)
+            if hasattr(value, "to_dict"):
+                value = value.to_dict()
+            elif dataclasses.is_dataclass(value):
+                value = {k: list(v) if isinstance(v, tuple) else v
+                         for k, v in dataclasses.asdict(value).items()}  # fmt: skip
+            out[f.name] = list(value) if isinstance(value, tuple) else value
+        return out
+
+    @classmethod
+    def from_dict(cls, data: Mapping) -> CompareConfig:
+        """Inverse of :meth:`to_dict`; a flat config of the earlier layout loads too.
+
+        Raises:
+            KeyError: a field it does not know (named).
+            ValueError: another ``schema``.
+        """
+        data = dict(data)
+        schema = data.pop("schema", None)
+        if schema not in (None, CONFIG_SCHEMA):
+            raise ValueError(
+                f"CompareConfig schema {schema!r}; this version reads {CONFIG_SCHEMA!r}"
+            )
+        return super().from_dict(nest_flat_fields(data))
+
+    @classmethod
+    def flat_keys(cls) -> tuple[str, ...]:
+        """The keys besides the fields that :meth:`from_dict` reads (old flat fields, schema)."""
+        return ("schema", *FLAT_FIELDS)
+
+    # --- what the methods run
     def recipe_name(self) -> str | None:
-        """The named recipe under ``opd_overrides`` (``None`` without a recipe).
-
-        Examples:
-            >>> CompareConfig(opd_recipe="paper").recipe_name()
-            'paper'
-            >>> CompareConfig(opd_overrides={"lr": 1e-4}).recipe_name()
-            'default'
-            >>> CompareConfig().recipe_name() is None
-            True
-        """
-        if self.opd_recipe is None and self.opd_overrides is None:
-            return None
-        return self.opd_recipe or "default"
-
-    def recipe(self) -> dict | None:
-        """The ``OPDConfig`` fields of ``opd_recipe`` and ``opd_overrides`` (``None`` without).
-
-        Examples:
-            >>> CompareConfig(task="PushCube-v1", opd_recipe="default").recipe()["rounds"]
-            6
-            >>> CompareConfig(opd_overrides={"act_noise_scale": 0.4}).recipe()["act_noise_scale"]
-            0.4
-        """
-        from torchrl_wamopd.trainers.config import OPD_RECIPES
-
-        name = self.recipe_name()
-        if name is None:
-            return None
-        return {**OPD_RECIPES[name], **(self.opd_overrides or {})}
+        """The named recipe under the ``opd`` section (``None``: :data:`COMPARE_OPD`)."""
+        return self.opd_recipe
 
     def resolved(self, card: dict) -> CompareConfig:
-        """A copy with ``max_macro_steps`` / ``opd_trajectories`` filled in from a release card.
+        """A copy with ``max_macro_steps`` from a release card and OPD's whole episodes.
 
         Examples:
             >>> c = CompareConfig().resolved({"release_config": {"max_macro_steps": 32}})
-            >>> c.max_macro_steps, c.opd_trajectories
-            (32, 5)
+            >>> c.max_macro_steps, c.opd.num_trajectories, c.opd.contexts
+            (32, 5, 160)
         """
         from torchrl_wamopd.releases import release_horizon
-        from torchrl_wamopd.trainers import OPDConfig
         from torchrl_wamopd.workflows import opd_trajectories
 
         horizon = int(self.max_macro_steps or release_horizon(card))
-        recipe = self.recipe()
-        if recipe is None:
-            contexts = self.opd_contexts
-            traj = self.opd_trajectories or max(1, contexts // horizon)
-        elif self.opd_trajectories is None:  # whole episodes, as ``wamopd opd`` collects
-            whole = opd_trajectories(horizon, contexts=recipe.get("contexts", OPDConfig.contexts))
-            traj, contexts = whole["num_trajectories"], whole["contexts"]
-        else:
-            traj, contexts = self.opd_trajectories, recipe.get("contexts", OPDConfig.contexts)
-        out = replace(self, max_macro_steps=horizon, opd_trajectories=int(traj))
-        out.opd_contexts = int(contexts)  # derived from the recipe: not a given field to check
-        return out
+        opd = self.opd
+        if opd.contexts != opd.num_trajectories * horizon:
+            opd = replace(opd, **opd_trajectories(horizon, contexts=opd.contexts))
+        return replace(self, max_macro_steps=horizon, opd=opd)
 
     @property
     def eval_seeds(self) -> list[int]:
@@ -293,113 +328,79 @@ class CompareConfig(JsonConfig):
         return list(range(base, base + self.num_seeds))
 
     def round_env_steps(self, chunk: int) -> int:
-        """Env steps of one OPD package / round: ``opd_contexts x chunk``."""
-        return self.opd_contexts * int(chunk)
+        """Env steps of one OPD package / round: ``opd.contexts x chunk``."""
+        return self.opd.contexts * int(chunk)
 
     def wam_rounds(self, chunk: int) -> list[int]:
         """The budgets of ``opd_iterative`` / ``ppo_student`` in whole OPD rounds."""
         r = self.round_env_steps(chunk)
-        return sorted({max(1, math.ceil(b / r)) for b in self.wam_budgets})
+        return sorted({max(1, math.ceil(b / r)) for b in self.training.wam_budgets})
 
     def scratch_budgets(self) -> list[int]:
         """The budgets of ``ppo_scratch`` (whole PPO batches)."""
-        step = self.ppo_frames_per_batch
-        if self.ppo_budgets:
-            return sorted({math.ceil(b / step) * step for b in self.ppo_budgets})
-        return log_budgets(self.ppo_frames, self.ppo_points, step=step)
+        step, t = self.ppo_scratch.frames_per_batch, self.training
+        if t.ppo_budgets:
+            return sorted({math.ceil(b / step) * step for b in t.ppo_budgets})
+        return log_budgets(self.ppo_scratch.total_frames, t.ppo_points, step=step)
 
-    def opd_config(self, mode: str, rounds: int = 1, *, context_source: str | None = None):
+    def opd_config(self, mode: str, rounds: int = 1, *, context_source: str | None = None,
+                   seed: int | None = None, **fields) -> OPDConfig:  # fmt: skip
         """The :class:`~torchrl_wamopd.trainers.OPDConfig` of an OPD method.
 
         Args:
-            mode: ``"fixed_package"`` or ``"iterative"``.
+            mode: ``"fixed_package"`` (one package, the iterative fields at their
+                defaults, ``training.opd_fixed_epochs``) or ``"iterative"``.
             rounds: iterative rounds.
 
         Keyword Args:
-            context_source: ``"student"`` (OPD), ``"teacher"`` or ``"demos"``
-                (off-policy distillation, :data:`OFF_POLICY_METHODS`); ``None``: the
-                recipe's (OPD's ``"student"`` unless ``opd_overrides`` names another).
+            context_source: ``"student"`` (OPD), ``"teacher"`` or ``"demos"``; ``None``:
+                the section's.
+            seed: the training seed (``None``: the first of ``train_seeds``).
+            **fields: other ``OPDConfig`` fields over the section's (``action_only``).
 
         Examples:
-            >>> c = CompareConfig(opd_trajectories=2).opd_config("iterative", 3,
-            ...                                                  context_source="teacher")
-            >>> c.rounds, c.context_source
-            (3, 'teacher')
+            >>> c = CompareConfig(opd={"num_trajectories": 2}).opd_config(
+            ...     "iterative", 3, context_source="teacher")
+            >>> c.rounds, c.context_source, c.epochs
+            (3, 'teacher', 1)
+            >>> CompareConfig().opd_config("fixed_package").epochs
+            3
         """
-        cfg = self._opd_config(mode, rounds)
-        return cfg if context_source is None else replace(cfg, context_source=context_source)
-
-    def _opd_config(self, mode: str, rounds: int):
-        from torchrl_wamopd.trainers import OPDConfig
-
-        common = dict(
-            task=self.task,
-            num_trajectories=self.opd_trajectories,
-            contexts=self.opd_contexts,
-            batch_size=self.opd_batch_size,
-            lr=self.opd_lr,
-            calibration_trajectories=self.opd_calibration_trajectories,
-            seed=self.seed,
-        )
-        if not self.opd_screen:
-            common["screening_seeds"] = ()
-        else:
-            common["screening_seeds"] = screening_seeds(self.opd_screening_scenes)
-        recipe = self.recipe()
-        if recipe is not None:
-            from torchrl_wamopd.workflows import _mode_overrides
-
-            # fixed_package: one package, no rounds to mix or aggregate over
-            fields = _mode_overrides(recipe, mode)
-            for k in ("rounds", "num_trajectories", "contexts"):  # the comparison's
-                fields.pop(k, None)
-            rounds = 1 if mode == "fixed_package" else int(rounds)
-            return OPDConfig(mode=mode, rounds=rounds, **{**common, **fields})
+        o = self.opd
         if mode == "fixed_package":
-            return OPDConfig(mode="fixed_package", epochs=self.opd_epochs, **common)
-        return OPDConfig(
-            mode="iterative",
-            rounds=int(rounds),
-            epochs=self.iterative_epochs,
-            beta_schedule=self.iterative_beta_schedule,
-            beta0=self.iterative_beta0,
-            beta_decay=self.iterative_beta_decay,
-            **common,
-        )
+            reset = {k: OPDConfig.__dataclass_fields__[k].default for k in _ITERATIVE}
+            epochs = self.training.opd_fixed_epochs or o.epochs
+            o = replace(o, mode="fixed_package", **reset, epochs=epochs)
+        elif mode == "iterative":
+            o = replace(o, mode="iterative", rounds=int(rounds))
+        else:
+            raise ValueError(f"mode must be 'fixed_package' or 'iterative', got {mode!r}")
+        if context_source is not None:
+            fields["context_source"] = context_source
+        return replace(o, seed=self.train_seeds[0] if seed is None else int(seed), **fields)
 
-    def student_ppo_config(self, macro_frames: int):
-        """The :class:`~torchrl_wamopd.baselines.StudentPPOConfig` of ``ppo_student``."""
-        from torchrl_wamopd.baselines import StudentPPOConfig
+    def student_ppo_config(self, macro_frames: int, *, seed: int | None = None, **fields):
+        """The :class:`~torchrl_wamopd.baselines.StudentPPOConfig` of a ``ppo_student`` run.
 
-        return StudentPPOConfig(
-            task=self.task,
-            reward=self.ppo_student_reward,
-            max_macro_steps=self.max_macro_steps,
-            total_frames=int(macro_frames),
-            frames_per_batch=self.opd_contexts,  # one PPO batch = one OPD round of data
-            num_minibatches=max(1, self.opd_contexts // 40),
-            lr=self.ppo_student_lr,
-            seed=self.seed,
-            eval_every=0,
-            eval_at_start=False,
-            eval_episodes=0,
-            checkpoint_every=1,
-            num_threads=self.num_threads,
-        )
+        Budgets in macro-steps (``budget_unit="macro_steps"``): one batch is one OPD
+        round of contexts, a minibatch per 40 of them; ``fields`` go over (e.g.
+        ``init_adapters``).
+        """
+        s, c = self.ppo_student, self.opd.contexts
+        update = replace(s.update, num_minibatches=max(1, c // 40))
+        run = replace(s.run, eval_every=0, eval_episodes=0, checkpoint_every=1,
+                      num_threads=self.training.num_threads)  # fmt: skip
+        return replace(s, max_macro_steps=self.max_macro_steps, total_frames=int(macro_frames),
+                       frames_per_batch=c, update=update, run=run, eval_at_start=False,
+                       seed=self.train_seeds[0] if seed is None else int(seed),
+                       **fields)  # fmt: skip
 
-    def scratch_ppo_config(self, frames: int):
-        """The :class:`~torchrl_wamopd.baselines.PPOConfig` of ``ppo_scratch``."""
-        from torchrl_wamopd.baselines import PPOConfig
-
-        return PPOConfig(
-            task=self.task,
-            total_frames=int(frames),
-            frames_per_batch=self.ppo_frames_per_batch,
-            num_minibatches=min(self.ppo_num_minibatches, self.ppo_frames_per_batch),
-            num_workers=1,
-            seed=self.seed,
-            eval_every=0,
-            eval_episodes=0,
-            checkpoint_every=10**9,
-            num_threads=self.num_threads,
-        )
+    def scratch_ppo_config(self, frames: int, *, seed: int | None = None):
+        """The :class:`~torchrl_wamopd.baselines.PPOConfig` of a ``ppo_scratch`` run."""
+        s = self.ppo_scratch
+        update = replace(s.update, num_minibatches=min(s.update.num_minibatches,
+                                                       s.frames_per_batch))  # fmt: skip
+        run = replace(s.run, eval_every=0, eval_episodes=0, checkpoint_every=10**9,
+                      num_threads=self.training.num_threads)  # fmt: skip
+        return replace(s, total_frames=int(frames), num_workers=1, update=update, run=run,
+                       seed=self.train_seeds[0] if seed is None else int(seed))  # fmt: skip

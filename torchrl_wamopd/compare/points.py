@@ -11,8 +11,14 @@ to turn the artefact into a policy -- is the subclasses' part:
   run, its screening-selected adapters after every budget's rounds), and the
   off-policy distillation runs ``off_policy_teacher`` / ``off_policy_demos``
   (``opd_iterative`` with contexts from the teacher's roll-outs / demonstrations);
+  and ``opd_action_only`` (``opd_iterative`` with the action loss only);
 * :class:`_StudentPPOPoints`: PPO post-training of the released student;
+* :class:`_DistillFinetunePoints`: ``distill_then_finetune``, OPD for the first half of a
+  budget's rounds then PPO post-training from its selected adapters;
 * :class:`_ScratchPPOPoints`: PPO from scratch on state observations.
+
+With several ``train_seeds`` every method runs once per seed (``runs/<method>/seed<s>/``,
+points ``method@budget/s<seed>``); with one, the keys and folders carry no seed.
 
 A point whose ``meta.json`` exists is not trained again (a crash between training
 and evaluation resumes at the evaluation); a run folder already past a missing
@@ -28,6 +34,7 @@ from __future__ import annotations
 
 import abc
 import copy
+import dataclasses
 import shutil
 import time
 from pathlib import Path
@@ -41,14 +48,16 @@ if TYPE_CHECKING:
 __all__ = ["POINT_LOOPS", "point_key"]
 
 
-def point_key(method: str, budget: int | None = None) -> str:
-    """The record key of a point: ``"method@budget"``, or ``method`` for a reference.
+def point_key(method: str, budget: int | None = None, seed: int | None = None) -> str:
+    """The record key of a point: ``"method@budget"`` (``"/s<seed>"`` after it for one of
+    several training seeds), or ``method`` for a reference.
 
     Examples:
-        >>> point_key("opd_fixed", 1280)
-        'opd_fixed@1280'
+        >>> point_key("opd_fixed", 1280), point_key("opd_fixed", 1280, seed=2)
+        ('opd_fixed@1280', 'opd_fixed@1280/s2')
     """
-    return method if budget is None else f"{method}@{int(budget)}"
+    key = method if budget is None else f"{method}@{int(budget)}"
+    return key if seed is None else f"{key}/s{int(seed)}"
 
 
 def _previous_wall(run_dir: Path, budget: int) -> float:
@@ -67,6 +76,7 @@ class _PointLoop(abc.ABC):
     Args:
         cmp: the comparison (config, release, record, output folder).
         method: one of :data:`~torchrl_wamopd.compare.METHODS`.
+        seed: the training seed (``None``: the only one; no seed in keys and folders).
     """
 
     #: the file a point keeps (copied from the run folder after training)
@@ -74,10 +84,13 @@ class _PointLoop(abc.ABC):
     #: evaluate on the state env (PPO from scratch) instead of the WAM env
     state_env = False
 
-    def __init__(self, cmp: _Comparison, method: str):
-        self.cmp, self.method = cmp, method
+    def __init__(self, cmp: _Comparison, method: str, seed: int | None = None):
+        self.cmp, self.method, self.seed = cmp, method, seed
         self.config = cmp.config
+        self.train_seed = cmp.config.train_seeds[0] if seed is None else int(seed)
         self.run_dir = cmp.out / "runs" / method
+        if seed is not None:
+            self.run_dir = self.run_dir / f"seed{int(seed)}"
 
     @staticmethod
     @abc.abstractmethod
@@ -96,7 +109,7 @@ class _PointLoop(abc.ABC):
         """Train, keep, evaluate and record every point not yet in the record."""
         cmp = self.cmp
         for budget, target in self.targets(cmp, self.method):
-            key = point_key(self.method, budget)
+            key = point_key(self.method, budget, self.seed)
             if cmp.done(key):
                 bar.update(1)
                 continue
@@ -113,7 +126,7 @@ class _PointLoop(abc.ABC):
             rec = read_json(meta_path, what="point meta")
             policy = self.policy(point_dir / self.artifact, target)
             ev = cmp.evaluate(key, policy, state_env=self.state_env)
-            cmp.add_point(key, self.method, budget, rec, ev)
+            cmp.add_point(key, self.method, budget, {**rec, "train_seed": self.train_seed}, ev)
             bar.update(1)
 
     def _adapted_policy(
@@ -133,17 +146,20 @@ class _OPDPoints(_PointLoop):
     temperature where that is ``None``, and its points are deployed at it.
     """
 
-    def __init__(self, cmp: _Comparison, method: str):
+    def __init__(self, cmp: _Comparison, method: str, seed: int | None = None):
         from torchrl_wamopd.compare.config import OFF_POLICY_METHODS
 
-        super().__init__(cmp, method)
+        super().__init__(cmp, method, seed)
         student_scale = cmp.release.noise_scale("student")
+        s = self.train_seed
         if method == "opd_fixed":
-            opd = self.config.opd_config("fixed_package")
+            opd = self.config.opd_config("fixed_package", seed=s)
         else:
             rounds = self.targets(cmp, method)[-1][1]
             source = OFF_POLICY_METHODS.get(method)  # None: the recipe's (the student)
-            opd = self.config.opd_config("iterative", rounds=rounds, context_source=source)
+            extra = {"action_only": True} if method == "opd_action_only" else {}
+            opd = self.config.opd_config("iterative", rounds=rounds, context_source=source,
+                                         seed=s, **extra)  # fmt: skip
         self.opd = opd.resolved(student_scale)
 
     @staticmethod
@@ -163,7 +179,7 @@ class _OPDPoints(_PointLoop):
             out_dir=run_dir,
             resume=True,
             progress=cmp.progress,
-            screen=self.config.opd_screen,
+            screen=bool(cfg.screening_seeds),
             demo_source=cmp.demo_source() if cfg.context_source == "demos" else None,
         )
         todo = cfg.iterations if self.method == "opd_fixed" else target
@@ -206,7 +222,8 @@ class _StudentPPOPoints(_PointLoop):
         return [(n * r, n) for n in cmp.config.wam_rounds(cmp.chunk)]
 
     def _ppo_config(self, rounds: int):
-        return self.config.student_ppo_config(rounds * self.config.opd_contexts)
+        return self.config.student_ppo_config(rounds * self.config.opd.contexts,
+                                              seed=self.train_seed)  # fmt: skip
 
     def train(self, key: str, target: int) -> tuple[dict[str, Any], Path]:
         import torch
@@ -241,9 +258,80 @@ class _StudentPPOPoints(_PointLoop):
         return rec, run_dir / "lora_adapters.safetensors"
 
     def policy(self, artifact: Path, target: int):
-        # the deterministic PPO policy is the Gaussian's mean: the adapted student's chunk
+        """The PPO policy's mean (the adapted student) at the release card's student
+        temperature, as every student row is deployed."""
         cfg = self._ppo_config(target)
-        return self._adapted_policy(artifact, rank=cfg.lora_rank, alpha=cfg.lora_alpha)
+        return self._adapted_policy(artifact, rank=cfg.lora_rank, alpha=cfg.lora_alpha,
+                                    noise_scale=self.cmp.release.noise_scale("student"))  # fmt: skip
+
+
+class _DistillFinetunePoints(_PointLoop):
+    """``distill_then_finetune``: OPD for the first half of a budget's rounds (one OPD run,
+    ``opd_iterative``'s, in ``opd/``), then PPO post-training of the student from that
+    point's selected adapters for the rest of the budget (one PPO run per budget, in
+    ``ppo@<budget>/``). A point's env steps are OPD's (training and selection) and PPO's;
+    a one-round budget is OPD alone."""
+
+    @staticmethod
+    def split(rounds: int) -> tuple[int, int]:
+        """``(OPD rounds, PPO rounds)`` of a budget of ``rounds`` OPD rounds.
+
+        Examples:
+            >>> _DistillFinetunePoints.split(1), _DistillFinetunePoints.split(5)
+            ((1, 0), (2, 3))
+        """
+        k = max(1, int(rounds) // 2)
+        return k, int(rounds) - k
+
+    targets = staticmethod(_StudentPPOPoints.targets)
+
+    def __init__(self, cmp: _Comparison, method: str, seed: int | None = None):
+        super().__init__(cmp, method, seed)
+        rounds = max(self.split(r)[0] for _, r in self.targets(cmp, method))
+        self.distill = _OPDPoints(cmp, "opd_iterative", seed)
+        self.distill.method, self.distill.run_dir = method, self.run_dir / "opd"
+        self.distill.opd = dataclasses.replace(self.distill.opd, rounds=rounds)
+
+    def train(self, key: str, target: int) -> tuple[dict[str, Any], Path]:
+        import torch
+
+        from torchrl_wamopd.baselines import train_student_ppo
+
+        k, rest = self.split(target)
+        rec, adapters = self.distill.train(key, k)
+        rec = {**rec, "opd_rounds": k, "env_steps_ppo": 0}
+        if rest == 0:
+            return rec, adapters
+        cmp, opd = self.cmp, self.distill.opd
+        ppo_dir = self.run_dir / f"ppo@{target * self.config.round_env_steps(cmp.chunk)}"
+        ppo_dir.mkdir(parents=True, exist_ok=True)
+        start = ppo_dir / "init_adapters.safetensors"
+        if not start.is_file():  # the OPD point's selection, kept for the resumed run
+            shutil.copyfile(adapters, start)
+        cfg = self.config.student_ppo_config(
+            rest * self.config.opd.contexts, seed=self.train_seed, init_adapters=str(start),
+            lora_rank=opd.lora_rank, lora_alpha=opd.lora_alpha,
+        )  # fmt: skip
+        resume = (ppo_dir / "checkpoint.pt").is_file()
+        if resume:
+            frames = int(torch.load(ppo_dir / "checkpoint.pt", weights_only=True)["frames"])
+            if frames > cfg.total_frames:
+                raise ValueError(f"{ppo_dir} is already past point {key}; delete the folder")
+        summary = train_student_ppo(cfg, student=cmp.student, codec=cmp.codec, out_dir=ppo_dir,
+                                    resume=resume, progress=cmp.progress,
+                                    budget_unit="macro_steps")  # fmt: skip
+        steps = int(summary["frames"]) * cmp.chunk
+        rec["env_steps_ppo"] = steps
+        rec["env_steps_train"] += steps
+        rec["env_steps"] += steps
+        rec["iterations"] = int(summary["iterations"])
+        return rec, ppo_dir / "lora_adapters.safetensors"
+
+    def policy(self, artifact: Path, target: int):
+        """The PPO-finetuned adapters at the release card's student temperature."""
+        o = self.distill.opd
+        return self._adapted_policy(artifact, rank=o.lora_rank, alpha=o.lora_alpha,
+                                    noise_scale=self.cmp.release.noise_scale("student"))  # fmt: skip
 
 
 class _ScratchPPOPoints(_PointLoop):
@@ -264,7 +352,7 @@ class _ScratchPPOPoints(_PointLoop):
         if resume and int(load_ppo_checkpoint(run_dir)["frames"]) > target:
             raise ValueError(f"{run_dir} is already past point {key}; delete the run folder")
         summary = train_ppo(
-            self.config.scratch_ppo_config(target),
+            self.config.scratch_ppo_config(target, seed=self.train_seed),
             out_dir=run_dir,
             resume=resume,
             progress=self.cmp.progress,
@@ -291,8 +379,10 @@ class _ScratchPPOPoints(_PointLoop):
 POINT_LOOPS: dict[str, type[_PointLoop]] = {
     "opd_fixed": _OPDPoints,
     "opd_iterative": _OPDPoints,
+    "opd_action_only": _OPDPoints,
     "off_policy_teacher": _OPDPoints,
     "off_policy_demos": _OPDPoints,
+    "distill_then_finetune": _DistillFinetunePoints,
     "ppo_student": _StudentPPOPoints,
     "ppo_scratch": _ScratchPPOPoints,
 }

@@ -22,8 +22,10 @@ LABELS = {
     "released": "student (released)",
     "opd_fixed": "OPD, fixed package",
     "opd_iterative": "OPD, iterative",
+    "opd_action_only": "OPD, iterative, action loss only",
     "off_policy_teacher": "off-policy distillation, teacher roll-outs",
     "off_policy_demos": "off-policy distillation, demonstrations",
+    "distill_then_finetune": "OPD then PPO post-training (distill-then-finetune)",
     "ppo_student": "PPO post-training of the student",
     "ppo_scratch": "PPO from scratch (state obs)",
 }
@@ -96,9 +98,11 @@ def write_compare_report(record: dict[str, Any], out_dir: str | Path) -> dict[st
         used = f"{p['env_steps']:,}"
         if p.get("env_steps_selection"):
             used = f"{p['env_steps']:,} ({p['env_steps_train']:,} + {p['env_steps_selection']:,})"
-        lines.append(
-            row(LABELS[p["method"]], p, f"{p['budget']:,}", used, f"{p['train_wall_s']:.0f} s")
-        )
+        name = LABELS[p["method"]]
+        if len(cfg.get("train_seeds") or [0]) > 1:
+            name += f" (seed {p['train_seed']})"
+        lines.append(row(name, p, f"{p['budget']:,}", used, f"{p['train_wall_s']:.0f} s"))
+    lines += _seed_mean_lines(record)
     teacher = refs["teacher"]["success_rate"]
     lines += [
         "",
@@ -148,25 +152,47 @@ def _horizon_text(record: dict[str, Any]) -> str:
     res, h = record.get("resolved_config"), record.get("chunk")
     if not res or not h:
         return ""
-    t = int(res["max_macro_steps"])
-    lr, recipe = res["opd_lr"], ""
-    if res.get("opd_recipe"):
-        from torchrl_wamopd.compare.config import CompareConfig
+    from torchrl_wamopd.compare.config import OPD_RECIPES, CompareConfig
 
-        given = CompareConfig.from_dict(record["config"])
-        fields = given.recipe()
-        lr = fields.get("lr", lr)
-        own = ("mode", "rounds", "contexts", "num_trajectories", "lr")  # the comparison's
+    resolved = CompareConfig.from_dict(res)  # (a record of the flat layout loads too)
+    t, opd, recipe = int(resolved.max_macro_steps), resolved.opd, ""
+    if resolved.opd_recipe:
+        fields = {**OPD_RECIPES[resolved.opd_recipe]}
+        given = CompareConfig.from_dict(record["config"]).opd.to_dict()
+        base = CompareConfig(task=resolved.task, opd_recipe=resolved.opd_recipe).opd.to_dict()
+        over = {k: v for k, v in given.items() if base[k] != v}
+        fields.update(over)
+        own = ("mode", "rounds", "contexts", "num_trajectories", "lr", "task", "seed")
         shown = ", ".join(f"{k} {v}" for k, v in fields.items() if k not in own)
-        name = f"`{given.recipe_name()}`"
-        if given.opd_overrides:
-            name += " with overrides"
+        name = f"`{resolved.opd_recipe}`" + (" with overrides" if over else "")
         recipe = f" Recipe {name}: {shown}; rounds from the budgets."
     return (
         f" Episodes: {t} macro-steps = {t * h} control steps (H = {h}) for every policy. "
-        f"OPD: {res['opd_contexts']} contexts from {res['opd_trajectories']} trajectories per "
-        f"package / round, lr {lr:g}.{recipe}"
+        f"OPD: {opd.contexts} contexts from {opd.num_trajectories} trajectories per "
+        f"package / round, lr {opd.lr:g}.{recipe}"
     )
+
+
+def _seed_mean_lines(record: dict[str, Any]) -> list[str]:
+    """The seed-mean table (several training seeds only; see ``summary.seed_means``)."""
+    means = record.get("seed_means") or {}
+    if not means:
+        return []
+    lines = [
+        "",
+        "Mean over training seeds against the released student (per unit: the seeds' mean "
+        "outcome; sign-flip p over scene seeds, 95% scene-cluster bootstrap CI):",
+        "",
+        "| method | budget | seeds | mean success | vs released: diff | 95% CI | sign-flip p |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for m in sorted(means.values(), key=lambda r: (METHODS.index(r["method"]), r["budget"])):
+        lines.append(
+            f"| {LABELS[m['method']]} | {m['budget']:,} | {m['seeds']} | "
+            f"{100 * m['mean_other']:.1f}% | {100 * m['difference']:+.1f} pp | "
+            f"[{100 * m['ci_low']:+.1f}, {100 * m['ci_high']:+.1f}] pp | {m['sign_flip_p']:.3g} |"
+        )
+    return lines
 
 
 def _plot_curves(record: dict[str, Any], path: Path) -> Path:
@@ -176,10 +202,16 @@ def _plot_curves(record: dict[str, Any], path: Path) -> Path:
     refs, points = record["references"], record["points"]
     fig, ax = plt.subplots(figsize=(7.5, 4.5))
     xs_all = [p["env_steps"] for p in points.values()] or [1]
-    colors = {"opd_fixed": "C0", "opd_iterative": "C2", "off_policy_teacher": "C4",
-              "off_policy_demos": "C5", "ppo_student": "C3", "ppo_scratch": "C1"}  # fmt: skip
-    markers = {"opd_fixed": "*", "opd_iterative": "o", "off_policy_teacher": "D",
-               "off_policy_demos": "v", "ppo_student": "s", "ppo_scratch": "^"}  # fmt: skip
+    colors = {"opd_fixed": "C0", "opd_iterative": "C2", "opd_action_only": "C6",
+              "off_policy_teacher": "C4", "off_policy_demos": "C5",
+              "distill_then_finetune": "C7", "ppo_student": "C3", "ppo_scratch": "C1"}  # fmt: skip
+    markers = {"opd_fixed": "*", "opd_iterative": "o", "opd_action_only": "P",
+               "off_policy_teacher": "D", "off_policy_demos": "v", "distill_then_finetune": "X",
+               "ppo_student": "s", "ppo_scratch": "^"}  # fmt: skip
+    means = record.get("seed_means") or {}
+    if means:  # several training seeds: the seed mean per budget (env steps: their mean)
+        points = {k: {**v, "success_rate": v["mean_other"], "ci_low": v["mean_other"],
+                      "ci_high": v["mean_other"]} for k, v in means.items()}  # fmt: skip
     for m in METHODS:
         pts = sorted((p for p in points.values() if p["method"] == m), key=lambda p: p["env_steps"])
         if not pts:

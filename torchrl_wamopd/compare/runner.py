@@ -31,8 +31,24 @@ __all__ = ["SCHEMA", "run_comparison"]
 
 #: The ``schema`` of ``compare.json``.
 SCHEMA = "torchrl_wamopd.compare/v1"
-#: Config fields that may differ on a rerun of the same output folder.
-_FREE = ("methods", "num_threads", "eval_workers", "cache_dir")
+#: Config fields that may differ on a rerun of the same output folder (``section.field``).
+_FREE = ("methods", "training.num_threads", "eval_workers", "cache_dir")
+
+
+def _comparable(cfg: dict) -> dict:
+    """A config's JSON form without :data:`_FREE`, one entry per top-level field."""
+    out = {k: v for k, v in cfg.items() if k not in _FREE}
+    for name in _FREE:
+        head, _, leaf = name.partition(".")
+        if leaf and isinstance(out.get(head), dict):
+            out[head] = {k: v for k, v in out[head].items() if k != leaf}
+    return out
+
+
+def _seeds(config: CompareConfig) -> list[int | None]:
+    """The seed of each method's runs: ``None`` for the only one (no seed in the keys)."""
+    seeds = config.train_seeds
+    return [None] if len(seeds) == 1 else list(seeds)
 
 
 class _Comparison:
@@ -58,7 +74,8 @@ class _Comparison:
         """Every point of the configured run, references first."""
         keys = ["released", "teacher"]
         for m in self.config.methods:
-            keys += [point_key(m, b) for b, _ in POINT_LOOPS[m].targets(self, m)]
+            for s in _seeds(self.config):
+                keys += [point_key(m, b, s) for b, _ in POINT_LOOPS[m].targets(self, m)]
         return keys
 
     # --- record
@@ -68,10 +85,9 @@ class _Comparison:
             rec = read_json(self.json_path, what="comparison record")
             if rec.get("schema") != SCHEMA:
                 raise ValueError(f"{self.json_path}: expected schema {SCHEMA!r}")
-            old = rec.get("config", {})
-            diff = sorted(
-                k for k in cfg if k not in _FREE and json.dumps(old.get(k)) != json.dumps(cfg[k])
-            )
+            old = _comparable(CompareConfig.from_dict(rec.get("config", {})).to_dict())
+            new = _comparable(cfg)  # (a record of the flat layout reads as its sections)
+            diff = sorted(k for k in new if json.dumps(old.get(k)) != json.dumps(new[k]))
             if diff:
                 detail = "; ".join(f"{k}: file {old.get(k)!r}, now {cfg[k]!r}" for k in diff)
                 raise ValueError(
@@ -115,7 +131,7 @@ class _Comparison:
         from torchrl_wamopd.envs import ManiSkillEnv
 
         c = self.config
-        ppo = c.scratch_ppo_config(c.ppo_frames_per_batch)
+        ppo = c.scratch_ppo_config(c.ppo_scratch.frames_per_batch)
         horizon = c.max_macro_steps * self.chunk
         return lambda: ManiSkillEnv(
             c.task,
@@ -227,8 +243,9 @@ def run_comparison(
         ``invocations`` (command, points run and wall time of every call).
 
     Examples:
-        >>> cfg = CompareConfig(num_seeds=2, banks=(0,), max_macro_steps=2, wam_budgets=(8,),
-        ...                     opd_contexts=4, opd_trajectories=2, ppo_frames=100)
+        >>> cfg = CompareConfig(num_seeds=2, banks=(0,), max_macro_steps=2,
+        ...                     training={"wam_budgets": (8,)},
+        ...                     opd={"contexts": 4, "num_trajectories": 2})
         >>> run_comparison(cfg, out_dir="/tmp/cmp_doc")  # doctest: +SKIP
     """
     from tqdm.auto import tqdm
@@ -237,7 +254,7 @@ def run_comparison(
     from torchrl_wamopd.modules import WAMPolicy
 
     t_start = time.time()
-    with num_threads(config.num_threads):
+    with num_threads(config.training.num_threads):
         cmp = _Comparison(config, out_dir, progress)
         c = cmp.config
         keys = cmp.expected_keys()
@@ -260,7 +277,8 @@ def run_comparison(
                     continue
                 t0 = time.time()
                 bar.set_description(f"compare: {m}")
-                POINT_LOOPS[m](cmp, m).run(bar)
+                for s in _seeds(c):
+                    POINT_LOOPS[m](cmp, m, s).run(bar)
                 walls[m] = round(walls.get(m, 0.0) + time.time() - t0, 2)
                 cmp.save()
         finally:

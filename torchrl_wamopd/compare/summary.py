@@ -23,7 +23,7 @@ from torchrl_wamopd.compare.config import METHODS
 if TYPE_CHECKING:
     from torchrl_wamopd.compare.runner import _Comparison
 
-__all__ = ["scene_pairing_check", "steps_to_reach", "summarise"]
+__all__ = ["scene_pairing_check", "seed_means", "steps_to_reach", "summarise"]
 
 
 def steps_to_reach(points: Sequence[dict[str, Any]], target: float) -> dict[str, Any]:
@@ -171,6 +171,42 @@ def _paired_all(cmp: _Comparison):
     return PairedResult(config, [by_unit[k] for k in order])
 
 
+def seed_means(record: dict[str, Any]) -> dict[str, dict[str, Any]]:
+    """Per ``method@budget`` of several training seeds: the seeds' mean against the released
+    student (:func:`~torchrl_wamopd.evaluation.statistics.seed_mean_difference`, units
+    paired by scene seed and bank, clustered by scene seed).
+
+    Examples:
+        >>> u = lambda s, k: {"seed": s, "bank": 0, "success": k}
+        >>> rec = {"references": {"released": {"units": [u(1, 0), u(2, 0)]}}, "points": {
+        ...     f"m@8/s{i}": {"method": "m", "budget": 8, "train_seed": i, "env_steps": 8,
+        ...                   "units": [u(1, 1), u(2, i)]} for i in (0, 1)}}
+        >>> r = seed_means(rec)["m@8"]
+        >>> r["seeds"], r["difference"], r["mean_other"]
+        (2, 0.75, 0.75)
+    """
+    from torchrl_wamopd.evaluation.statistics import seed_mean_difference
+
+    ref_units = record["references"]["released"]["units"]
+    order = [(u["seed"], str(u["bank"])) for u in ref_units]
+    groups: dict[str, list[dict]] = {}
+    for key, p in record["points"].items():
+        if "/s" in key:
+            groups.setdefault(key.split("/s")[0], []).append(p)
+    out = {}
+    for key, pts in sorted(groups.items()):
+        runs = []
+        for p in pts:
+            by_unit = {(u["seed"], str(u["bank"])): bool(u["success"]) for u in p["units"]}
+            runs.append([by_unit[k] for k in order])
+        ref = [bool(u["success"]) for u in ref_units]
+        stats = seed_mean_difference(ref, runs, clusters=[k[0] for k in order])
+        out[key] = {"method": pts[0]["method"], "budget": pts[0]["budget"], "seeds": len(pts),
+                    "train_seeds": sorted(p["train_seed"] for p in pts),
+                    "env_steps": sum(p["env_steps"] for p in pts) / len(pts), **stats}  # fmt: skip
+    return out
+
+
 def summarise(cmp: _Comparison) -> None:
     """Add CIs, McNemar vs released, env steps to the teacher and the OPD / PPO ratios."""
     from torchrl_wamopd.evaluation import clopper_pearson
@@ -211,3 +247,6 @@ def summarise(cmp: _Comparison) -> None:
     rec["steps_to_teacher"] = reach
     rec["ratios"] = ratios
     rec["pairing"] = _check_pairing(cmp)
+    means = seed_means(rec)
+    if means:
+        rec["seed_means"] = means
