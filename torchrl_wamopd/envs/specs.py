@@ -226,6 +226,8 @@ def _seed_tensor(seed) -> torch.Tensor:
         )
     ):  # ints numpy cannot hold (beyond 64 bits): out of range
         raise ValueError(f"reset seed must be in [0, 2**32), got {seed!r}")
+    if arr.ndim > 1:
+        raise ValueError(f"reset seed must be one int or a flat sequence, got shape {arr.shape}")
     if arr.dtype.kind not in "iu" or arr.size == 0:
         raise TypeError(f"{what}, got {seed!r} (dtype {arr.dtype})")
     if arr.size and (int(arr.min()) < 0 or int(arr.max()) >= SEED_HIGH):

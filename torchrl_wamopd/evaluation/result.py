@@ -313,7 +313,12 @@ class PairedResult:
 
     def to_json(self, path: str | Path | None = None, *, summary: bool = True) -> str:
         """Serialise to JSON (and write it to ``path`` when given, atomically)."""
-        text = json.dumps(self.to_dict(summary=summary), indent=1, allow_nan=False)
+        try:
+            text = json.dumps(self.to_dict(summary=summary), indent=1, allow_nan=False)
+        except ValueError as err:  # NaN / inf: JSON cannot hold them, nothing is written
+            where = "" if path is None else f"{path}: "
+            raise ValueError(f"{where}the result holds a non-finite (nan / inf) value "
+                             f"({err}); nothing written") from err  # fmt: skip
         if path is not None:
             _atomic_write(Path(path), text)
         return text
