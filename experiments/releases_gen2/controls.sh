@@ -19,7 +19,7 @@ for row in ${ROWS:-action_only fixed_package off_policy_demos}; do
       dtf) [ -f "$C/dtf_opd/seed$s/selected/adapters.safetensors" ] || $W opd --task $T --release "$R" \
              --recipe default --rounds 3 --seed "$s" --out "$C/dtf_opd/seed$s" > "$C/dtf_opd$s.log" 2>&1
            [ -f "$C/dtf/seed$s/lora_adapters.safetensors" ] || $W ppo-student --release "$R" --task $T \
-             --init-adapters "$C/dtf_opd/seed$s/selected/adapters.safetensors" --reward dense --frames 9600 \
+             --init-adapters "$C/dtf_opd/seed$s/selected/adapters.safetensors" --lora-alpha 16 --reward dense --frames 9600 \
              --seed "$s" --no-progress --out "$C/dtf/seed$s" > "$C/dtf$s.log" 2>&1 ;;
       eval) ;;
       *) [ -f "$C/$row/seed$s/selected/adapters.safetensors" ] || $W opd --task $T --release "$R" \
