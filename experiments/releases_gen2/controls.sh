@@ -3,7 +3,7 @@
 #   ROWS="action_only fixed_package off_policy_demos" (default) : OPD runs with controls/<row>.json
 #   ROWS=ppo      : PPO post-training of the released student at default OPD's env steps
 #   ROWS=dtf      : distill-then-finetune (3 OPD rounds, then PPO from its adapters)
-#   ROWS=eval     : one evaluation of every finished student on the 160 held-out units
+#   ROWS=eval     : one evaluation of the EVAL_ROWS students on the 160 held-out units (into EVAL_OUT)
 set -euo pipefail
 cd "$(dirname "$0")/../.."
 export OMP_NUM_THREADS=1 MKL_NUM_THREADS=1
@@ -29,14 +29,18 @@ for row in ${ROWS:-action_only fixed_package off_policy_demos}; do
   done
 done
 if [ "${ROWS:-}" = eval ]; then
+  # EVAL_ROWS: the rows this evaluation holds (default OPD's seeds are in eval_$T already;
+  # controls_table.py merges evaluations unit by unit, checking the first observations)
   ads=()
-  for s in 0 1 2; do ads+=("opd_s$s=$G/opd_$T/seed$s/selected/adapters.safetensors"); done
-  for row in action_only fixed_package off_policy_demos; do
-    for s in 0 1 2; do ads+=("${row}_s$s=$C/$row/seed$s/selected/adapters.safetensors"); done
-  done
-  for row in ppo dtf; do
-    for s in 0 1 2; do ads+=("${row}_s$s=$C/$row/seed$s/lora_adapters.safetensors"); done
+  for row in ${EVAL_ROWS:-action_only fixed_package off_policy_demos}; do
+    for s in 0 1 2; do
+      case $row in
+        ppo|dtf) f=$C/$row/seed$s/lora_adapters.safetensors ;;
+        *) f=$C/$row/seed$s/selected/adapters.safetensors ;;
+      esac
+      ads+=("${row}_s$s=$f")
+    done
   done
   $W eval --task $T --release "$R" --seeds 80 --banks 0 1 --cache "$G/cache_$T" \
-    --adapters "${ads[@]}" --out "$G/eval_ctrl_$T" > "$C/eval.log" 2>&1
+    --adapters "${ads[@]}" --out "$G/${EVAL_OUT:-eval_ctrl_$T}" > "$C/${EVAL_OUT:-eval}.log" 2>&1
 fi
