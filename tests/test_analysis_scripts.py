@@ -91,20 +91,19 @@ def test_card_heldout_recomputes_the_card(tmp_path, capsys):
 
 def test_controls_table_rows_and_the_default_choice(tmp_path, capsys):
     mod = _script("controls_table")
-    # a record with the table's names: default OPD and, standing in for a control row,
-    # the off-policy seeds renamed (the statistics only read names and outcomes)
-    on = json.loads((PUSH / "opd" / "paired.json").read_text())
+    # two evaluations of the same units: default OPD's, and the off-policy seeds renamed
+    # to stand in for a control row (the statistics read only names and outcomes)
+    on = _eval_dir(tmp_path, PUSH / "opd", "on")
     off = json.loads((PUSH / "offpolicy" / "paired.json").read_text())
-    off_units = {(u["seed"], u["bank"]): u for u in off["units"]}
-    for u in on["units"]:
-        for s in range(3):
-            u["outcomes"][f"action_only_s{s}"] = off_units[(u["seed"], u["bank"])]["outcomes"][
-                f"off_s{s}"
-            ]
-    on["config"]["policies"] = [*on["config"]["policies"], *[f"action_only_s{s}" for s in range(3)]]
-    ev = tmp_path / "eval"
+    for u in off["units"]:
+        u["outcomes"] = {(f"action_only_s{k[5:]}" if k.startswith("off_s") else k): v
+                         for k, v in u["outcomes"].items()}  # fmt: skip
+    off["config"]["policies"] = [
+        f"action_only_s{p[5:]}" if p.startswith("off_s") else p for p in off["config"]["policies"]
+    ]
+    ev = tmp_path / "ctrl_eval"
     ev.mkdir()
-    (ev / "paired.json").write_text(json.dumps(on))
+    (ev / "paired.json").write_text(json.dumps(off))
     runs = {"opd": tmp_path / "opd", "action_only": tmp_path / "ctrl" / "action_only"}
     for row, root in runs.items():
         src = "opd" if row == "opd" else "offpolicy"
@@ -112,11 +111,12 @@ def test_controls_table_rows_and_the_default_choice(tmp_path, capsys):
             (root / f"seed{s}" / "selected").mkdir(parents=True)
             shutil.copy(PUSH / src / f"selection_seed{s}.json",
                         root / f"seed{s}" / "selected" / "selection.json")  # fmt: skip
-    out = mod.main([str(ev), "--default-runs", str(runs["opd"]),
-                    "--control-runs", str(tmp_path / "ctrl")])  # fmt: skip
+    argv = ["--default-runs", str(runs["opd"]), "--control-runs", str(tmp_path / "ctrl")]
+    out = mod.main([str(ev), str(on), *argv])
     assert set(out["rows"]) == {"opd", "action_only"}
+    assert (ev / "controls_table.json").is_file()
     ref = json.loads((PUSH / "offpolicy" / "offpolicy_table.json").read_text())["on_minus_off"]
-    # action-only here is the off-policy record: its mean vs default OPD is off - on
+    # the stand-in row is the off-policy record: its mean vs default OPD is off - on
     got = out["rows"]["action_only"]["mean_vs_default_opd"]
     assert got["difference"] == pytest.approx(-ref["difference"], abs=1e-12)
     choice = out["default_choice"]
@@ -124,3 +124,8 @@ def test_controls_table_rows_and_the_default_choice(tmp_path, capsys):
     totals = {k: v for k, v in choice["totals"].items() if v is not None}
     assert choice["chosen"] == mod.choose_default(choice["totals"])
     assert totals[choice["chosen"]] == max(totals.values())
+    # evaluations whose units do not pair are refused, not merged
+    off["units"][0]["outcomes"]["released"]["first_obs_sha256"] = "0" * 64
+    (ev / "paired.json").write_text(json.dumps(off))
+    with pytest.raises(ValueError, match="first observations differ"):
+        mod.main([str(ev), str(on), *argv])

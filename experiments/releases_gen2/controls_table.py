@@ -1,13 +1,15 @@
 """OPD_PROTOCOL.md amendment 2: issue 41's control rows and the default's choice.
 
-Reads one ``wamopd eval`` folder holding every student of the table (names
-``<row>_s<seed>``, default OPD as ``opd_s<seed>``; teacher and released from the shared
-cache) and the OPD run folders' ``selected/selection.json`` for the choice rule::
+Reads ``wamopd eval`` folders of the same units (students named ``<row>_s<seed>``, default
+OPD as ``opd_s<seed>``; teacher and released from the shared cache), merged unit by unit
+after checking that every unit's first observation is the same in each, and the OPD run
+folders' ``selected/selection.json`` for the choice rule::
 
     .venv/bin/python experiments/releases_gen2/controls_table.py runs/gen2/eval_ctrl_PushCube-v1 \
+        runs/gen2/eval_PushCube-v1 runs/gen2/eval_ctrl_ppo_PushCube-v1 \
         --default-runs runs/gen2/opd_PushCube-v1 --control-runs runs/gen2/ctrl_PushCube-v1
 
-Writes ``controls_table.json`` beside the evaluation and prints the table.
+Writes ``controls_table.json`` into the first folder and prints the table.
 """
 
 from __future__ import annotations
@@ -59,6 +61,33 @@ def choose_default(totals: dict[str, int | None]) -> str:
     return best
 
 
+def merge(results: list[PairedResult]) -> PairedResult:
+    """One result holding every policy of ``results``, which must hold the same units.
+
+    Raises:
+        ValueError: the results hold different units, or a unit's first observation
+            (of the reference policy) differs between them.
+    """
+    first = results[0]
+    keys = [(u["seed"], u["bank"]) for u in first.units]
+    policies = list(first.policies)
+    units = {(u["seed"], u["bank"]): {**u, "outcomes": dict(u["outcomes"])} for u in first.units}
+    for r in results[1:]:
+        if sorted((u["seed"], u["bank"]) for u in r.units) != sorted(keys):
+            raise ValueError("the evaluations hold different units")
+        for u in r.units:
+            k = (u["seed"], u["bank"])
+            a = units[k]["outcomes"][first.reference]["first_obs_sha256"]
+            b = u["outcomes"][r.reference]["first_obs_sha256"]
+            if a != b:
+                raise ValueError(f"unit {k}: the first observations differ between the evaluations")
+            units[k]["outcomes"].update(
+                {n: o for n, o in u["outcomes"].items() if n not in policies}
+            )
+        policies += [n for n in r.policies if n not in policies]
+    return PairedResult({**first.config, "policies": policies}, [units[k] for k in keys])
+
+
 def table(result: PairedResult) -> dict:
     """Per row: seeds' success, each seed vs released, seed mean vs released and vs OPD."""
     units = result.units
@@ -103,11 +132,13 @@ def table(result: PairedResult) -> dict:
 
 def main(argv=None) -> dict:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("eval_dir", type=Path)
+    p.add_argument("eval_dirs", type=Path, nargs="+")
     p.add_argument("--default-runs", type=Path, required=True)
     p.add_argument("--control-runs", type=Path, required=True)
     args = p.parse_args(argv)
-    result = PairedResult.from_json((args.eval_dir / "paired.json").read_text())
+    result = merge(
+        [PairedResult.from_json((d / "paired.json").read_text()) for d in args.eval_dirs]
+    )
     out = table(result)
     roots = {"opd": args.default_runs, "action_only": args.control_runs / "action_only",
              "fixed_package": args.control_runs / "fixed_package"}  # fmt: skip
@@ -124,7 +155,7 @@ def main(argv=None) -> dict:
         "units_per_candidate": 60,
         "chosen": choose_default(totals),
     }
-    (args.eval_dir / "controls_table.json").write_text(json.dumps(out, indent=2))
+    (args.eval_dirs[0] / "controls_table.json").write_text(json.dumps(out, indent=2))
     print(json.dumps({k: v for k, v in out.items() if k != "rows"}, indent=1))
     for row, e in out["rows"].items():
         m = e.get("mean_vs_released", {})
