@@ -675,11 +675,8 @@ def test_a_non_finite_training_step_is_skipped_and_counted():
             scale = batch["scale"]
             return TensorDict({"loss_action": (p * scale).sum()}, [])
 
-        @staticmethod
-        def _log_scalars(values, step):
-            logged.update(values)
-
-    stepper = OPDOptimizationStepper(params=[p], grad_interaction_every=0, clip_norm=1.0)
+    stepper = OPDOptimizationStepper(params=[p], grad_interaction_every=0, clip_norm=1.0,
+                                     log_scalars=lambda values, step: logged.update(values))  # fmt: skip
     stepper.step(_Trainer, TensorDict({"scale": torch.tensor(float("nan"))}, []))
     assert torch.equal(p.detach(), torch.ones(3)) and stepper.skipped == 1
     assert logged["train/skipped_nonfinite"] == 1.0
