@@ -52,14 +52,18 @@ release = Release.load(args.task)
 flags = {"contexts": args.contexts, "num_trajectories": args.trajectories, "epochs": args.epochs,
          "rounds": args.rounds, "batch_size": args.batch_size}  # fmt: skip
 overrides = {k: v for k, v in flags.items() if v is not None}
-config = OPDConfig(**{**OPD_RECIPES["default"], **overrides}, task=release.task, seed=args.seed)
+config = OPDConfig.from_dict(
+    {**OPD_RECIPES["default"], **overrides, "task": release.task, "seed": args.seed}
+)
 config = config.resolved(release.noise_scale("student"))  # act_noise_scale=None -> the card's
-config = replace(config, screening_macro_steps=args.max_macro_steps or release.horizon)
+screening = replace(config.screening, screening_macro_steps=args.max_macro_steps or release.horizon)
 if args.no_screen:
-    config = replace(config, screening_seeds=(), calibration_trajectories=0)
+    screening = replace(screening, screening_seeds=(), calibration_trajectories=0)
+config = replace(config, screening=screening)
 print(f"{config.task}: {config.mode} OPD, {config.rounds} rounds x {config.contexts} contexts "
       f"from {config.num_trajectories} trajectories, {config.epochs} epochs at batch "
-      f"{config.batch_size}, lr {config.lr:g}, student at noise {config.act_noise_scale:g}")  # fmt: skip
+      f"{config.optim.batch_size}, lr {config.optim.lr:g}, student at noise "
+      f"{config.collect.act_noise_scale:g}")  # fmt: skip
 
 # -- build: the trainer, from the release's env factory and its two models ---------------------
 # episodes long enough for a collection trajectory and for a screening episode

@@ -89,7 +89,7 @@ kw = dict(task=TASK, num_trajectories=1, contexts=2, epochs=2, batch_size=2, lr=
           calibration_trajectories=1, grad_interaction_every=1)  # fmt: skip
 if args.mode == "iterative":
     kw.update(mode="iterative", rounds=2, epochs=1, aggregate=True, ema_decay=0.9)
-config = OPDConfig(**kw)
+config = OPDConfig.from_dict(kw)  # flat leaf names read into their sections
 
 
 def env_fn():

@@ -75,7 +75,7 @@ def test_a_file_without_a_schema_version_or_fields_loads_with_the_defaults(tmp_p
         (EvalConfig, {"banks": ()}, "EvalConfig.banks needs at least one noise bank"),
         (EvalConfig, {"first_seed": 99_999, "num_seeds": 2, "split": "screening"}, "outside"),
         (QuickstartConfig, {"mode": "both!"}, "QuickstartConfig.mode must be one of"),
-        (QuickstartConfig, {"opd": {"lr": 0.0}}, "QuickstartConfig.opd.lr must be > 0.0"),
+        (QuickstartConfig, {"opd": {"lr": 0.0}}, "QuickstartConfig.opd.optim.lr must be > 0.0"),
         (QuickstartConfig, {"screen": "no"}, "QuickstartConfig.screen must be a bool"),
         (QuickstartConfig, {"max_macro_steps": 0}, "QuickstartConfig.max_macro_steps must be >= 1"),
     ],
@@ -146,7 +146,7 @@ def test_bad_values_name_the_field_and_where_they_came_from(tmp_path):
     with pytest.raises(ValueError, match=rf"EvalConfig.banks \(--config {path}\) has repeated"):
         _resolved(["eval", "--config", path, "--out", "x"])
     opd = _write(tmp_path / "opd.json", {"lr": -1.0})
-    with pytest.raises(ValueError, match=rf"QuickstartConfig.opd.lr \(--opd-config {opd}\)"):
+    with pytest.raises(ValueError, match=rf"QuickstartConfig.opd.optim.lr \(--opd-config {opd}\)"):
         _resolved(["quickstart", "--opd-config", opd])
 
 

@@ -66,7 +66,11 @@ def test_compare_config_file_wins_over_flags_not_given(tmp_path):
     path = tmp_path / "compare.json"
     path.write_text(json.dumps({"num_seeds": 7, "banks": [2], "opd_screen": False}))
     cfg = _resolved(["compare", "--config", str(path), "--out", str(tmp_path / "o")])
-    assert (cfg["num_seeds"], cfg["banks"], cfg["opd"]["screening_seeds"]) == (7, [2], [])
+    assert (cfg["num_seeds"], cfg["banks"], cfg["opd"]["screening"]["screening_seeds"]) == (
+        7,
+        [2],
+        [],
+    )
     cfg = _resolved(["compare", "--config", str(path), "--seeds", "3", "--out", "x"])
     assert (cfg["num_seeds"], cfg["banks"]) == (3, [2])
     # the config is a real CompareConfig: tuples stay tuples

@@ -153,8 +153,8 @@ def test_opd_recipe_runs_what_wamopd_opd_runs():
     assert cfg.opd_config("iterative", rounds=opd.rounds) == opd
     assert cfg.opd_config("iterative", rounds=2) == replace(opd, rounds=2)
     fixed = cfg.opd_config("fixed_package")
-    assert (fixed.mode, fixed.rounds, fixed.beta_schedule, fixed.lr) == (
-        "fixed_package", 1, "none", opd.lr
+    assert (fixed.mode, fixed.rounds, fixed.collect.beta_schedule, fixed.optim.lr) == (
+        "fixed_package", 1, "none", opd.optim.lr
     )  # fmt: skip
     # a recipe file's own fields reach OPD (opd_overrides): label draws and shared noise
     k16 = json.loads((RECIPES / "shared_iter_k16.json").read_text())
@@ -162,9 +162,9 @@ def test_opd_recipe_runs_what_wamopd_opd_runs():
     card62 = {**release_card("PushCube-v1"), "task": "DrawSVG-v1"}  # a 62-macro-step release
     card62["release_config"] = {**card62["release_config"], "max_macro_steps": 62}
     draw = draw.resolved(card62).opd_config("iterative", 3)
-    assert (draw.label_draws, draw.label_noise, draw.rounds) == (16, "shared", 3)
+    assert (draw.label.label_draws, draw.label.label_noise, draw.rounds) == (16, "shared", 3)
     assert (draw.num_trajectories, draw.contexts) == (3, 186)  # whole 62-step episodes
-    assert draw.beta_schedule == "none"  # the file's, not the default recipe's
+    assert draw.collect.beta_schedule == "none"  # the file's, not the default recipe's
     assert cfg.wam_rounds(8) == [1, 3, 10]  # budgets in rounds of the recipe's 160 contexts
     with pytest.raises(ValueError, match=r"opd_recipe 'long_iter' is not a named recipe"):
         CompareConfig(opd_recipe="long_iter")  # an old name: now a recipe file
@@ -237,7 +237,10 @@ def test_opd_points_deploy_the_student_at_its_acting_temperature():
         points.opd = cfg.resolved(card).opd_config("iterative", rounds=6)
         points.cmp = type("Cmp", (), {"adapted": staticmethod(lambda path, rank, alpha: release.student),
                                       "release": release})  # fmt: skip
-        scales[recipe] = (points.opd.act_noise_scale, points.policy(Path("unused"), 6).noise_scale)
+        scales[recipe] = (
+            points.opd.collect.act_noise_scale,
+            points.policy(Path("unused"), 6).noise_scale,
+        )
     assert scales == {"long_iter": (1.0, 1.0), "long_iter_act": (0.4, 0.4), None: (None, 0.6)}
 
 

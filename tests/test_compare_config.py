@@ -27,7 +27,9 @@ def test_nested_config_round_trips_through_json():
     )
     data = json.loads(json.dumps(cfg.to_dict()))
     assert data["schema"] == "torchrl_wamopd.compare_config/v2"
-    assert data["opd"]["rounds"] == 6 and data["opd"]["lr"] == 1e-4  # the recipe, overridden
+    assert (
+        data["opd"]["rounds"] == 6 and data["opd"]["optim"]["lr"] == 1e-4
+    )  # the recipe, overridden
     assert data["ppo_student"]["lr"] == 5e-4 and data["ppo_student"]["reward"] == "sparse"
     assert CompareConfig.from_dict(data) == cfg
     assert cfg.opd.seed == cfg.ppo_student.seed == cfg.ppo_scratch.seed == 0
@@ -36,21 +38,26 @@ def test_nested_config_round_trips_through_json():
 
 def test_old_flat_config_loads_into_the_same_nested_values():
     old = CompareConfig.from_dict(TINY)
-    assert (old.opd.contexts, old.opd.num_trajectories, old.opd.batch_size) == (4, 2, 2)
-    assert old.opd.calibration_trajectories == 0
-    assert old.opd.screening_seeds == (900_000, 900_001)
+    assert (old.opd.contexts, old.opd.num_trajectories, old.opd.optim.batch_size) == (4, 2, 2)
+    assert old.opd.screening.calibration_trajectories == 0
+    assert old.opd.screening.screening_seeds == (900_000, 900_001)
     assert old.training.wam_budgets == (32, 64) and old.training.opd_fixed_epochs == 1
     assert old.ppo_scratch.frames_per_batch == 200 and old.ppo_scratch.update.num_minibatches == 4
     assert old.training.ppo_budgets == (200, 400)
     assert CompareConfig.from_dict(old.to_dict()) == old
     fixed = old.opd_config("fixed_package")
-    assert (fixed.mode, fixed.epochs, fixed.beta_schedule) == ("fixed_package", 1, "none")
+    assert (fixed.mode, fixed.epochs, fixed.collect.beta_schedule) == ("fixed_package", 1, "none")
     it = old.opd_config("iterative", 2)
-    assert (it.epochs, it.beta_schedule, it.beta0, it.lr) == (1, "exponential", 0.5, 2e-5)
+    assert (it.epochs, it.collect.beta_schedule, it.collect.beta0, it.optim.lr) == (
+        1,
+        "exponential",
+        0.5,
+        2e-5,
+    )
     # a recipe: overrides are the section's fields over it
     rec = CompareConfig.from_dict({"opd_overrides": {"act_noise_scale": 0.4}, "seed": 2,
                                    "ppo_student_lr": 3e-5, "ppo_frames": 8000})  # fmt: skip
-    assert (rec.opd_recipe, rec.opd.rounds, rec.opd.act_noise_scale) == ("default", 6, 0.4)
+    assert (rec.opd_recipe, rec.opd.rounds, rec.opd.collect.act_noise_scale) == ("default", 6, 0.4)
     assert rec.train_seeds == (2,) and rec.ppo_student.update.lr == 3e-5
     assert rec.ppo_scratch.total_frames == 8000 and rec.training.opd_fixed_epochs is None
     with pytest.raises(KeyError, match="bogus"):
@@ -62,7 +69,7 @@ def test_old_flat_config_loads_into_the_same_nested_values():
 def test_new_methods_are_constructed():
     assert {"opd_action_only", "distill_then_finetune"} <= set(METHODS) <= set(POINT_LOOPS)
     cfg = tiny(methods=("opd_action_only", "distill_then_finetune"))
-    assert cfg.opd_config("iterative", 2, action_only=True).action_only
+    assert cfg.opd_config("iterative", 2, action_only=True).loss.action_only
     assert [_DistillFinetunePoints.split(r) for r in (1, 2, 4)] == [(1, 0), (1, 1), (2, 2)]
     ppo = cfg.student_ppo_config(8, init_adapters="a.safetensors", lora_alpha=16.0)
     assert (ppo.init_adapters, ppo.lora_alpha, ppo.eval_at_start) == ("a.safetensors", 16.0, False)

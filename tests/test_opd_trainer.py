@@ -249,7 +249,7 @@ def test_disagreement_is_logged_before_and_after_and_selects(models, tmp_path):
         screening_banks=(0,),
         disagreement_draws=2,
     )
-    assert trainer.config.selection == "disagreement"
+    assert trainer.config.screening.selection == "disagreement"
     summary = trainer.train()
     hist = summary["history"]
     assert [h["iteration"] for h in hist] == [0, 1, 2]
@@ -564,7 +564,7 @@ def test_context_source_and_act_noise_scale_none_are_validated(models, tmp_path)
     with pytest.raises(ValueError) as err:
         OPDConfig(context_source="replay")
     assert str(err.value) == (
-        "OPDConfig.context_source must be one of ('student', 'teacher', 'demos'), got 'replay'"
+        "OPDConfig.collect.context_source must be one of ('student', 'teacher', 'demos'), got 'replay'"
     )
     cfg = OPDConfig(act_noise_scale=None)
     assert OPDConfig.from_dict(cfg.to_dict()) == cfg
@@ -593,7 +593,7 @@ def test_opd_from_release_collects_at_the_cards_student_temperature(tmp_path, mo
         pass
 
     def fake_trainer(student, teacher, env_fn, *, config, **kw):
-        seen.append((config.act_noise_scale, kw.get("demo_source")))
+        seen.append((config.collect.act_noise_scale, kw.get("demo_source")))
         raise Stop
 
     monkeypatch.setattr(workflows, "OPDTrainer", fake_trainer)

@@ -40,9 +40,13 @@ def test_two_named_recipes_and_the_default_for_every_task():
     assert OPD_RECIPES["default"] is DEFAULT_RECIPE and OPD_RECIPES["paper"] == {}
     cfg = OPDConfig(**DEFAULT_RECIPE)
     assert (cfg.mode, cfg.rounds, cfg.contexts, cfg.num_trajectories) == ("iterative", 6, 160, 8)
-    assert (cfg.lr, cfg.aggregate, cfg.epochs) == (3e-4, True, 3)
-    assert (cfg.beta_schedule, cfg.beta0, cfg.beta_decay) == ("exponential", 0.5, 0.5)
-    assert cfg.act_noise_scale is None  # the release card's student temperature
+    assert (cfg.optim.lr, cfg.collect.aggregate, cfg.epochs) == (3e-4, True, 3)
+    assert (cfg.collect.beta_schedule, cfg.collect.beta0, cfg.collect.beta_decay) == (
+        "exponential",
+        0.5,
+        0.5,
+    )
+    assert cfg.collect.act_noise_scale is None  # the release card's student temperature
     assert (
         _opd([]) == _opd(["--recipe", "default"]) == OPDConfig(**DEFAULT_RECIPE, task="PushCube-v1")
     )
@@ -57,7 +61,7 @@ def test_recipe_flag_refuses_the_old_names(capsys):
 
 
 def test_config_file_reproduces_the_old_long_iter_act_preset():
-    cfg = _opd(["--config", str(RECIPES / "long_iter_act.json")]).to_dict()
+    cfg = _opd(["--config", str(RECIPES / "long_iter_act.json")]).flat_dict()
     assert cfg.pop("context_source") == "student"
     assert cfg == OLD_LONG_ITER_ACT
 

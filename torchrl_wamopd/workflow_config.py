@@ -252,7 +252,9 @@ class QuickstartConfig(JsonConfig):
             check_choice(self.mode, f"{n}.mode", _MODES)
         if not isinstance(self.opd, Mapping):
             raise TypeError(f"{n}.opd must be a JSON object of OPDConfig fields, got {self.opd!r}")
-        unknown = sorted(set(self.opd) - {f.name for f in fields(OPDConfig)})
+        unknown = sorted(
+            set(self.opd) - {f.name for f in fields(OPDConfig)} - set(OPDConfig.flat_keys())
+        )
         if unknown:
             raise KeyError(f"{n}.opd has unknown OPDConfig fields {unknown}")
         self.opd = {k: tuple(v) if isinstance(v, list) else v for k, v in self.opd.items()}

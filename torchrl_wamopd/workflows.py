@@ -33,6 +33,7 @@ from torchrl_wamopd.modules import (
 )
 from torchrl_wamopd.releases import Release, release_horizon
 from torchrl_wamopd.trainers import DEFAULT_RECIPE, DemoContextSource, OPDConfig, OPDTrainer
+from torchrl_wamopd.trainers.opd_sections import OPDLoRAConfig
 from torchrl_wamopd.transforms import TeacherLabeler, make_wam_env
 from torchrl_wamopd.utils.checks import check_int
 from torchrl_wamopd.utils.io import atomic_write_json
@@ -79,8 +80,10 @@ def opd_from_release(
     """
     rel = _load(config.task, release_path)
     config = config.resolved(rel.noise_scale("student"))
-    if config.screening_macro_steps is None:  # screen on whole episodes of the release
-        config = replace(config, screening_macro_steps=rel.horizon)
+    if config.screening.screening_macro_steps is None:  # screen on whole episodes of the release
+        config = replace(
+            config, screening=replace(config.screening, screening_macro_steps=rel.horizon)
+        )
     cap = max(config.macro_steps_per_trajectory, config.screening_episode_steps)
     # config.task, not the card's: the trainer keys its noise banks by it as well
     env_fn = rel.env_fn(task=config.task, max_macro_steps=cap)
@@ -94,7 +97,7 @@ def opd_from_release(
         progress=progress,
         screen=screen,
         demo_source=DemoContextSource.from_release(rel)
-        if config.context_source == "demos"
+        if config.collect.context_source == "demos"
         else None,
     )
     summary = trainer.train()
@@ -341,12 +344,12 @@ def quickstart(
         fields = mode_overrides(overrides, mode)
         if mode == "iterative" and "rounds" not in overrides:
             fields = {**{k: DEFAULT_RECIPE[k] for k in ITERATIVE_FIELDS}, **fields}
-        cfg = OPDConfig(**fields, task=task, mode=mode)
+        cfg = OPDConfig.from_dict({**fields, "task": task, "mode": mode})
         name = "opd" if len(modes) == 1 or mode == "fixed_package" else "opd_iterative"
         adapted, summary = opd_from_release(
             cfg, out_dir=out / name, release_path=release_path, progress=progress
         )
-        scale = cfg.resolved(rel.noise_scale("student")).act_noise_scale
+        scale = cfg.resolved(rel.noise_scale("student")).collect.act_noise_scale
         models[name] = WAMPolicy(adapted, noise_scale=scale)
         opd_summaries[name] = summary
     seeds = list(range(EVAL_SEED_BASE, EVAL_SEED_BASE + num_seeds))
@@ -407,8 +410,8 @@ def load_adapted(
             adapters do not fit the student (the key and the file are named).
     """
     recorded = adapter_file_hparams(adapters) or {
-        "rank": OPDConfig.lora_rank,
-        "alpha": OPDConfig.lora_alpha,
+        "rank": OPDLoRAConfig.lora_rank,
+        "alpha": OPDLoRAConfig.lora_alpha,
     }
     student = copy.deepcopy(_load(task, release_path).student)
     apply_joint_lora(

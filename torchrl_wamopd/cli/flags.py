@@ -56,19 +56,19 @@ OPD_FLAGS = (
     Flag("num_trajectories", "--trajectories"),
     Flag("contexts"),
     Flag("epochs"),
-    Flag("batch_size"),
-    Flag("lr"),
+    Flag("optim.batch_size", "--batch-size"),
+    Flag("optim.lr", "--lr"),
     Flag("rounds"),
-    Flag("beta_schedule"),
-    Flag("beta0"),
-    Flag("label_mode"),
-    Flag("label_draws"),
-    Flag("ema_decay"),
-    Flag("label_noise_scale"),
-    Flag("act_noise_scale"),
-    Flag("context_source"),
+    Flag("collect.beta_schedule", "--beta-schedule"),
+    Flag("collect.beta0", "--beta0"),
+    Flag("label.label_mode", "--label-mode"),
+    Flag("label.label_draws", "--label-draws"),
+    Flag("optim.ema_decay", "--ema-decay"),
+    Flag("label.label_noise_scale", "--label-noise-scale"),
+    Flag("collect.act_noise_scale", "--act-noise-scale"),
+    Flag("collect.context_source", "--context-source"),
     Flag("seed"),
-    Flag("logger"),
+    Flag("run.logger", "--logger"),
 )
 
 #: ``wamopd compare`` -> :class:`~torchrl_wamopd.compare.CompareConfig`.
@@ -85,12 +85,14 @@ COMPARE_FLAGS = (
     Flag("opd.num_trajectories", "--opd-trajectories"),
     Flag("opd.contexts", "--opd-contexts"),
     Flag("training.opd_fixed_epochs", "--opd-epochs"),
-    Flag("opd.batch_size", "--opd-batch-size"),
-    Flag("opd.lr", "--opd-lr"),
-    Flag("opd.calibration_trajectories", "--opd-calibration"),
+    Flag("opd.optim.batch_size", "--opd-batch-size"),
+    Flag("opd.optim.lr", "--opd-lr"),
+    Flag("opd.screening.calibration_trajectories", "--opd-calibration"),
     Flag("opd_recipe", choices=tuple(sorted(OPD_RECIPES))),
-    Flag("opd.beta_schedule", "--beta-schedule", choices=("none", "constant", "exponential")),
-    Flag("opd.beta0", "--beta0"),
+    Flag(
+        "opd.collect.beta_schedule", "--beta-schedule", choices=("none", "constant", "exponential")
+    ),
+    Flag("opd.collect.beta0", "--beta0"),
     Flag("ppo_student.reward", "--ppo-student-reward", choices=("dense", "sparse")),
     Flag("ppo_student.update.lr", "--ppo-student-lr"),
     Flag("training.ppo_budgets", "--ppo-budgets"),
@@ -224,12 +226,12 @@ def add_opd_arguments(parser: argparse.ArgumentParser):
         >>> args = add_opd_arguments(argparse.ArgumentParser()).parse_args(
         ...     ["--out", "/tmp/o", "--recipe", "paper"])
         >>> cfg = opd_config_from_args(args)
-        >>> cfg.task, cfg.mode, cfg.lr
+        >>> cfg.task, cfg.mode, cfg.optim.lr
         ('PushCube-v1', 'fixed_package', 2e-05)
         >>> args = add_opd_arguments(argparse.ArgumentParser()).parse_args(
         ...     ["--out", "/tmp/o", "--task", "DrawSVG-v1"])
         >>> cfg = opd_config_from_args(args)
-        >>> args.recipe, cfg.mode, cfg.rounds, cfg.act_noise_scale
+        >>> args.recipe, cfg.mode, cfg.rounds, cfg.collect.act_noise_scale
         ('default', 'iterative', 6, None)
     """
     from torchrl_wamopd.trainers.config import OPD_RECIPES, OPDConfig
@@ -268,7 +270,7 @@ def opd_config_from_args(args: argparse.Namespace):
         >>> import argparse
         >>> p = add_opd_arguments(argparse.ArgumentParser())
         >>> cfg = opd_config_from_args(p.parse_args(["--out", "/tmp/o", "--no-screen"]))
-        >>> cfg.screening_seeds, cfg.rounds
+        >>> cfg.screening.screening_seeds, cfg.rounds
         ((), 6)
     """
     from dataclasses import replace
@@ -280,7 +282,7 @@ def opd_config_from_args(args: argparse.Namespace):
         args.recipe = "default"
     cfg = layered_config(OPDConfig, args, _names(OPD_FLAGS), base=OPD_RECIPES[args.recipe])
     if getattr(args, "no_screen", False):
-        cfg = replace(cfg, screening_seeds=())
+        cfg = replace(cfg, screening=replace(cfg.screening, screening_seeds=()))
     explicit = getattr(args, "_explicit", None)
     typed = args.trajectories is not None and (explicit is None or "trajectories" in explicit)
     path = getattr(args, "config", None)
@@ -348,7 +350,7 @@ def compare_config_from_args(args: argparse.Namespace):
         >>> _ = open(path, "w").write(json.dumps({"act_noise_scale": 0.4}))
         >>> p = add_compare_arguments(argparse.ArgumentParser())
         >>> cfg = compare_config_from_args(p.parse_args(["--opd-config", path]))
-        >>> cfg.opd_recipe, cfg.opd.rounds, cfg.opd.act_noise_scale
+        >>> cfg.opd_recipe, cfg.opd.rounds, cfg.opd.collect.act_noise_scale
         ('default', 6, 0.4)
     """
     from dataclasses import replace
@@ -366,9 +368,9 @@ def compare_config_from_args(args: argparse.Namespace):
         if args.opd_recipe is None and not (named or {}).get("opd_recipe"):
             above["opd_recipe"] = "default"  # a recipe file's fields go over the default
     if getattr(args, "no_opd_screen", False):
-        above["opd.screening_seeds"] = ()
+        above["opd.screening.screening_seeds"] = ()
     elif getattr(args, "opd_screening_scenes", None) is not None:
-        above["opd.screening_seeds"] = screening_seeds(args.opd_screening_scenes)
+        above["opd.screening.screening_seeds"] = screening_seeds(args.opd_screening_scenes)
     if getattr(args, "seed", None) is not None:
         above["train_seeds"] = (args.seed,)
     cfg = layered_config(CompareConfig, args, _names(COMPARE_FLAGS), above=above)

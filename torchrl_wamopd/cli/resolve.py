@@ -175,7 +175,15 @@ def resolve_layers(cls: type, args: argparse.Namespace, names: Mapping[str, str]
                 msg = err.args[0] if isinstance(err, KeyError) else str(err)
                 raise type(err)(msg.replace("--config", flag, 1)) from err
             layers.append({section: fields})
-            origins.update({f"{section}.{k}": f"{flag} {getattr(args, dest)}" for k in fields})
+            where = f"{flag} {getattr(args, dest)}"
+            path_of = getattr(section_cls, "field_path", lambda k: k)  # a flat leaf's section
+            sections = getattr(section_cls, "sections", {})
+            for k, v in fields.items():
+                inner = v if k in sections and isinstance(v, dict) else {None: v}
+                origins.update(
+                    {f"{section}.{k}.{leaf}" if leaf else f"{section}.{path_of(k)}": where
+                     for leaf in inner}
+                )  # fmt: skip
     typed = {}
     for dest, field in names.items():
         value = getattr(args, dest, None)

@@ -11,9 +11,9 @@ Methods, all starting from the task's release (``torchrl_wamopd/released/<task>`
   :data:`DEFAULT_METHODS`): ``opd_iterative``'s run -- the same adapters, optimiser,
   teacher, labels per round and selection -- on contexts the student did not
   visit: the teacher's closed-loop roll-outs / fresh motion-planner demonstrations
-  (``OPDConfig.context_source``);
+  (``OPDConfig.collect.context_source``);
 * ``opd_action_only`` (not in :data:`DEFAULT_METHODS`): ``opd_iterative``'s run with
-  the action loss only (``OPDConfig.action_only``);
+  the action loss only (``OPDConfig.loss.action_only``);
 * ``distill_then_finetune`` (not in :data:`DEFAULT_METHODS`): OPD for the first half of
   each budget's rounds, then PPO post-training from its selected adapters for the rest;
 * ``ppo_student``: PPO post-training of the same released student through the

@@ -41,7 +41,7 @@ __all__ = [
 #: The ``schema`` a :class:`CompareConfig`'s JSON form records (flat files have none).
 CONFIG_SCHEMA = "torchrl_wamopd.compare_config/v2"
 #: Off-policy distillation: ``opd_iterative`` with the labelled contexts taken from the
-#: teacher's roll-outs / from motion-planner demonstrations (``OPDConfig.context_source``).
+#: teacher's roll-outs / from motion-planner demonstrations (``OPDConfig.collect.context_source``).
 OFF_POLICY_METHODS = {"off_policy_teacher": "teacher", "off_policy_demos": "demos"}
 #: The methods a comparison can run, in report order.
 METHODS = ("opd_fixed", "opd_iterative", "opd_action_only", *OFF_POLICY_METHODS,
@@ -160,7 +160,7 @@ class CompareConfig(JsonConfig):
             ``off_policy_teacher`` / ``off_policy_demos`` are off-policy distillation:
             ``opd_iterative``'s run with its contexts from the teacher's closed-loop
             roll-outs / from fresh motion-planner demonstrations; ``opd_action_only`` is
-            ``opd_iterative``'s run with the action loss only (``OPDConfig.action_only``);
+            ``opd_iterative``'s run with the action loss only (``OPDConfig.loss.action_only``);
             ``distill_then_finetune`` runs OPD for the first half of each budget's
             rounds, then PPO post-training from its selected adapters for the rest of
             the budget's env steps.
@@ -247,10 +247,10 @@ class CompareConfig(JsonConfig):
         base = OPD_RECIPES[self.opd_recipe] if self.opd_recipe else COMPARE_OPD
         opd = _section(n, "opd", OPDConfig, self.opd, {**base, "task": self.task, "seed": seed})
         self.opd = replace(opd, task=self.task, seed=seed)
-        if self.opd.beta_schedule == "linear":
+        if self.opd.collect.beta_schedule == "linear":
             # a prefix of a linear schedule depends on the total number of rounds
             raise ValueError(
-                f"{n}.opd.beta_schedule='linear' depends on the total rounds, so the "
+                f"{n}.opd.collect.beta_schedule='linear' depends on the total rounds, so the "
                 "checkpoints of one run would not be the shorter runs; use 'exponential', "
                 "'constant' or 'none'"
             )
@@ -361,14 +361,15 @@ class CompareConfig(JsonConfig):
         Examples:
             >>> c = CompareConfig(opd={"num_trajectories": 2}).opd_config(
             ...     "iterative", 3, context_source="teacher")
-            >>> c.rounds, c.context_source, c.epochs
+            >>> c.rounds, c.collect.context_source, c.epochs
             (3, 'teacher', 1)
             >>> CompareConfig().opd_config("fixed_package").epochs
             3
         """
         o = self.opd
         if mode == "fixed_package":
-            reset = {k: OPDConfig.__dataclass_fields__[k].default for k in _ITERATIVE}
+            default = OPDConfig().flat_dict()
+            reset = {k: default[k] for k in _ITERATIVE}
             epochs = self.training.opd_fixed_epochs or o.epochs
             o = replace(o, mode="fixed_package", **reset, epochs=epochs)
         elif mode == "iterative":

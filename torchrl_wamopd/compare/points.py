@@ -179,8 +179,8 @@ class _OPDPoints(_PointLoop):
             out_dir=run_dir,
             resume=True,
             progress=cmp.progress,
-            screen=bool(cfg.screening_seeds),
-            demo_source=cmp.demo_source() if cfg.context_source == "demos" else None,
+            screen=bool(cfg.screening.screening_seeds),
+            demo_source=cmp.demo_source() if cfg.collect.context_source == "demos" else None,
         )
         todo = cfg.iterations if self.method == "opd_fixed" else target
         if trainer.iteration > todo:
@@ -206,10 +206,10 @@ class _OPDPoints(_PointLoop):
         """The adapted student at the temperature it collected at (``act_noise_scale``;
         ``None``: the release card's student temperature)."""
         o = self.opd
-        scale = o.act_noise_scale
+        scale = o.collect.act_noise_scale
         if scale is None:
             scale = self.cmp.release.noise_scale("student")
-        return self._adapted_policy(artifact, rank=o.lora_rank, alpha=o.lora_alpha,
+        return self._adapted_policy(artifact, rank=o.lora.lora_rank, alpha=o.lora.lora_alpha,
                                     noise_scale=scale)  # fmt: skip
 
 
@@ -310,7 +310,7 @@ class _DistillFinetunePoints(_PointLoop):
             shutil.copyfile(adapters, start)
         cfg = self.config.student_ppo_config(
             rest * self.config.opd.contexts, seed=self.train_seed, init_adapters=str(start),
-            lora_rank=opd.lora_rank, lora_alpha=opd.lora_alpha,
+            lora_rank=opd.lora.lora_rank, lora_alpha=opd.lora.lora_alpha,
         )  # fmt: skip
         resume = (ppo_dir / "checkpoint.pt").is_file()
         if resume:
@@ -330,7 +330,7 @@ class _DistillFinetunePoints(_PointLoop):
     def policy(self, artifact: Path, target: int):
         """The PPO-finetuned adapters at the release card's student temperature."""
         o = self.distill.opd
-        return self._adapted_policy(artifact, rank=o.lora_rank, alpha=o.lora_alpha,
+        return self._adapted_policy(artifact, rank=o.lora.lora_rank, alpha=o.lora.lora_alpha,
                                     noise_scale=self.cmp.release.noise_scale("student"))  # fmt: skip
 
 

@@ -158,8 +158,8 @@ def _horizon_text(record: dict[str, Any]) -> str:
     t, opd, recipe = int(resolved.max_macro_steps), resolved.opd, ""
     if resolved.opd_recipe:
         fields = {**OPD_RECIPES[resolved.opd_recipe]}
-        given = CompareConfig.from_dict(record["config"]).opd.to_dict()
-        base = CompareConfig(task=resolved.task, opd_recipe=resolved.opd_recipe).opd.to_dict()
+        given = CompareConfig.from_dict(record["config"]).opd.flat_dict()
+        base = CompareConfig(task=resolved.task, opd_recipe=resolved.opd_recipe).opd.flat_dict()
         over = {k: v for k, v in given.items() if base[k] != v}
         fields.update(over)
         own = ("mode", "rounds", "contexts", "num_trajectories", "lr", "task", "seed")
@@ -169,7 +169,7 @@ def _horizon_text(record: dict[str, Any]) -> str:
     return (
         f" Episodes: {t} macro-steps = {t * h} control steps (H = {h}) for every policy. "
         f"OPD: {opd.contexts} contexts from {opd.num_trajectories} trajectories per "
-        f"package / round, lr {opd.lr:g}.{recipe}"
+        f"package / round, lr {opd.optim.lr:g}.{recipe}"
     )
 
 

@@ -3,7 +3,7 @@
 One outer trainer iteration is one *epoch* over a fixed package (``mode="fixed_package"``,
 the paper's recipe) or one *round* of fresh student collection, teacher labelling and
 bounded updates (``mode="iterative"``, the paper's stated next step). With
-``config.context_source`` ``"teacher"`` or ``"demos"`` the same trainer is off-policy
+``config.collect.context_source`` ``"teacher"`` or ``"demos"`` the same trainer is off-policy
 distillation: the contexts come from the teacher's roll-outs or from motion-planner
 demonstrations instead of the student's.
 
@@ -78,7 +78,7 @@ class OPDTrainer:
     previous run was killed. Before the first update and after every iteration the
     student is rolled out on the screening split; its success and its on-policy
     disagreement with the teacher are logged (``before/*``, ``screen/*``) and the
-    checkpoint chosen by the predeclared ``config.selection`` rule is copied to
+    checkpoint chosen by the predeclared ``config.screening.selection`` rule is copied to
     ``selected/adapters.safetensors`` (see :mod:`~torchrl_wamopd.trainers.opd_screening`).
 
     Hooks are registered as on a TorchRL ``Trainer``: :meth:`register_op` with one of
@@ -104,15 +104,15 @@ class OPDTrainer:
             as a fresh run with those rounds would have gone on, and is logged in
             ``out_dir/extensions.json``.
         progress: a tqdm progress bar over the iterations.
-        logger: a TorchRL logger (default: ``make_logger(config.logger, out_dir)``).
+        logger: a TorchRL logger (default: ``make_logger(config.run.logger, out_dir)``).
         screen: run the screening evaluation each iteration (disable for speed).
-        demo_source: with ``config.context_source="demos"``, the callable
+        demo_source: with ``config.collect.context_source="demos"``, the callable
             ``(contexts, seed=...) -> (contexts TensorDict, env steps)`` that produces
             demonstration contexts (:class:`~torchrl_wamopd.trainers.opd_demos.
             DemoContextSource`); unused otherwise.
 
     Raises:
-        ValueError: ``config.act_noise_scale`` is ``None`` (resolve it from the release
+        ValueError: ``config.collect.act_noise_scale`` is ``None`` (resolve it from the release
             card first: :meth:`OPDConfig.resolved`), or ``context_source="demos"``
             without a ``demo_source``.
     """
@@ -141,7 +141,7 @@ class OPDTrainer:
             # LoRA's A matrices are initialised randomly: seed that from the config too.
             with torch.random.fork_rng():
                 torch.manual_seed(mix_seed(config.seed, 11) % (2**63 - 1))
-                apply_joint_lora(student, rank=config.lora_rank, alpha=config.lora_alpha)
+                apply_joint_lora(student, rank=config.lora.lora_rank, alpha=config.lora.lora_alpha)
         params = [p for _, p in lora_parameters(student)]
         if not params:
             raise ValueError("the student has no LoRA parameters to train")
@@ -155,42 +155,48 @@ class OPDTrainer:
         self.env_fn, self.demo_source = env_fn, demo_source
         self.loss_module = OPDLoss(
             student,
-            video_coeff=config.video_coeff,
-            action_coeff=config.action_coeff,
-            flow_coeff=config.flow_coeff,
-            delta=config.delta,
-            penalty=config.penalty,
-            action_only=config.action_only,
+            video_coeff=config.loss.video_coeff,
+            action_coeff=config.loss.action_coeff,
+            flow_coeff=config.loss.flow_coeff,
+            delta=config.loss.delta,
+            penalty=config.loss.penalty,
+            action_only=config.loss.action_only,
         )
-        self.optimizer = torch.optim.AdamW(params, lr=config.lr, weight_decay=config.weight_decay)
-        self.logger = logger if logger is not None else make_logger(config.logger, out_dir)
+        self.optimizer = torch.optim.AdamW(
+            params, lr=config.optim.lr, weight_decay=config.optim.weight_decay
+        )
+        self.logger = logger if logger is not None else make_logger(config.run.logger, out_dir)
         self.progress = progress
         #: epochs of updates per outer iteration (a fixed package's iteration is one epoch)
         self.num_epochs = 1 if config.mode == "fixed_package" else config.epochs
-        shared = config.label_noise == "shared"
+        shared = config.label.label_noise == "shared"
         self.labeler = TeacherLabeler(
             teacher,
-            mode=config.label_mode,
-            noise=config.label_noise,
+            mode=config.label.label_mode,
+            noise=config.label.label_noise,
             noise_bank=None if shared else LockedNoiseBank(config.task, "teacher"),
-            noise_scale=config.label_noise_scale,
-            batch_size=config.label_batch_size,
+            noise_scale=config.label.label_noise_scale,
+            batch_size=config.label.label_batch_size,
         )
-        capacity = config.contexts * config.label_draws * (config.rounds if config.aggregate else 1)
+        capacity = (
+            config.contexts
+            * config.label.label_draws
+            * (config.rounds if config.collect.aggregate else 1)
+        )
         self.replay_buffer = TensorDictReplayBuffer(
-            storage=LazyTensorStorage(capacity), batch_size=config.batch_size
+            storage=LazyTensorStorage(capacity), batch_size=config.optim.batch_size
         )
         self.replay_buffer.append_transform(self.labeler, invert=True)  # label on write, once
-        #: the adapters' moving average, the policy when ``config.ema_decay > 0``
+        #: the adapters' moving average, the policy when ``config.optim.ema_decay > 0``
         self.ema = (
-            AdapterEMA(lora_parameters(student), decay=config.ema_decay)
-            if config.ema_decay > 0
+            AdapterEMA(lora_parameters(student), decay=config.optim.ema_decay)
+            if config.optim.ema_decay > 0
             else None
         )
         self.stepper = OPDOptimizationStepper(
             params=params,
-            grad_interaction_every=config.grad_interaction_every,
-            clip_norm=config.grad_clip,
+            grad_interaction_every=config.run.grad_interaction_every,
+            clip_norm=config.optim.grad_clip,
             ema=self.ema,
             log_scalars=self.log_scalars,
         )
@@ -278,10 +284,10 @@ class OPDTrainer:
         return self.source.demo_contexts(frames=frames, seed=seed)
 
     def collect(self, iteration: int) -> TensorDictBase:
-        """One package's (round's) contexts from ``config.context_source``: the student's
+        """One package's (round's) contexts from ``config.collect.context_source``: the student's
         roll-outs, the teacher's, or demos. The calibration contexts (always the
         student's) are collected and labelled first, once."""
-        if self.calibration is None and self.config.calibration_trajectories > 0:
+        if self.calibration is None and self.config.screening.calibration_trajectories > 0:
             self.calibration = self.labeler.label(self.source.calibration_contexts())
         return self.source.contexts(iteration)
 
@@ -304,7 +310,7 @@ class OPDTrainer:
     def write_batch(self, batch: TensorDictBase) -> TensorDictBase:
         """``batch_process``: fresh contexts (and their noise draws) into the buffer."""
         if batch.get_non_tensor("fresh"):
-            if not self.config.aggregate:
+            if not self.config.collect.aggregate:
                 self.replay_buffer.empty()
                 self.checkpointer.buffer_emptied()
             data = batch.exclude("fresh")
@@ -340,8 +346,8 @@ class OPDTrainer:
         """``process_optim_batch``: the permutation's next minibatch; ``StopIteration`` at its end."""
         if self._perm is None or self._cursor >= self._perm.numel():
             raise StopIteration
-        idx = self._perm[self._cursor : self._cursor + self.config.batch_size]
-        self._cursor += self.config.batch_size
+        idx = self._perm[self._cursor : self._cursor + self.config.optim.batch_size]
+        self._cursor += self.config.optim.batch_size
         return self.replay_buffer.storage[idx]
 
     def end_iteration(self) -> None:

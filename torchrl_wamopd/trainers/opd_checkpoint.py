@@ -213,8 +213,8 @@ class OPDCheckpointer:
         stored = state.get("config")
         if (
             stored is not None
-            and stored != self.config.to_dict()
-            and not extends_rounds(OPDConfig.from_dict(stored), self.config)
+            and (old := OPDConfig.from_dict(stored)) != self.config
+            and not (extends_rounds(old, self.config))
         ):
             raise ValueError(f"checkpoint {d} was written by another config")
         needed = ("adapters.safetensors", "optimizer.pt", "rng.pt")
@@ -280,8 +280,8 @@ def store_config(out_dir: Path, config: OPDConfig, *, resume: bool) -> None:
         stored = OPDConfig.load(cfg_path)
         if stored != config:
             if not extends_rounds(stored, config):
-                now = config.to_dict()
-                diff = {k: (v, now[k]) for k, v in stored.to_dict().items() if now[k] != v}
+                now = config.flat_dict()
+                diff = {k: (v, now[k]) for k, v in stored.flat_dict().items() if now[k] != v}
                 raise ValueError(
                     f"cannot resume {out_dir}: config differs from the stored one {diff}"
                     " (only more rounds of an iterative run whose beta schedule does not"

@@ -1,6 +1,6 @@
 """Polyak (exponential moving) averaging of the JointLoRA adapters during OPD.
 
-With ``OPDConfig.ema_decay > 0`` the trainer keeps an average of the adapter weights
+With ``OPDConfig.optim.ema_decay > 0`` the trainer keeps an average of the adapter weights
 over its optimiser steps, and that average is the *policy*: the student that collects
 the next round, is screened, is checkpointed (``adapters.safetensors``) and can be
 selected. The optimiser keeps stepping the raw weights, which each checkpoint stores

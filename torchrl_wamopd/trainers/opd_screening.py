@@ -7,12 +7,12 @@ the student's executed chunks with the teacher's mean of ``K`` draws on exactly 
 contexts the student visited (:func:`~torchrl_wamopd.evaluation.on_policy_disagreement`).
 The released student is measured the same way before the first update (history
 entry ``iteration = 0``), so every run reports before and after. Its adapters are
-kept in ``checkpoints/start/`` and, with ``OPDConfig.selection_includes_start``
+kept in ``checkpoints/start/`` and, with ``OPDConfig.screening.selection_includes_start``
 (the default), it is a candidate of the rule like every trained iteration: when no
 update measures better on the screening roll-outs, the run selects the released
 student rather than the least bad change.
 
-The checkpoint is then chosen by the predeclared rule named by ``OPDConfig.selection``:
+The checkpoint is then chosen by the predeclared rule named by ``OPDConfig.screening.selection``:
 ``"disagreement"`` applies :func:`~torchrl_wamopd.evaluation.select_checkpoint`
 (lowest action disagreement; ties within 5 % broken by screening success on at
 least 10 scenes x 2 banks); ``"screening"`` is the paper's order (success, progress,
@@ -76,7 +76,7 @@ class Screener:
     @property
     def rolls_out(self) -> bool:
         """Whether :meth:`screen` rolls the student out (enabled, with screening seeds)."""
-        return bool(self.enabled and self.config.screening_seeds)
+        return bool(self.enabled and self.config.screening.screening_seeds)
 
     def calibration_terms(self, calibration: TensorDictBase | None) -> dict[str, float] | None:
         """Each ``loss_*`` term of the OPD loss on the labelled ``calibration`` contexts.
@@ -105,16 +105,16 @@ class Screener:
         res: dict[str, Any] = {"success": None, "progress": None}
         if self.rolls_out:
             common = dict(
-                seeds=list(c.screening_seeds),
+                seeds=list(c.screening.screening_seeds),
                 max_macro_steps=c.screening_episode_steps,
                 task=c.task,
             )
-            if c.selection == "disagreement":
-                shared = c.disagreement_noise == "shared"
+            if c.screening.selection == "disagreement":
+                shared = c.screening.disagreement_noise == "shared"
                 d = on_policy_disagreement(
-                    self.student, self.teacher, self.env_fn, banks=list(c.screening_banks),
-                    num_teacher_draws=1 if shared else c.disagreement_draws,
-                    teacher_noise=c.disagreement_noise, teacher_seed=c.seed, **common,
+                    self.student, self.teacher, self.env_fn, banks=list(c.screening.screening_banks),
+                    num_teacher_draws=1 if shared else c.screening.disagreement_draws,
+                    teacher_noise=c.screening.disagreement_noise, teacher_seed=c.seed, **common,
                 )  # fmt: skip
                 result = d.result
                 res["action_disagreement"] = d.action
@@ -123,16 +123,17 @@ class Screener:
                 res["action_floor"] = d.action_floor
                 res["disagreement_contexts"] = d.num_contexts
             else:
-                spec = PairedSpec(self.env_fn, noise_banks=list(c.screening_banks),
+                spec = PairedSpec(self.env_fn, noise_banks=list(c.screening.screening_banks),
                                   progress_bar=False, **common)  # fmt: skip
                 result = paired_evaluate(
-                    {"student": WAMPolicy(self.student, noise_scale=c.act_noise_scale)}, spec
+                    {"student": WAMPolicy(self.student, noise_scale=c.collect.act_noise_scale)},
+                    spec,
                 )
             succ = result.outcomes("student", "success")
             res["success"] = result.success_rate("student")
             res["screening_successes"] = sum(bool(s) for s in succ)
-            res["screening_scenes"] = len(c.screening_seeds)
-            res["screening_banks"] = len(c.screening_banks)
+            res["screening_scenes"] = len(c.screening.screening_seeds)
+            res["screening_banks"] = len(c.screening.screening_banks)
             steps = sum(int(m) for m in result.outcomes("student", "macro_steps"))
             self.env_steps += steps * self.student.config.chunk
             prog = [p for p in result.outcomes("student", "progress") if p is not None]
@@ -145,7 +146,7 @@ class Screener:
 
 
 class CheckpointSelector:
-    """The predeclared rule ``config.selection`` over the screened iterations, and the
+    """The predeclared rule ``config.screening.selection`` over the screened iterations, and the
     copy of the chosen adapters to ``selected/``.
 
     Args:
@@ -184,13 +185,15 @@ class CheckpointSelector:
 
     def start_is_candidate(self) -> bool:
         """Whether the released student (iteration 0) competes: configured, and saved."""
-        return bool(self.config.selection_includes_start) and self.adapters_path(0).is_file()
+        return (
+            bool(self.config.screening.selection_includes_start) and self.adapters_path(0).is_file()
+        )
 
     def select(self, history: list[dict]) -> dict[str, Any]:
         """Apply the configured rule to the iterations of ``history``.
 
         The candidates are the trained iterations and, with
-        ``config.selection_includes_start`` (and its adapters on disk), the released
+        ``config.screening.selection_includes_start`` (and its adapters on disk), the released
         student's screening entry (``iteration = 0``).
 
         Returns ``{"selected": history entry, "rule": ..., "reason": ...}`` (plus the
@@ -203,7 +206,7 @@ class CheckpointSelector:
             raise ValueError("no trained iteration to select from yet")
         first = 0 if self.start_is_candidate() else 1
         cands = [e for e in history if e["iteration"] >= first]
-        if self.config.selection == "screening":
+        if self.config.screening.selection == "screening":
             best = max(cands, key=self.selection_key)
             return {"selected": best, "rule": "screening: success, progress, calibration loss",
                     "reason": f"iteration {best['iteration']} is first by that order"}  # fmt: skip

@@ -42,7 +42,7 @@ CONTEXT_KEYS = (
 
 
 class ContextSource:
-    """Contexts for OPD from ``config.context_source``: the student's roll-outs, the
+    """Contexts for OPD from ``config.collect.context_source``: the student's roll-outs, the
     teacher's, or demonstrations, each with its flow noise and episode ids.
 
     Every draw (scene seeds, policy noise, flow noise) derives from the ``seed`` of the
@@ -57,7 +57,7 @@ class ContextSource:
 
     Keyword Args:
         config: the run's :class:`~torchrl_wamopd.trainers.OPDConfig`.
-        demo_source: with ``config.context_source="demos"``, the callable
+        demo_source: with ``config.collect.context_source="demos"``, the callable
             ``(contexts, seed=...) -> (contexts TensorDict, env steps)``.
     """
 
@@ -80,13 +80,16 @@ class ContextSource:
         """The acting policy of round ``round_index`` and its beta (the teacher's share)."""
         c = self.config
         student = WAMPolicy(
-            self.student, generator=generator, fresh_noise=True, noise_scale=c.act_noise_scale
+            self.student,
+            generator=generator,
+            fresh_noise=True,
+            noise_scale=c.collect.act_noise_scale,
         )
         if teacher_acts:  # off-policy: the teacher executes every chunk
             beta = 1.0
         elif c.mode == "iterative":
-            beta = beta_at(c.beta_schedule, round_index, beta0=c.beta0, rounds=c.rounds,
-                           decay=c.beta_decay)  # fmt: skip
+            beta = beta_at(c.collect.beta_schedule, round_index, beta0=c.collect.beta0, rounds=c.rounds,
+                           decay=c.collect.beta_decay)  # fmt: skip
         else:
             beta = 0.0
         if beta <= 0.0:
@@ -108,7 +111,7 @@ class ContextSource:
         """
         gen = torch.Generator().manual_seed(mix_seed(seed, 1))
         policy, beta = self.policy(round_index, gen, teacher_acts=teacher_acts)
-        if self.config.collector_backend == "ray":
+        if self.config.collect.collector_backend == "ray":
             from torchrl.collectors.distributed import RayCollector
 
             from torchrl_wamopd.utils.ray_utils import init_ray
@@ -160,24 +163,24 @@ class ContextSource:
         (:func:`~torchrl_wamopd.trainers.opd_demos.student_solved`); the source's env
         steps count like a roll-out's."""
         ctx, steps = self.demo_source(int(frames), seed=mix_seed(seed, 4) % (2**63 - 1))
-        solved = student_solved(self.student, ctx, noise_scale=self.config.act_noise_scale,
+        solved = student_solved(self.student, ctx, noise_scale=self.config.collect.act_noise_scale,
                                 seed=mix_seed(seed, 1))  # fmt: skip
         return self._finish(solved, episode=ctx["episode"], success=ctx["success"],
                             executed=None, seed=seed, beta=0.0, env_steps=steps)  # fmt: skip
 
     def contexts(self, iteration: int) -> TensorDictBase:
-        """One package's (round's) contexts from ``config.context_source``."""
+        """One package's (round's) contexts from ``config.collect.context_source``."""
         c = self.config
         seed = mix_seed(c.seed, iteration)
-        if c.context_source == "demos":
+        if c.collect.context_source == "demos":
             return self.demo_contexts(frames=c.contexts, seed=seed)
         return self.rollout_contexts(frames=c.contexts, seed=seed, round_index=iteration,
-                                     teacher_acts=c.context_source == "teacher")  # fmt: skip
+                                     teacher_acts=c.collect.context_source == "teacher")  # fmt: skip
 
     def calibration_contexts(self) -> TensorDictBase:
         """The student's roll-outs on the calibration trajectories (always the student's)."""
         c = self.config
-        frames = c.calibration_trajectories * c.macro_steps_per_trajectory
+        frames = c.screening.calibration_trajectories * c.macro_steps_per_trajectory
         return self.rollout_contexts(frames=frames, seed=mix_seed(c.seed, 10_000))
 
     @torch.no_grad()
@@ -189,12 +192,12 @@ class ContextSource:
         it would have executed there with that noise, which the shared-noise labeller
         then solves the teacher from. All else is the collected context's.
         """
-        k = self.config.label_draws
+        k = self.config.label.label_draws
         if k == 1:
             return data
         gen = torch.Generator().manual_seed(mix_seed(self.config.seed, 11, iteration))
         policy = WAMPolicy(self.student, generator=gen, fresh_noise=True,
-                           noise_scale=self.config.act_noise_scale)  # fmt: skip
+                           noise_scale=self.config.collect.act_noise_scale)  # fmt: skip
         keys = list(data.keys(True, True))
         copies = [data]
         for _ in range(k - 1):
@@ -239,17 +242,17 @@ def check_opd_inputs(
     Raises:
         TypeError: ``config`` is no :class:`OPDConfig`, a model no ``WorldActionModel``,
             or ``env_fn`` not callable.
-        ValueError: ``config.act_noise_scale`` is ``None`` (unresolved), ``"demos"``
+        ValueError: ``config.collect.act_noise_scale`` is ``None`` (unresolved), ``"demos"``
             without a ``demo_source``, one model as both, or models whose chunk / noise
             shapes differ.
     """
     if not isinstance(config, OPDConfig):
         raise TypeError(f"OPDTrainer config must be an OPDConfig, got {type(config).__name__}")
-    if config.act_noise_scale is None:  # the card's student temperature, unresolved
-        raise ValueError("OPDTrainer config.act_noise_scale is None: resolve it first, "
+    if config.collect.act_noise_scale is None:  # the card's student temperature, unresolved
+        raise ValueError("OPDTrainer config.collect.act_noise_scale is None: resolve it first, "
                          "config.resolved(release.noise_scale('student'))")  # fmt: skip
-    if config.context_source == "demos" and not callable(demo_source):
-        raise ValueError("OPDTrainer config.context_source='demos' needs a demo_source "
+    if config.collect.context_source == "demos" and not callable(demo_source):
+        raise ValueError("OPDTrainer config.collect.context_source='demos' needs a demo_source "
                          f"(DemoContextSource.from_release(release)), got {demo_source!r}")  # fmt: skip
     for name, model in (("student", student), ("teacher", teacher)):
         if not isinstance(model, WorldActionModel):
