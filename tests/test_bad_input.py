@@ -15,6 +15,7 @@ from tensordict import TensorDict
 from torchrl_wamopd.baselines import PPOConfig, StudentPPOConfig
 from torchrl_wamopd.cli import build_parser, main, resolve_config
 from torchrl_wamopd.models import WAMConfig
+from torchrl_wamopd.trainers.config_tree import flat_view
 from torchrl_wamopd.modules import (
     LockedNoiseBank,
     WorldActionModel,
@@ -98,7 +99,8 @@ def test_opd_config_names_field_value_and_range(field, value, error, words):
     with pytest.raises(error) as info:
         OPDConfig(**{field: value})
     msg = str(info.value)
-    assert f"OPDConfig.{field}" in msg and words in msg, msg
+    # the field named as it sits in the config tree (``OPDConfig.optim.lr``)
+    assert f"OPDConfig.{OPDConfig.field_path(field)}" in msg and words in msg, msg
 
 
 def test_opd_config_consistency_between_fields():
@@ -518,7 +520,7 @@ def test_cli_opd_default_recipe_is_the_same_for_every_task(tmp_path):
 
     assert not hasattr(trainers, "TASK_RECIPES") and not hasattr(trainers, "default_recipe")
     for task in ("DrawSVG-v1", "PullCube-v1", "PushCube-v1"):
-        cfg = _resolved(["opd", "--task", task, "--out", "x"])
+        cfg = flat_view(_resolved(["opd", "--task", task, "--out", "x"]))
         assert (cfg["mode"], cfg["rounds"], cfg["beta_schedule"]) == ("iterative", 6, "exponential")
         assert (cfg["label_noise"], cfg["label_draws"], cfg["act_noise_scale"]) == (
             "independent", 1, None
@@ -526,7 +528,7 @@ def test_cli_opd_default_recipe_is_the_same_for_every_task(tmp_path):
     # the task may come from a --config file: the recipe stays the default
     path = tmp_path / "opd.json"
     path.write_text(json.dumps({"task": "DrawSVG-v1", "lr": 1e-4}))
-    cfg = _resolved(["opd", "--config", str(path), "--out", "x"])
+    cfg = flat_view(_resolved(["opd", "--config", str(path), "--out", "x"]))
     assert (cfg["task"], cfg["rounds"], cfg["lr"]) == ("DrawSVG-v1", 6, 1e-4)
 
 
@@ -713,7 +715,7 @@ def test_opd_recipe_layers_under_config_file_and_typed_flags(tmp_path, capsys):
             "--contexts", "240", "--print-config", "--out", str(tmp_path / "o")]  # fmt: skip
     assert cli_main(argv) == 0
     out = _json.loads(capsys.readouterr().out)
-    out = out.get("opd_config", out)
+    out = flat_view(out.get("opd_config", out))  # the config tree's leaves
     # the recipe's trajectories become whole episodes of the release's 20-step horizon
     assert (out["contexts"], out["num_trajectories"], out["lr"]) == (240, 12, 1e-4)
     assert out["mode"] == "fixed_package"  # the paper recipe, not the default

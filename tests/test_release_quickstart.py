@@ -88,7 +88,7 @@ def test_release_then_quickstart_writes_a_complete_report(tmp_path):
                           ("student", "model.safetensors"))}  # fmt: skip
     assert after["codec"] == before["codec"] and after["teacher"] == before["teacher"]
     assert after["student"] != before["student"]
-    assert card2["release_config"]["student_steps"] == 3
+    assert card2["release_config"]["student"]["student_steps"] == 3
 
     out = tmp_path / "qs"
     summary = quickstart(
@@ -144,7 +144,7 @@ def test_packaged_release_loads_and_matches_its_card(task):
     rc = ReleaseConfig.from_dict(card["release_config"])
     assert rc.camera_fov == codec.config.camera_fov
     assert rc.task == task
-    assert rc.history_actions == teacher.config.history_actions
+    assert rc.model.history_actions == teacher.config.history_actions
     s = card["screening"]
     assert s["units"] == len(s["seeds"]) * len(s["banks"])
     assert 0.0 <= s["student_success"] <= 1.0 and 0.0 <= s["teacher_success"] <= 1.0
@@ -202,13 +202,13 @@ def test_teacher_proprio_noise_is_fresh_per_minibatch_and_leaves_the_data():
 
 
 def test_release_config_without_newer_fields_loads_with_defaults():
-    old = ReleaseConfig().to_dict()
+    old = ReleaseConfig().flat_dict()  # the flat layout of the cards before sections
     # a card written before the fields existed
     del old["proprio_noise"], old["proprio_dropout"], old["first_chunk_weight"]
     del old["demo_max_steps"]
     cfg = ReleaseConfig.from_dict(old)
-    assert cfg.proprio_noise == 0.0 and cfg.proprio_dropout == 0.0
-    assert cfg.first_chunk_weight == 1.0 and cfg.demo_max_steps == 400
+    assert cfg.teacher.proprio_noise == 0.0 and cfg.teacher.proprio_dropout == 0.0
+    assert cfg.teacher.first_chunk_weight == 1.0 and cfg.demos.demo_max_steps == 400
 
 
 def test_demos_of_other_settings_are_refused_not_reused(tmp_path):
@@ -293,9 +293,9 @@ def test_packaged_release_reproduces_its_recorded_plan_diagnostics(task):
     rel = Release.load(task)
     rc = ReleaseConfig.from_dict(rel.card["release_config"])
     recorded = rel.card["plan_diagnostics"]["student"]
-    assert rel.horizon == rc.max_macro_steps  # env_fn()'s episode length
-    got = plan_quality(rel.student, rel.codec, rel.env_fn(), seeds=rc.screening_seeds,
-                       banks=rc.screening_banks, max_macro_steps=rc.max_macro_steps,
+    assert rel.horizon == rc.screening.max_macro_steps  # env_fn()'s episode length
+    got = plan_quality(rel.student, rel.codec, rel.env_fn(), seeds=rc.screening.screening_seeds,
+                       banks=rc.screening.screening_banks, max_macro_steps=rc.screening.max_macro_steps,
                        task=task)  # fmt: skip
     # float kernels differ between CPUs, and closed loop amplifies it: same roll-out
     # lengths within a few steps, the same plan error within 10 %

@@ -20,6 +20,7 @@ from pathlib import Path
 from torchrl_wamopd.models import FrameAutoencoder
 from torchrl_wamopd.modules import WorldActionModel
 from torchrl_wamopd.transforms.wam_env import WAMEnv, make_wam_env
+from torchrl_wamopd.trainers.config_tree import flat_view
 from torchrl_wamopd.utils.io import read_json
 
 __all__ = [
@@ -61,7 +62,8 @@ def release_horizon(card: dict) -> int:
         >>> release_horizon({})
         20
     """
-    return int(card.get("release_config", {}).get("max_macro_steps", DEFAULT_HORIZON))
+    rc = flat_view(card.get("release_config", {}))
+    return int(rc.get("max_macro_steps", DEFAULT_HORIZON))
 
 
 def release_card(task_or_dir: str | Path | None, *, path: str | Path | None = None) -> dict:

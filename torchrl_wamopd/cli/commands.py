@@ -99,11 +99,11 @@ def _cmd_demos(args) -> int:
     out = Path(args.out)
     generate_demos(
         cfg.task,
-        cfg.num_demos,
+        cfg.demos.num_demos,
         out_dir=out,
         action_chunk=cfg.action_chunk,
         image_size=cfg.image_size,
-        seed=cfg.demo_seed,
+        seed=cfg.demos.demo_seed,
     )
     _print(read_demo_metadata(out))
     return 0

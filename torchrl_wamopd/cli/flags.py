@@ -43,9 +43,13 @@ __all__ = [
 #: ``wamopd release`` and its stages -> :class:`~torchrl_wamopd.trainers.ReleaseConfig`.
 RELEASE_FLAGS = (
     Flag("task", help="ManiSkill task"),
-    Flag("num_demos", help="motion-planner demonstrations"),
-    Flag("teacher_steps", help="flow-matching teacher optimiser steps"),
-    Flag("student_steps", help="consistency-distillation steps (the fixed student budget)"),
+    Flag("demos.num_demos", "--num-demos", help="motion-planner demonstrations"),
+    Flag("teacher.teacher_steps", "--teacher-steps", help="flow-matching teacher optimiser steps"),
+    Flag(
+        "student.student_steps",
+        "--student-steps",
+        help="consistency-distillation steps (the fixed student budget)",
+    ),
     Flag("seed", help="seeds demos order, codec, teacher and student training"),
 )
 

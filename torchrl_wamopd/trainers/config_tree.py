@@ -45,10 +45,31 @@ from typing import Any, ClassVar
 
 from torchrl_wamopd.utils.io import atomic_write_json, read_json
 
-__all__ = ["SCHEMA_KEY", "JsonConfig", "SectionedConfig", "sectioned"]
+__all__ = ["SCHEMA_KEY", "JsonConfig", "SectionedConfig", "flat_view", "sectioned"]
 
 #: The key of the schema version in a config tree's JSON form.
 SCHEMA_KEY = "schema"
+
+
+def flat_view(data: Mapping[str, Any]) -> dict:
+    """The leaves of a stored config tree of either layout (sections merged, no schema).
+
+    For readers of a stored dict without its class (a release card's ``release_config``);
+    a config tree's leaves are never mappings themselves.
+
+    Examples:
+        >>> flat_view({"schema": 2, "seed": 0, "screening": {"max_macro_steps": 32}})
+        {'seed': 0, 'max_macro_steps': 32}
+        >>> flat_view({"max_macro_steps": 32})
+        {'max_macro_steps': 32}
+    """
+    out: dict[str, Any] = {}
+    for key, value in data.items():
+        if isinstance(value, Mapping):
+            out.update(value)
+        elif key != SCHEMA_KEY:
+            out[key] = value
+    return out
 
 
 def _jsonable(value):

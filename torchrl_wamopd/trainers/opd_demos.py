@@ -14,6 +14,7 @@ import torch
 from tensordict import TensorDict
 
 from torchrl_wamopd.models import FrameAutoencoder
+from torchrl_wamopd.trainers.config_tree import flat_view
 from torchrl_wamopd.utils.checks import DEMO_SEEDS, check_int
 
 __all__ = ["DEMO_CONTEXT_SEEDS", "DemoContextSource", "student_solved"]
@@ -94,7 +95,7 @@ class DemoContextSource:
             >>> src.task, src.history, src.action_chunk, src.max_steps
             ('PushCube-v1', 2, 8, 400)
         """
-        rc = release.card.get("release_config", {})
+        rc = flat_view(release.card.get("release_config", {}))
         kwargs.setdefault("max_steps", int(rc.get("demo_max_steps") or 400))
         cfg = release.student.config
         return cls(release.task, release.codec, history=cfg.history, action_chunk=cfg.chunk,

@@ -62,6 +62,7 @@ from torchrl_wamopd.trainers.release_rule import (
     teacher_gate,
 )
 from torchrl_wamopd.transforms.wam_env import make_wam_env
+from torchrl_wamopd.trainers.config_tree import flat_view
 from torchrl_wamopd.utils.io import atomic_write_json, atomic_write_text, read_json
 
 __all__ = [
@@ -285,8 +286,8 @@ def train_codec(config: ReleaseConfig, demos: TensorDictBase, *, progress: bool 
     torch.manual_seed(config.seed)
     codec = FrameAutoencoder(config.codec_config())
     frames = torch.cat([demos["pixels"], demos["next", "pixels"][-1:]], 0)
-    curve = fit_frame_autoencoder(codec, frames, epochs=config.codec_epochs, batch_size=64,
-                                  foreground_weight=config.codec_foreground_weight,
+    curve = fit_frame_autoencoder(codec, frames, epochs=config.codec.codec_epochs, batch_size=64,
+                                  foreground_weight=config.codec.codec_foreground_weight,
                                   generator=torch.Generator().manual_seed(config.seed),
                                   progress=progress)  # fmt: skip
     return codec.freeze(), curve
@@ -301,22 +302,22 @@ def train_teacher(config: ReleaseConfig, contexts: TensorDictBase, *, progress: 
     mcfg = config.model_config(action_dim=contexts["target", "action_chunk"].shape[-1],
                                proprio_dim=contexts["proprio"].shape[-1],
                                task_cond_dim=contexts["task_cond"].shape[-1])  # fmt: skip
-    return fit_teacher(contexts, mcfg, steps=config.teacher_steps, batch_size=config.teacher_batch_size,
-                       lr=config.teacher_lr, video_steps=config.teacher_video_steps,
-                       action_steps=config.teacher_action_steps, seed=config.seed,
-                       proprio_noise=config.proprio_noise,
-                       proprio_dropout=config.proprio_dropout,
-                       first_chunk_weight=config.first_chunk_weight,
-                       plan_mix=config.plan_mix,
-                       action_proprio_dropout=config.action_proprio_dropout,
+    return fit_teacher(contexts, mcfg, steps=config.teacher.teacher_steps, batch_size=config.teacher.teacher_batch_size,
+                       lr=config.teacher.teacher_lr, video_steps=config.teacher.teacher_video_steps,
+                       action_steps=config.teacher.teacher_action_steps, seed=config.seed,
+                       proprio_noise=config.teacher.proprio_noise,
+                       proprio_dropout=config.teacher.proprio_dropout,
+                       first_chunk_weight=config.teacher.first_chunk_weight,
+                       plan_mix=config.teacher.plan_mix,
+                       action_proprio_dropout=config.teacher.action_proprio_dropout,
                        progress=progress, checkpoint=checkpoint)  # fmt: skip
 
 
 def train_student(config: ReleaseConfig, teacher: WorldActionModel, contexts: TensorDictBase, *,
                   progress: bool = True):  # fmt: skip
     """The released student distilled from ``teacher``; returns ``(student, loss curve)``."""
-    return distill_student(teacher, contexts, steps=config.student_steps,
-                           batch_size=config.student_batch_size, lr=config.student_lr,
+    return distill_student(teacher, contexts, steps=config.student.student_steps,
+                           batch_size=config.student.student_batch_size, lr=config.student.student_lr,
                            seed=config.seed, progress=progress)  # fmt: skip
 
 
@@ -358,10 +359,10 @@ def release(
     cfg_path = out_dir / "release_config.json"
     # An interrupted release continues: stages whose checkpoints exist are loaded, not
     # retrained -- but only for the very same config.
-    previous = read_json(cfg_path) if cfg_path.exists() else None
+    previous = flat_view(read_json(cfg_path)) if cfg_path.exists() else None
     resume = previous is not None
-    now = cfg.to_dict()
-    atomic_write_json(cfg_path, now)
+    now = cfg.flat_dict()  # stages compare leaves, so a file of either layout is read
+    atomic_write_json(cfg_path, cfg.to_dict())
     curves_path = out_dir / "work" / "curves.json"
     curves = read_json(curves_path) if resume and curves_path.exists() else {}
     timings = read_json(out_dir / "work" / "timings.json") if resume and (
@@ -429,8 +430,8 @@ def release(
         recorders[step["policy"]](**step)
 
     result = screen_models(models, codec, cfg.task,
-                           seeds=cfg.screening_seeds, banks=cfg.screening_banks,
-                           max_macro_steps=cfg.max_macro_steps,
+                           seeds=cfg.screening.screening_seeds, banks=cfg.screening.screening_banks,
+                           max_macro_steps=cfg.screening.max_macro_steps,
                            out_path=screen_path, progress=progress,
                            on_step=record_plans)  # fmt: skip
     timings["screening_s"] = round(time.time() - t, 1)
@@ -440,18 +441,18 @@ def release(
             plan_diag[name] = recorded_diagnostics(m, recorders[name], codec)
         else:  # screening reused from disk: roll out once more for the plans
             plan_diag[name] = plan_quality(
-                m, codec, _wam_env_fn(cfg.task, codec, m.config, cfg.max_macro_steps),
-                seeds=cfg.screening_seeds, banks=cfg.screening_banks,
-                max_macro_steps=cfg.max_macro_steps, task=cfg.task)  # fmt: skip
+                m, codec, _wam_env_fn(cfg.task, codec, m.config, cfg.screening.max_macro_steps),
+                seeds=cfg.screening.screening_seeds, banks=cfg.screening.screening_banks,
+                max_macro_steps=cfg.screening.max_macro_steps, task=cfg.task)  # fmt: skip
     from torchrl_wamopd.evaluation.reliance import input_reliance
 
-    plain = contexts[: contexts.shape[0] // max(cfg.augment_copies, 1)]  # un-augmented copy
+    plain = contexts[: contexts.shape[0] // max(cfg.teacher.augment_copies, 1)]  # un-augmented copy
     reliance = {name: input_reliance(m, plain, seed=cfg.seed)
                 for name, m in (("teacher", teacher), ("student", student))}  # fmt: skip
     t = time.time()
     deployment = choose_release_temperatures(
         cfg, {"teacher": teacher, "student": student},
-        _wam_env_fn(cfg.task, codec, teacher.config, cfg.max_macro_steps),
+        _wam_env_fn(cfg.task, codec, teacher.config, cfg.screening.max_macro_steps),
         out_path=out_dir / "work" / "temperatures.json",
         cache_dir=out_dir / "work" / "outcome_cache",
         env_key=policy_fingerprint(codec),

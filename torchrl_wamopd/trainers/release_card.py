@@ -11,6 +11,7 @@ from tensordict import TensorDictBase
 
 from torchrl_wamopd.models import FrameAutoencoder
 from torchrl_wamopd.modules import WorldActionModel
+from torchrl_wamopd.trainers.config_tree import flat_view
 from torchrl_wamopd.trainers.release_config import ReleaseConfig
 
 __all__ = ["CARD_SCHEMA", "card_markdown", "model_card", "plan_diagnostic_lines"]
@@ -88,9 +89,9 @@ def model_card(
             "student_final_loss": _tail_mean(student_curve, 50),
         },
         "screening": {
-            "seeds": list(config.screening_seeds),
-            "banks": list(config.screening_banks),
-            "units": len(config.screening_seeds) * len(config.screening_banks),
+            "seeds": list(config.screening.screening_seeds),
+            "banks": list(config.screening.screening_banks),
+            "units": len(config.screening.screening_seeds) * len(config.screening.screening_banks),
             "teacher_success": screening.success_rate("teacher"),
             "student_success": screening.success_rate("student"),
             "teacher_successes": int(sum(screening.outcomes("teacher"))),
@@ -272,7 +273,7 @@ def card_markdown(card: dict) -> str:
         ('# Released WAM pair: PushCube-v1', True)
     """
     s = card["screening"]
-    cfg = card["release_config"]
+    cfg = flat_view(card["release_config"])
     lines = [
         f"# Released WAM pair: {card['task']}",
         "",

@@ -94,7 +94,7 @@ def augmented_contexts(
 
 
 def load_demo_data(config: ReleaseConfig, demos_dir: str | Path, *, progress: bool = True):
-    """The first ``config.num_demos`` demo episodes at ``demos_dir`` (generated there if absent).
+    """The first ``config.demos.num_demos`` demo episodes at ``demos_dir`` (generated there if absent).
 
     Args:
         config: the release's config (task, demo count and seed, chunk, image size,
@@ -130,24 +130,24 @@ def load_demo_data(config: ReleaseConfig, demos_dir: str | Path, *, progress: bo
             ("action_chunk", cfg.action_chunk),
             ("image_size", cfg.image_size),
             ("camera_fov", cfg.camera_fov),
-            ("max_steps", cfg.demo_max_steps),
+            ("max_steps", cfg.demos.demo_max_steps),
         ):
             if meta.get(k) != want:
                 raise ValueError(
                     f"demos at {demos_dir} have {k}={meta.get(k)!r}, config wants {want!r}"
                 )
-        if meta["num_episodes"] < cfg.num_demos:
+        if meta["num_episodes"] < cfg.demos.num_demos:
             raise ValueError(
-                f"demos at {demos_dir} hold {meta['num_episodes']} < {cfg.num_demos} episodes"
+                f"demos at {demos_dir} hold {meta['num_episodes']} < {cfg.demos.num_demos} episodes"
             )
         rb = load_demos(demos_dir)
     else:
-        rb = generate_demos(cfg.task, cfg.num_demos, out_dir=demos_dir, action_chunk=cfg.action_chunk,
-                            image_size=cfg.image_size, camera_fov=cfg.camera_fov, seed=cfg.demo_seed,
-                            max_steps=cfg.demo_max_steps, progress=progress)  # fmt: skip
+        rb = generate_demos(cfg.task, cfg.demos.num_demos, out_dir=demos_dir, action_chunk=cfg.action_chunk,
+                            image_size=cfg.image_size, camera_fov=cfg.camera_fov, seed=cfg.demos.demo_seed,
+                            max_steps=cfg.demos.demo_max_steps, progress=progress)  # fmt: skip
         meta = read_demo_metadata(demos_dir)
     demos = rb[:]
-    keep = torch.unique(demos["episode"])[: cfg.num_demos]
+    keep = torch.unique(demos["episode"])[: cfg.demos.num_demos]
     return demos[torch.isin(demos["episode"], keep)], meta
 
 
@@ -156,8 +156,8 @@ def demo_contexts(
 ) -> TensorDict:
     """Augmented training contexts of the release (see :func:`augmented_contexts`).
 
-    ``config.augment_copies`` copies (the first un-augmented), shifted by up to
-    ``config.pixel_shift`` px, with ``config.history`` past frames.
+    ``config.teacher.augment_copies`` copies (the first un-augmented), shifted by up to
+    ``config.teacher.pixel_shift`` px, with ``config.model.history`` past frames.
 
     Examples:
         >>> demos = TensorDict({"pixels": torch.zeros(3, 16, 16, 3, dtype=torch.uint8),
@@ -165,12 +165,12 @@ def demo_contexts(
         ...     "action": torch.zeros(3, 2, 8), "episode": torch.zeros(3, dtype=torch.long),
         ...     "macro_step": torch.arange(3), "proprio": torch.zeros(3, 18),
         ...     "task_cond": torch.zeros(3, 3)}, [3])
-        >>> cfg = ReleaseConfig(image_size=16, latent_channels=2, latent_size=4,
-        ...                     codec_hidden=4, augment_copies=3, pixel_shift=2)
+        >>> cfg = ReleaseConfig(image_size=16, codec={"latent_channels": 2, "latent_size": 4,
+        ...     "codec_hidden": 4}, teacher={"augment_copies": 3, "pixel_shift": 2})
         >>> ctx = demo_contexts(cfg, demos, FrameAutoencoder(cfg.codec_config()))
         >>> ctx.shape, ctx["history", "latents"].shape[1:]
         (torch.Size([9]), torch.Size([2, 2, 4, 4]))
     """
-    return augmented_contexts(demos, codec, history=config.history, copies=config.augment_copies,
-                              max_shift=config.pixel_shift, seed=config.seed,
-                              shift_mode=config.shift_mode)  # fmt: skip
+    return augmented_contexts(demos, codec, history=config.model.history, copies=config.teacher.augment_copies,
+                              max_shift=config.teacher.pixel_shift, seed=config.seed,
+                              shift_mode=config.teacher.shift_mode)  # fmt: skip

@@ -308,8 +308,8 @@ def choose_release_temperatures(
 ) -> dict:
     """The card's ``"deployment"`` entry: each model's temperature, chosen on its units.
 
-    Every model runs at every ``config.noise_scales`` on ``config.temperature_seeds`` x
-    ``config.temperature_banks`` (:func:`~torchrl_wamopd.trainers.release_rule.screen_temperatures`);
+    Every model runs at every ``config.temperature.noise_scales`` on ``config.temperature.temperature_seeds`` x
+    ``config.temperature.temperature_banks`` (:func:`~torchrl_wamopd.trainers.release_rule.screen_temperatures`);
     each gets the scale with the most successes, a tie to the larger scale. With no
     scales every model keeps scale 1.
 
@@ -329,17 +329,17 @@ def choose_release_temperatures(
         "seeds", "banks", "scales"}``.
     """
     out = {f"{name}_noise_scale": 1.0 for name in models}
-    units = len(config.temperature_seeds) * len(config.temperature_banks)
-    out.update(seeds=list(config.temperature_seeds), banks=list(config.temperature_banks),
-               scales=list(config.noise_scales), units=units, successes={})  # fmt: skip
-    if not config.noise_scales:
+    units = len(config.temperature.temperature_seeds) * len(config.temperature.temperature_banks)
+    out.update(seeds=list(config.temperature.temperature_seeds), banks=list(config.temperature.temperature_banks),
+               scales=list(config.temperature.noise_scales), units=units, successes={})  # fmt: skip
+    if not config.temperature.noise_scales:
         return out
     if fresh and out_path is not None and Path(out_path).exists():
         Path(out_path).unlink()
-    counts = screen_temperatures(models, env_fn, seeds=config.temperature_seeds,
-                                 banks=config.temperature_banks, task=config.task,
-                                 scales=config.noise_scales,
-                                 max_macro_steps=config.max_macro_steps, out_path=out_path,
+    counts = screen_temperatures(models, env_fn, seeds=config.temperature.temperature_seeds,
+                                 banks=config.temperature.temperature_banks, task=config.task,
+                                 scales=config.temperature.noise_scales,
+                                 max_macro_steps=config.screening.max_macro_steps, out_path=out_path,
                                  progress=progress, cache_dir=cache_dir,
                                  env_key=env_key)  # fmt: skip
     for name, scale in deployment_temperatures(counts).items():
