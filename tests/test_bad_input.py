@@ -15,7 +15,6 @@ from tensordict import TensorDict
 from torchrl_wamopd.baselines import PPOConfig, StudentPPOConfig
 from torchrl_wamopd.cli import build_parser, main, resolve_config
 from torchrl_wamopd.models import WAMConfig
-from torchrl_wamopd.trainers.config_tree import flat_view
 from torchrl_wamopd.modules import (
     LockedNoiseBank,
     WorldActionModel,
@@ -28,6 +27,7 @@ from torchrl_wamopd.modules import (
 from torchrl_wamopd.modules.lora import lora_hparams
 from torchrl_wamopd.objectives import OPDLoss
 from torchrl_wamopd.trainers import OPDConfig, OPDTrainer
+from torchrl_wamopd.trainers.config_tree import flat_view
 from torchrl_wamopd.utils import atomic_dir, atomic_write_json, read_json
 
 CFG = WAMConfig(

@@ -19,8 +19,8 @@ from pathlib import Path
 
 from torchrl_wamopd.models import FrameAutoencoder
 from torchrl_wamopd.modules import WorldActionModel
-from torchrl_wamopd.transforms.wam_env import WAMEnv, make_wam_env
 from torchrl_wamopd.trainers.config_tree import flat_view
+from torchrl_wamopd.transforms.wam_env import WAMEnv, make_wam_env
 from torchrl_wamopd.utils.io import read_json
 
 __all__ = [

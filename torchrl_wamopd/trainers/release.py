@@ -47,6 +47,7 @@ from torchrl_wamopd.models import FrameAutoencoder, WAMConfig, fit_frame_autoenc
 from torchrl_wamopd.modules import WAMPolicy, WorldActionModel
 from torchrl_wamopd.objectives import WAMConsistencyLoss, WAMFlowMatchingLoss
 from torchrl_wamopd.releases import RELEASED_ROOT, load_released, released_dir  # noqa: F401
+from torchrl_wamopd.trainers.config_tree import flat_view
 from torchrl_wamopd.trainers.loop_checkpoint import LoopCheckpoint
 from torchrl_wamopd.trainers.release_card import (  # noqa: F401
     CARD_SCHEMA,
@@ -62,7 +63,6 @@ from torchrl_wamopd.trainers.release_rule import (
     teacher_gate,
 )
 from torchrl_wamopd.transforms.wam_env import make_wam_env
-from torchrl_wamopd.trainers.config_tree import flat_view
 from torchrl_wamopd.utils.io import atomic_write_json, atomic_write_text, read_json
 
 __all__ = [
