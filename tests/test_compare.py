@@ -124,10 +124,10 @@ def test_budget_helpers():
     with pytest.raises(ValueError, match="linear"):
         CompareConfig(opd={"beta_schedule": "linear"})
     cfg = CompareConfig.from_dict({"opd_trajectories": 2, "opd_screening_scenes": 2})
-    assert cfg.opd_config("fixed_package").screening_seeds == (900_000, 900_001)
+    assert cfg.opd_config("fixed_package").screening.screening_seeds == (900_000, 900_001)
     assert CompareConfig(opd={"num_trajectories": 2}).opd_config(
         "iterative"
-    ).screening_seeds == tuple(range(900_000, 900_010))  # OPDConfig's 10 screening scenes
+    ).screening.screening_seeds == tuple(range(900_000, 900_010))  # OPDConfig's 10 screening scenes
     with pytest.raises(ValueError, match="screening scenes"):
         CompareConfig.from_dict({"opd_screening_scenes": 0})
     with pytest.raises(ValueError, match="unknown methods"):

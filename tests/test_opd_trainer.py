@@ -386,7 +386,7 @@ def test_label_noise_scale_labels_with_the_cooler_teacher(models, tmp_path):
     add_opd_arguments(p)
     args = p.parse_args(["--out", "x", "--config", str(RECIPES / "long_iter.json"),
                          "--label-noise-scale", "0"])  # fmt: skip
-    assert opd_config_from_args(args).label_noise_scale == 0.0
+    assert opd_config_from_args(args).label.label_noise_scale == 0.0
     with pytest.raises(ValueError, match="label_noise_scale"):
         OPDConfig(label_noise_scale=-0.5)
 
@@ -413,7 +413,7 @@ def test_act_noise_scale_collects_and_trains_on_the_scaled_students_noise(models
     args = add_opd_arguments(argparse.ArgumentParser()).parse_args(
         ["--out", "x", "--act-noise-scale", "0.4"]
     )
-    assert opd_config_from_args(args).act_noise_scale == 0.4
+    assert opd_config_from_args(args).collect.act_noise_scale == 0.4
     with pytest.raises(ValueError, match="act_noise_scale"):
         OPDConfig(act_noise_scale=-1.0)
 
@@ -568,8 +568,8 @@ def test_context_source_and_act_noise_scale_none_are_validated(models, tmp_path)
     )
     cfg = OPDConfig(act_noise_scale=None)
     assert OPDConfig.from_dict(cfg.to_dict()) == cfg
-    assert cfg.resolved(0.4).act_noise_scale == 0.4
-    assert OPDConfig(act_noise_scale=0.7).resolved(0.4).act_noise_scale == 0.7
+    assert cfg.resolved(0.4).collect.act_noise_scale == 0.4
+    assert OPDConfig(act_noise_scale=0.7).resolved(0.4).collect.act_noise_scale == 0.7
     with pytest.raises(ValueError, match="act_noise_scale is None"):
         _trainer(models, tmp_path / "run", act_noise_scale=None)
 
