@@ -47,7 +47,7 @@ def test_experiment_configs_are_complete():
 
     from torchrl_wamopd.trainers import ReleaseConfig
 
-    fields = {f.name for f in dataclasses.fields(ReleaseConfig)}
+    fields = {f.name for f in dataclasses.fields(ReleaseConfig)} | set(ReleaseConfig.flat_keys())
     configs = sorted((README.parent / "experiments").glob("*/*/config.json"))
     assert len(configs) >= 27
     for path in configs:
@@ -56,7 +56,7 @@ def test_experiment_configs_are_complete():
         assert set(data) <= fields, f"{path}: unknown fields {sorted(set(data) - fields)}"
         card = json.loads((path.parent / "card.json").read_text())
         # the card is the authority: every field it records has that value here
-        cfg = ReleaseConfig.from_dict(data).to_dict()
+        cfg = ReleaseConfig.from_dict(data).flat_dict()  # the cards hold the flat layout
         assert {k: cfg[k] for k in card["release_config"]} == card["release_config"], path
 
 
