@@ -43,6 +43,7 @@ def test_two_named_recipes_and_the_default_for_every_task():
     assert (cfg.lr, cfg.aggregate, cfg.epochs) == (3e-4, True, 3)
     assert (cfg.beta_schedule, cfg.beta0, cfg.beta_decay) == ("exponential", 0.5, 0.5)
     assert cfg.act_noise_scale is None  # the release card's student temperature
+    assert cfg.action_only  # chosen on the second-generation screening units
     assert (
         _opd([]) == _opd(["--recipe", "default"]) == OPDConfig(**DEFAULT_RECIPE, task="PushCube-v1")
     )

@@ -404,9 +404,11 @@ class OPDConfig(JsonConfig):
 #: and serve every task: iterative aggregation over 6 rounds of 160 fresh contexts from
 #: 8 trajectories, lr 3e-4, 3 epochs per round, DAgger mixing in which the teacher
 #: executes a chunk with probability 0.5, 0.25, ... (exponential, beta0 0.5, decay 0.5),
-#: and the student collecting at its release card's deployment temperature
-#: (``act_noise_scale=None``). ``wamopd opd`` and ``wamopd quickstart`` run it unless
-#: ``--recipe paper`` is given; ``OPDConfig()`` itself stays the paper's recipe.
+#: the student collecting at its release card's deployment temperature
+#: (``act_noise_scale=None``), and the action-only update (``action_only=True``: the
+#: adapters learn from the action and flow-matching terms; the student's plan is still
+#: predicted and still conditions its chunk). ``wamopd opd`` and ``wamopd quickstart`` run
+#: it unless ``--recipe paper`` is given; ``OPDConfig()`` itself stays the paper's recipe.
 DEFAULT_RECIPE: dict = {
     "mode": "iterative",
     "rounds": 6,
@@ -419,6 +421,7 @@ DEFAULT_RECIPE: dict = {
     "beta0": 0.5,
     "beta_decay": 0.5,
     "act_noise_scale": None,
+    "action_only": True,
 }
 
 #: The named OPD recipes: ``OPDConfig`` field overrides of its defaults. ``"default"``
