@@ -1,5 +1,7 @@
 """AdapterEMA: the moving average OPD's policy is made of, its swaps and its files."""
 
+from pathlib import Path
+
 import pytest
 import torch
 from safetensors.torch import save_file
@@ -62,3 +64,24 @@ def test_raw_file_round_trips_and_bad_files_are_named(tmp_path):
             AdapterEMA(named, decay=bad)
     with pytest.raises(ValueError, match="at least one parameter"):
         AdapterEMA([], decay=0.9)
+
+
+def test_a_failed_raw_save_keeps_the_previous_file(tmp_path, monkeypatch):
+    import safetensors.torch
+
+    named = _params()
+    ema = AdapterEMA(named, decay=0.9)
+    path = ema.save_raw(tmp_path / "raw.safetensors")
+    before = path.read_bytes()
+
+    def torn(tensors, filename, metadata=None):  # writes half a file, then the disk is full
+        Path(filename).write_bytes(b"\x00" * 7)
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(safetensors.torch, "save_file", torn)
+    with torch.no_grad():
+        named[0][1].add_(1.0)
+    with pytest.raises(OSError, match="raw.safetensors"):
+        ema.save_raw(path)
+    assert path.read_bytes() == before
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["raw.safetensors"]

@@ -87,7 +87,7 @@ def _cmd_smoke(args: argparse.Namespace) -> int:
         "frame_std": float(frame.std()),
         "wall_s": round(time.time() - t0, 2),
     }
-    (out / "summary.json").write_text(json.dumps(summary, indent=2))
+    atomic_write_json(out / "summary.json", summary)
     _print(summary)
     return 0
 

@@ -13,6 +13,7 @@ from pathlib import Path
 from typing import Any
 
 from torchrl_wamopd.compare.config import METHODS
+from torchrl_wamopd.utils.io import atomic_write_text
 
 __all__ = ["LABELS", "print_summary", "write_compare_report"]
 
@@ -143,7 +144,7 @@ def write_compare_report(record: dict[str, Any], out_dir: str | Path) -> dict[st
         "noise banks repeat one deterministic episode.",
     ]
     md = out / "compare.md"
-    md.write_text("\n".join(lines) + "\n")
+    atomic_write_text(md, "\n".join(lines) + "\n")
     png = _plot_curves(record, out / "compare.png")
     return {"markdown": md, "plot": png}
 

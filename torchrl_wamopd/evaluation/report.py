@@ -11,6 +11,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from torchrl_wamopd.evaluation.result import PairedResult
+from torchrl_wamopd.utils.io import atomic_write_text
 
 __all__ = ["write_report"]
 
@@ -29,6 +30,6 @@ def write_report(result: PairedResult, out_dir: str | Path) -> dict[str, Path]:
     out.mkdir(parents=True, exist_ok=True)
     paths = {"json": out / "paired.json", "markdown": out / "paired.md", "plot": out / "paired.png"}
     result.to_json(paths["json"])
-    paths["markdown"].write_text(result.to_markdown())
+    atomic_write_text(paths["markdown"], result.to_markdown())
     result.plot(paths["plot"])
     return paths

@@ -107,8 +107,12 @@ class AdapterEMA:
         the update count is the caller's to keep, e.g. in a checkpoint's ``state.json``)."""
         from safetensors.torch import save_file
 
+        from torchrl_wamopd.utils.io import atomic_file
+
         path = Path(path)
-        save_file(self.raw_weights(), str(path))
+        weights = self.raw_weights()
+        with atomic_file(path) as tmp:  # all or nothing: a failed write keeps the old file
+            save_file(weights, str(tmp))
         return path
 
     @torch.no_grad()
