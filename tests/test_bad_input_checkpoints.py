@@ -398,3 +398,15 @@ def test_non_finite_weights_are_refused_on_load_naming_the_key(tmp_path):
     save_file(state, str(weights))
     with pytest.raises(ValueError, match=rf"{weights.name}.*{key!r}.*non-finite"):
         WorldActionModel.from_pretrained(tmp_path / "m")
+
+
+@pytest.mark.parametrize("name", ["optimizer.pt", "rng.pt"])
+def test_a_torn_optimizer_or_rng_file_is_named_on_resume(name, models, reference, tmp_path):
+    import shutil
+
+    out = tmp_path / "run"
+    shutil.copytree(reference["out"], out)
+    latest = sorted((out / "checkpoints").glob("iter_*"))[-1]
+    (latest / name).write_bytes((latest / name).read_bytes()[:10])  # torn by a crash
+    with pytest.raises(ValueError, match=rf"{latest.name}/{name}.*torn"):
+        _trainer(models, out, resume=True)

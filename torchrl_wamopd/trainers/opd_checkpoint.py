@@ -253,11 +253,18 @@ class OPDCheckpointer:
         return self.root / name
 
     def _load(self, d: Path, state: dict, data: TensorDictBase | None) -> None:
+        from torchrl_wamopd.models._checkpoint import load_torch_file
+
+        # both torch files are read and checked before anything in memory changes
+        optim = load_torch_file(d / "optimizer.pt", what="optimizer state")
+        rng = load_torch_file(d / "rng.pt", what="RNG state")
+        if not isinstance(rng, dict) or not isinstance(rng.get("torch"), torch.Tensor):
+            raise ValueError(f"RNG state {str(d / 'rng.pt')!r} holds no 'torch' generator state")
         load_lora_adapters(self.student, d / "adapters.safetensors")
         if self.ema is not None:  # the file above is the average; the raw adapters are here
             self.ema.load(d / TRAIN_ADAPTERS, updates=int(state.get("ema_updates") or 0))
-        self.optimizer.load_state_dict(torch.load(d / "optimizer.pt", weights_only=True))
-        torch.set_rng_state(torch.load(d / "rng.pt", weights_only=True)["torch"])
+        self.optimizer.load_state_dict(optim)
+        torch.set_rng_state(rng["torch"])
         # Stored contexts carry their labels: the labeller passes them through unchanged.
         if data is not None:
             self.replay_buffer.extend(data)
