@@ -108,11 +108,8 @@ def table(result: PairedResult) -> dict:
         entry = {
             "seeds": {n: result.success_rate(n) for n in names},
             "vs_released_per_seed": {
-                n: {
-                    k: result.compare(n)[k]
-                    for k in ("difference", "mcnemar_p", "ci_low", "ci_high")
-                }
-                for n in names
+                n: {k: c[k] for k in ("difference", "mcnemar_p", "ci_low", "ci_high")}
+                for n, c in ((n, result.compare(n)) for n in names)  # one bootstrap per seed
             },
         }
         if len(names) >= 2:  # a mean over fewer than two seeds is not reported as a mean
