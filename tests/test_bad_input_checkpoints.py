@@ -226,7 +226,7 @@ def test_resume_after_a_kill_and_then_a_second_kill(models, reference, tmp_path,
 
 def test_more_rounds_extend_a_finished_run_as_a_longer_run_would_go(models, reference, tmp_path):
     out = tmp_path / "run"
-    short = OPDConfig(**{**OPD.to_dict(), "rounds": 2})
+    short = OPDConfig(**{**OPD.flat_dict(), "rounds": 2})
     _run(_trainer(models, out, config=short), until=2)
     resumed = _trainer(models, out, resume=True, config=short)  # nothing left to do
     assert resumed.iteration == 2 and resumed.stop_after == 2
@@ -243,7 +243,7 @@ def test_more_rounds_extend_a_finished_run_as_a_longer_run_would_go(models, refe
 def test_resume_refuses_fewer_rounds_or_any_other_change(change, models, tmp_path):
     out = tmp_path / "run"
     _run(_trainer(models, out), until=1)
-    other = OPDConfig(**{**OPD.to_dict(), **change})
+    other = OPDConfig(**{**OPD.flat_dict(), **change})
     with pytest.raises(ValueError, match="config differs from the stored one.*rounds"):
         _trainer(models, out, resume=True, config=other)
     assert not (out / "extensions.json").exists()
@@ -280,7 +280,7 @@ def test_a_deleted_buffer_falls_back_to_the_previous_checkpoint(models, referenc
 
 
 def test_fixed_package_and_non_aggregating_runs_store_what_they_need(models, tmp_path):
-    fixed = OPDConfig(**{**OPD.to_dict(), "mode": "fixed_package", "rounds": 1, "epochs": 3})
+    fixed = OPDConfig(**{**OPD.flat_dict(), "mode": "fixed_package", "rounds": 1, "epochs": 3})
     trainer = _trainer(models, tmp_path / "fixed", config=fixed)
     _iterate(trainer)  # the package
     for _ in range(2):  # two more epochs over it: no new contexts
@@ -291,7 +291,7 @@ def test_fixed_package_and_non_aggregating_runs_store_what_they_need(models, tmp
     resumed = _trainer(models, tmp_path / "fixed", resume=True, config=fixed)
     assert resumed.iteration == 3 and len(resumed.replay_buffer) == N
 
-    replace = OPDConfig(**{**OPD.to_dict(), "aggregate": False})
+    replace = OPDConfig(**{**OPD.flat_dict(), "aggregate": False})
     trainer = _run(_trainer(models, tmp_path / "replace", config=replace), until=2)
     state = read_json(tmp_path / "replace" / "checkpoints" / "iter_002" / "state.json")
     assert state["buffer_parts"] == ["iter_002/buffer"] and state["buffer_size"] == N
@@ -304,7 +304,7 @@ def test_fixed_package_and_non_aggregating_runs_store_what_they_need(models, tmp
 def test_checkpoints_of_another_config_are_never_resumed(models, tmp_path):
     out = tmp_path / "run"
     _run(_trainer(models, out), until=2)
-    other = OPDConfig(**{**OPD.to_dict(), "lr": 5e-3})
+    other = OPDConfig(**{**OPD.flat_dict(), "lr": 5e-3})
     # e.g. `wamopd opd --overwrite` with another lr, killed before its first checkpoint
     other.save(out / "config.json")
     with pytest.warns(UserWarning, match="written by another config"):
@@ -316,7 +316,7 @@ def test_resume_with_another_config_is_refused_before_writing(models, tmp_path):
     out = tmp_path / "run"
     _run(_trainer(models, out), until=1)
     before = (out / "config.json").read_bytes()
-    other = OPDConfig(**{**OPD.to_dict(), "lr": 5e-3})
+    other = OPDConfig(**{**OPD.flat_dict(), "lr": 5e-3})
     with pytest.raises(ValueError, match="config differs"):
         _trainer(models, out, resume=True, config=other)
     assert (out / "config.json").read_bytes() == before
@@ -398,3 +398,15 @@ def test_non_finite_weights_are_refused_on_load_naming_the_key(tmp_path):
     save_file(state, str(weights))
     with pytest.raises(ValueError, match=rf"{weights.name}.*{key!r}.*non-finite"):
         WorldActionModel.from_pretrained(tmp_path / "m")
+
+
+@pytest.mark.parametrize("name", ["optimizer.pt", "rng.pt"])
+def test_a_torn_optimizer_or_rng_file_is_named_on_resume(name, models, reference, tmp_path):
+    import shutil
+
+    out = tmp_path / "run"
+    shutil.copytree(reference["out"], out)
+    latest = sorted((out / "checkpoints").glob("iter_*"))[-1]
+    (latest / name).write_bytes((latest / name).read_bytes()[:10])  # torn by a crash
+    with pytest.raises(ValueError, match=rf"{latest.name}/{name}.*torn"):
+        _trainer(models, out, resume=True)

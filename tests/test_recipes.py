@@ -47,6 +47,7 @@ def test_two_named_recipes_and_the_default_for_every_task():
         0.5,
     )
     assert cfg.collect.act_noise_scale is None  # the release card's student temperature
+    assert cfg.loss.action_only  # chosen on the second-generation screening units
     assert (
         _opd([]) == _opd(["--recipe", "default"]) == OPDConfig(**DEFAULT_RECIPE, task="PushCube-v1")
     )

@@ -69,21 +69,21 @@ def main(argv=None) -> dict:
             student = WorldActionModel.from_pretrained(out)
         else:
             student, _ = distill_student(teacher, contexts, steps=b,
-                                         batch_size=cfg.student_batch_size, lr=cfg.student_lr,
+                                         batch_size=cfg.student.student_batch_size, lr=cfg.student.student_lr,
                                          seed=cfg.seed, progress=False)  # fmt: skip
             student.save_pretrained(out)
         models[f"student_{b}"] = student
     env_fn = functools.partial(make_wam_env, cfg.task, codec=codec, config=teacher.config,
-                               max_macro_steps=cfg.max_macro_steps)  # fmt: skip
+                               max_macro_steps=cfg.screening.max_macro_steps)  # fmt: skip
     counts = screen_temperatures(models, env_fn, task=cfg.task, scales=NOISE_SCALES,
-                                 max_macro_steps=cfg.max_macro_steps,
+                                 max_macro_steps=cfg.screening.max_macro_steps,
                                  out_path=folder / "work" / "study_s2.json",
                                  cache_dir=folder / "work" / "outcome_cache",
                                  env_key=policy_fingerprint(codec), **S2)  # fmt: skip
     temps = deployment_temperatures(counts)
     policies = {n: WAMPolicy(m, noise_scale=temps[n]) for n, m in models.items()}
     spec = PairedSpec(env_fn, seeds=S3["seeds"], noise_banks=S3["banks"],
-                      max_macro_steps=cfg.max_macro_steps, task=cfg.task)  # fmt: skip
+                      max_macro_steps=cfg.screening.max_macro_steps, task=cfg.task)  # fmt: skip
     r3 = paired_evaluate(policies, spec, out_path=folder / "work" / "study_s3.json")
     units = len(S3["seeds"]) * len(S3["banks"])
     s3 = {n: r3.success_rate(n) for n in models}

@@ -3,7 +3,7 @@
 One table per command lists which config fields are flags (and under which option
 name); :func:`~torchrl_wamopd.utils.cliargs.add_config_flags` takes each option's
 type, arity and help from the dataclass, and
-:func:`~torchrl_wamopd.utils.cliargs.layered_config` builds the config: the
+:func:`~torchrl_wamopd.utils.cliargs.resolve_layers` builds the config: the
 dataclass defaults, then ``--config FILE.json``, then the flags given on the
 command line. Options that are not config fields (``--out``, ``--resume``, ...) are
 added here by hand.
@@ -22,7 +22,7 @@ import argparse
 
 from torchrl_wamopd.compare.config import METHODS
 from torchrl_wamopd.trainers.config import OPD_RECIPES
-from torchrl_wamopd.utils.cliargs import Flag, add_config_flags, layered_config
+from torchrl_wamopd.utils.cliargs import Flag, add_config_flags, resolve_layers
 
 __all__ = [
     "add_compare_arguments",
@@ -218,7 +218,7 @@ def release_config_from_args(args: argparse.Namespace):
     """The :class:`~torchrl_wamopd.trainers.ReleaseConfig` of parsed release options."""
     from torchrl_wamopd.trainers.release_config import ReleaseConfig
 
-    return layered_config(ReleaseConfig, args, _names(RELEASE_FLAGS))
+    return resolve_layers(ReleaseConfig, args, _names(RELEASE_FLAGS))
 
 
 # ---------------------------------------------------------------------- OPD
@@ -284,7 +284,7 @@ def opd_config_from_args(args: argparse.Namespace):
 
     if args.recipe is None:
         args.recipe = "default"
-    cfg = layered_config(OPDConfig, args, _names(OPD_FLAGS), base=OPD_RECIPES[args.recipe])
+    cfg = resolve_layers(OPDConfig, args, _names(OPD_FLAGS), recipe=OPD_RECIPES[args.recipe])
     if getattr(args, "no_screen", False):
         cfg = replace(cfg, screening=replace(cfg.screening, screening_seeds=()))
     explicit = getattr(args, "_explicit", None)
@@ -377,7 +377,7 @@ def compare_config_from_args(args: argparse.Namespace):
         above["opd.screening.screening_seeds"] = screening_seeds(args.opd_screening_scenes)
     if getattr(args, "seed", None) is not None:
         above["train_seeds"] = (args.seed,)
-    cfg = layered_config(CompareConfig, args, _names(COMPARE_FLAGS), above=above)
+    cfg = resolve_layers(CompareConfig, args, _names(COMPARE_FLAGS), over=above)
     if getattr(args, "refs_only", False):
         cfg = replace(cfg, methods=())  # ``methods`` may differ on a rerun of the folder
     return cfg
@@ -406,7 +406,7 @@ def ppo_config_from_args(args: argparse.Namespace):
     """The :class:`~torchrl_wamopd.baselines.PPOConfig` of :func:`add_ppo_arguments`."""
     from torchrl_wamopd.baselines.ppo_config import PPOConfig
 
-    return layered_config(PPOConfig, args, _names(PPO_FLAGS))
+    return resolve_layers(PPOConfig, args, _names(PPO_FLAGS))
 
 
 def add_student_ppo_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
@@ -432,7 +432,7 @@ def student_ppo_config_from_args(args: argparse.Namespace):
     """The :class:`~torchrl_wamopd.baselines.StudentPPOConfig` of the ``ppo-student`` options."""
     from torchrl_wamopd.baselines.ppo_config import StudentPPOConfig
 
-    return layered_config(StudentPPOConfig, args, _names(STUDENT_PPO_FLAGS))
+    return resolve_layers(StudentPPOConfig, args, _names(STUDENT_PPO_FLAGS))
 
 
 # ---------------------------------------------------------------------- eval, quickstart

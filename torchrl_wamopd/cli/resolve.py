@@ -2,8 +2,9 @@
 
 The resolution order is the flags' defaults, then ``--config FILE.json`` (where a
 command has a config class), then the flags given on the command line
-(:mod:`torchrl_wamopd.cli.flags`); :func:`resolve_layers` (``eval``, ``quickstart``)
-puts the release card and a named recipe under the file. :func:`guard_out` then
+(:mod:`torchrl_wamopd.cli.flags`), all by one resolver,
+:func:`~torchrl_wamopd.utils.cliargs.resolve_layers`, which also puts the release card and
+a named recipe under the file. :func:`guard_out` then
 refuses an output folder that another config wrote. Only the parsed command's
 modules are imported.
 """
@@ -20,7 +21,7 @@ from pathlib import Path
 from torchrl_wamopd.cli import commands, flags
 from torchrl_wamopd.cli.parser import GUARDED
 from torchrl_wamopd.utils.checks import check_int, check_seed
-from torchrl_wamopd.utils.cliargs import read_config_file
+from torchrl_wamopd.utils.cliargs import read_config_file, resolve_layers
 from torchrl_wamopd.utils.io import read_json
 
 __all__ = ["eval_config", "guard_out", "quickstart_config", "resolve_config", "resolve_layers"]
@@ -91,124 +92,7 @@ def guard_out(args: argparse.Namespace, resolved: dict) -> None:
     )
 
 
-# ---------------------------------------------------------------------- the resolver
-def _merge(data: dict, layer: Mapping) -> dict:
-    """``data`` updated by ``layer``; a dict-valued section is updated key by key."""
-    for key, value in layer.items():
-        if isinstance(value, Mapping) and isinstance(data.get(key), Mapping):
-            data[key] = {**data[key], **value}
-        else:
-            data[key] = value
-    return data
-
-
-def _nested(field: str, value) -> dict:
-    """``{"opd": {"contexts": 4}}`` of ``("opd.contexts", 4)``; a plain field as it is."""
-    section, _, key = field.partition(".")
-    return {section: {key: value}} if key else {field: value}
-
-
-def _naming(err: Exception, cls: type, origins: Mapping[str, str]) -> Exception:
-    """``err`` with the flag or file that set the field it names (``Cls.field (--flag)``)."""
-    msg = err.args[0] if isinstance(err, KeyError) and err.args else str(err)
-    m = re.match(rf"{cls.__name__}\.([\w.]+)(\[\d+\])?", msg)
-    field = m.group(1) if m else None
-    while field and field not in origins and "." in field:
-        field = field.rpartition(".")[0]
-    if field in origins:
-        msg = f"{m.group(0)} ({origins[field]}){msg[m.end() :]}"
-    return type(err)(msg)
-
-
-def resolve_layers(cls: type, args: argparse.Namespace, names: Mapping[str, str], *,
-                   recipe: Mapping | None = None, card: Callable[[dict], dict] | None = None,
-                   files: Mapping[str, tuple[str, type]] | None = None):  # fmt: skip
-    """The config ``cls`` of a command: release card < named recipe < ``--config`` < typed flags.
-
-    Every layer replaces the fields it sets; a dict-valued field (a section, e.g.
-    ``QuickstartConfig.opd``) is updated key by key.
-
-    Args:
-        cls: the config dataclass.
-        args: the parsed options; ``args.config`` is the ``--config`` file and
-            ``args._explicit`` (set by ``wamopd``'s ``main``) names the flags typed;
-            without it every flag that is not ``None`` counts as typed.
-        names: flag ``dest`` -> field, ``"section.key"`` for a key of a section.
-
-    Keyword Args:
-        recipe: the named recipe's fields.
-        card: the fields read from the release card, given the fields of the layers
-            above it (task, release); it fills only the fields no other layer sets.
-        files: ``dest`` -> ``(section, section class)`` of files that set a section,
-            over the ``--config`` file's (e.g. ``--opd-config``).
-
-    Raises:
-        TypeError, ValueError, KeyError: a bad value, or a file's unknown field; the
-            message names the field and the flag or file that set it.
-
-    Examples:
-        >>> from torchrl_wamopd.workflow_config import EvalConfig
-        >>> ns = argparse.Namespace(config=None, seeds=3, split=None)
-        >>> resolve_layers(EvalConfig, ns, {"seeds": "num_seeds", "split": "split"}).num_seeds
-        3
-        >>> resolve_layers(EvalConfig, argparse.Namespace(config=None, seeds=0), {"seeds": "num_seeds"})
-        Traceback (most recent call last):
-        ...
-        ValueError: EvalConfig.num_seeds (--seeds) must be >= 1, got 0
-    """
-    explicit = getattr(args, "_explicit", None)
-    origins: dict[str, str] = {}
-    defaults, layers = {}, []
-    if recipe:
-        layers.append(dict(recipe))
-        origins.update(dict.fromkeys(recipe, "the recipe"))
-    path = getattr(args, "config", None)
-    if path:
-        layers.append(read_config_file(path, cls))
-        origins.update(dict.fromkeys(layers[-1], f"--config {path}"))
-    for dest, (section, section_cls) in (files or {}).items():
-        if getattr(args, dest, None):
-            flag = "--" + dest.replace("_", "-")
-            try:
-                fields = read_config_file(getattr(args, dest), section_cls)
-            except (KeyError, ValueError) as err:
-                msg = err.args[0] if isinstance(err, KeyError) else str(err)
-                raise type(err)(msg.replace("--config", flag, 1)) from err
-            layers.append({section: fields})
-            where = f"{flag} {getattr(args, dest)}"
-            path_of = getattr(section_cls, "field_path", lambda k: k)  # a flat leaf's section
-            sections = getattr(section_cls, "sections", {})
-            for k, v in fields.items():
-                inner = v if k in sections and isinstance(v, dict) else {None: v}
-                origins.update(
-                    {f"{section}.{k}.{leaf}" if leaf else f"{section}.{path_of(k)}": where
-                     for leaf in inner}
-                )  # fmt: skip
-    typed = {}
-    for dest, field in names.items():
-        value = getattr(args, dest, None)
-        if value is None:
-            continue
-        if explicit is None or dest in explicit:
-            _merge(typed, _nested(field, value))
-            origins[field] = "--" + dest.replace("_", "-")  # a Flag's dest is its option
-        else:
-            _merge(defaults, _nested(field, value))
-    layers.append(typed)
-    above: dict = {}
-    for layer in layers:
-        _merge(above, layer)
-    data = dict(defaults)
-    if card is not None:
-        derived = card({**defaults, **above})
-        _merge(data, {k: v for k, v in derived.items() if k not in above})
-    _merge(data, above)
-    try:
-        return cls(**data)
-    except (TypeError, ValueError, KeyError) as err:
-        raise _naming(err, cls, origins) from err
-
-
+# ---------------------------------------------------------------------- card layers
 def _card_horizon(fields: dict) -> dict:
     """The release card's episode length, ``max_macro_steps`` (``{}``: no card to read)."""
     from torchrl_wamopd.releases import release_card, release_horizon

@@ -7,21 +7,17 @@ bounded updates (``mode="iterative"``, the paper's stated next step). With
 distillation: the contexts come from the teacher's roll-outs or from motion-planner
 demonstrations instead of the student's.
 
-The trainer owns its collaborators and runs the loop:
-:class:`~torchrl_wamopd.trainers.opd_source.ContextSource` (a package's / round's
-contexts, from TorchRL collectors built from the student as it is now), a TorchRL
-replay buffer whose :class:`~torchrl_wamopd.transforms.TeacherLabeler` labels contexts
-on write, :class:`OPDOptimizationStepper` (one AdamW step of the OPD loss on the LoRA
-parameters), :class:`~torchrl_wamopd.trainers.opd_screening.Screener` and
-:class:`~torchrl_wamopd.trainers.opd_screening.CheckpointSelector` (screening and the
-predeclared checkpoint choice) and :class:`~torchrl_wamopd.trainers.opd_checkpoint.
-OPDCheckpointer` (atomic per-iteration checkpoints, resuming).
+The trainer owns its collaborators: a :class:`~torchrl_wamopd.trainers.opd_source.
+ContextSource` (contexts from TorchRL collectors built from the student as it is now), a
+replay buffer whose :class:`~torchrl_wamopd.transforms.TeacherLabeler` labels on write,
+:class:`OPDOptimizationStepper` (one AdamW step on the LoRA parameters), the screener and
+checkpoint selector of :mod:`~torchrl_wamopd.trainers.opd_screening` and an
+:class:`~torchrl_wamopd.trainers.opd_checkpoint.OPDCheckpointer` (atomic, resumable).
 
-Its own steps are hooks at stages of ``torchrl.trainers.Trainer.register_op``
-(:class:`~torchrl_wamopd.trainers.hooks.TrainerHooks`), registered first, so yours at
-the same stage run after them: ``batch_process`` (:meth:`OPDTrainer.write_batch`:
-contexts into the buffer), ``pre_epoch`` (:meth:`OPDTrainer.start_epoch`: a
-permutation of the buffer drawn from ``(seed, iteration, epoch)``, so sampling is
+Its own steps are ``torchrl.trainers.Trainer`` hooks (:class:`~torchrl_wamopd.trainers.
+hooks.TrainerHooks`), registered first, so yours at a stage run after them:
+``batch_process`` (:meth:`OPDTrainer.write_batch`), ``pre_epoch``
+(:meth:`OPDTrainer.start_epoch`: a permutation drawn from ``(seed, iteration, epoch)``,
 reproducible and resumable), ``process_optim_batch`` (:meth:`OPDTrainer.next_minibatch`)
 and ``post_steps`` (:meth:`OPDTrainer.end_iteration`: screening, checkpoint, selection).
 """
@@ -68,14 +64,10 @@ class OPDTrainer:
     replay buffer, and rank-``r`` JointLoRA adapters on the shared blocks are trained
     with :class:`~torchrl_wamopd.objectives.OPDLoss` (paper eq. objective).
 
-    Checkpoints are written after each epoch (fixed package) or round (iterative):
-    ``checkpoints/iter_XXX/{adapters.safetensors, optimizer.pt, rng.pt, state.json}`` and
-    ``buffer/`` (the contexts added since the previous checkpoint; ``state.json`` lists
-    the parts of the whole buffer), each built in a temporary folder and renamed into
-    place, then ``checkpoints/latest.json`` names it. ``resume=True`` continues from the last
-    complete one (an unreadable one is reported with its file and skipped for the one
-    before) and ends with the same adapters as an uninterrupted run, wherever the
-    previous run was killed. Before the first update and after every iteration the
+    A checkpoint is written after each epoch (fixed package) or round (iterative), see
+    :class:`~torchrl_wamopd.trainers.opd_checkpoint.OPDCheckpointer`; ``resume=True``
+    continues from the last complete one and ends with the same adapters as an
+    uninterrupted run, wherever the previous run was killed. Before the first update and after every iteration the
     student is rolled out on the screening split; its success and its on-policy
     disagreement with the teacher are logged (``before/*``, ``screen/*``) and the
     checkpoint chosen by the predeclared ``config.screening.selection`` rule is copied to

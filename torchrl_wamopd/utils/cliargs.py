@@ -1,8 +1,9 @@
 """Command-line helpers: which flags the user passed, and configs layered from file and flags.
 
-A command's config is resolved in this order, later layers winning:
-the dataclass defaults, the flags' own defaults, the ``--config`` JSON file, and
-the flags the user actually passed.
+Every command's config is resolved by :func:`resolve_layers`, later layers winning:
+the dataclass defaults, the flags' own defaults, the release card (fields no other
+layer sets), a named recipe, the ``--config`` JSON file, section files (``--opd-config``),
+fields derived from other options, and the flags the user actually passed.
 """
 
 from __future__ import annotations
@@ -14,7 +15,7 @@ import inspect
 import re
 import types
 import typing
-from collections.abc import Iterator, Mapping, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -25,8 +26,9 @@ __all__ = [
     "add_config_flags",
     "explicit_dests",
     "field_docs",
-    "layered_config",
+    "canonical",
     "read_config_file",
+    "resolve_layers",
 ]
 
 
@@ -129,63 +131,172 @@ def _leaf(cls: type, path: str) -> tuple[type, Any, dict, str]:
     return owner, default, typing.get_type_hints(owner), leaf
 
 
-def layered_config(
-    cls: type,
-    args: argparse.Namespace,
-    names: Mapping[str, str],
-    base: Mapping[str, Any] | None = None,
-    above: Mapping[str, Any] | None = None,
-):
-    """Build dataclass ``cls`` from flag defaults < ``base`` < ``--config`` < ``above`` < flags passed.
+def _section_type(hint) -> type | None:
+    """The dataclass of a field annotated ``Section`` or ``Section | None`` (else ``None``)."""
+    for arg in (hint, *typing.get_args(hint)):
+        if isinstance(arg, type) and dataclasses.is_dataclass(arg):
+            return arg
+    return None
+
+
+def _merge(data: dict, layer: Mapping) -> dict:
+    """``data`` updated by ``layer``, nested mappings key by key (at every depth)."""
+    for key, value in layer.items():
+        if isinstance(value, Mapping) and isinstance(data.get(key), Mapping):
+            data[key] = _merge(dict(data[key]), value)
+        else:
+            data[key] = value
+    return data
+
+
+def canonical(cls: type, data: Mapping[str, Any]) -> dict[str, Any]:
+    """One layer of a config as nested mappings keyed like ``cls``'s fields.
+
+    Dotted keys (``"opd.lr"``) become nested mappings; a sectioned config's flat leaf
+    (``lr`` of ``OPDConfig``) goes into its section (``optim``); a field whose type is a
+    config dataclass (``CompareConfig.opd``) is made canonical for that class; a list
+    given for a ``tuple`` field becomes a tuple. Layers in this form merge key by key,
+    so a higher layer's value wins whatever layout either layer was written in.
+
+    Examples:
+        >>> from torchrl_wamopd.trainers import OPDConfig
+        >>> canonical(OPDConfig, {"lr": 1e-3, "optim.batch_size": 4, "rounds": 2})
+        {'optim': {'lr': 0.001, 'batch_size': 4}, 'rounds': 2}
+    """
+    if dataclasses.is_dataclass(data) and not isinstance(data, type):
+        data = data.to_dict() if hasattr(data, "to_dict") else dataclasses.asdict(data)
+    data = {k: v for k, v in _nest(dict(data)).items() if k != "schema"}
+    if not dataclasses.is_dataclass(cls):
+        return data
+    owners = getattr(cls, "leaf_owners", dict)()
+    hints = typing.get_type_hints(cls)
+    out: dict[str, Any] = {}
+    for key, value in data.items():
+        if key in owners:
+            key, value = owners[key], {key: value}
+        sub = _section_type(hints.get(key))
+        if sub is not None and (isinstance(value, Mapping) or dataclasses.is_dataclass(value)):
+            value = canonical(sub, value)
+        elif isinstance(value, list) and key in hints and _is_tuple(hints[key]):
+            value = tuple(value)  # tuple fields stay tuples (JSON and flags give lists)
+        _merge(out, {key: value})
+    return out
+
+
+def _naming(err: Exception, cls: type, origins: Mapping[str, str]) -> Exception:
+    """``err`` with the flag or file that set the field it names (``Cls.field (--flag)``)."""
+    msg = err.args[0] if isinstance(err, KeyError) and err.args else str(err)
+    m = re.match(rf"{cls.__name__}\.([\w.]+)(\[\d+\])?", msg)
+    field = m.group(1) if m else None
+    while field and field not in origins and "." in field:
+        field = field.rpartition(".")[0]
+    if field in origins:
+        msg = f"{m.group(0)} ({origins[field]}){msg[m.end() :]}"
+    elif origins.get("--config"):
+        msg = f"{msg} (from {origins['--config']} and the flags)"
+    return type(err)(msg)
+
+
+def _paths(data: Mapping, prefix: str = "", *, leaves: bool = False) -> Iterator[str]:
+    """The dotted path of every leaf (and, unless ``leaves``, every section) of ``data``."""
+    for key, value in data.items():
+        path = f"{prefix}{key}"
+        if not (leaves and isinstance(value, Mapping)):
+            yield path
+        if isinstance(value, Mapping):
+            yield from _paths(value, path + ".", leaves=leaves)
+
+
+def resolve_layers(cls: type, args: argparse.Namespace, names: Mapping[str, str], *,
+                   recipe: Mapping | None = None, card: Callable[[dict], dict] | None = None,
+                   files: Mapping[str, tuple[str, type]] | None = None,
+                   over: Mapping | None = None):  # fmt: skip
+    """The config ``cls`` of a command: release card < recipe < ``--config`` < flags typed.
+
+    The one resolver of every ``wamopd`` command. Each layer is made :func:`canonical`
+    and replaces the fields it sets (sections key by key); the flags' own defaults go
+    under everything, the release card fills only what no other layer sets.
 
     Args:
         cls: the config dataclass.
-        args: parsed arguments; ``args._explicit`` (set by ``wamopd``'s ``main``) names
-            the flags given on the command line; without it every non-``None`` flag
-            counts as given.
-        names: flag ``dest`` -> ``cls`` field.
-        base: fields of a named preset (e.g. an OPD recipe), above the flag defaults.
-        above: fields over the ``--config`` file, under the flags passed (e.g. another
-            file's). A field may be a dotted path into a section (``"opd.lr"``), as a
-            flag's may: the config is then built by ``cls.from_dict`` from the nested
-            data, as it is for a class with ``flat_keys()`` (a config with sections).
+        args: the parsed options; ``args.config`` is the ``--config`` file and
+            ``args._explicit`` (set by ``wamopd``'s ``main``) names the flags typed;
+            without it every flag that is not ``None`` counts as typed.
+        names: flag ``dest`` -> field, ``"section.key"`` for a key of a section.
+
+    Keyword Args:
+        recipe: the named recipe's fields.
+        card: the fields read from the release card, given the fields of the layers
+            above it (task, release); it fills only the fields no other layer sets.
+        files: ``dest`` -> ``(section, section class)`` of files that set a section,
+            over the ``--config`` file's (e.g. ``--opd-config``).
+        over: fields the command derives from other options (e.g. ``--seed``), over
+            the files and under the flags typed.
+
+    Raises:
+        TypeError, ValueError, KeyError: a bad value, or a file's unknown field; the
+            message names the field and the flag or file that set it.
 
     Examples:
-        >>> @dataclasses.dataclass
-        ... class Cfg:
-        ...     task: str = "PickCube-v1"
-        ...     seed: int = 0
-        >>> ns = argparse.Namespace(task="PushCube-v1", seed=None, config=None)
-        >>> layered_config(Cfg, ns, {"task": "task", "seed": "seed"})
-        Cfg(task='PushCube-v1', seed=0)
+        >>> from torchrl_wamopd.workflow_config import EvalConfig
+        >>> ns = argparse.Namespace(config=None, seeds=3, split=None)
+        >>> resolve_layers(EvalConfig, ns, {"seeds": "num_seeds", "split": "split"}).num_seeds
+        3
+        >>> resolve_layers(EvalConfig, argparse.Namespace(config=None, seeds=0), {"seeds": "num_seeds"})
+        Traceback (most recent call last):
+        ...
+        ValueError: EvalConfig.num_seeds (--seeds) must be >= 1, got 0
     """
     explicit = getattr(args, "_explicit", None)
+    origins: dict[str, str] = {}
+    layers: list[dict] = []
+
+    def add(layer: Mapping, where: str) -> None:
+        layers.append(canonical(cls, layer))
+        origins.update(dict.fromkeys(_paths(layers[-1]), where))
+
+    if recipe:
+        add(recipe, "the recipe")
     path = getattr(args, "config", None)
-    given, defaults = {}, {}
-    for flag, field in names.items():
-        value = getattr(args, flag, None)
+    if path:
+        add(read_config_file(path, cls), f"--config {path}")
+        origins["--config"] = f"--config {path}"
+    for dest, (section, section_cls) in (files or {}).items():
+        if getattr(args, dest, None):
+            flag = "--" + dest.replace("_", "-")
+            try:
+                fields = read_config_file(getattr(args, dest), section_cls)
+            except (KeyError, ValueError) as err:
+                msg = err.args[0] if isinstance(err, KeyError) else str(err)
+                raise type(err)(msg.replace("--config", flag, 1)) from err
+            add({section: fields}, f"{flag} {getattr(args, dest)}")
+    if over:
+        add(over, "the options")
+    typed, defaults = {}, {}
+    for dest, field in names.items():
+        value = getattr(args, dest, None)
         if value is None:
             continue
-        if explicit is None or flag in explicit:
-            given[field] = value
+        one = canonical(cls, {field: value})
+        if explicit is None or dest in explicit:
+            _merge(typed, one)  # a Flag's dest is its option
+            origins.update(dict.fromkeys(_paths(one, leaves=True), "--" + dest.replace("_", "-")))
         else:
-            defaults[field] = value
-    data = {**defaults, **(base or {})}
-    if path:
-        data.update(read_config_file(path, cls))
-    data.update(above or {})
-    data.update(given)
-    hints = typing.get_type_hints(cls)
-    for name, value in data.items():
-        if isinstance(value, list) and name in hints and _is_tuple(hints[name]):
-            data[name] = tuple(value)  # tuple fields stay tuples (JSON and flags give lists)
+            _merge(defaults, one)
+    layers.append(typed)
+    above: dict = {}
+    for layer in layers:
+        _merge(above, layer)
+    data = defaults
+    if card is not None:
+        derived = canonical(cls, card(_merge(dict(data), above)))
+        _merge(data, {k: v for k, v in derived.items() if k not in above})
+    _merge(data, above)
     try:
-        if _flat_keys(cls) or any("." in k for k in data):  # a config with sections
-            return cls.from_dict(_nest(data))
-        return cls(**data)
-    except (TypeError, ValueError) as err:
-        where = f" (from --config {path} and the flags)" if path else ""
-        raise type(err)(f"{err}{where}") from err
+        build = getattr(cls, "from_dict", None)
+        return build(data) if build is not None else cls(**data)
+    except (TypeError, ValueError, KeyError) as err:
+        raise _naming(err, cls, origins) from err
 
 
 # ---------------------------------------------------------------------- flags from dataclasses
@@ -204,7 +315,7 @@ class Flag:
             sets it to ``False`` (e.g. ``--no-opd-screen``).
         help: the help text; ``None``: the field's entry in the class docstring.
         default: the command's own default where it differs from the dataclass's
-            (it still ranks below ``--config``; see :func:`layered_config`).
+            (it still ranks below ``--config``; see :func:`resolve_layers`).
     """
 
     field: str
@@ -308,7 +419,7 @@ def add_config_flags(
     Each option's type, arity, choices and help come from the field: ``int`` /
     ``float`` / ``str`` take one value, a ``Literal[...]`` one of its values, a
     ``tuple[...]`` field one or more, a ``bool`` field gets ``--x`` / ``--no-x``.
-    Every option defaults to ``None`` ("not given"), so :func:`layered_config` can
+    Every option defaults to ``None`` ("not given"), so :func:`resolve_layers` can
     put the ``--config`` file under the flags the user passed; the help shows the
     dataclass default.
 
@@ -325,7 +436,7 @@ def add_config_flags(
         >>> names = add_config_flags(p, Cfg, ["banks", Flag("screen", "--no-screen", negate=True)])
         >>> ns = p.parse_args(["--banks", "3", "4", "--no-screen"])
         >>> ns.config = None
-        >>> layered_config(Cfg, ns, names)
+        >>> resolve_layers(Cfg, ns, names)
         Cfg(banks=(3, 4), screen=False)
     """
     names: dict[str, str] = {}
