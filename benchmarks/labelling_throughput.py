@@ -141,8 +141,8 @@ def main(argv: list[str] | None = None) -> dict[str, float]:
 
     rel = ReleaseConfig(task=args.task)
     cfg = rel.model_config()
-    teacher = WorldActionModel(cfg, sampler="euler", video_steps=rel.teacher_video_steps,
-                               action_steps=rel.teacher_action_steps).eval()  # fmt: skip
+    teacher = WorldActionModel(cfg, sampler="euler", video_steps=rel.teacher.teacher_video_steps,
+                               action_steps=rel.teacher.teacher_action_steps).eval()  # fmt: skip
     student = WorldActionModel(cfg, sampler="consistency", video_steps=1, action_steps=1)
     student.load_state_dict(teacher.state_dict())
     apply_joint_lora(student, rank=8)
