@@ -13,7 +13,7 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["plot_plan_strip", "plot_success_bars"]
+__all__ = ["plot_plan_strip", "plot_success_bars", "save_figure"]
 
 
 def _pyplot():

@@ -79,9 +79,13 @@ def _reach(rows: list[dict], target: float, key: str = "env_steps") -> dict:
 
 
 def _plot(opd: list[dict], ppo: list[dict], t: float, r: float, path: Path) -> None:
-    from torchrl_wamopd.evaluation.plots import _pyplot, save_figure
+    import matplotlib
 
-    plt = _pyplot()
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from torchrl_wamopd.evaluation.plots import save_figure
+
     fig, ax = plt.subplots(figsize=(7.5, 4.5))
     for rows, colour, label in (
         (opd, "tab:blue", "OPD long_iter"),
