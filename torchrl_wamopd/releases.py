@@ -21,6 +21,7 @@ from torchrl_wamopd.models import FrameAutoencoder
 from torchrl_wamopd.modules import WorldActionModel
 from torchrl_wamopd.trainers.config_tree import flat_view
 from torchrl_wamopd.transforms.wam_env import WAMEnv, make_wam_env
+from torchrl_wamopd.utils.checks import check_float
 from torchrl_wamopd.utils.io import read_json
 
 __all__ = [
@@ -235,7 +236,9 @@ class Release:
         """
         if role not in ("teacher", "student"):
             raise ValueError(f"noise_scale(role={role!r}): role must be 'teacher' or 'student'")
-        return float(self.card.get("deployment", {}).get(f"{role}_noise_scale", 1.0))
+        value = self.card.get("deployment", {}).get(f"{role}_noise_scale", 1.0)
+        where = f"card.json of {self.path}" if self.path is not None else "the card"
+        return check_float(value, f"{where}: deployment.{role}_noise_scale", low=0.0)
 
     def policy(self, role: str = "student", *, noise_scale: float | None = None, **kwargs):
         """A :class:`~torchrl_wamopd.modules.WAMPolicy` of ``role`` at its card temperature.

@@ -18,7 +18,13 @@ from typing import Any
 from tensordict.utils import NestedKey
 
 from torchrl_wamopd.evaluation.workers import BACKENDS
-from torchrl_wamopd.utils.checks import check_bool, check_choice, check_float, check_int
+from torchrl_wamopd.utils.checks import (
+    check_bool,
+    check_choice,
+    check_float,
+    check_int,
+    check_seed,
+)
 
 __all__ = ["PairedSpec"]
 
@@ -164,6 +170,9 @@ class PairedSpec:
         ):
             raise TypeError(f"PairedSpec.noise_banks must be a sequence, got {self.noise_banks!r}")
         put("noise_banks", tuple(self.noise_banks))
+        for i, b in enumerate(self.noise_banks):
+            if isinstance(b, numbers.Real) and not isinstance(b, numbers.Integral):
+                raise TypeError(f"PairedSpec.noise_banks[{i}] must be an int bank id, got {b!r}")
         if not self.noise_banks:
             raise ValueError("PairedSpec.noise_banks must be non-empty")
         if self.max_macro_steps is not None:
@@ -244,7 +253,7 @@ def _seeds(seeds: Any) -> tuple[int, ...]:
     bad = [s for s in seeds if isinstance(s, bool) or not isinstance(s, numbers.Integral)]
     if bad:
         raise TypeError(f"PairedSpec.seeds must be ints, got {bad}")
-    out = tuple(int(s) for s in seeds)
+    out = tuple(check_seed(s, f"PairedSpec.seeds[{i}]") for i, s in enumerate(seeds))
     if not out or len(set(out)) != len(out):
         raise ValueError(f"PairedSpec.seeds must be non-empty and distinct, got {list(out)}")
     return out

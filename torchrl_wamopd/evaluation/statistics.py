@@ -62,6 +62,8 @@ def binomial_cdf(k: int, n: int, p: float | Fraction = Fraction(1, 2)) -> float:
     """
     if n < 0:
         raise ValueError(f"n must be >= 0, got {n}")
+    if not 0 <= p <= 1:  # also refuses NaN
+        raise ValueError(f"p must be in [0, 1], got {p!r}")
     if k < 0:
         return 0.0
     k = min(k, n)

@@ -53,6 +53,8 @@ def save_checkpoint(
     from safetensors.torch import save_file
 
     directory = Path(directory)
+    if directory.exists() and not directory.is_dir():
+        raise FileExistsError(f"{directory} is a file, not a checkpoint directory")
     try:  # a config that cannot be written is refused before any file is touched
         text = json.dumps(config, indent=2)
     except (TypeError, ValueError) as err:

@@ -17,6 +17,7 @@ import torch
 from torch import nn
 
 from torchrl_wamopd.models.codec_config import CodecConfig
+from torchrl_wamopd.utils.checks import check_tensor
 
 __all__ = ["CodecConfig", "FrameAutoencoder", "fit_frame_autoencoder"]
 
@@ -82,6 +83,7 @@ class FrameAutoencoder(nn.Module):
                 raise ValueError(
                     f"float frames must be [*B, 3, {s}, {s}], got {tuple(frames.shape)}"
                 )
+            check_tensor(frames, "float frames", kind="float", finite=True)
             x = frames.float()
         batch = x.shape[:-3]
         return x.reshape(-1, 3, s, s), batch

@@ -48,7 +48,7 @@ class LockedNoiseBank:
     """
 
     def __init__(self, task: str, bank_id: int | str = 0):
-        if not isinstance(task, str) or not task:
+        if not isinstance(task, str) or not task.strip():
             raise TypeError(f"LockedNoiseBank task must be a non-empty str, got {task!r}")
         if isinstance(bank_id, bool) or not isinstance(bank_id, (numbers.Integral, str)):
             raise TypeError(
@@ -56,6 +56,12 @@ class LockedNoiseBank:
             )
         if isinstance(bank_id, str) and not bank_id:
             raise ValueError("LockedNoiseBank bank_id must not be an empty name")
+        if isinstance(bank_id, str) and bank_id.strip().lstrip("+-").isdigit():
+            # str(bank_id) is part of the noise key: the name "0" would replay bank 0's noise
+            raise ValueError(
+                f"LockedNoiseBank bank_id {bank_id!r} is a name that reads as a number; "
+                f"pass the int {int(bank_id)} for that bank, or a name with a letter"
+            )
         if isinstance(bank_id, numbers.Integral):
             bank_id = check_int(bank_id, "LockedNoiseBank bank_id", low=0)
         self.task = task
@@ -132,6 +138,8 @@ class LockedNoiseBank:
             raise TypeError(f"LockedNoiseBank.batch shapes must map keys to shapes, got {shapes!r}")
         out = TensorDict({}, batch_size=[len(seeds)], device=device)
         for key, shape in shapes.items():
+            if isinstance(key, tuple) and not key:
+                raise ValueError("LockedNoiseBank.batch shapes has an empty key ()")
             role = key[-1] if isinstance(key, tuple) else key
             draws = [
                 self.noise(seed=s, role=role, chunk_index=chunk_index, shape=shape) for s in seeds

@@ -8,7 +8,7 @@ from tensordict.nn import TensorDictModuleBase
 from tensordict.utils import NestedKey
 
 from torchrl_wamopd.modules.world_action_model import WorldActionModel
-from torchrl_wamopd.utils.checks import check_float
+from torchrl_wamopd.utils.checks import check_bool, check_float
 
 __all__ = ["WAMPolicy", "find_world_action_model"]
 
@@ -127,10 +127,12 @@ class WAMPolicy(TensorDictModuleBase):
         self.model = wam
         # a wrapping module (e.g. a PPO actor) computes the action itself
         self.actor = None if model is wam else model
+        if generator is not None and not isinstance(generator, torch.Generator):
+            raise TypeError(f"generator must be a torch.Generator or None, got {generator!r}")
         self.action_key = action_key
         self.generator = generator
-        self.no_grad = no_grad
-        self.fresh_noise = bool(fresh_noise)
+        self.no_grad = check_bool(no_grad, "no_grad")
+        self.fresh_noise = check_bool(fresh_noise, "fresh_noise")
         if self.actor is None:
             self.in_keys = list(wam.in_keys)
             self.out_keys = [action_key, *wam.out_keys]

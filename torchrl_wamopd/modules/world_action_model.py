@@ -26,6 +26,7 @@ from tensordict.nn import TensorDictModuleBase
 from tensordict.utils import NestedKey
 
 from torchrl_wamopd.models.transformer import WAMConfig, WorldActionTransformer
+from torchrl_wamopd.utils.checks import check_float, check_int, check_tensor
 
 __all__ = ["WAMKeys", "WorldActionModel", "shifted_sigmas"]
 
@@ -131,10 +132,17 @@ class WorldActionModel(TensorDictModuleBase):
         self.network = network
         self.sampler = sampler
         default = 10 if sampler == "euler" else 1
-        self.video_steps = video_steps if video_steps is not None else default
-        self.action_steps = action_steps if action_steps is not None else default
-        self.video_shift, self.action_shift = float(video_shift), float(action_shift)
-        self.sigma_data = float(sigma_data)
+        self.video_steps = check_int(
+            video_steps if video_steps is not None else default, "video_steps", low=1
+        )
+        self.action_steps = check_int(
+            action_steps if action_steps is not None else default, "action_steps", low=1
+        )
+        self.video_shift = check_float(video_shift, "video_shift", low=0.0, low_open=True)
+        self.action_shift = check_float(action_shift, "action_shift", low=0.0, low_open=True)
+        self.sigma_data = check_float(sigma_data, "sigma_data", low=0.0, low_open=True)
+        if keys is not None and not isinstance(keys, WAMKeys):
+            raise TypeError(f"keys must be a WAMKeys, got {type(keys).__name__}")
         self.keys = keys if keys is not None else WAMKeys()
         c = network.config
         self.register_buffer("action_mean", torch.zeros(c.action_dim))
@@ -226,10 +234,21 @@ class WorldActionModel(TensorDictModuleBase):
         return (proprio - self.proprio_mean) / self.proprio_std
 
     # -- context ------------------------------------------------------------------------
-    def _get(self, td: TensorDictBase, key: NestedKey) -> torch.Tensor:
+    def _get(
+        self, td: TensorDictBase, key: NestedKey, tail: tuple[int, ...] | None = None,
+        kind: str = "float",
+    ) -> torch.Tensor:  # fmt: skip
+        """``td[key]``; with ``tail``, checked by layout ``[*batch, *tail]``, kind and finiteness."""
         value = td.get(key, None)
         if value is None:
             raise KeyError(f"{type(self).__name__} needs the key {key!r}, missing from the input")
+        if tail is not None:
+            name = f"{type(self).__name__} input {key!r}"
+            check_tensor(value, name, shape=(*td.batch_size, *tail), kind=kind, finite=True)
+            if value.device.type != self.action_mean.device.type:
+                raise ValueError(
+                    f"{name} is on {value.device}, the model on {self.action_mean.device}"
+                )
         return value
 
     def context(self, td: TensorDictBase | dict) -> dict[str, torch.Tensor]:
@@ -242,17 +261,18 @@ class WorldActionModel(TensorDictModuleBase):
         c, k = self.config, self.keys
         lead = td.batch_size
         n = int(torch.Size(lead).numel()) if len(lead) else 1
+        if n == 0:
+            raise ValueError(f"{type(self).__name__}: the input batch {tuple(lead)} is empty")
 
         def flat(x, tail):
-            return x.reshape(n, *tail)
+            return self._get(td, x, tail, "bool" if x == k.hist_mask else "float").reshape(n, *tail)
 
-        latents = self._get(td, k.hist_latents)
         ctx = {
-            "hist_latents": flat(latents, (c.history, *c.latent_shape)),
+            "hist_latents": flat(k.hist_latents, (c.history, *c.latent_shape)),
             "hist_actions": self.normalize_action(
-                flat(self._get(td, k.hist_actions), (c.history, c.chunk, c.action_dim))
+                flat(k.hist_actions, (c.history, c.chunk, c.action_dim))
             ),
-            "hist_mask": flat(self._get(td, k.hist_mask), (c.history,)).bool(),
+            "hist_mask": flat(k.hist_mask, (c.history,)),
             "proprio": None,
             "task_cond": None,
         }
@@ -261,11 +281,9 @@ class WorldActionModel(TensorDictModuleBase):
         ctx["hist_latents"] = torch.where(m[:, :, None, None, None], ctx["hist_latents"], 0.0)
         ctx["hist_actions"] = torch.where(m[:, :, None, None], ctx["hist_actions"], 0.0)
         if c.proprio_dim > 0:
-            ctx["proprio"] = self.normalize_proprio(
-                flat(self._get(td, k.proprio), (c.proprio_dim,))
-            )
+            ctx["proprio"] = self.normalize_proprio(flat(k.proprio, (c.proprio_dim,)))
         if c.task_cond_dim > 0:
-            ctx["task_cond"] = flat(self._get(td, k.task_cond), (c.task_cond_dim,)).float()
+            ctx["task_cond"] = flat(k.task_cond, (c.task_cond_dim,)).float()
         return ctx
 
     # -- velocities and endpoints ----------------------------------------------------------
@@ -422,6 +440,7 @@ class WorldActionModel(TensorDictModuleBase):
                 f"noise for {key!r} must be [*batch, {', '.join(map(str, shape))}] with batch "
                 f"{tuple(lead)}, got {tuple(noise.shape)}"
             )
+        check_tensor(noise, f"noise for {key!r}", kind="float", finite=True)
         return noise.reshape(n, *shape).to(self.action_mean.device)
 
     def plan_video(

@@ -18,6 +18,7 @@ from torchrl_wamopd.objectives._wam_loss import (
     sample_weight,
     shift_sigma,
 )
+from torchrl_wamopd.utils.checks import check_choice, check_float, check_tensor
 
 __all__ = ["WAMFlowMatchingLoss"]
 
@@ -139,15 +140,17 @@ class WAMFlowMatchingLoss(WAMLoss):
         super().__init__()
         if not isinstance(model, WorldActionModel):
             raise TypeError(f"model must be a WorldActionModel, got {type(model)}")
-        for name, value in (("plan_mix", plan_mix),
-                            ("action_proprio_dropout", action_proprio_dropout)):  # fmt: skip
-            if not 0.0 <= float(value) <= 1.0:
-                raise ValueError(f"{name} must be in [0, 1], got {value}")
-        self.action_proprio_dropout = float(action_proprio_dropout)
-        for name, value in (("video_coeff", video_coeff), ("action_coeff", action_coeff)):
-            if not float(value) >= 0.0:
-                raise ValueError(f"{name} must be >= 0, got {value}")
-        self.plan_mix = float(plan_mix)
+        plan_mix = check_float(plan_mix, "plan_mix", low=0.0, high=1.0)
+        self.action_proprio_dropout = check_float(
+            action_proprio_dropout, "action_proprio_dropout", low=0.0, high=1.0
+        )
+        video_coeff = check_float(video_coeff, "video_coeff", low=0.0)
+        action_coeff = check_float(action_coeff, "action_coeff", low=0.0)
+        for name, value in (("video_shift", video_shift), ("action_shift", action_shift)):
+            if value is not None:
+                check_float(value, name, low=0.0, low_open=True)
+        check_choice(reduction, "reduction", ("mean", "sum", "none"))
+        self.plan_mix = plan_mix
         self.convert_to_functional(model, "model_network")
         self.register_buffer("video_coeff", torch.tensor(float(video_coeff)))
         self.register_buffer("action_coeff", torch.tensor(float(action_coeff)))
@@ -166,8 +169,17 @@ class WAMFlowMatchingLoss(WAMLoss):
     def forward(self, tensordict: TensorDictBase) -> TensorDict:
         k, model, name = self.tensor_keys, self.model_network, type(self).__name__
         td = tensordict.reshape(-1) if tensordict.ndim != 1 else tensordict
-        x0_v = get_key(td, k.target_video, name).float()
-        x0_a = model.normalize_action(get_key(td, k.target_action, name).float())
+        if td.shape[0] == 0:
+            raise ValueError(f"{name}: the input batch {tuple(tensordict.batch_size)} is empty")
+        c = model.config
+        x0_v = get_key(td, k.target_video, name)
+        x0_a = get_key(td, k.target_action, name)
+        for key, value, tail in ((k.target_video, x0_v, (c.plan_frames, *c.latent_shape)),
+                                 (k.target_action, x0_a, (c.chunk, c.action_dim))):  # fmt: skip
+            check_tensor(value, f"{name} input {key!r}", shape=(td.shape[0], *tail),
+                         kind="float", finite=True)  # fmt: skip
+        x0_v = x0_v.float()
+        x0_a = model.normalize_action(x0_a.float())
         b, dev = x0_v.shape[0], x0_v.device
         w = sample_weight(td, k, b, dev)
         amask = td.get(k.action_mask, None)

@@ -35,6 +35,8 @@ def _check_layout(value: torch.Tensor, key: NestedKey, *allowed: tuple[int, ...]
 def _check_label(value: torch.Tensor, key: NestedKey, shape: tuple[int, ...]) -> torch.Tensor:
     """A teacher label as float, checked by layout and for NaN / inf."""
     _check_layout(value, key, shape)
+    if not value.is_floating_point():
+        raise TypeError(f"OPDLoss: {key!r} must be a float tensor, got {value.dtype}")
     value = value.float()
     if not torch.isfinite(value).all():
         bad = int((~torch.isfinite(value)).flatten(1).any(1).sum())
@@ -150,6 +152,11 @@ class OPDLoss(WAMLoss):
         check_choice(penalty, "OPDLoss penalty", PENALTIES)
         delta = check_float(delta, "OPDLoss delta", low=0.0, low_open=True)
         check_bool(action_only, "OPDLoss action_only")
+        if action_coeff == flow_coeff == 0.0 and (action_only or video_coeff == 0.0):
+            raise ValueError(
+                "OPDLoss: video_coeff, action_coeff and flow_coeff weight every trained term "
+                "by 0 (nothing to train); give one of them a value > 0"
+            )
         check_choice(reduction, "OPDLoss reduction", _REDUCTIONS)
         if generator is not None and not isinstance(generator, torch.Generator):
             raise TypeError(f"OPDLoss generator must be a torch.Generator, got {generator!r}")

@@ -11,6 +11,7 @@ from torchrl.data import Composite, Unbounded
 from torchrl.envs.transforms import Transform
 
 from torchrl_wamopd.models.codec import FrameAutoencoder
+from torchrl_wamopd.utils.checks import check_int
 
 __all__ = ["EncodeFrames"]
 
@@ -56,10 +57,16 @@ class EncodeFrames(Transform):
         if not isinstance(codec, FrameAutoencoder):
             raise TypeError(f"codec must be a FrameAutoencoder, got {type(codec)}")
         self.codec = codec.freeze()
-        self.chunk = int(batch_size)
+        self.chunk = check_int(batch_size, "EncodeFrames batch_size", low=1)
 
     @torch.no_grad()
     def _apply_transform(self, pixels: torch.Tensor) -> torch.Tensor:
+        try:
+            return self._encode(pixels)
+        except (TypeError, ValueError) as err:  # name the keys: the codec only sees frames
+            raise type(err)(f"EncodeFrames {self.in_keys}: {err}") from err
+
+    def _encode(self, pixels: torch.Tensor) -> torch.Tensor:
         lead = pixels.shape[:-3]
         flat = pixels.reshape(-1, *pixels.shape[-3:])
         out = [

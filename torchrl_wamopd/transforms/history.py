@@ -12,6 +12,8 @@ from tensordict.utils import NestedKey
 from torchrl.data import Binary, Composite, Unbounded
 from torchrl.envs.transforms import Transform
 
+from torchrl_wamopd.utils.checks import check_int
+
 __all__ = ["WAMHistory", "build_history_contexts"]
 
 
@@ -57,8 +59,14 @@ class WAMHistory(Transform):
         self.prefix = prefix
         out_keys = [(prefix, "latents"), (prefix, "actions"), (prefix, "mask")]
         super().__init__(in_keys=[latent_key], out_keys=out_keys)
-        self.history, self.chunk, self.action_dim = int(history), int(chunk), int(action_dim)
-        self.latent_shape = tuple(int(s) for s in latent_shape)
+        self.history = check_int(history, "WAMHistory history", low=1)
+        self.chunk = check_int(chunk, "WAMHistory chunk", low=1)
+        self.action_dim = check_int(action_dim, "WAMHistory action_dim", low=1)
+        if isinstance(latent_shape, (str, bytes)) or len(tuple(latent_shape)) != 3:
+            raise ValueError(f"WAMHistory latent_shape must be (C, h, w), got {latent_shape!r}")
+        self.latent_shape = tuple(
+            check_int(s, f"WAMHistory latent_shape[{i}]", low=1) for i, s in enumerate(latent_shape)
+        )
         self.latent_key, self.action_key = latent_key, action_key
 
     @classmethod

@@ -22,6 +22,7 @@ __all__ = [
     "check_int",
     "check_seed",
     "check_seeds",
+    "check_tensor",
     "screening_seeds",
 ]
 
@@ -42,7 +43,8 @@ def screening_seeds(n: int = 10) -> tuple[int, ...]:
         >>> screening_seeds(2)
         (900000, 900001)
     """
-    return tuple(SCREENING_SEEDS[: check_int(n, "screening scenes", low=1)])
+    n = check_int(n, "screening scenes", low=1, high=len(SCREENING_SEEDS))
+    return tuple(SCREENING_SEEDS[:n])
 
 
 def check_int(value: Any, name: str, *, low: int | None = None, high: int | None = None) -> int:
@@ -185,3 +187,54 @@ def check_seeds(
                     "(demo / screening / held-out seeds must not overlap)"
                 )
     return out
+
+
+def check_tensor(
+    value: Any,
+    name: str,
+    *,
+    shape: Sequence[int | None] | None = None,
+    kind: str | None = None,
+    finite: bool = False,
+) -> Any:
+    """``value`` if it is a tensor of ``shape`` (``None``: any size), ``kind`` and finite.
+
+    ``kind`` is ``"float"``, ``"bool"`` or ``"int"`` (any width). The shape is checked
+    dimension by dimension, never by element count, so a layout error names the key.
+
+    Examples:
+        >>> import torch
+        >>> check_tensor(torch.zeros(2, 3), "proprio", shape=(None, 3), kind="float").shape
+        torch.Size([2, 3])
+        >>> check_tensor(torch.zeros(2, 4), "proprio", shape=(None, 3))
+        Traceback (most recent call last):
+        ...
+        ValueError: proprio must have shape [*, 3], got [2, 4]
+        >>> check_tensor(torch.tensor([float("nan")]), "proprio", finite=True)
+        Traceback (most recent call last):
+        ...
+        ValueError: proprio holds NaN or inf (1 of 1 entries)
+    """
+    import torch
+
+    if not isinstance(value, torch.Tensor):
+        raise TypeError(f"{name} must be a tensor, got {type(value).__name__}")
+    if shape is not None and (
+        value.ndim != len(shape)
+        or any(w is not None and g != w for g, w in zip(value.shape, shape))
+    ):
+        want = ", ".join("*" if w is None else str(w) for w in shape)
+        raise ValueError(f"{name} must have shape [{want}], got {list(value.shape)}")
+    if kind is not None:
+        ok = {"float": value.is_floating_point(), "bool": value.dtype == torch.bool,
+              "int": not value.is_floating_point() and not value.is_complex()
+              and value.dtype != torch.bool}[kind]  # fmt: skip
+        if not ok:
+            raise TypeError(f"{name} must be a {kind} tensor, got {value.dtype}")
+    if finite and value.is_floating_point() and value.device.type != "meta":
+        bad = ~torch.isfinite(value)
+        if bool(bad.any()):
+            raise ValueError(
+                f"{name} holds NaN or inf ({int(bad.sum())} of {value.numel()} entries)"
+            )
+    return value
