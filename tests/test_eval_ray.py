@@ -2,13 +2,18 @@
 
 ``serial == process == ray`` per-unit outcomes on a small real evaluation, a killed actor
 named with its unit and a resume that loses no finished unit, and one OPD collection
-through TorchRL's ``RayCollector`` shaped like the local one. Skipped without Ray
+through TorchRL's ``RayCollector`` shaped like the local one, and a ``SIGKILL``-ed
+collection actor named by a typed error, every checkpoint kept. Skipped without Ray
 (``pip install -e ".[ray]"``; ``make install`` installs it).
 """
 
+import hashlib
 import json
+import os
+import signal
 
 import pytest
+from torchrl.envs import Transform
 
 pytest.importorskip("ray")
 
@@ -135,3 +140,86 @@ def test_opd_collection_through_ray_collector_matches_local(ray_cluster, tmp_pat
     assert ray_cluster.is_initialized()
     with pytest.raises(ValueError, match="collector_backend"):
         OPDConfig(collector_backend="threads")
+
+
+class _SigkillOnStep(Transform):
+    """Sends ``SIGKILL`` to its own process at its ``n``-th env step, unless that process
+    is ``driver_pid`` (pytest's): the Ray actor that collects dies mid-collection."""
+
+    def __init__(self, n: int, driver_pid: int):
+        super().__init__()
+        self.n, self.driver_pid, self.steps = n, driver_pid, 0
+
+    def _step(self, tensordict, next_tensordict):
+        self.steps += 1
+        if self.steps >= self.n and os.getpid() != self.driver_pid:
+            os.kill(os.getpid(), signal.SIGKILL)
+        return next_tensordict
+
+
+def test_killed_opd_collection_actor_is_named_and_resume_loses_nothing(ray_cluster, tmp_path):
+    """A collection actor killed mid-round: a typed error naming it, no checkpoint lost, and
+    a resume that ends where an uninterrupted run does."""
+    import torch
+
+    from torchrl_wamopd.models import FrameAutoencoder, WAMConfig
+    from torchrl_wamopd.modules import WorldActionModel, lora_state_dict
+    from torchrl_wamopd.trainers import OPDConfig, OPDTrainer
+    from torchrl_wamopd.trainers.opd_source import CollectionWorkerError
+    from torchrl_wamopd.transforms import make_wam_env
+
+    cfg = WAMConfig(num_blocks=1, width=32, num_heads=2, history=2, chunk=4, action_dim=8,
+                    latent_channels=8, latent_size=8, proprio_dim=18, patch_size=4)  # fmt: skip
+    torch.manual_seed(0)
+    codec = FrameAutoencoder(hidden=4).freeze()
+    driver = os.getpid()
+
+    def env_fn():  # 6 contexts / 2 trajectories = 3 macro-steps
+        return make_wam_env("PushCube-v1", codec=codec, config=cfg, max_macro_steps=3)
+
+    def killing_env_fn():  # the actor's process dies at its 2nd of 6 steps
+        return env_fn().append_transform(_SigkillOnStep(2, driver))
+
+    def trainer(make_env, out, *, backend="ray", resume=False):
+        torch.manual_seed(1)
+        student = WorldActionModel(cfg, sampler="consistency")
+        teacher = WorldActionModel(cfg, sampler="euler", video_steps=2, action_steps=2)
+        conf = OPDConfig(task="PushCube-v1", mode="iterative", rounds=2, contexts=6,
+                         num_trajectories=2, epochs=1, batch_size=2, lr=1e-3,
+                         screening_seeds=(), calibration_trajectories=0,
+                         collector_backend=backend)  # fmt: skip
+        return OPDTrainer(student, teacher, make_env, config=conf, progress=False,
+                          out_dir=out, screen=False, resume=resume)  # fmt: skip
+
+    def digests(root):
+        return {str(p.relative_to(root)): hashlib.sha256(p.read_bytes()).hexdigest()
+                for p in sorted(root.rglob("*")) if p.is_file()}  # fmt: skip
+
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)  # as in the actor: the same float reductions
+    try:
+        run = tmp_path / "run"
+        first = trainer(env_fn, run)
+        first.train(max_iterations=1)
+        assert first.iteration == 1
+        saved = digests(first.checkpoint_dir)
+        assert saved, "no checkpoint written"
+        with pytest.raises(CollectionWorkerError, match=r"OPD collection Ray actor 0 \(RayCollector "
+                           r"worker, pid \d+, actor id [0-9a-f]+\) died while collecting 6 contexts "
+                           r"of round 1 \(seed=\d+\)") as info:  # fmt: skip
+            trainer(killing_env_fn, run, resume=True).train()
+        assert isinstance(info.value.__cause__, ray_cluster.exceptions.RayActorError)
+        assert digests(first.checkpoint_dir) == saved, "a checkpoint changed"
+        resumed = trainer(env_fn, run, resume=True)
+        assert resumed.iteration == 1
+        resumed.train()
+        assert resumed.iteration == 2
+        whole = trainer(env_fn, tmp_path / "local", backend="local")  # the same contexts
+        whole.train()
+    finally:
+        torch.set_num_threads(threads)
+    a, b = lora_state_dict(whole.student), lora_state_dict(resumed.student)
+    assert a and a.keys() == b.keys()
+    for k in a:
+        assert torch.equal(a[k], b[k]), f"adapter {k} differs from the uninterrupted run's"
+    assert ray_cluster.is_initialized()

@@ -18,7 +18,9 @@ Pipeline (one scene seed at a time):
    last ``"next"``) plus ``"episode"``, ``"macro_step"``, ``"scene_seed"`` (int64)
    and ``"action_mask"``, in a :class:`~torchrl.data.TensorDictReplayBuffer` over
    :class:`~torchrl.data.LazyMemmapStorage` at ``out_dir``, with ``demos.json``
-   (task, chunk, counts, timings).
+   (task, chunk, counts, timings). Every file is written under a temporary name and
+   renamed once complete, ``demos.json`` last: a failure part-way leaves the folder
+   as it was, and a folder without ``demos.json`` is never read as a set.
 
 Planner demos run ~70-110 control steps, longer than the tasks' 50-step limit:
 both envs here use ``max_episode_steps=max_steps`` (default 400) explicitly.
@@ -30,6 +32,9 @@ import contextlib
 import io
 import json
 import math
+import os
+import shutil
+import tempfile
 import time
 from pathlib import Path
 
@@ -43,7 +48,7 @@ from torchrl.envs.utils import step_mdp
 from torchrl_wamopd.envs.compat import repair_stick_planner
 from torchrl_wamopd.envs.maniskill import ManiSkillEnv, check_task_assets
 from torchrl_wamopd.envs.tasks import TASKS, get_task_spec
-from torchrl_wamopd.utils.io import atomic_write_json
+from torchrl_wamopd.utils.io import atomic_dir, atomic_file, atomic_write_json, writing
 
 __all__ = ["generate_demos", "load_demos", "read_demo_metadata", "plan_demo", "DEMO_TASKS"]
 
@@ -211,12 +216,17 @@ def generate_demos(
         max_attempts: scene seeds to try at most (default ``3 * num_episodes + 10``).
 
     Returns:
-        The :class:`~torchrl.data.TensorDictReplayBuffer` (``LazyMemmapStorage``)
-        of macro-step transitions, one item per transition.
+        The :class:`~torchrl.data.TensorDictReplayBuffer` of macro-step transitions
+        read back from ``out_dir`` (as :func:`load_demos` gives it), one item per
+        transition.
 
     Raises:
         ValueError: no planner for ``task``, ``out_dir`` already holds demos, or
             ``max_attempts`` seeds gave fewer than ``num_episodes`` successes.
+        OSError: writing the buffer failed (e.g. a full disk); names the file.
+            Every file is written under a temporary name and renamed once complete,
+            so ``out_dir`` keeps what it held (``demos.json``, written last, marks a
+            whole set; a torn buffer left by a killed run is replaced whole).
 
     Examples:
         >>> import tempfile
@@ -290,12 +300,7 @@ def generate_demos(
             f"scene seeds ({stats['planner_failures']} planner, {stats['replay_failures']} replay failures)"
         )
     data = torch.cat(episodes, 0)
-    rb = TensorDictReplayBuffer(
-        storage=LazyMemmapStorage(data.shape[0], scratch_dir=out_dir / "storage")
-    )
-    rb.extend(data)
-    (out_dir / _META).unlink(missing_ok=True)  # a half-replaced set is never read as whole
-    rb.dumps(out_dir)
+    _write_buffer(data, out_dir)
     meta = dict(
         task=task,
         num_episodes=num_episodes,
@@ -317,7 +322,39 @@ def generate_demos(
         **stats,
     )
     atomic_write_json(out_dir / _META, meta)  # last: a demos.json means a whole set
-    return rb
+    return load_demos(out_dir)
+
+
+def _write_buffer(data: TensorDict, out_dir: Path) -> None:
+    """Write ``data`` as a replay buffer at ``out_dir``, each file all-or-nothing.
+
+    The whole buffer (``storage/`` memmaps, TorchRL's bookkeeping files) is written in a
+    temporary folder inside ``out_dir`` first; only once it is complete does each entry
+    replace its target through :mod:`torchrl_wamopd.utils.io` (``storage/`` first). A
+    failure part-way leaves ``out_dir`` as it was (e.g. the torn buffer of a killed
+    run, which a later generation then replaces whole); ``demos.json``, written after
+    this, is what marks a set as complete.
+
+    Raises:
+        OSError: a write failed (e.g. a full disk); names ``out_dir/storage``.
+    """
+    out_dir.mkdir(parents=True, exist_ok=True)
+    stage = Path(tempfile.mkdtemp(prefix=".demos.", suffix=".tmp", dir=out_dir))
+    try:
+        with writing(out_dir / "storage"):
+            rb = TensorDictReplayBuffer(
+                storage=LazyMemmapStorage(data.shape[0], scratch_dir=stage / "storage")
+            )
+            rb.extend(data)
+            rb.dumps(stage)
+            del rb
+        for entry in sorted(stage.iterdir(), key=lambda p: (p.name != "storage", p.name)):
+            target = out_dir / entry.name
+            commit = atomic_dir(target) if entry.is_dir() else atomic_file(target)
+            with commit as tmp:
+                os.replace(entry, tmp)  # (onto the helper's empty temporary folder / file)
+    finally:
+        shutil.rmtree(stage, ignore_errors=True)
 
 
 def read_demo_metadata(path: str | Path) -> dict:

@@ -11,6 +11,7 @@ with ``torch.load(weights_only=True)``.
 
 from __future__ import annotations
 
+import glob
 from pathlib import Path
 from typing import Any
 
@@ -59,11 +60,16 @@ class LoopCheckpoint:
     def restore(self, module, opt, sched, gen, loss_generator=None) -> tuple[int, list[float]]:
         """Load the saved state into the given objects; returns ``(step, losses)``.
 
-        ``(0, [])`` when there is no file or it belongs to another run.
+        ``(0, [])`` when there is no file or it belongs to another run. The temporary
+        file of a save cut short by a kill (``SIGKILL`` mid-write) is removed: the
+        checkpoint itself is the previous one, whole.
 
         Raises:
             ValueError: the file is torn or not a loop checkpoint (names the file).
         """
+        pattern = f".{glob.escape(self.path.name)}.*.tmp"  # utils.io's temporary names
+        for stale in self.path.parent.glob(pattern):
+            stale.unlink(missing_ok=True)
         if not self.path.exists():
             return 0, []
         try:

@@ -9,7 +9,9 @@ the student. It is a plain data source, not a collector: it holds no env between
 
 from __future__ import annotations
 
-from collections.abc import Callable
+import contextlib
+import re
+from collections.abc import Callable, Iterator
 from typing import Any
 
 import torch
@@ -22,7 +24,7 @@ from torchrl_wamopd.trainers.mixing import BetaMixingPolicy
 from torchrl_wamopd.trainers.opd_demos import student_solved
 from torchrl_wamopd.trainers.opd_stepper import mix_seed
 
-__all__ = ["CONTEXT_KEYS", "ContextSource", "check_opd_inputs"]
+__all__ = ["CONTEXT_KEYS", "CollectionWorkerError", "ContextSource", "check_opd_inputs"]
 
 #: Entries of a collected context that OPD keeps (everything the student, the teacher
 #: and the diagnostics read); pixels and the "next" sub-TensorDict are dropped.
@@ -39,6 +41,48 @@ CONTEXT_KEYS = (
     "scene_seed",
     "macro_step",
 )
+
+
+class CollectionWorkerError(RuntimeError):
+    """The Ray actor collecting OPD contexts died (killed, crashed), naming it.
+
+    Nothing of the collection it was running is kept; what the trainer wrote before
+    (its checkpoints) is untouched, so ``OPDTrainer(..., resume=True)`` continues from
+    the last checkpoint.
+    """
+
+
+def _actor_pid(actor) -> int:
+    """The pid of the process of ``actor`` (run on it by ``__ray_call__``)."""
+    import os
+
+    return os.getpid()
+
+
+@contextlib.contextmanager
+def _actor_death_named(collector, *, frames: int, seed: int, round_index: int) -> Iterator[None]:
+    """Turn the death of ``collector``'s Ray actor into a :class:`CollectionWorkerError`.
+
+    The actor's pid is asked for first (which also waits for the actor to be up), so
+    the error names the process that died, its Ray actor id and what it was doing.
+    """
+    import ray
+
+    actor = collector.remote_collectors[0]
+    actor_id = actor._actor_id.hex()
+    pid = None
+    try:
+        pid = ray.get(actor.__ray_call__.remote(_actor_pid))
+        yield
+    except ray.exceptions.RayActorError as err:
+        cause = re.sub(r"\x1b\[[0-9;]*m", "", str(err)).strip() or type(err).__name__
+        raise CollectionWorkerError(
+            f"OPD collection Ray actor 0 (RayCollector worker, pid {pid}, actor id {actor_id}) "
+            f"died {'while collecting' if pid is not None else 'before it collected'} "
+            f"{frames} contexts of round {round_index} (seed={seed}); none of them was kept "
+            "and no checkpoint was changed (OPDTrainer(resume=True) continues from the last "
+            f"one). Ray says: {cause}"
+        ) from err
 
 
 class ContextSource:
@@ -108,6 +152,10 @@ class ContextSource:
         ``teacher_acts``: the teacher executes every chunk (off-policy distillation on
         its roll-outs); the stored plan, chunk and noise stay the student's, solved for
         the histories the teacher visited.
+
+        Raises:
+            CollectionWorkerError: with ``collector_backend="ray"``, the collecting Ray
+                actor died (names its pid and actor id, the round and the seed).
         """
         gen = torch.Generator().manual_seed(mix_seed(seed, 1))
         policy, beta = self.policy(round_index, gen, teacher_acts=teacher_acts)
@@ -129,8 +177,8 @@ class ContextSource:
                 collector_kwargs={"auto_register_policy_transforms": False},
                 remote_configs={"num_cpus": 1},
             )
-            collector.update_policy_weights_(policy)  # the student's weights as they are now
             reset = lambda: collector.map_fn("reset")  # noqa: E731
+            named = _actor_death_named(collector, frames=frames, seed=seed, round_index=round_index)
         else:
             collector = Collector(
                 self.env_fn,
@@ -141,12 +189,16 @@ class ContextSource:
                 auto_register_policy_transforms=False,
             )
             reset = collector.reset
-        # The collector reset its env once at construction, with an unseeded scene:
-        # seed the env, then reset again so every scene derives from ``seed``.
-        collector.set_seed(mix_seed(seed, 2) % (2**31 - 1))
-        reset()
+            named = contextlib.nullcontext()
         try:
-            batch = next(iter(collector))
+            with named:
+                if self.config.collect.collector_backend == "ray":
+                    collector.update_policy_weights_(policy)  # the student's weights now
+                # The collector reset its env once at construction, with an unseeded
+                # scene: seed the env, then reset again so every scene derives from ``seed``.
+                collector.set_seed(mix_seed(seed, 2) % (2**31 - 1))
+                reset()
+                batch = next(iter(collector))
         finally:
             collector.shutdown()
         batch = batch.reshape(-1)
