@@ -88,7 +88,7 @@ def test_action_only_and_distill_then_finetune_run_end_to_end(tmp_path):
     assert set(rec["points"]) == keys
     for s in (0, 1):
         run = json.loads((tmp_path / "runs/opd_action_only" / f"seed{s}/config.json").read_text())
-        assert run["action_only"] and run["seed"] == s
+        assert run["loss"]["action_only"] and run["seed"] == s
         p = rec["points"][f"distill_then_finetune@64/s{s}"]
         assert p["opd_rounds"] == 1 and p["env_steps_ppo"] == 32
         assert p["env_steps"] == p["env_steps_train"] == 32 + 32
