@@ -34,7 +34,7 @@ def make_wam_env(
     codec: FrameAutoencoder,
     config: WAMConfig,
     max_macro_steps: int | None = None,
-    image_size: int = 64,
+    image_size: int | None = None,
     seed: int | None = None,
     **env_kwargs,
 ) -> WAMEnv:
@@ -54,8 +54,9 @@ def make_wam_env(
         config: the WAM's config (history K, chunk H, action dim, latent shape).
         max_macro_steps: episode length in macro-steps (control steps = this x H);
             ``None`` keeps the task's limit.
-        image_size: camera resolution (must match the codec). The camera's field of
-            view is the codec's ``config.camera_fov``.
+        image_size: camera resolution (must match the codec); ``None``: the codec's
+            ``config.image_size``. The camera's field of view is the codec's
+            ``config.camera_fov``.
         seed: seeds the generator of scene seeds for resets that name none.
         **env_kwargs: passed on to :class:`~torchrl_wamopd.envs.ManiSkillEnv`.
 
@@ -70,6 +71,8 @@ def make_wam_env(
         (torch.Size([1, 2, 8, 8, 8]), [[0]])
         >>> env.close()
     """
+    if image_size is None:
+        image_size = codec.config.image_size
     if codec.config.image_size != image_size:
         raise ValueError(
             f"codec was built for {codec.config.image_size}px frames, env renders {image_size}px"
