@@ -10,7 +10,7 @@ from torchrl_wamopd.evaluation.disagreement import OnPolicyDisagreement, on_poli
 from torchrl_wamopd.evaluation.paired import PairedResult, paired_evaluate, policy_fingerprint
 from torchrl_wamopd.evaluation.plan_quality import PlanRecorder, plan_quality, plan_reliance
 from torchrl_wamopd.evaluation.plan_strips import PlanStripRecorder, to_uint8_frames
-from torchrl_wamopd.evaluation.plots import plot_plan_strip, plot_success_bars
+from torchrl_wamopd.evaluation.plots import plot_plan_strip, plot_success_bars, save_figure
 from torchrl_wamopd.evaluation.reliance import ABLATIONS, input_reliance
 from torchrl_wamopd.evaluation.report import write_report
 from torchrl_wamopd.evaluation.selection import (
@@ -27,6 +27,7 @@ from torchrl_wamopd.evaluation.statistics import (
     discordant_counts,
     mcnemar_exact,
     paired_bootstrap_ci,
+    seed_mean_difference,
 )
 
 __all__ = [
@@ -53,6 +54,8 @@ __all__ = [
     "plot_plan_strip",
     "plot_success_bars",
     "policy_fingerprint",
+    "save_figure",
+    "seed_mean_difference",
     "select_checkpoint",
     "to_uint8_frames",
     "write_report",

@@ -20,7 +20,7 @@ from pathlib import Path
 SEEDS = (0, 1, 2)
 
 
-def main() -> None:
+def main(argv=None) -> dict:
     p = argparse.ArgumentParser()
     p.add_argument("--paired", required=True)
     p.add_argument("--incumbent", required=True)
@@ -28,7 +28,7 @@ def main() -> None:
     p.add_argument("--margin", type=float, default=0.05)
     p.add_argument("--choice", required=True, help="choice.json with the screening disagreement")
     p.add_argument("--out-dir", required=True)
-    a = p.parse_args()
+    a = p.parse_args(argv)
     units = json.loads(Path(a.paired).read_text())["units"]
     names = [f"{r}_s{s}" for r in (a.incumbent, a.challenger) for s in SEEDS] + ["released"]
     missing = [n for n in names if any(n not in u["outcomes"] for u in units)]
@@ -77,6 +77,7 @@ def main() -> None:
               "default": a.challenger if adopted else a.incumbent}  # fmt: skip
     (out / "noninferiority.json").write_text(json.dumps(result, indent=1) + "\n")
     print("\n".join(lines))
+    return result
 
 
 if __name__ == "__main__":

@@ -15,17 +15,17 @@ from pathlib import Path
 from torchrl_wamopd.evaluation import PairedResult
 
 
-def main() -> None:
+def main(argv=None) -> PairedResult:
     p = argparse.ArgumentParser()
     p.add_argument("paired", nargs="+")
     p.add_argument("--policies", nargs="+", required=True)
     p.add_argument("--out", required=True)
-    a = p.parse_args()
-    runs = [PairedResult.from_json(f).to_dict() for f in a.paired]
-    base = runs[0]["config"]
+    a = p.parse_args(argv)
+    runs = [PairedResult.from_json(f) for f in a.paired]
+    base = runs[0].config
     units, seen, seeds = [], set(), []
     for f, r in zip(a.paired, runs):
-        cfg = r["config"]
+        cfg = r.config
         for k in ("banks", "max_macro_steps", "reference", "tasks"):
             if cfg.get(k) != base.get(k):
                 raise ValueError(f"{f}: {k} = {cfg.get(k)!r}, the first run has {base.get(k)!r}")
@@ -35,7 +35,7 @@ def main() -> None:
             if cfg["policy_fingerprints"][q] != base["policy_fingerprints"][q]:
                 raise ValueError(f"{f}: policy {q!r} is another model than in {a.paired[0]}")
         seeds += [s for s in cfg["seeds"] if s not in seeds]
-        for u in r["units"]:
+        for u in r.units:
             key = (u["task"], u["seed"], str(u["bank"]))
             if key in seen:
                 raise ValueError(f"{f}: unit {key} is in an earlier run too")
@@ -50,6 +50,7 @@ def main() -> None:
     out.parent.mkdir(parents=True, exist_ok=True)
     merged.to_json(out)
     print(f"{len(units)} units, policies {a.policies} -> {out}")
+    return merged
 
 
 if __name__ == "__main__":

@@ -27,13 +27,13 @@ def same(a, b) -> bool:
     return a == b
 
 
-def main() -> None:
+def main(argv=None) -> bool:
     p = argparse.ArgumentParser()
     p.add_argument("--runs", required=True)
     p.add_argument("--recorded", required=True)
     p.add_argument("--recorded-runs", required=True)
     p.add_argument("--run-name", default="shared_iter6", help="runs are <run-name>_s<seed>")
-    a = p.parse_args()
+    a = p.parse_args(argv)
     lines = ["| seed | iterations compared | fields compared | differing (iteration: field) |",
              "|---|---|---|---|"]  # fmt: skip
     all_match = True
@@ -69,6 +69,7 @@ def main() -> None:
             (out / ".done").touch()
     lines += ["", f"Host reproduces round 16: **{'yes' if all_match else 'no'}**."]
     print("\n".join(lines))
+    return all_match
 
 
 if __name__ == "__main__":

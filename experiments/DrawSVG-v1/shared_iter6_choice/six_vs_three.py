@@ -14,8 +14,16 @@ ROOT = Path(__file__).parents[3]
 sys.path.insert(0, str(ROOT / "experiments" / "PullCube-v1" / "opd_default"))
 from pair_reports import pair  # noqa: E402
 
+RESULTS = ROOT / "docs" / "results"
+
+
+def main(results=RESULTS) -> list[str]:
+    """Print (and return) six_vs_three.md's lines from the two committed held-out reports."""
+    results = Path(results)
+    return pair(results / "drawsvg_shared_iter" / "paired.json", "shared_iter",
+                results / "drawsvg_shared_iter6" / "paired.json", "shared_iter6",
+                labels=("3 rounds", "6 rounds"))  # fmt: skip
+
+
 if __name__ == "__main__":
-    results = ROOT / "docs" / "results"
-    pair(results / "drawsvg_shared_iter" / "paired.json", "shared_iter",
-         results / "drawsvg_shared_iter6" / "paired.json", "shared_iter6",
-         labels=("3 rounds", "6 rounds"))  # fmt: skip
+    main()

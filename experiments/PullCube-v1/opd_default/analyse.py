@@ -14,8 +14,7 @@ import json
 import re
 from pathlib import Path
 
-from torchrl_wamopd.evaluation import PairedResult
-from torchrl_wamopd.evaluation.statistics import seed_mean_difference
+from torchrl_wamopd.evaluation import PairedResult, seed_mean_difference
 
 
 def _key(u):
@@ -26,15 +25,15 @@ def _same(a, b):
     return all(a[k] == b[k] for k in ("success", "macro_steps", "first_obs_sha256"))
 
 
-def main() -> None:
+def main(argv=None) -> dict:
     p = argparse.ArgumentParser()
     p.add_argument("paired")
     p.add_argument("--recipe", required=True)
     p.add_argument("--teacher-from")
     p.add_argument("--out", required=True)
-    a = p.parse_args()
+    a = p.parse_args(argv)
     res = PairedResult.from_json(a.paired)
-    units = res.to_dict()["units"]
+    units = res.units
     n = len(units)
     names = [q for q in res.policies if re.fullmatch(re.escape(a.recipe) + r"_s\d+", q)]
     teacher_note = "evaluated in this run"
@@ -43,7 +42,7 @@ def main() -> None:
         if "teacher" in res.config.get("cached", []):
             teacher_note = "from the outcome cache (same units, this machine)"
     else:
-        old = {_key(u): u for u in PairedResult.from_json(a.teacher_from).to_dict()["units"]}
+        old = {_key(u): u for u in PairedResult.from_json(a.teacher_from).units}
         bad = [k for k in map(_key, units) if k not in old
                or not _same(old[k]["outcomes"]["released"],
                             next(u for u in units if _key(u) == k)["outcomes"]["released"])]  # fmt: skip
@@ -89,6 +88,7 @@ def main() -> None:
           f"{100 * mean:+.1f} pp | | {out['mean_sign_flip_p']:.3g} (sign-flip over scenes) | "
           f"[{out['mean_ci_pp'][0]:+.1f}, {out['mean_ci_pp'][1]:+.1f}] | "
           f"{'n/a' if rec is None else f'{100 * rec:.0f} %'} |")  # fmt: skip
+    return out
 
 
 if __name__ == "__main__":

@@ -24,8 +24,7 @@ CANDIDATES = ["paper", "scaled", "scaled_shared", "scaled_action", "scaled_iter"
 BAND = 0.05
 
 
-def main() -> None:
-    global CANDIDATES, HERE
+def main(argv=None) -> dict:
     p = argparse.ArgumentParser()
     p.add_argument("--runs", nargs="+", default=[str(RUNS)])
     p.add_argument("--candidates", nargs="+", default=CANDIDATES)
@@ -33,12 +32,12 @@ def main() -> None:
     p.add_argument("--rule", choices=("disagreement", "success"), default="disagreement")
     p.add_argument("--incumbent", help="--rule success: the candidate that stays unless beaten")
     p.add_argument("--margin", type=float, default=0.05, help="--rule success: in success units")
-    a = p.parse_args()
-    CANDIDATES, HERE = a.candidates, Path(a.out_dir)
-    if a.rule == "success" and a.incumbent not in CANDIDATES:
-        raise SystemExit(f"--rule success needs --incumbent, one of {CANDIDATES}")
+    a = p.parse_args(argv)
+    candidates, out_dir = a.candidates, Path(a.out_dir)
+    if a.rule == "success" and a.incumbent not in candidates:
+        raise SystemExit(f"--rule success needs --incumbent, one of {candidates}")
     per = {}
-    for c in CANDIDATES:
+    for c in candidates:
         for s in (0, 1, 2):
             run = next(
                 (Path(r) / f"{c}_s{s}" for r in a.runs if (Path(r) / f"{c}_s{s}").exists()), None
@@ -47,11 +46,11 @@ def main() -> None:
             if run and (run / ".done").exists() and f.exists():
                 sel = json.loads(f.read_text())
                 per.setdefault(c, {})[s] = sel
-    seeds = sorted(set.intersection(*(set(per.get(c, {})) for c in CANDIDATES)))
+    seeds = sorted(set.intersection(*(set(per.get(c, {})) for c in candidates)))
     if not seeds:
         raise SystemExit("no training seed is complete for every candidate yet")
     rows, before = [], None
-    for c in CANDIDATES:
+    for c in candidates:
         sels = [per[c][s] for s in seeds]
         before = before or sels[0]["before"]
         d = [x["selected"]["action_disagreement"] for x in sels]
@@ -94,7 +93,7 @@ def main() -> None:
     out = {"rule": a.rule, "seeds": seeds, "before": {k: before[k] for k in ("action_disagreement",
            "plan_disagreement", "success")}, "rows": rows,
            "tied": [r["candidate"] for r in tied], "winner": winner}  # fmt: skip
-    (HERE / "choice.json").write_text(json.dumps(out, indent=1))
+    (out_dir / "choice.json").write_text(json.dumps(out, indent=1))
     b = out["before"]
     lines = [
         f"Training seeds used: {seeds}. Released student on the same screening units: action "
@@ -123,8 +122,9 @@ def main() -> None:
         ]
     else:
         lines += ["", f"Tie band (5 % of the lowest mean): {out['tied']}. Winner: **{winner}**."]
-    (HERE / "choice.md").write_text("\n".join(lines) + "\n")
+    (out_dir / "choice.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
+    return out
 
 
 if __name__ == "__main__":

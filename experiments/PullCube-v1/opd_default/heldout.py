@@ -16,13 +16,13 @@ from pathlib import Path
 
 import torch
 
-from torchrl_wamopd.evaluation import paired_evaluate, write_report
+from torchrl_wamopd.evaluation import PairedResult, paired_evaluate, write_report
 from torchrl_wamopd.releases import Release
-from torchrl_wamopd.utils.checks import HELD_OUT_SEEDS, SCREENING_SEEDS
+from torchrl_wamopd.utils import HELD_OUT_SEEDS, SCREENING_SEEDS
 from torchrl_wamopd.workflows import cached_policies, load_adapted, save_plan_strips, wam_spec
 
 
-def main() -> None:
+def main(argv=None) -> PairedResult:
     p = argparse.ArgumentParser()
     p.add_argument("--task", required=True)
     p.add_argument("--recipe", required=True, nargs="*")
@@ -43,7 +43,7 @@ def main() -> None:
         default=[],
         help="earlier paired.json files whose teacher / released outcomes seed it",
     )
-    a = p.parse_args()
+    a = p.parse_args(argv)
     torch.set_num_threads(1)
     rel = Release.load(a.task)
     models = {} if a.no_teacher else {"teacher": rel.teacher}
@@ -55,24 +55,17 @@ def main() -> None:
             if not found:
                 raise SystemExit(f"no run folder {name} under any of --runs {a.runs}")
             models[name] = load_adapted(a.task, found[0] / "selected" / "adapters.safetensors")
-    if a.cache:
-        from torchrl_wamopd.evaluation import PairedResult
-        from torchrl_wamopd.evaluation.cache import OutcomeCache
-
-        cache = OutcomeCache.for_codec(a.cache, rel.codec)
-        for f in a.seed_cache_from:
-            res = PairedResult.from_json(f)
-            print(
-                f,
-                "->",
-                cache.add_result(res, [q for q in ("teacher", "released") if q in res.policies]),
-                "outcomes cached",
-            )
     split = SCREENING_SEEDS if a.split == "screening" else HELD_OUT_SEEDS
     first = split.start + a.first_seed
     spec = wam_spec(a.task, rel.codec, rel.student.config, seeds=range(first, first + a.seeds),
                     banks=(0, 1), max_macro_steps=rel.horizon, workers=a.workers,
                     cache_dir=a.cache)  # fmt: skip
+    for f in a.seed_cache_from if spec.cache is not None else ():
+        res = PairedResult.from_json(f)
+        cached = spec.cache.add_result(
+            res, [q for q in ("teacher", "released") if q in res.policies]
+        )
+        print(f, "->", cached, "outcomes cached")
     out = Path(a.out)
     run_file = out / ("paired.json" if spec.cache is None else "paired_run.json")
     with torch.no_grad():
@@ -81,6 +74,7 @@ def main() -> None:
     write_report(result, out)
     plan = next((m for m in models if m not in ("teacher", "released")), "released")
     save_plan_strips(models[plan], plan, spec, codec=rel.codec, teacher=rel.teacher, out_dir=out)
+    return result
 
 
 if __name__ == "__main__":

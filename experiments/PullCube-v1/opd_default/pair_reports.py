@@ -19,20 +19,21 @@ from torchrl_wamopd.evaluation import PairedResult
 SEEDS = (0, 1, 2)
 
 
-def pair(ref_path, ref_recipe: str, path, recipe: str, labels=None) -> None:
-    """Print the per-unit identity checks and one paired row per training seed."""
+def pair(ref_path, ref_recipe: str, path, recipe: str, labels=None) -> list[str]:
+    """Print (and return) the per-unit identity checks and one paired row per training seed."""
     ref_label, label = labels or (ref_recipe, recipe)
     old, new = PairedResult.from_json(ref_path), PairedResult.from_json(path)
     key = {(u["seed"], u["bank"]): u for u in old.units}
     if sorted(key) != sorted((u["seed"], u["bank"]) for u in new.units):
         raise SystemExit(f"{ref_path} and {path} do not cover the same units")
+    lines = []
     for p in ("teacher", "released"):
         same = all(
             key[u["seed"], u["bank"]]["outcomes"][p][f] == u["outcomes"][p][f]
             for u in new.units
             for f in ("success", "first_obs_sha256")
         )
-        print(f"{p} identical per unit: {same}")
+        lines.append(f"{p} identical per unit: {same}")
     refs = [f"{ref_recipe}_s{s}" for s in SEEDS]
     both = PairedResult(
         {**new.config, "policies": new.policies + refs},
@@ -45,24 +46,26 @@ def pair(ref_path, ref_recipe: str, path, recipe: str, labels=None) -> None:
     for s in SEEDS:
         c = both.compare(f"{recipe}_s{s}", reference=f"{ref_recipe}_s{s}")
         n = c["n_units"]
-        print(
+        lines.append(
             f"seed {s}: {ref_label} {round(c['reference_rate'] * n)}/{n}, "
             f"{label} {round(c['rate'] * n)}/{n}, {100 * c['difference']:+.1f} pp, "
             f"won/lost {c['discordant_better']}/{c['discordant_worse']}, "
             f"exact McNemar p={c['mcnemar_p']:.3g}, "
             f"95 % CI [{100 * c['ci_low']:+.1f}, {100 * c['ci_high']:+.1f}] pp"
         )
+    print("\n".join(lines))
+    return lines
 
 
-def main() -> None:
+def main(argv=None) -> list[str]:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("reference_report")
     p.add_argument("reference_recipe")
     p.add_argument("report")
     p.add_argument("recipe")
     p.add_argument("--labels", nargs=2, help="how the two are named in the rows")
-    a = p.parse_args()
-    pair(a.reference_report, a.reference_recipe, a.report, a.recipe, a.labels)
+    a = p.parse_args(argv)
+    return pair(a.reference_report, a.reference_recipe, a.report, a.recipe, a.labels)
 
 
 if __name__ == "__main__":

@@ -9,11 +9,11 @@ import json
 import sys
 from pathlib import Path
 
-from torchrl_wamopd.evaluation import PairedResult
-from torchrl_wamopd.evaluation.statistics import seed_mean_difference
+from torchrl_wamopd.evaluation import PairedResult, seed_mean_difference
 
 
-def main(path: str) -> None:
+def main(path: str) -> dict:
+    """Print the table and write ``analysis.json`` next to ``path``; return what it holds."""
     res = PairedResult.from_json(path)
     names = [p for p in res.policies if p.startswith("scaled_")]
     rows = []
@@ -26,7 +26,7 @@ def main(path: str) -> None:
             f"[{100 * c['ci_low']:+.1f}, {100 * c['ci_high']:+.1f}] |"
         )
     # mean over training seeds: per unit, the seeds' mean success minus the released one
-    units = res.to_dict()["units"]
+    units = res.units
     m = seed_mean_difference(
         res.outcomes("released"), [res.outcomes(p) for p in names],
         clusters=[u["seed"] for u in units], seed=0,
@@ -43,7 +43,9 @@ def main(path: str) -> None:
         f"{m['sign_flip_p']:.3g} (sign-flip over scenes) | [{100 * lo:+.1f}, {100 * hi:+.1f}] |"
     )
     out = Path(path).with_name("analysis.json")
-    out.write_text(json.dumps({"rows": rows, "mean_diff": mean, "ci": [lo, hi]}, indent=2))
+    result = {"rows": rows, "mean_diff": mean, "ci": [lo, hi]}
+    out.write_text(json.dumps(result, indent=2))
+    return result
 
 
 if __name__ == "__main__":

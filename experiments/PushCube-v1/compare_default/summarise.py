@@ -15,8 +15,8 @@ import json
 from pathlib import Path
 
 from torchrl_wamopd.compare import steps_to_reach
-from torchrl_wamopd.evaluation.statistics import mcnemar_exact, seed_mean_difference
-from torchrl_wamopd.utils.io import read_json
+from torchrl_wamopd.evaluation import mcnemar_exact, seed_mean_difference
+from torchrl_wamopd.utils import read_json
 
 SEEDS = (0, 1, 2)
 TARGET_RATIO = 0.05
@@ -84,7 +84,7 @@ def _plot(opd: list[dict], ppo: list[dict], t: float, r: float, path: Path) -> N
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from torchrl_wamopd.evaluation.plots import save_figure
+    from torchrl_wamopd.evaluation import save_figure
 
     fig, ax = plt.subplots(figsize=(7.5, 4.5))
     for rows, colour, label in (
@@ -110,11 +110,11 @@ def _plot(opd: list[dict], ppo: list[dict], t: float, r: float, path: Path) -> N
     save_figure(fig, path)
 
 
-def main() -> None:
+def main(argv=None) -> dict:
     ap = argparse.ArgumentParser()
     ap.add_argument("--runs", required=True, type=Path)
     ap.add_argument("--out-dir", required=True, type=Path)
-    a = ap.parse_args()
+    a = ap.parse_args(argv)
     recs, refs = _load(a.runs)
     n = refs["teacher"]["n_units"]
     t, r = refs["teacher"]["success_rate"], refs["released"]["success_rate"]
@@ -217,6 +217,7 @@ def main() -> None:
     (a.out_dir / "summary.md").write_text("\n".join(lines) + "\n")
     _plot(opd, ppo, t, r, a.out_dir / "summary.png")
     print("\n".join(lines))
+    return out
 
 
 if __name__ == "__main__":

@@ -18,8 +18,7 @@ import argparse
 import json
 from pathlib import Path
 
-from torchrl_wamopd.evaluation import PairedResult
-from torchrl_wamopd.evaluation.statistics import seed_mean_difference
+from torchrl_wamopd.evaluation import PairedResult, seed_mean_difference
 
 HERE = Path(__file__).parent
 SEEDS = (0, 1, 2)
@@ -29,7 +28,7 @@ def _pp(x):
     return f"{100 * x:+.1f} pp"
 
 
-def main() -> None:
+def main(argv=None) -> dict:
     p = argparse.ArgumentParser()
     p.add_argument("paired")
     p.add_argument("--round16", default="docs/results/pushcube_recipe_choice/paired.json")
@@ -37,12 +36,12 @@ def main() -> None:
     p.add_argument("--incumbent", default="long_iter")
     p.add_argument("--out-dir", default=str(HERE))
     p.add_argument("--seeds", type=int, nargs="+", default=list(SEEDS), help="training seeds")
-    a = p.parse_args()
+    a = p.parse_args(argv)
     seeds = tuple(a.seeds)
     ch, inc = a.challenger, a.incumbent
     earlier = "round 16's" if inc == "long_iter" else f"the run in {Path(a.round16).parent}"
     res = PairedResult.from_json(a.paired)
-    units = res.to_dict()["units"]
+    units = res.units
     n, clusters = len(units), [u["seed"] for u in units]
     lines, out = [], {"units": n, "seeds": {}}
     old = {(u["seed"], str(u["bank"])): u["outcomes"] for u in json.load(open(a.round16))["units"]}
@@ -83,6 +82,7 @@ def main() -> None:
     stem += f"_vs_{inc}" if paired_with_incumbent else "_vs_teacher"
     (Path(a.out_dir) / f"{stem}.md").write_text(text + "\n")
     (Path(a.out_dir) / f"{stem}.json").write_text(json.dumps(out, indent=1) + "\n")
+    return out
 
 
 if __name__ == "__main__":

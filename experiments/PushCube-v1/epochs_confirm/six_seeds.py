@@ -12,32 +12,38 @@ import argparse
 import json
 from pathlib import Path
 
-from torchrl_wamopd.evaluation import PairedResult
-from torchrl_wamopd.evaluation.statistics import seed_mean_difference
+from torchrl_wamopd.evaluation import PairedResult, seed_mean_difference
 
-ap = argparse.ArgumentParser()
-ap.add_argument("seeds_0_2")
-ap.add_argument("seeds_3_5")
-ap.add_argument("--recipe", default="long_iter_e6r8")
-ap.add_argument("--out", default=str(Path(__file__).parent))
-args = ap.parse_args()
-a, b = (PairedResult.from_json(f) for f in (args.seeds_0_2, args.seeds_3_5))
-ua, ub = a.to_dict()["units"], b.to_dict()["units"]
-if [(u["seed"], u["bank"]) for u in ua] != [(u["seed"], u["bank"]) for u in ub]:
-    raise SystemExit("the two files hold different units")
-for ref in ("teacher", "released"):
-    if a.outcomes(ref) != b.outcomes(ref):
-        raise SystemExit(f"{ref}'s outcomes differ between the two files")
-others = [a.outcomes(f"{args.recipe}_s{s}") for s in (0, 1, 2)]
-others += [b.outcomes(f"{args.recipe}_s{s}") for s in (3, 4, 5)]
-out = {}
-for ref in ("released", "teacher"):
-    m = seed_mean_difference(a.outcomes(ref), others, clusters=[u["seed"] for u in ua], seed=0)
-    out[ref] = m
-    print(
-        f"six seeds (0-5) vs {ref}: mean {100 * m['mean_other']:.1f} %, "
-        f"{100 * m['difference']:+.1f} pp, sign-flip p={m['sign_flip_p']:.3g}, "
-        f"95 % CI [{100 * m['ci_low']:+.1f}, {100 * m['ci_high']:+.1f}] pp"
-    )
-print("per seed:", [sum(o) for o in others])
-(Path(args.out) / "six_seeds.json").write_text(json.dumps(out, indent=1))
+
+def main(argv=None) -> dict:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("seeds_0_2")
+    ap.add_argument("seeds_3_5")
+    ap.add_argument("--recipe", default="long_iter_e6r8")
+    ap.add_argument("--out", default=str(Path(__file__).parent))
+    args = ap.parse_args(argv)
+    a, b = (PairedResult.from_json(f) for f in (args.seeds_0_2, args.seeds_3_5))
+    ua, ub = a.units, b.units
+    if [(u["seed"], u["bank"]) for u in ua] != [(u["seed"], u["bank"]) for u in ub]:
+        raise SystemExit("the two files hold different units")
+    for ref in ("teacher", "released"):
+        if a.outcomes(ref) != b.outcomes(ref):
+            raise SystemExit(f"{ref}'s outcomes differ between the two files")
+    others = [a.outcomes(f"{args.recipe}_s{s}") for s in (0, 1, 2)]
+    others += [b.outcomes(f"{args.recipe}_s{s}") for s in (3, 4, 5)]
+    out = {}
+    for ref in ("released", "teacher"):
+        m = seed_mean_difference(a.outcomes(ref), others, clusters=[u["seed"] for u in ua], seed=0)
+        out[ref] = m
+        print(
+            f"six seeds (0-5) vs {ref}: mean {100 * m['mean_other']:.1f} %, "
+            f"{100 * m['difference']:+.1f} pp, sign-flip p={m['sign_flip_p']:.3g}, "
+            f"95 % CI [{100 * m['ci_low']:+.1f}, {100 * m['ci_high']:+.1f}] pp"
+        )
+    print("per seed:", [sum(o) for o in others])
+    (Path(args.out) / "six_seeds.json").write_text(json.dumps(out, indent=1))
+    return out
+
+
+if __name__ == "__main__":
+    main()

@@ -15,15 +15,15 @@ Part B: training seeds 3-5 (``long_iter_s<k>``), the students at 1 named ``...@1
 ``--host``: an earlier held-out file of this host whose teacher and released outcomes
 must be identical (the cache check). ``--earlier``: round 23's students of seeds 0-2 at
 0.6, for the descriptive six-seed mean (only when s_dep is 0.6). Writes part_b.{md,json}
-next to this file (part_d.* for Part D).
+next to this file (part_d.* for Part D), or in ``--out-dir``.
 """
 
 import argparse
 import json
 from pathlib import Path
 
-from torchrl_wamopd.evaluation import PairedResult
-from torchrl_wamopd.evaluation.statistics import (
+from torchrl_wamopd.evaluation import (
+    PairedResult,
     discordant_counts,
     mcnemar_exact,
     paired_bootstrap_ci,
@@ -35,7 +35,7 @@ SEEDS = (3, 4, 5)
 PPO_LOWER_BOUND = 160_000  # round 21: no PPO-from-scratch seed mean reaches the teacher up to here
 
 
-def _pair(ref: list, new: list, clusters: list) -> dict:
+def pair_stats(ref: list, new: list, clusters: list) -> dict:
     better, worse = discordant_counts(ref, new)
     lo, hi = paired_bootstrap_ci(ref, new, clusters=clusters, seed=0)
     return {"difference": (sum(new) - sum(ref)) / len(new), "discordant_better": better,
@@ -43,7 +43,7 @@ def _pair(ref: list, new: list, clusters: list) -> dict:
             "ci_low": lo, "ci_high": hi}  # fmt: skip
 
 
-def _mean_line(name: str, m: dict) -> str:
+def mean_line(name: str, m: dict) -> str:
     return (f"mean of {m.get('k', 3)} seeds vs {name}: {100 * m['mean_other']:.1f} %, "
             f"{100 * m['difference']:+.1f} pp, sign-flip p={m['sign_flip_p']:.3g}, "
             f"95 % CI [{100 * m['ci_low']:+.1f}, {100 * m['ci_high']:+.1f}] pp")  # fmt: skip
@@ -52,8 +52,8 @@ def _mean_line(name: str, m: dict) -> str:
 def load_checked(heldout: str, host: str) -> PairedResult:
     """The held-out run, after checking its units and references against ``host``'s."""
     res, ref_run = PairedResult.from_json(heldout), PairedResult.from_json(host)
-    if [(u["seed"], u["bank"]) for u in res.to_dict()["units"]] != [
-        (u["seed"], u["bank"]) for u in ref_run.to_dict()["units"]
+    if [(u["seed"], u["bank"]) for u in res.units] != [
+        (u["seed"], u["bank"]) for u in ref_run.units
     ]:
         raise SystemExit("the two files hold different units")
     for ref in ("teacher", "released"):
@@ -67,18 +67,18 @@ def add_six_seeds(out: dict, lines: list, refs: dict, six: list, clusters: list)
     for ref in ("released", "teacher"):
         m = seed_mean_difference(refs[ref], six, clusters=clusters, seed=0)
         out[f"six_seeds_vs_{ref}"] = m
-        lines.append("descriptive, " + _mean_line(ref, {**m, "k": 6}))
+        lines.append("descriptive, " + mean_line(ref, {**m, "k": 6}))
 
 
-def write_part(part: str, out: dict, lines: list) -> None:
-    """Print the lines and write part_<part>.{md,json} next to this file."""
+def write_part(part: str, out: dict, lines: list, out_dir=HERE) -> None:
+    """Print the lines and write part_<part>.{md,json} in ``out_dir`` (default: next to this file)."""
     text = "\n".join(lines)
     print(text)
-    (HERE / f"part_{part}.md").write_text(text + "\n")
-    (HERE / f"part_{part}.json").write_text(json.dumps(out, indent=1) + "\n")
+    (Path(out_dir) / f"part_{part}.md").write_text(text + "\n")
+    (Path(out_dir) / f"part_{part}.json").write_text(json.dumps(out, indent=1) + "\n")
 
 
-def main() -> None:
+def main(argv=None) -> dict:
     p = argparse.ArgumentParser()
     p.add_argument("heldout")
     p.add_argument("--runs", required=True, help="folder with long_iter_s<seed>/selected/")
@@ -86,14 +86,15 @@ def main() -> None:
     p.add_argument("--earlier", default=None)
     p.add_argument("--part", choices=("b", "d", "f"), default="b")
     p.add_argument("--twins", default=None, help="Part F: Part B's held-out paired.json")
-    a = p.parse_args()
+    p.add_argument("--out-dir", default=str(HERE), help="where part_<part>.* go")
+    a = p.parse_args(argv)
     seeds, run_prefix, at1 = (SEEDS, "", "@1") if a.part == "b" else ((0, 1, 2), "pullcube_", "")
     name = "long_iter_act" if a.part == "f" else "long_iter"
     other = "Part B's twin" if a.part == "f" else "scale 1"
     if a.part == "f":
         seeds, run_prefix = SEEDS, ""
     res = load_checked(a.heldout, a.host)
-    units = res.to_dict()["units"]
+    units = res.units
     s = json.loads((HERE / "choice.json").read_text())["s_dep"]
     clusters, n = [u["seed"] for u in units], len(units)
     cool = [res.outcomes(f"{name}_s{k}@{s:g}") for k in seeds]
@@ -113,8 +114,8 @@ def main() -> None:
         entry = sel["selected"]
         row = {"successes": sum(c), "scale1_successes": sum(w), "iteration": entry["iteration"],
                "env_steps": entry["env_steps"], "screen_env_steps": entry["screen_env_steps"],
-               "released": _pair(refs["released"], c, clusters),
-               "scale1": _pair(w, c, clusters)}  # fmt: skip
+               "released": pair_stats(refs["released"], c, clusters),
+               "scale1": pair_stats(w, c, clusters)}  # fmt: skip
         out["seeds"][k] = row
         lines.append(
             f"seed {k} (iteration {row['iteration']}, {row['env_steps']} env steps, "
@@ -127,10 +128,10 @@ def main() -> None:
     for ref, r in [*refs.items(), ("the same students at 1" if a.part != "f" else other, warm)]:
         m = seed_mean_difference(r, cool, clusters=clusters, seed=0)
         out[f"mean_vs_{ref}"] = m
-        lines.append(_mean_line(ref, m))
+        lines.append(mean_line(ref, m))
     m = seed_mean_difference(refs["released"], warm, clusters=clusters, seed=0)
     out["scale1_mean_vs_released"] = m
-    lines.append(f"{'at scale 1' if a.part != 'f' else other}: " + _mean_line("released", m))
+    lines.append(f"{'at scale 1' if a.part != 'f' else other}: " + mean_line("released", m))
     total, need = sum(map(sum, cool)), 3 * sum(refs["teacher"])
     steps = sum(r["env_steps"] + r["screen_env_steps"] for r in out["seeds"].values()) / 3
     out.update(total=total, needed=need, reaches_teacher=total >= need, mean_env_steps=steps)
@@ -150,7 +151,8 @@ def main() -> None:
         out["transfers"] = m["difference"] > 0 and m["sign_flip_p"] < 0.05
         lines.append(f"rule (Part D): {100 * m['difference']:+.1f} pp over scale 1, sign-flip p="
                      f"{m['sign_flip_p']:.3g} -> {'transfers' if out['transfers'] else 'does not transfer'}")  # fmt: skip
-    write_part(a.part, out, lines)
+    write_part(a.part, out, lines, a.out_dir)
+    return out
 
 
 if __name__ == "__main__":

@@ -27,12 +27,12 @@ def choose(totals: dict[str, int]) -> dict:
     return {"s_dep": float(best), "totals": {sc: totals[sc] for sc in SCALES}}
 
 
-def main() -> None:
+def main(argv=None) -> dict:
     p = argparse.ArgumentParser()
     p.add_argument("paired", help="this folder's screening run (students at 0.4)")
     p.add_argument("--earlier", required=True, help="round 23's choice.json (1, 0.8, 0.6)")
     p.add_argument("--out", required=True)
-    a = p.parse_args()
+    a = p.parse_args(argv)
     earlier = json.load(open(a.earlier))
     res = PairedResult.from_json(a.paired)
     wins = {n: sum(bool(x) for x in res.outcomes(n)) for n in res.policies}
@@ -42,6 +42,7 @@ def main() -> None:
     with open(a.out, "w") as f:
         json.dump(choice, f, indent=2)
     print(json.dumps(choice, indent=2))
+    return choice
 
 
 if __name__ == "__main__":

@@ -11,23 +11,30 @@ Usage (repository root):
 ``--host``: an earlier file of this host whose units, teacher and released outcomes must repeat.
 G: ``--pool`` (Part F's file) gives the descriptive six-seed mean. H: ``--twins`` (Part D's
 file) gives Part D's students at 0.4 (per seed) and the released student at 0.4.
-Writes part_{g,h}.{md,json} next to this file.
+Writes part_{g,h}.{md,json} next to this file (or in ``--out-dir``).
 """
 
 import argparse
 import json
 from pathlib import Path
 
-from analyse import PPO_LOWER_BOUND, _mean_line, _pair, add_six_seeds, load_checked, write_part
+from analyse import (
+    HERE,
+    PPO_LOWER_BOUND,
+    add_six_seeds,
+    load_checked,
+    mean_line,
+    pair_stats,
+    write_part,
+)
 
-from torchrl_wamopd.evaluation import PairedResult
-from torchrl_wamopd.evaluation.statistics import seed_mean_difference
+from torchrl_wamopd.evaluation import PairedResult, seed_mean_difference
 
 SEEDS = {"g": (6, 7, 8), "h": (0, 1, 2)}
 PREFIX = {"g": "", "h": "pullcube_"}
 
 
-def main() -> None:
+def main(argv=None) -> dict:
     p = argparse.ArgumentParser()
     p.add_argument("part", choices=("g", "h"))
     p.add_argument("heldout")
@@ -35,9 +42,10 @@ def main() -> None:
     p.add_argument("--host", required=True)
     p.add_argument("--pool", default=None)
     p.add_argument("--twins", default=None)
-    a = p.parse_args()
+    p.add_argument("--out-dir", default=str(HERE), help="where part_<part>.* go")
+    a = p.parse_args(argv)
     res = load_checked(a.heldout, a.host)
-    units = res.to_dict()["units"]
+    units = res.units
     clusters, n, seeds = [u["seed"] for u in units], len(units), SEEDS[a.part]
     cool = [res.outcomes(f"long_iter_act_s{k}@0.4") for k in seeds]
     refs = {"released": res.outcomes("released"), "teacher": res.outcomes("teacher")}
@@ -53,12 +61,12 @@ def main() -> None:
         entry = json.loads((run / "selection.json").read_text())["selected"]
         row = {"successes": sum(c), "iteration": entry["iteration"],
                "env_steps": entry["env_steps"] + entry["screen_env_steps"],
-               "released": _pair(refs["released"], c, clusters)}  # fmt: skip
+               "released": pair_stats(refs["released"], c, clusters)}  # fmt: skip
         line = (f"seed {k} (iteration {row['iteration']}, {row['env_steps']} env steps): "
                 f"{sum(c)}/{n} at 0.4; vs released {100 * row['released']['difference']:+.1f} pp, "
                 f"exact McNemar p={row['released']['mcnemar_p']:.3g}")  # fmt: skip
         if twins is not None:
-            row["twin"] = _pair(twins[i], c, clusters)
+            row["twin"] = pair_stats(twins[i], c, clusters)
             line += (f"; vs Part D's twin ({sum(twins[i])}) {100 * row['twin']['difference']:+.1f}"
                      f" pp, p={row['twin']['mcnemar_p']:.3g}")  # fmt: skip
         out["seeds"][k] = row
@@ -66,7 +74,7 @@ def main() -> None:
     for ref, r in [*refs.items(), *([("Part D's twins", twins)] if twins else [])]:
         m = seed_mean_difference(r, cool, clusters=clusters, seed=0)
         out[f"mean_vs_{ref}"] = m
-        lines.append(_mean_line(ref, m))
+        lines.append(mean_line(ref, m))
     total, need = sum(map(sum, cool)), 3 * sum(refs["teacher"])
     steps = sum(r["env_steps"] for r in out["seeds"].values()) / 3
     out.update(total=total, needed=need, reaches_teacher=total >= need, mean_env_steps=steps)
@@ -81,7 +89,8 @@ def main() -> None:
         pool = PairedResult.from_json(a.pool)
         six = [pool.outcomes(f"long_iter_act_s{k}@0.4") for k in (3, 4, 5)] + cool
         add_six_seeds(out, lines, refs, six, clusters)
-    write_part(a.part, out, lines)
+    write_part(a.part, out, lines, a.out_dir)
+    return out
 
 
 if __name__ == "__main__":

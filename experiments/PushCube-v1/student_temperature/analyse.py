@@ -5,15 +5,15 @@ Usage: .venv/bin/python experiments/PushCube-v1/student_temperature/analyse.py \
            docs/results/pushcube_temperature/heldout/paired.json
 
 Checks that both files hold the same units with identical teacher and released outcomes,
-then writes part_b.{md,json} next to this file.
+then writes part_b.{md,json} next to this file (or in ``--out-dir``).
 """
 
 import argparse
 import json
 from pathlib import Path
 
-from torchrl_wamopd.evaluation import PairedResult
-from torchrl_wamopd.evaluation.statistics import (
+from torchrl_wamopd.evaluation import (
+    PairedResult,
     discordant_counts,
     mcnemar_exact,
     paired_bootstrap_ci,
@@ -24,16 +24,15 @@ HERE = Path(__file__).parent
 SEEDS = (0, 1, 2)
 
 
-def main() -> None:
+def main(argv=None) -> dict:
     p = argparse.ArgumentParser()
     p.add_argument("cool", help="held-out paired.json of the students at s_st")
     p.add_argument("scale1", help="../temperature/'s held-out paired.json (long_iter_s*)")
-    a = p.parse_args()
+    p.add_argument("--out-dir", default=str(HERE), help="where part_b.* go")
+    a = p.parse_args(argv)
     new, old = PairedResult.from_json(a.cool), PairedResult.from_json(a.scale1)
-    units = new.to_dict()["units"]
-    if [(u["seed"], u["bank"]) for u in units] != [
-        (u["seed"], u["bank"]) for u in old.to_dict()["units"]
-    ]:
+    units = new.units
+    if [(u["seed"], u["bank"]) for u in units] != [(u["seed"], u["bank"]) for u in old.units]:
         raise SystemExit("the two files hold different units")
     for ref in ("teacher", "released"):
         if new.outcomes(ref) != old.outcomes(ref):
@@ -76,8 +75,9 @@ def main() -> None:
                  f"{'reaches' if mean >= teacher else 'does not reach'} the teacher")  # fmt: skip
     text = "\n".join(lines)
     print(text)
-    (HERE / "part_b.md").write_text(text + "\n")
-    (HERE / "part_b.json").write_text(json.dumps(out, indent=1) + "\n")
+    (Path(a.out_dir) / "part_b.md").write_text(text + "\n")
+    (Path(a.out_dir) / "part_b.json").write_text(json.dumps(out, indent=1) + "\n")
+    return out
 
 
 if __name__ == "__main__":

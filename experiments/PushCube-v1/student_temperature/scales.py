@@ -16,16 +16,16 @@ from pathlib import Path
 
 import torch
 
-from torchrl_wamopd.evaluation import paired_evaluate, write_report
+from torchrl_wamopd.evaluation import PairedResult, paired_evaluate, write_report
 from torchrl_wamopd.modules import WAMPolicy
 from torchrl_wamopd.releases import Release
-from torchrl_wamopd.utils.checks import HELD_OUT_SEEDS, SCREENING_SEEDS
+from torchrl_wamopd.utils import HELD_OUT_SEEDS, SCREENING_SEEDS
 from torchrl_wamopd.workflows import cached_policies, load_adapted, wam_spec
 
 TASK = "PushCube-v1"
 
 
-def main() -> None:
+def main(argv=None) -> PairedResult:
     p = argparse.ArgumentParser()
     p.add_argument("--split", choices=("screening", "heldout"), required=True)
     p.add_argument("--scales", type=float, nargs="+", required=True)
@@ -33,7 +33,7 @@ def main() -> None:
     p.add_argument("--out", required=True)
     p.add_argument("--workers", type=int, default=2)
     p.add_argument("--cache", default=None)
-    a = p.parse_args()
+    a = p.parse_args(argv)
     torch.set_num_threads(1)
     rel = Release.load(TASK)
     models = {}
@@ -57,6 +57,7 @@ def main() -> None:
         result = paired_evaluate(models, spec, reference=reference, out_path=run_file,
                                  cached=cached_policies(models, spec))  # fmt: skip
     write_report(result, out)
+    return result
 
 
 if __name__ == "__main__":

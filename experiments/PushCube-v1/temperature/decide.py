@@ -28,17 +28,18 @@ def decide(successes: dict[str, int]) -> dict:
             "run_part_b": best - base >= MARGIN, "successes": successes}  # fmt: skip
 
 
-def main() -> None:
+def main(argv=None) -> dict:
     p = argparse.ArgumentParser()
     p.add_argument("paired")
     p.add_argument("--out", required=True)
-    a = p.parse_args()
+    a = p.parse_args(argv)
     res = PairedResult.from_json(a.paired)
     succ = {n: sum(bool(x) for x in res.outcomes(n)) for n in res.policies}
     choice = decide(succ)
     with open(a.out, "w") as f:
         json.dump(choice, f, indent=2)
     print(json.dumps(choice, indent=2))
+    return choice
 
 
 if __name__ == "__main__":

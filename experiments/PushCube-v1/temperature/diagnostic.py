@@ -15,10 +15,10 @@ from pathlib import Path
 
 import torch
 
-from torchrl_wamopd.evaluation import paired_evaluate, write_report
+from torchrl_wamopd.evaluation import PairedResult, paired_evaluate, write_report
 from torchrl_wamopd.modules import WAMPolicy
 from torchrl_wamopd.releases import Release
-from torchrl_wamopd.utils.checks import HELD_OUT_SEEDS, SCREENING_SEEDS
+from torchrl_wamopd.utils import HELD_OUT_SEEDS, SCREENING_SEEDS
 from torchrl_wamopd.workflows import wam_spec
 
 TASK = "PushCube-v1"
@@ -26,13 +26,13 @@ FIRST, SCENES = 100, 80  # offsets into SCREENING_SEEDS: 900100-900179
 POLICIES = {"teacher": (1.0, 0.5, 0.0), "student": (1.0, 0.0)}
 
 
-def main() -> None:
+def main(argv=None) -> PairedResult:
     p = argparse.ArgumentParser()
     p.add_argument("--out", required=True)
     p.add_argument("--workers", type=int, default=2)
     p.add_argument("--split", choices=("screening", "heldout"), default="screening")
     p.add_argument("--teacher-only", action="store_true", help="the teacher at 1 and 0")
-    a = p.parse_args()
+    a = p.parse_args(argv)
     torch.set_num_threads(1)
     rel = Release.load(TASK)
     models = {"teacher": rel.teacher, "student": rel.student}
@@ -51,6 +51,7 @@ def main() -> None:
             policies, spec, reference="teacher_s1", out_path=out / "paired.json"
         )
     write_report(result, out)
+    return result
 
 
 if __name__ == "__main__":
