@@ -61,17 +61,23 @@ def test_offpolicy_table_recomputes_the_record(tmp_path, capsys):
 
 
 def test_choose_budget_recomputes_the_record(tmp_path, capsys):
-    folders = []
-    for task in ("PushCube-v1", "PullCube-v1"):
-        work = tmp_path / task / "work"
-        work.mkdir(parents=True)
-        shutil.copy(GEN2 / task / "study.json", work / "study.json")
-        folders.append(str(tmp_path / task))
-    out = _script("choose_budget").main([*folders, "--out", str(tmp_path / "budget.json")])
-    ref = json.loads((GEN2 / "budget.json").read_text())
-    assert out["student_budget"] == ref["student_budget"] == 200
-    assert out["tasks"] == ref["tasks"] == ["PushCube-v1"]
-    assert out["gate_failed"] == ["PullCube-v1"]
+    def folders(*tasks):
+        for task in tasks:
+            work = tmp_path / task / "work"
+            work.mkdir(parents=True, exist_ok=True)
+            shutil.copy(GEN2 / task / "study.json", work / "study.json")
+        return [str(tmp_path / t) for t in tasks]
+
+    out = _script("choose_budget").main(
+        [*folders("PushCube-v1", "DrawSVG-v1"), "--out", str(tmp_path / "budget.json")]
+    )
+    assert out == json.loads((GEN2 / "budget.json").read_text())
+    assert out["student_budget"] == 200 and out["tasks"] == ["DrawSVG-v1", "PushCube-v1"]
+    # a task whose teacher failed the gate takes no part
+    more = _script("choose_budget").main(
+        [*folders("PushCube-v1", "DrawSVG-v1", "PullCube-v1"), "--out", str(tmp_path / "b2.json")]
+    )
+    assert more["gate_failed"] == ["PullCube-v1"] and more["gaps_pp"] == out["gaps_pp"]
 
 
 def test_card_heldout_recomputes_the_card(tmp_path, capsys):
