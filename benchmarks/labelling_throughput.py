@@ -12,6 +12,14 @@ from a short real rollout of ``make_wam_env`` with a random codec; then the teac
     .venv/bin/python benchmarks/labelling_throughput.py --contexts 4 --batch-sizes 4 \\
         --package 8 --opd-steps 2 --collect-steps 0          # smallest (the test's)
 
+Part 0 (``--pool-workers N``; default 0: skipped) labels the same contexts with the local
+labeller and with a :class:`~torchrl_wamopd.transforms.TeacherLabelerPool` of N Ray actors
+(one thread each, actor start-up excluded), checks the labels are bit-identical and
+prints both labels/s and their ratio, side by side in one run; ``--only-pool`` stops
+after it (``--device cuda``: both on the GPU, the actors sharing it).
+
+    .venv/bin/python benchmarks/labelling_throughput.py --pool-workers 2 --only-pool --contexts 64
+
 Threads default to 1: on a shared 2-core machine two intra-op threads spin against other
 jobs and run ~10x slower than one.
 """
@@ -67,6 +75,39 @@ def label_rate(teacher, contexts, batch_size: int, task: str) -> tuple[float, Te
     t0 = time.perf_counter()
     out = labeler.label(contexts.clone())
     return contexts.shape[0] / (time.perf_counter() - t0), out
+
+
+def pool_vs_local(teacher, contexts, *, workers: int, batch_size: int, task: str,
+                  device: str) -> dict[str, float]:  # fmt: skip
+    """Labels/s of the local labeller and of a pool of ``workers`` Ray actors on ``contexts``."""
+    from torchrl_wamopd.transforms.teacher_pool import TeacherLabelerPool
+
+    bank = LockedNoiseBank(task, "teacher")
+    teacher = teacher.to(device)
+    contexts = contexts.to(device)
+    local = TeacherLabeler(teacher, noise_bank=bank, batch_size=batch_size)
+    local.label(contexts[:batch_size].clone())  # warm-up
+    t0 = time.perf_counter()
+    want = local.label(contexts.clone())
+    local_rate = contexts.shape[0] / (time.perf_counter() - t0)
+    with TeacherLabelerPool(teacher, num_workers=workers, noise_bank=bank, batch_size=batch_size,
+                            device=device) as pool:  # fmt: skip
+        t0 = time.perf_counter()
+        pool.label(contexts[: batch_size * workers].clone())  # start-up and warm-up
+        start_s = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        got = pool.label(contexts.clone())
+        pool_rate = contexts.shape[0] / (time.perf_counter() - t0)
+    same = all(torch.equal(got[k], want[k]) for k in (("teacher", "video_plan"),
+                                                      ("teacher", "action_chunk")))  # fmt: skip
+    print(f"local labeller      : {local_rate:8.2f} labels/s (batch {batch_size}, "
+          f"{torch.get_num_threads()} thread(s))")  # fmt: skip
+    print(f"pool of {workers} Ray actors: {pool_rate:8.2f} labels/s (1 thread each; start-up "
+          f"{start_s:.1f} s excluded)")  # fmt: skip
+    print(f"pool / local ratio  : {pool_rate / local_rate:.2f}x; labels bit-identical: {same}")
+    if not same:
+        raise SystemExit("the pool's labels differ from the local labeller's")
+    return {"local_rate": local_rate, "pool_rate": pool_rate, "pool_ratio": pool_rate / local_rate}
 
 
 def opd_epoch_seconds(student, package: TensorDict, steps: int, batch: int, lr: float) -> float:
@@ -135,6 +176,9 @@ def main(argv: list[str] | None = None) -> dict[str, float]:
     p.add_argument("--collect-steps", type=int, default=4, help="0: skip the env rollout")
     p.add_argument("--threads", type=int, default=1)
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--pool-workers", type=int, default=0, help="Ray actors of part 0 (0: skip)")
+    p.add_argument("--only-pool", action="store_true", help="run part 0 only")
+    p.add_argument("--device", default="cpu", help="part 0's device (cuda: actors share a GPU)")
     args = p.parse_args(argv)
     torch.set_num_threads(args.threads)
     torch.manual_seed(args.seed)
@@ -150,8 +194,16 @@ def main(argv: list[str] | None = None) -> dict[str, float]:
     print(f"parameters {teacher.network.num_parameters():,}; teacher Euler "
           f"{teacher.video_steps}/{teacher.action_steps} steps; torch threads {args.threads}")  # fmt: skip
 
-    # -- part 1: internal batching vs one at a time, same contexts --------------------------
     contexts = make_contexts(cfg, student, args.contexts, args.seed)
+    pool = {}
+    if args.pool_workers > 0:  # -- part 0: a pool of Ray actors vs the local labeller ------
+        pool = pool_vs_local(teacher, contexts, workers=args.pool_workers, task=args.task,
+                             batch_size=max(args.batch_sizes), device=args.device)  # fmt: skip
+        teacher.to("cpu")
+        if args.only_pool:
+            return pool
+
+    # -- part 1: internal batching vs one at a time, same contexts --------------------------
     base_rate, base = label_rate(teacher, contexts, 1, args.task)
     print(f"label batch   1: {base_rate:8.2f} contexts/s")
     best_rate = base_rate
@@ -189,7 +241,7 @@ def main(argv: list[str] | None = None) -> dict[str, float]:
     print(f"teacher share of a whole package run (labelled once, {args.epochs} epochs): "
           f"{run_share:.1%}")  # fmt: skip
     return {"speedup": speedup, "label_s": label_s, "opd_s": opd_s, "collect_s": collect_s,
-            "teacher_share": share}  # fmt: skip
+            "teacher_share": share, **pool}  # fmt: skip
 
 
 if __name__ == "__main__":

@@ -11,10 +11,17 @@
 #   2. the gpu-marked tests (pytest -m gpu: ManiSkillEnv(num_envs=B,
 #      sim_backend="physx_cuda", device="cuda") end to end);
 #   3. benchmarks/gpu_throughput.py (PickCube-v1 state and rgb 64x64, B = 16 ... 1024,
-#      against ManiSkill's own vector-env loop in the same run).
+#      against ManiSkill's own vector-env loop in the same run);
+#   4. a 1-GPU DDP smoke run: benchmarks/ddp_update.py --device cuda --ranks 1 (torchrun,
+#      nccl, DistributedDataParallel over the LoRA adapters; fails if its adapters differ
+#      from the one-process run's by more than 1e-5);
+#   5. the teacher-labelling pool on the GPU: benchmarks/labelling_throughput.py
+#      --pool-workers 2 --only-pool --device cuda (two Ray actors sharing the GPU; fails
+#      unless their labels are bit-identical to the local labeller's).
 #
-# Outputs (pytest log, benchmark table) go to outputs/gpu_check/ too. Exit status: 0 when
-# the tests pass and the benchmark ran, 1 otherwise, 2 without an NVIDIA GPU.
+# Outputs (pytest log, benchmark tables) go to outputs/gpu_check/ too. Exit status: 0 when
+# the tests pass and every check ran and passed, 1 otherwise, 2 without an NVIDIA GPU (then
+# nothing is installed or run).
 set -uo pipefail
 cd "$(dirname "$0")/.."
 
@@ -29,7 +36,7 @@ nvidia-smi -L
 export VENV=${VENV:-outputs/gpu_check/.venv}
 export WAMOPD_TORCH_SPEC=${WAMOPD_TORCH_SPEC:-torch==2.13.0}
 export WAMOPD_TORCH_INDEX=${WAMOPD_TORCH_INDEX:-https://download.pytorch.org/whl/cu128}
-export WAMOPD_EXTRAS=${WAMOPD_EXTRAS:-dev}
+export WAMOPD_EXTRAS=${WAMOPD_EXTRAS:-dev,ray}
 say "setting up $VENV ($WAMOPD_TORCH_SPEC from $WAMOPD_TORCH_INDEX, extras $WAMOPD_EXTRAS)"
 bash scripts/install.sh || die "scripts/install.sh failed (see above)"
 VPY="$VENV/bin/python"
@@ -50,6 +57,24 @@ say "gpu-marked tests"
 say "benchmarks/gpu_throughput.py $*"
 "$VPY" benchmarks/gpu_throughput.py "$@" 2>&1 | tee "$OUT/gpu_throughput.md"
 [ "${PIPESTATUS[0]}" -eq 0 ] || { say "gpu_throughput.py FAILED"; status=1; }
+
+say "1-GPU DDP smoke: benchmarks/ddp_update.py --device cuda --ranks 1"
+if "$VPY" -c "import torch.distributed as d; raise SystemExit(not d.is_nccl_available())"; then
+  "$VPY" benchmarks/ddp_update.py --device cuda --ranks 1 --tiny --steps 10 2>&1 \
+    | tee "$OUT/ddp_update.md"
+  [ "${PIPESTATUS[0]}" -eq 0 ] || { say "DDP smoke FAILED"; status=1; }
+else
+  say "DDP smoke skipped: this torch build has no NCCL"
+fi
+
+say "labelling pool on the GPU: benchmarks/labelling_throughput.py --pool-workers 2 --only-pool"
+if "$VPY" -c "import ray" 2>/dev/null; then
+  CUBLAS_WORKSPACE_CONFIG=:4096:8 "$VPY" benchmarks/labelling_throughput.py --pool-workers 2 \
+    --only-pool --device cuda --contexts 64 2>&1 | tee "$OUT/labelling_pool.md"
+  [ "${PIPESTATUS[0]}" -eq 0 ] || { say "labelling pool FAILED"; status=1; }
+else
+  say "labelling pool skipped: Ray is not installed in $VENV (WAMOPD_EXTRAS=dev,ray)"
+fi
 
 say "done (status $status); outputs in $OUT/"
 exit "$status"

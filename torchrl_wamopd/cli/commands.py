@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 import time
 from pathlib import Path
@@ -170,9 +171,12 @@ def _cmd_opd(args) -> int:
 
     cfg = opd_config_from_args(args)
     out = Path(args.out)
-    _write_config(out, args, opd_config=cfg.to_dict())
+    main = int(os.environ.get("RANK", "0")) == 0  # under torchrun, rank 0 writes and prints
+    if main:
+        _write_config(out, args, opd_config=cfg.to_dict())
     _, summary = opd_from_release(cfg, out_dir=out, release_path=args.release, resume=args.resume)
-    _print(summary)
+    if main:
+        _print(summary)
     return 0
 
 

@@ -69,6 +69,7 @@ OPD_FLAGS = (
     Flag("label.label_draws", "--label-draws"),
     Flag("optim.ema_decay", "--ema-decay"),
     Flag("label.label_noise_scale", "--label-noise-scale"),
+    Flag("label.label_workers", "--label-workers"),
     Flag("collect.act_noise_scale", "--act-noise-scale"),
     Flag("collect.context_source", "--context-source"),
     Flag("seed"),

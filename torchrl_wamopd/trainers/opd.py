@@ -20,6 +20,7 @@ hooks.TrainerHooks`), registered first, so yours at a stage run after them:
 (:meth:`OPDTrainer.start_epoch`: a permutation drawn from ``(seed, iteration, epoch)``,
 reproducible and resumable), ``process_optim_batch`` (:meth:`OPDTrainer.next_minibatch`)
 and ``post_steps`` (:meth:`OPDTrainer.end_iteration`: screening, checkpoint, selection).
+Under ``torchrun`` the updates are data-parallel (:mod:`~torchrl_wamopd.trainers.opd_distributed`).
 """
 
 from __future__ import annotations
@@ -45,11 +46,12 @@ from torchrl_wamopd.objectives import OPDLoss
 from torchrl_wamopd.trainers.config import OPDConfig
 from torchrl_wamopd.trainers.hooks import TrainerHooks
 from torchrl_wamopd.trainers.opd_checkpoint import OPDCheckpointer, store_config
+from torchrl_wamopd.trainers.opd_distributed import OPDDistributed
 from torchrl_wamopd.trainers.opd_ema import AdapterEMA
 from torchrl_wamopd.trainers.opd_screening import CheckpointSelector, Screener
 from torchrl_wamopd.trainers.opd_source import ContextSource, check_opd_inputs
 from torchrl_wamopd.trainers.opd_stepper import OPDOptimizationStepper, make_logger, mix_seed
-from torchrl_wamopd.transforms.teacher_labeler import TeacherLabeler
+from torchrl_wamopd.transforms.teacher_pool import teacher_labeler
 from torchrl_wamopd.utils.io import read_json
 
 __all__ = ["OPDOptimizationStepper", "OPDTrainer", "make_logger"]
@@ -78,6 +80,10 @@ class OPDTrainer:
     a ``*_log`` hook is logged at the current optimiser step. The trainer is not a
     ``torchrl.trainers.Trainer``: its data come from a :class:`ContextSource`, not a
     collector, and it checkpoints itself (TorchRL's trainer saving is not used).
+
+    Launched by ``torchrun --nproc-per-node N`` it trains data-parallel: rank 0 collects,
+    labels, screens and checkpoints, every rank steps DDP on its shard of each minibatch
+    and resumes from rank 0's checkpoints (:mod:`~torchrl_wamopd.trainers.opd_distributed`).
 
     Args:
         student: the released student (``sampler="consistency"``); JointLoRA is
@@ -127,7 +133,9 @@ class OPDTrainer:
         check_opd_inputs(student, teacher, env_fn, config=config, demo_source=demo_source)
         out_dir = Path(out_dir)
         out_dir.mkdir(parents=True, exist_ok=True)
-        store_config(out_dir, config, resume=resume)
+        self.dist = OPDDistributed.from_env(next(student.parameters()).device)  # torchrun: DDP
+        resume = resume or self.dist.restart_count > 0  # a torchrun restart resumes
+        self.dist.on_main(store_config, out_dir, config, resume=resume)
 
         if not has_lora(student):
             # LoRA's A matrices are initialised randomly: seed that from the config too.
@@ -157,35 +165,32 @@ class OPDTrainer:
         self.optimizer = torch.optim.AdamW(
             params, lr=config.optim.lr, weight_decay=config.optim.weight_decay
         )
-        self.logger = logger if logger is not None else make_logger(config.run.logger, out_dir)
+        if logger is None:  # rank 0 logs
+            logger = self.dist.on_main(make_logger, config.run.logger, out_dir)
+        self.logger = logger
         self.progress = progress
         #: epochs of updates per outer iteration (a fixed package's iteration is one epoch)
         self.num_epochs = 1 if config.mode == "fixed_package" else config.epochs
         shared = config.label.label_noise == "shared"
-        self.labeler = TeacherLabeler(
+        self.labeler = teacher_labeler(
             teacher,
+            workers=config.label.label_workers,
             mode=config.label.label_mode,
             noise=config.label.label_noise,
             noise_bank=None if shared else LockedNoiseBank(config.task, "teacher"),
             noise_scale=config.label.label_noise_scale,
             batch_size=config.label.label_batch_size,
         )
-        capacity = (
-            config.contexts
-            * config.label.label_draws
-            * (config.rounds if config.collect.aggregate else 1)
-        )
+        capacity = (config.contexts * config.label.label_draws
+                    * (config.rounds if config.collect.aggregate else 1))  # fmt: skip
         self.replay_buffer = TensorDictReplayBuffer(
             storage=LazyTensorStorage(capacity), batch_size=config.optim.batch_size
         )
         self.replay_buffer.append_transform(self.labeler, invert=True)  # label on write, once
         #: the adapters' moving average, the policy when ``config.optim.ema_decay > 0``
-        self.ema = (
-            AdapterEMA(lora_parameters(student), decay=config.optim.ema_decay)
-            if config.optim.ema_decay > 0
-            else None
-        )
-        self.stepper = OPDOptimizationStepper(
+        self.ema = (AdapterEMA(lora_parameters(student), decay=config.optim.ema_decay)
+                    if config.optim.ema_decay > 0 else None)  # fmt: skip
+        self.stepper = self.dist.stepper(
             params=params,
             grad_interaction_every=config.run.grad_interaction_every,
             clip_norm=config.optim.grad_clip,
@@ -223,6 +228,7 @@ class OPDTrainer:
         self.register_op("pre_epoch", self.start_epoch)
         self.register_op("process_optim_batch", self.next_minibatch)
         self.register_op("post_steps", self.end_iteration)
+        self.register_op("shutdown", self.labeler.close)  # a labelling pool stops its actors
         if resume:
             self._restore()
 
@@ -291,9 +297,8 @@ class OPDTrainer:
         """The loop's item of this iteration: fresh contexts (``batch["fresh"]``), or an
         empty marker for a later epoch of a fixed package (the data is in the buffer)."""
         fresh = self.config.mode == "iterative" or len(self.replay_buffer) == 0
-        if fresh:
-            batch = self.collect(self.iteration)
-        else:
+        batch = self.dist.on_main(self.collect, self.iteration) if fresh else None
+        if batch is None:  # a later epoch of a package, or a rank that does not collect
             batch = TensorDict({}, batch_size=[self.config.contexts])
         batch.set_non_tensor("fresh", fresh)
         return batch
@@ -307,18 +312,17 @@ class OPDTrainer:
                 self.checkpointer.buffer_emptied()
             data = batch.exclude("fresh")
             n_traj = int(torch.unique(data["episode"]).numel()) if "episode" in data.keys() else -1
-            stored = self.with_noise_draws(data)
-            self.replay_buffer.extend(stored)  # TeacherLabeler labels on write
-            self.log_scalars(
-                {
-                    "collect/contexts": data.shape[0],
-                    "collect/labelled_contexts": stored.shape[0],
-                    "collect/trajectories": n_traj,
-                    "collect/student_success_rate": float(data["success"].float().mean()),
-                    "collect/beta": self.source.last_beta,
-                    "collect/buffer_size": len(self.replay_buffer),
-                }
-            )
+            # rank 0 labels, every rank stores (the labeller passes labelled contexts through)
+            stored = self.dist.from_main(lambda: self.labeler.label(self.with_noise_draws(data)))
+            self.replay_buffer.extend(stored)
+            if self.dist.is_main:  # the collected contexts are rank 0's
+                success = float(data["success"].float().mean())
+                self.log_scalars({"collect/contexts": data.shape[0],
+                                  "collect/labelled_contexts": stored.shape[0],
+                                  "collect/trajectories": n_traj,
+                                  "collect/student_success_rate": success,
+                                  "collect/beta": self.source.last_beta,
+                                  "collect/buffer_size": len(self.replay_buffer)})  # fmt: skip
         return batch
 
     def start_epoch(self, batch: TensorDictBase) -> TensorDictBase:
@@ -347,6 +351,8 @@ class OPDTrainer:
         if self.ema is not None:  # the average is the policy: screened, saved, next to act
             self.ema.to_model()
         self.iteration += 1
+        if not self.dist.is_main:  # rank 0 screens, logs, checkpoints and selects
+            return
         screen = self._screen_entry(round(time.time() - self._t0, 2))
         self.log_scalars(
             {f"screen/{k}": v for k, v in screen.items() if v is not None}
@@ -389,7 +395,7 @@ class OPDTrainer:
 
     def write_selection(self) -> None:
         """Copy the selected checkpoint's adapters to ``selected/`` (:meth:`CheckpointSelector.write`)."""
-        self.selector.write(self.history)
+        self.dist.on_main(self.selector.write, self.history)
 
     @property
     def start_adapters_path(self) -> Path:
@@ -398,7 +404,7 @@ class OPDTrainer:
 
     def _screen_baseline(self) -> None:
         """Measure the student before any update (history entry ``iteration = 0``)."""
-        if self.history or self.iteration or not self.screener.rolls_out:
+        if self.history or self.iteration or not self.screener.rolls_out or not self.dist.is_main:
             return
         save_lora_adapters(self.student, self.start_adapters_path)
         screen = self._screen_entry(0.0)
@@ -421,15 +427,10 @@ class OPDTrainer:
 
     def save_checkpoint(self) -> Path:
         """Checkpoint this iteration (:meth:`OPDCheckpointer.save`) with the trainer's counters."""
-        state = {
-            "optim_steps": int(self.stepper.steps),
-            "collected_frames": int(self.collected_frames),
-            "env_steps": int(self.env_steps),
-            "screen_env_steps": int(self.screen_env_steps),
-            "epoch_counter": self._epoch,
-            "stepper": self.stepper.state_dict(),
-            "history": self.history,
-        }
+        state = {"optim_steps": int(self.stepper.steps), "history": self.history,
+                 "collected_frames": int(self.collected_frames), "env_steps": int(self.env_steps),
+                 "screen_env_steps": int(self.screen_env_steps), "epoch_counter": self._epoch,
+                 "stepper": self.stepper.state_dict()}  # fmt: skip
         return self.checkpointer.save(self.iteration, state=state, calibration=self.calibration)
 
     def _restore(self) -> None:
@@ -462,6 +463,7 @@ class OPDTrainer:
         if todo > 0:
             self._screen_baseline()
             self._loop()
+            self.dist.barrier()  # rank 0's selection is written
         sel = self.out_dir / "selected" / "selection.json"
         if sel.exists():
             return read_json(sel, what="checkpoint selection")

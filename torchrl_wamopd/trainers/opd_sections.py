@@ -153,6 +153,9 @@ class OPDLabelConfig:
             its deterministic solve; :class:`~torchrl_wamopd.transforms.TeacherLabeler`'s
             ``noise_scale``). The teacher that acts (DAgger mixing) and the
             disagreement yardstick keep scale 1.
+        label_workers: Ray actors that label, each with a teacher replica (0: the
+            trainer's process labels). Labels are bit-identical to the local labeller's;
+            needs the ``ray`` extra (:class:`~torchrl_wamopd.transforms.TeacherLabelerPool`).
     """
 
     label_mode: Literal["coherent", "exact_condition"] = "coherent"
@@ -160,6 +163,7 @@ class OPDLabelConfig:
     label_noise: Literal["independent", "shared"] = "independent"
     label_draws: int = 1
     label_noise_scale: float = 1.0
+    label_workers: int = 0
 
     def __post_init__(self):
         n = type(self).__name__
@@ -175,6 +179,7 @@ class OPDLabelConfig:
         self.label_noise_scale = check_float(
             self.label_noise_scale, f"{n}.label_noise_scale", low=0.0
         )
+        self.label_workers = check_int(self.label_workers, f"{n}.label_workers", low=0)
 
 
 @dataclass

@@ -268,30 +268,42 @@ class TeacherLabeler(Transform):
         flat = tensordict.reshape(-1) if len(lead) != 1 else tensordict
         if len(lead) == 0:
             flat = tensordict.unsqueeze(0)
-        n = flat.shape[0]
-        plans, chunks = [], []
-        for start in range(0, n, self.batch_size):
-            part = flat[start : start + self.batch_size]
-            ctx = part.select(*self.teacher.in_keys, strict=True).clone(False)
-            if self.noise == "shared":
-                dev = self.teacher.action_mean.device
-                eps_v = part.get(self.video_noise_key).to(dev)
-                eps_a = part.get(self.action_noise_key).to(dev)
-            else:
-                eps_v, eps_a = self.teacher_noise(part)
-            if self.noise_scale != 1.0:
-                eps_v, eps_a = eps_v * self.noise_scale, eps_a * self.noise_scale
-            self.teacher.plan_video(ctx, num_steps=self.video_steps, noise=eps_v)
-            plans.append(ctx.get(self.teacher.keys.video_plan))  # z_T, before any swap
-            if self.mode == "exact_condition":
-                ctx.set(self.teacher.keys.video_plan, part.get(self.student_plan_key))
-            self.teacher.act(ctx, num_steps=self.action_steps, noise=eps_a)
-            chunks.append(ctx.get(self.teacher.keys.action_chunk))
+        parts = [flat[s : s + self.batch_size] for s in range(0, flat.shape[0], self.batch_size)]
+        plans, chunks = zip(*self._label_parts(parts))
         plan = torch.cat(plans).reshape(*lead, *plans[0].shape[1:])
         chunk = torch.cat(chunks).reshape(*lead, *chunks[0].shape[1:])
         tensordict.set(self.video_label_key, plan.to(tensordict.device or plan.device))
         tensordict.set(self.action_label_key, chunk.to(tensordict.device or chunk.device))
         return tensordict
+
+    def _label_parts(self, parts: list[TensorDictBase]) -> list[tuple[torch.Tensor, torch.Tensor]]:
+        """``(z_T, a_T)`` of each part, in order (a pool runs them on its actors)."""
+        return [self._label_part(part) for part in parts]
+
+    @torch.no_grad()
+    def _label_part(self, part: TensorDictBase) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(z_T, a_T)`` of one flat part of at most ``batch_size`` contexts (one teacher call).
+
+        A label is a function of the part's entries and the noise they name, nothing else.
+        """
+        ctx = part.select(*self.teacher.in_keys, strict=True).clone(False)
+        if self.noise == "shared":
+            dev = self.teacher.action_mean.device
+            eps_v = part.get(self.video_noise_key).to(dev)
+            eps_a = part.get(self.action_noise_key).to(dev)
+        else:
+            eps_v, eps_a = self.teacher_noise(part)
+        if self.noise_scale != 1.0:
+            eps_v, eps_a = eps_v * self.noise_scale, eps_a * self.noise_scale
+        self.teacher.plan_video(ctx, num_steps=self.video_steps, noise=eps_v)
+        plan = ctx.get(self.teacher.keys.video_plan)  # z_T, before any swap
+        if self.mode == "exact_condition":
+            ctx.set(self.teacher.keys.video_plan, part.get(self.student_plan_key))
+        self.teacher.act(ctx, num_steps=self.action_steps, noise=eps_a)
+        return plan, ctx.get(self.teacher.keys.action_chunk)
+
+    def close(self) -> None:
+        """Release what the labeller holds (nothing here; a pool stops its actors)."""
 
     # -- Transform API ------------------------------------------------------------------
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
