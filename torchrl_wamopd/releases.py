@@ -187,7 +187,8 @@ class Release:
         Raises:
             FileNotFoundError: no ``card.json`` in the folder (names it and the packaged
                 tasks).
-            ValueError: the card does not match the stored configs, or holds no task.
+            ValueError: the card does not match the stored configs (the model kind of
+                ``teacher/`` and ``student/`` included), or holds no task.
 
         Examples:
             >>> Release.load("PushCube-v1").card["screening"]["units"]
@@ -213,6 +214,15 @@ class Release:
             )
         if asdict(codec.config) != _with_defaults(type(codec.config), card["codec_config"]):
             raise ValueError(f"{card_path}: codec_config does not match {folder / 'codec'}")
+        for role, model in (("teacher", teacher), ("student", student)):
+            recorded = card.get(f"{role}_sampler")  # (cards of every release rule hold it)
+            kind = recorded.get("sampler") if isinstance(recorded, dict) else None
+            if kind is not None and kind != model.sampler:
+                raise ValueError(
+                    f"{card_path}: {role}_sampler records a {kind!r} sampler, but "
+                    f"{folder / role} holds a {model.sampler!r} model (teacher and student "
+                    "swapped, or a folder from another release?)"
+                )
         _freeze(teacher, student, codec)
         return cls(student=student, teacher=teacher, codec=codec, card=card, path=folder)
 

@@ -27,9 +27,16 @@ import os
 from collections.abc import Mapping
 from typing import Any, ClassVar
 
-from torchrl_wamopd.utils.checks import check_bool, check_float, check_int, check_seed
+from torchrl_wamopd.utils.checks import (
+    check_bool,
+    check_choice,
+    check_float,
+    check_int,
+    check_seed,
+)
 
 __all__ = [
+    "CONTROL_MODES",
     "REWARD_MODES",
     "PPOBaseConfig",
     "PPOConfig",
@@ -41,6 +48,16 @@ __all__ = [
 
 REWARD_MODES = {"dense": "normalized_dense", "sparse": "sparse"}
 """``PPOConfig.reward`` / ``StudentPPOConfig.reward`` -> ManiSkill ``reward_mode``."""
+
+CONTROL_MODES = (
+    "pd_joint_delta_pos", "pd_joint_pos", "pd_joint_target_delta_pos", "pd_joint_vel",
+    "pd_joint_pos_vel", "pd_joint_delta_pos_vel", "pd_ee_delta_pos", "pd_ee_delta_pose",
+    "pd_ee_pose", "pd_ee_pose_quat", "pd_ee_target_delta_pos", "pd_ee_target_delta_pose",
+    "pd_ee_delta_pose_align", "pd_base_vel", "pd_joint_pos_dual_arm",
+    "pd_joint_delta_pos_dual_arm", "pd_joint_delta_pos_stiff_body",
+)  # fmt: skip
+"""``PPOConfig.control_mode``: ManiSkill's controller names (``mani_skill.agents``); whether
+the task's robot has the one named is checked when the env is made."""
 
 
 @dataclasses.dataclass(kw_only=True)
@@ -214,6 +231,11 @@ class PPOBaseConfig:
             raise TypeError(f"{n}.task must be a non-empty task id, got {self.task!r}")
         for name in ("total_frames", "frames_per_batch"):
             check_int(getattr(self, name), f"{n}.{name}", low=1)
+        if self.total_frames < self.frames_per_batch:  # one batch would overrun the budget
+            raise ValueError(
+                f"{n}.total_frames={self.total_frames} must be >= frames_per_batch="
+                f"{self.frames_per_batch} (the budget is collected in whole batches)"
+            )
         check_ppo_floats(self)
         self.seed = check_seed(self.seed, f"{n}.seed")
         if not 1 <= self.update.num_minibatches <= self.frames_per_batch:
@@ -295,7 +317,8 @@ class PPOConfig(PPOBaseConfig):
     TorchRL step of the state env being one control step).
 
     Attributes:
-        control_mode: ManiSkill controller; ManiSkill's PPO uses joint deltas.
+        control_mode: ManiSkill controller, one of :data:`CONTROL_MODES`; ManiSkill's PPO
+            uses joint deltas.
         max_episode_steps: episode limit; ``None`` keeps the task's (50 for PushCube/PickCube).
         num_workers: CPU env processes (1 = in-process :class:`Collector`).
         anneal_lr: linearly anneal the learning rate to 0.
@@ -325,6 +348,7 @@ class PPOConfig(PPOBaseConfig):
         n = type(self).__name__
         if not isinstance(self.control_mode, str) or not self.control_mode:
             raise TypeError(f"{n}.control_mode must be a str, got {self.control_mode!r}")
+        check_choice(self.control_mode, f"{n}.control_mode", CONTROL_MODES)
         check_int(self.num_workers, f"{n}.num_workers", low=1)
         if self.max_episode_steps is not None:
             check_int(self.max_episode_steps, f"{n}.max_episode_steps", low=1)

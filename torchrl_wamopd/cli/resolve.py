@@ -14,14 +14,12 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
-import re
-from collections.abc import Callable, Mapping
 from pathlib import Path
 
 from torchrl_wamopd.cli import commands, flags
 from torchrl_wamopd.cli.parser import GUARDED
 from torchrl_wamopd.utils.checks import check_int, check_seed
-from torchrl_wamopd.utils.cliargs import read_config_file, resolve_layers
+from torchrl_wamopd.utils.cliargs import resolve_layers
 from torchrl_wamopd.utils.io import read_json
 
 __all__ = ["eval_config", "guard_out", "quickstart_config", "resolve_config", "resolve_layers"]
@@ -63,8 +61,14 @@ def _stored_config(out: Path, args: argparse.Namespace) -> tuple[Path, dict] | N
 
 
 def guard_out(args: argparse.Namespace, resolved: dict) -> None:
-    """Refuse an output folder written with another config (unless ``--overwrite``)."""
-    if args.command not in GUARDED or getattr(args, "out", None) is None:
+    """Refuse an output folder written with another config (unless ``--overwrite``).
+
+    Any command's ``--out`` that names an existing file (not a folder) is refused.
+    """
+    out = getattr(args, "out", None)
+    if out is not None and Path(out).exists() and not Path(out).is_dir():
+        raise FileExistsError(f"--out {out} is a file, not a folder; choose another --out")
+    if args.command not in GUARDED or out is None:
         return
     if getattr(args, "resume", False):
         if getattr(args, "overwrite", False):

@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from collections.abc import Mapping
+from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field, replace
 
 from torchrl_wamopd.baselines.ppo_config import PPOConfig, StudentPPOConfig
@@ -220,22 +220,32 @@ class CompareConfig(JsonConfig):
 
     def __post_init__(self) -> None:
         n = type(self).__name__
-        self.banks = tuple(int(b) for b in self.banks)
-        self.methods = tuple(str(m) for m in self.methods)
+        for name in ("banks", "methods"):
+            value = getattr(self, name)
+            if isinstance(value, (str, bytes)) or not isinstance(value, Iterable):
+                raise TypeError(f"{n}.{name} must be a list, got {value!r}")
+        self.banks = tuple(check_int(b, f"{n}.banks[{i}]", low=0) for i, b in enumerate(self.banks))
+        if not self.banks or len(set(self.banks)) != len(self.banks):
+            raise ValueError(f"{n}.banks must be distinct noise bank ids, got {list(self.banks)}")
+        self.methods = tuple(self.methods)
         unknown = [m for m in self.methods if m not in METHODS]
         if unknown:
-            raise ValueError(f"unknown methods {unknown}; known: {list(METHODS)}")
+            raise ValueError(f"{n}.methods: unknown methods {unknown}; known: {list(METHODS)}")
+        if not self.methods or len(set(self.methods)) != len(self.methods):
+            raise ValueError(
+                f"{n}.methods must name at least one method, each once, got {list(self.methods)}"
+                f"; known: {list(METHODS)}"
+            )
         if isinstance(self.train_seeds, int) or not self.train_seeds:
             raise ValueError(f"{n}.train_seeds must be a non-empty list of seeds")
         self.train_seeds = tuple(check_seed(s, f"{n}.train_seeds entry") for s in self.train_seeds)
         if len(set(self.train_seeds)) != len(self.train_seeds):
             raise ValueError(f"{n}.train_seeds has repeats: {self.train_seeds}")
-        if self.num_seeds < 1 or not self.banks:
-            raise ValueError("need num_seeds >= 1 and at least one bank")
-        if self.max_macro_steps is not None and self.max_macro_steps < 1:
-            raise ValueError(f"max_macro_steps must be >= 1, got {self.max_macro_steps}")
-        if self.eval_workers < 1:
-            raise ValueError(f"eval_workers must be >= 1, got {self.eval_workers}")
+        self.num_seeds = check_int(self.num_seeds, f"{n}.num_seeds", low=1)
+        self.first_seed = check_int(self.first_seed, f"{n}.first_seed", low=0)
+        if self.max_macro_steps is not None:
+            self.max_macro_steps = check_int(self.max_macro_steps, f"{n}.max_macro_steps", low=1)
+        self.eval_workers = check_int(self.eval_workers, f"{n}.eval_workers", low=1)
         self.training = _section(n, "training", CompareTraining, self.training, {})
         if self.opd_recipe is not None and self.opd_recipe not in OPD_RECIPES:
             raise ValueError(
@@ -286,11 +296,16 @@ class CompareConfig(JsonConfig):
         """
         data = dict(data)
         schema = data.pop("schema", None)
-        if schema not in (None, CONFIG_SCHEMA):
+        if schema is not None and schema not in cls.schema_versions():
             raise ValueError(
                 f"CompareConfig schema {schema!r}; this version reads {CONFIG_SCHEMA!r}"
             )
         return super().from_dict(nest_flat_fields(data))
+
+    @classmethod
+    def schema_versions(cls) -> tuple[str, ...]:
+        """The ``"schema"`` values :meth:`from_dict` reads (a file without one reads too)."""
+        return (CONFIG_SCHEMA,)
 
     @classmethod
     def flat_keys(cls) -> tuple[str, ...]:

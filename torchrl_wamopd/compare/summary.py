@@ -19,6 +19,7 @@ from collections.abc import Sequence
 from typing import TYPE_CHECKING, Any
 
 from torchrl_wamopd.compare.config import METHODS
+from torchrl_wamopd.utils.checks import check_float
 
 if TYPE_CHECKING:
     from torchrl_wamopd.compare.runner import _Comparison
@@ -42,7 +43,11 @@ def steps_to_reach(points: Sequence[dict[str, Any]], target: float) -> dict[str,
         {'reached': True, 'env_steps': 30, 'max_env_steps': 30}
         >>> steps_to_reach(pts, 0.5)["reached"]
         False
+
+    Raises:
+        TypeError, ValueError: ``target`` is not a success rate in [0, 1].
     """
+    target = check_float(target, "steps_to_reach target (a success rate)", low=0.0, high=1.0)
     ordered = sorted(points, key=lambda p: p["env_steps"])
     top = int(ordered[-1]["env_steps"]) if ordered else 0
     for p in ordered:

@@ -24,6 +24,8 @@ __all__ = [
 
 SUPPORTED_OBS_MODES = ("state", "rgb")
 _GPU_SIM = ("gpu", "cuda", "physx_cuda")
+#: ``sim_backend`` names (ManiSkill's, before an optional ``":<device index>"``).
+SIM_BACKENDS = ("auto", "cpu", "physx_cpu", *_GPU_SIM)
 
 
 def registered_envs() -> dict:
@@ -67,8 +69,13 @@ def check_task_assets(task: str, *, robot_uids: str | None = None) -> None:
     """
     registry = registered_envs()
     if task not in registry:
+        from torchrl_wamopd.envs.tasks import TASKS
+
         close = difflib.get_close_matches(task, registry.keys(), n=3)
-        raise KeyError(f"unknown ManiSkill task {task!r}; did you mean one of {close}?")
+        raise KeyError(
+            f"unknown ManiSkill task {task!r}; did you mean one of {close}? (the tasks with a "
+            f"task spec here: {sorted(TASKS)}; ManiSkill registers {len(registry)} in all)"
+        )
     spec = registry[task]
     groups = list(spec.asset_download_ids or [])
     if robot_uids is None:
@@ -95,12 +102,18 @@ def resolve_backends(
     Vulkan device needed), else ``"gpu"`` with CUDA and ``"cpu"`` without.
 
     Raises:
-        ValueError: the GPU sim without CUDA, or several envs on the CPU sim.
+        ValueError: an unknown ``sim_backend``, the GPU sim without CUDA, or several envs
+            on the CPU sim.
 
     Examples:
         >>> resolve_backends("state", 1, "auto", "auto")
         ('physx_cpu', 'none')
     """
+    if sim_backend.split(":")[0] not in SIM_BACKENDS:
+        raise ValueError(
+            f"unknown sim_backend {sim_backend!r}; ManiSkill's are {SIM_BACKENDS} "
+            "(a GPU one may end in ':<device index>')"
+        )
     cuda = torch.cuda.is_available()
     if sim_backend == "auto":
         sim_backend = "physx_cuda" if num_envs > 1 else "physx_cpu"

@@ -15,13 +15,23 @@ from collections.abc import Callable
 import torch.multiprocessing as mp
 from torchrl.collectors import Collector, MultiSyncCollector
 
+from torchrl_wamopd.envs.build import check_task_assets
 from torchrl_wamopd.envs.maniskill import ManiSkillEnv
+from torchrl_wamopd.utils.checks import check_int, check_seed
 
 __all__ = ["make_env_fn", "make_collector"]
 
 
 def make_env_fn(task: str, **env_kwargs) -> Callable[[], ManiSkillEnv]:
     """A picklable factory of ``ManiSkillEnv(task, **env_kwargs)`` (for collector workers).
+
+    The task is checked here (a registered ManiSkill task whose assets are downloaded),
+    not in a worker later.
+
+    Raises:
+        TypeError: ``task`` is not a non-empty str.
+        KeyError: ``task`` is not a registered ManiSkill task (names the known ones).
+        ValueError: an asset group the task needs is missing.
 
     Examples:
         >>> env_fn = make_env_fn("PushCube-v1", obs_mode="state", action_chunk=4)
@@ -30,6 +40,9 @@ def make_env_fn(task: str, **env_kwargs) -> Callable[[], ManiSkillEnv]:
         torch.Size([1, 4, 8])
         >>> env.close()
     """
+    if not isinstance(task, str) or not task:
+        raise TypeError(f"make_env_fn task must be a task id (str), got {task!r}")
+    check_task_assets(task, robot_uids=env_kwargs.get("robot_uids"))
     return functools.partial(ManiSkillEnv, task, **env_kwargs)
 
 
@@ -92,7 +105,9 @@ def make_collector(
         (one worker: ``[num_envs, frames_per_batch // num_envs]``).
 
     Raises:
-        ValueError: ``num_workers < 1``, or ``start_method`` is ``"fork"`` / unknown.
+        TypeError, ValueError: ``num_workers`` or ``frames_per_batch`` not an int >= 1,
+            ``total_frames`` not ``-1`` or an int >= 1, a bad ``seed``, or
+            ``start_method`` is ``"fork"`` / unknown.
 
     Examples:
         >>> collector = make_collector(make_env_fn("PushCube-v1", action_chunk=4),
@@ -101,8 +116,13 @@ def make_collector(
         [torch.Size([1, 4, 1]), torch.Size([1, 4, 1])]
         >>> collector.shutdown()
     """
-    if not isinstance(num_workers, int) or num_workers < 1:
+    if isinstance(num_workers, bool) or not isinstance(num_workers, int) or num_workers < 1:
         raise ValueError(f"num_workers must be a positive int, got {num_workers!r}")
+    check_int(frames_per_batch, "make_collector frames_per_batch", low=1)
+    if check_int(total_frames, "make_collector total_frames", low=-1) == 0:
+        raise ValueError("make_collector total_frames must be -1 (endless) or >= 1, got 0")
+    if seed is not None:
+        check_seed(seed, "make_collector seed")
     env_fns = [create_env_fn] * num_workers
     if seed is not None:
         env_fns = [_SeededEnvFn(create_env_fn, seed + i) for i in range(num_workers)]

@@ -24,7 +24,7 @@ from torchrl_wamopd.envs import compat
 from torchrl_wamopd.envs.build import SUPPORTED_OBS_MODES, registered_envs
 from torchrl_wamopd.envs.specs import check_action, flat_state, make_specs, misuse, reset_seeds
 from torchrl_wamopd.envs.tasks import get_task_spec
-from torchrl_wamopd.utils.checks import check_seed
+from torchrl_wamopd.utils.checks import check_int, check_seed
 
 __all__ = ["ManiSkillWrapper"]
 
@@ -452,6 +452,24 @@ class ManiSkillWrapper(EnvBase):
         data["reward"] = reward.unsqueeze(-1)
         data["info"] = self._info(data, success)
         return self._to_td(data)
+
+    def step(self, tensordict: TensorDictBase) -> TensorDictBase:
+        """``EnvBase.step``; a TensorDict of another batch size is refused naming ``'action'``."""
+        # (TorchRL's own refusal of a batch mismatch names neither the key nor the layout)
+        if tensordict.batch_size != self.batch_size:
+            action = tensordict.get("action", None)
+            got = tuple(action.shape) if isinstance(action, torch.Tensor) else action
+            raise ValueError(
+                f"{type(self).__name__}.step: the input TensorDict has batch size "
+                f"{tuple(tensordict.batch_size)}, the env {tuple(self.batch_size)}; 'action' "
+                f"must be {tuple(self._action_shape)} (batch first), got {got}"
+            )
+        return super().step(tensordict)
+
+    def rollout(self, max_steps: int, *args, **kwargs) -> TensorDictBase:
+        """``EnvBase.rollout``; ``max_steps`` must be an int >= 1."""
+        check_int(max_steps, f"{type(self).__name__}.rollout max_steps", low=1)
+        return super().rollout(max_steps, *args, **kwargs)
 
     def _step_proc_data(self, next_tensordict_out):
         # ``_step`` writes the reward and every done key with their spec shapes

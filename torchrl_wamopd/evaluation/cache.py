@@ -44,8 +44,8 @@ class OutcomeCache:
         root: the cache folder (created on first write).
 
     Keyword Args:
-        env_key: names the env the outcomes come from (e.g. the release folder); part
-            of every key, so two envs of one task never share outcomes.
+        env_key: names the env the outcomes come from (a non-empty str, e.g. the release
+            folder); part of every key, so two envs of one task never share outcomes.
 
     Examples:
         >>> import tempfile
@@ -59,8 +59,10 @@ class OutcomeCache:
     """
 
     def __init__(self, root: str | Path, *, env_key: str = "default"):
+        if not isinstance(env_key, str) or not env_key:
+            raise TypeError(f"OutcomeCache env_key must be a non-empty str, got {env_key!r}")
         self.root = Path(root)
-        self.env_key = str(env_key)
+        self.env_key = env_key
         self._loaded: dict[tuple[str, str], dict] = {}
 
     @classmethod

@@ -112,7 +112,7 @@ def paired_evaluate(
         The :class:`PairedResult`.
 
     Raises:
-        KeyError: ``reference`` or a ``cached`` name is not a policy.
+        KeyError: ``reference``, a ``cached`` name or a ``policy_ids`` name is not a policy.
         ValueError: the policies' first observations differ on a unit, a resumed
             ``out_path`` holds another config, or a cached outcome started from
             another first observation than this run's.
@@ -134,6 +134,14 @@ def paired_evaluate(
     if isinstance(cached, str):
         raise TypeError(f"cached must be a sequence of policy names, got {cached!r}")
     policies = spec.policies(policies)
+    if policy_ids is not None:
+        if not isinstance(policy_ids, Mapping):
+            raise TypeError(f"policy_ids must map policy names to ids, got {policy_ids!r}")
+        unknown = sorted(set(policy_ids) - set(policies), key=str)
+        if unknown:
+            raise KeyError(
+                f"policy_ids names {unknown}, which are not among the policies {list(policies)}"
+            )
     if spec.cache is None:
         if cached:
             raise ValueError(f"cached={list(cached)} needs an outcome cache: set PairedSpec.cache")

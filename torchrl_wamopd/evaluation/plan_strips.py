@@ -31,6 +31,10 @@ def to_uint8_frames(frames: Any) -> np.ndarray:
         (2, 4, 4, 3)
     """
     t = torch.as_tensor(frames).detach().cpu()
+    if t.ndim < 3:
+        raise ValueError(
+            f"frames must be uint8 [*, H, W, 3] or float [*, 3, H, W], got shape {tuple(t.shape)}"
+        )
     if t.dtype == torch.uint8:
         if t.shape[-1] != 3:
             raise ValueError(f"uint8 frames must be [*, H, W, 3], got {tuple(t.shape)}")

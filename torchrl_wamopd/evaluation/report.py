@@ -26,7 +26,14 @@ def write_report(result: PairedResult, out_dir: str | Path) -> dict[str, Path]:
         >>> sorted(write_report(r, tempfile.mkdtemp()))
         ['json', 'markdown', 'plot']
     """
+    if not isinstance(result, PairedResult):
+        raise TypeError(
+            f"write_report takes a PairedResult as result (e.g. PairedResult.from_json(path)), "
+            f"got {type(result).__name__}"
+        )
     out = Path(out_dir)
+    if out.exists() and not out.is_dir():
+        raise FileExistsError(f"write_report: out_dir {out} is a file, not a folder")
     out.mkdir(parents=True, exist_ok=True)
     paths = {"json": out / "paired.json", "markdown": out / "paired.md", "plot": out / "paired.png"}
     result.to_json(paths["json"])

@@ -66,6 +66,22 @@ class PairedResult:
     """
 
     def __init__(self, config: Mapping[str, Any], units: Sequence[Mapping[str, Any]]):
+        if not isinstance(config, Mapping):
+            raise TypeError(f"PairedResult config must be a mapping, got {type(config).__name__}")
+        if isinstance(units, (str, bytes, Mapping)) or not isinstance(units, Sequence):
+            raise TypeError(f"PairedResult units must be a list, got {type(units).__name__}")
+        bad = [i for i, u in enumerate(units) if not isinstance(u, Mapping)]
+        if bad:
+            raise TypeError(f"PairedResult units {bad[:5]} are not mappings")
+        names = config.get("policies")
+        if names is not None and (
+            isinstance(names, (str, bytes))
+            or not isinstance(names, Sequence)
+            or not all(isinstance(p, str) for p in names)
+        ):
+            raise TypeError(
+                f"PairedResult config 'policies' must be a list of names, got {names!r}"
+            )
         config = dict(config)
         units = [dict(u) for u in units]
         for i, u in enumerate(units):
@@ -325,17 +341,37 @@ class PairedResult:
 
     @classmethod
     def from_json(cls, source: str | Path) -> PairedResult:
-        """Load from a JSON string or a path to a JSON file (the summary is recomputed)."""
+        """Load from a JSON string or a path to a JSON file (the summary is recomputed).
+
+        Raises:
+            ValueError: no such file, invalid JSON, not an object, or another schema.
+            KeyError, TypeError: a missing or mistyped entry. Every message names the
+                file (or says the JSON text was given).
+        """
         text = str(source)
+        where = "PairedResult JSON text"
         if not text.lstrip().startswith("{"):
             path = Path(source)
             if not path.is_file():
                 raise ValueError(f"no such result file: {path}")
+            where = f"result file {path}"
             text = path.read_text()
-        data = json.loads(text)
+        try:
+            data = json.loads(text)
+        except json.JSONDecodeError as err:
+            raise ValueError(f"{where} is not valid JSON ({err})") from err
+        if not isinstance(data, dict):
+            raise ValueError(f"{where} must hold a JSON object, got {type(data).__name__}")
         if data.get("schema") != SCHEMA:
-            raise ValueError(f"expected schema {SCHEMA!r}, got {data.get('schema')!r}")
-        return cls(data["config"], data["units"])
+            raise ValueError(f"{where}: expected schema {SCHEMA!r}, got {data.get('schema')!r}")
+        missing = [k for k in ("config", "units") if k not in data]
+        if missing:
+            raise KeyError(f"{where} has no {missing} entries")
+        try:
+            return cls(data["config"], data["units"])
+        except (KeyError, TypeError, ValueError) as err:
+            msg = err.args[0] if isinstance(err, KeyError) and err.args else str(err)
+            raise type(err)(f"{where}: {msg}") from err
 
     def plot(self, path: str | Path, *, title: str | None = None) -> Path:
         """Save success bars with exact 95% CIs per task and policy (PNG)."""

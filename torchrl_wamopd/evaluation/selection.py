@@ -24,6 +24,8 @@ from collections.abc import Mapping, Sequence
 from dataclasses import asdict, dataclass
 from typing import Any
 
+from torchrl_wamopd.utils.checks import check_float, check_int
+
 __all__ = ["Candidate", "SelectionRule", "choose_noise_scale", "select_checkpoint"]
 
 
@@ -89,6 +91,10 @@ class Candidate:
         screening_scenes / screening_banks: what the screening covered.
         plan_disagreement: reported, not used by the rule.
 
+    Raises:
+        TypeError, ValueError: a metric that is not a finite number >= 0, a count that is
+            not an int >= 0, or more screening successes than screening units.
+
     Examples:
         >>> Candidate("a", 0.1, 12, 10, 2).screening_rate
         0.6
@@ -100,6 +106,30 @@ class Candidate:
     screening_scenes: int = 0
     screening_banks: int = 0
     plan_disagreement: float | None = None
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.name, str) or not self.name:
+            raise TypeError(f"Candidate.name must be a non-empty str, got {self.name!r}")
+        n = f"Candidate {self.name!r}"
+        self.action_disagreement = check_float(
+            self.action_disagreement, f"{n}: action_disagreement", low=0.0
+        )
+        if self.plan_disagreement is not None:
+            self.plan_disagreement = check_float(
+                self.plan_disagreement, f"{n}: plan_disagreement", low=0.0
+            )
+        self.screening_scenes = check_int(self.screening_scenes, f"{n}: screening_scenes", low=0)
+        self.screening_banks = check_int(self.screening_banks, f"{n}: screening_banks", low=0)
+        if self.screening_successes is not None:
+            self.screening_successes = check_int(
+                self.screening_successes, f"{n}: screening_successes", low=0
+            )
+            if self.screening_successes > self.screening_units:
+                raise ValueError(
+                    f"{n}: screening_successes={self.screening_successes} is more than the "
+                    f"screening units ({self.screening_scenes} screening_scenes x "
+                    f"{self.screening_banks} screening_banks = {self.screening_units})"
+                )
 
     @property
     def screening_units(self) -> int:
@@ -127,24 +157,27 @@ class Candidate:
         ``policy`` names the candidate's policy in the screening result (default:
         ``name``); the result must hold one task.
         """
-        cand = cls(
-            name,
-            float(disagreement.action),
-            plan_disagreement=float(disagreement.plan),
-        )
+        screened = {}
         if screening is not None:
             pol = name if policy is None else policy
             succ = screening.outcomes(pol, "success")
-            cand.screening_successes = sum(bool(s) for s in succ)
-            cand.screening_scenes = len({u["seed"] for u in screening.units})
-            cand.screening_banks = len({str(u["bank"]) for u in screening.units})
-            if cand.screening_units != len(succ):
+            screened = dict(
+                screening_successes=sum(bool(s) for s in succ),
+                screening_scenes=len({u["seed"] for u in screening.units}),
+                screening_banks=len({str(u["bank"]) for u in screening.units}),
+            )
+            if screened["screening_scenes"] * screened["screening_banks"] != len(succ):
                 raise ValueError(
                     f"screening of {name!r} is not a full scenes x banks grid "
-                    f"({len(succ)} units, {cand.screening_scenes} scenes, "
-                    f"{cand.screening_banks} banks)"
+                    f"({len(succ)} units, {screened['screening_scenes']} scenes, "
+                    f"{screened['screening_banks']} banks)"
                 )
-        return cand
+        return cls(
+            name,
+            float(disagreement.action),
+            plan_disagreement=float(disagreement.plan),
+            **screened,
+        )
 
 
 def _as_candidate(c: Candidate | Mapping[str, Any], i: int) -> Candidate:
@@ -266,7 +299,8 @@ def choose_noise_scale(successes: Mapping[float, int]) -> float:
     one nearer to the sampler the model was trained with.
 
     Raises:
-        ValueError: no scale, or a negative scale or count.
+        TypeError: ``successes`` is not a mapping, or a count is not an int.
+        ValueError: no scale, a negative or non-finite scale, or a negative count.
 
     Examples:
         >>> choose_noise_scale({1.0: 94, 0.8: 116, 0.6: 125, 0.4: 138})
@@ -276,9 +310,13 @@ def choose_noise_scale(successes: Mapping[float, int]) -> float:
         >>> choose_noise_scale({1.0: 90, 0.6: 95, 0.4: 95})
         0.6
     """
+    if not isinstance(successes, Mapping):
+        raise TypeError(
+            f"choose_noise_scale: successes must map noise scale -> count, got {successes!r}"
+        )
     if not successes:
         raise ValueError("choose_noise_scale: no scale to choose from")
     for scale, count in successes.items():
-        if scale < 0 or count < 0:
-            raise ValueError(f"choose_noise_scale: negative scale or count {scale}: {count}")
+        check_float(scale, "choose_noise_scale: a noise scale (key of successes)", low=0.0)
+        check_int(count, f"choose_noise_scale: successes[{scale!r}]", low=0)
     return float(max(successes, key=lambda sc: (successes[sc], sc)))

@@ -17,7 +17,7 @@ from typing import Any
 
 from tensordict.utils import NestedKey
 
-from torchrl_wamopd.evaluation.workers import BACKENDS
+from torchrl_wamopd.evaluation.workers import _START_METHODS, BACKENDS
 from torchrl_wamopd.utils.checks import (
     check_bool,
     check_choice,
@@ -184,6 +184,11 @@ class PairedSpec:
             raise TypeError(f"PairedSpec.noise_role must be a str or None, got {self.noise_role!r}")
         put("noise_scales", _noise_scales(self.noise_scales))
         check_choice(self.backend, "PairedSpec.backend", BACKENDS)
+        if self.start_method == "fork":
+            raise ValueError(
+                "PairedSpec.start_method='fork' hangs with SAPIEN; use 'forkserver' or 'spawn'"
+            )
+        check_choice(self.start_method, "PairedSpec.start_method", _START_METHODS)
         put("num_workers", check_int(self.num_workers, "PairedSpec.num_workers", low=1))
         if self.backend == "serial" and self.num_workers != 1:
             raise ValueError(

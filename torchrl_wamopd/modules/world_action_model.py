@@ -82,6 +82,10 @@ class WorldActionModel(TensorDictModuleBase):
     Noise: the ``noise`` argument, else the td's ``("noise", ...)`` entry (replay), else
     drawn from ``generator`` -- and always written back, so any call can be replayed.
 
+    Inputs are checked by key: layout ``[*batch, ...]``, finite, the history mask bool,
+    and float entries (noise included) of the model's dtype (``float32`` unless the
+    model was cast; ``task_cond`` of any float dtype is cast to ``float32``).
+
     Args:
         network: the :class:`~torchrl_wamopd.models.WorldActionTransformer` (or a
             :class:`~torchrl_wamopd.models.WAMConfig` to build one).
@@ -245,11 +249,21 @@ class WorldActionModel(TensorDictModuleBase):
         if tail is not None:
             name = f"{type(self).__name__} input {key!r}"
             check_tensor(value, name, shape=(*td.batch_size, *tail), kind=kind, finite=True)
+            self._check_dtype(value, name, key)
             if value.device.type != self.action_mean.device.type:
                 raise ValueError(
                     f"{name} is on {value.device}, the model on {self.action_mean.device}"
                 )
         return value
+
+    def _check_dtype(self, value: torch.Tensor, name: str, key: NestedKey | None = None) -> None:
+        """A float input must have the model's dtype (``task_cond`` is cast: any float)."""
+        dtype = self.action_mean.dtype
+        if value.is_floating_point() and value.dtype != dtype and key != self.keys.task_cond:
+            raise TypeError(
+                f"{name} must be {dtype} (the model's dtype), got {value.dtype}; "
+                f"cast it with .to({dtype})"
+            )
 
     def context(self, td: TensorDictBase | dict) -> dict[str, torch.Tensor]:
         """Model-space conditioning tensors (flattened to one batch dim) from ``td``.
@@ -441,6 +455,7 @@ class WorldActionModel(TensorDictModuleBase):
                 f"{tuple(lead)}, got {tuple(noise.shape)}"
             )
         check_tensor(noise, f"noise for {key!r}", kind="float", finite=True)
+        self._check_dtype(noise, f"noise for {key!r}")
         return noise.reshape(n, *shape).to(self.action_mean.device)
 
     def plan_video(

@@ -125,6 +125,11 @@ class SectionedConfig(JsonConfig):
     schema_version: ClassVar[int] = 2
 
     @classmethod
+    def schema_versions(cls) -> tuple[int, ...]:
+        """The ``"schema"`` values :meth:`from_dict` reads: the flat layout (1) and this one."""
+        return (1, cls.schema_version)
+
+    @classmethod
     def _section(cls, name: str, value) -> Any:
         section = cls.sections[name]
         if isinstance(value, section):
@@ -219,8 +224,11 @@ class SectionedConfig(JsonConfig):
             raise TypeError(f"{cls.__name__} data must be a mapping, got {type(data).__name__}")
         data = dict(data)
         version = data.pop(SCHEMA_KEY, 1)
-        if version not in (1, cls.schema_version):
-            raise ValueError(f"{cls.__name__} schema {version!r} is not 1 or {cls.schema_version}")
+        if isinstance(version, bool) or version not in cls.schema_versions():
+            raise ValueError(
+                f"{cls.__name__} schema {version!r} is not one this version reads "
+                f"{cls.schema_versions()}"
+            )
         top = {f.name for f in dataclasses.fields(cls)}
         owners = cls.leaf_owners()
         out: dict[str, Any] = {}

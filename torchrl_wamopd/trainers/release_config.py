@@ -34,7 +34,8 @@ class ReleaseConfig(SectionedConfig):
         task: ManiSkill task id.
         seed: seeds demos order, codec, teacher and student training.
         action_chunk: control steps per macro-step.
-        image_size: camera image side.
+        image_size: camera image side; ``image_size / codec.latent_size`` must be a power of
+            two (the codec halves the frame once per stride-2 convolution).
         camera_fov: ``None``: the task's camera; see ``ManiSkillEnv(camera_fov)``.
         demos: :class:`~torchrl_wamopd.trainers.release_sections.ReleaseDemosConfig`.
         codec: :class:`~torchrl_wamopd.trainers.release_sections.ReleaseCodecConfig`.
@@ -89,6 +90,13 @@ class ReleaseConfig(SectionedConfig):
         for name in ("action_chunk", "image_size"):
             setattr(self, name, check_int(getattr(self, name), f"{n}.{name}", low=1))
         self.seed = check_seed(self.seed, f"{n}.seed")
+        try:  # the codec's shape: image_size / codec.latent_size a power of two
+            self.codec_config()
+        except (TypeError, ValueError) as err:
+            raise type(err)(
+                f"{n}.image_size={self.image_size} with codec.latent_size="
+                f"{self.codec.latent_size} is not a codec the release can train: {err}"
+            ) from err
         shared = sorted(
             set(self.temperature.temperature_seeds) & set(self.screening.screening_seeds)
         )

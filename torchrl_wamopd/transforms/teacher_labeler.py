@@ -49,7 +49,7 @@ from torchrl.data import Unbounded
 from torchrl.envs.transforms import Transform
 
 from torchrl_wamopd.modules import LockedNoiseBank, WorldActionModel
-from torchrl_wamopd.utils.checks import check_float
+from torchrl_wamopd.utils.checks import check_float, check_tensor
 
 __all__ = ["TeacherLabeler"]
 
@@ -195,7 +195,11 @@ class TeacherLabeler(Transform):
         return {key: tuple(v) for key, v in shapes.items() if key in self.in_keys}
 
     def check_input(self, tensordict: TensorDictBase) -> None:
-        """Raise ``KeyError`` / ``ValueError`` naming the key when the input's layout is wrong."""
+        """Raise ``KeyError`` / ``ValueError`` / ``TypeError`` naming the key of a bad input.
+
+        With ``noise="independent"``, ``seed_key`` / ``index_key`` (the noise key) must be
+        integer tensors: a float one would be truncated into another context's noise.
+        """
         have = tensordict.keys(True)
         missing = [k for k in self.in_keys if k not in have]
         if missing:
@@ -217,6 +221,11 @@ class TeacherLabeler(Transform):
                     f"TeacherLabeler: {key!r} must have shape [*batch, "
                     f"{', '.join(map(str, tail))}] = {lead + tail} for batch {lead}, got {got}"
                 )
+        if self.noise == "independent":  # the noise key: a float would be truncated into it
+            for key in (self.seed_key, self.index_key):
+                value = tensordict.get(key, None)
+                if value is not None:
+                    check_tensor(value, f"TeacherLabeler input {key!r} (noise key)", kind="int")
 
     # -- noise ---------------------------------------------------------------------------
     def _context_ids(self, flat: TensorDictBase) -> list[tuple[int, int]]:

@@ -230,7 +230,8 @@ def check_tensor(
               "int": not value.is_floating_point() and not value.is_complex()
               and value.dtype != torch.bool}[kind]  # fmt: skip
         if not ok:
-            raise TypeError(f"{name} must be a {kind} tensor, got {value.dtype}")
+            article = "an" if kind == "int" else "a"
+            raise TypeError(f"{name} must be {article} {kind} tensor, got {value.dtype}")
     if finite and value.is_floating_point() and value.device.type != "meta":
         bad = ~torch.isfinite(value)
         if bool(bad.any()):

@@ -70,6 +70,7 @@ def read_config_file(path: str | Path, cls: type) -> dict[str, Any]:
         FileNotFoundError: no such file.
         ValueError: torn / invalid JSON, or not a JSON object.
         KeyError: a field ``cls`` does not have.
+        ValueError: a ``"schema"`` that ``cls`` does not read (``cls.schema_versions()``).
     """
     path = Path(path)
     data = read_json(path, what="--config")
@@ -79,6 +80,14 @@ def read_config_file(path: str | Path, cls: type) -> dict[str, Any]:
     unknown = sorted(set(data) - known)
     if unknown:
         raise KeyError(f"--config {path}: unknown {cls.__name__} fields {unknown}")
+    versions = getattr(cls, "schema_versions", None)
+    if versions is not None and "schema" in data:  # (the layers drop it: check it here)
+        version = data["schema"]
+        if isinstance(version, bool) or version not in versions():
+            raise ValueError(
+                f"--config {path}: {cls.__name__} schema {version!r} is not one this version "
+                f"reads {tuple(versions())}"
+            )
     return data
 
 
