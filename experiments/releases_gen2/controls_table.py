@@ -99,6 +99,7 @@ def table(result: PairedResult) -> dict:
 
     released = outcomes(result.reference)
     opd = [outcomes(n) for n in seed_names(result, "opd")]
+    chosen = [outcomes(n) for n in seed_names(result, "action_only")]  # the default chosen
     rows = {}
     for row in ROWS:
         names = seed_names(result, row)
@@ -117,6 +118,9 @@ def table(result: PairedResult) -> dict:
                                                              num_resamples=10_000, seed=0)  # fmt: skip
             if row != "opd" and len(opd) >= 2:
                 entry["mean_vs_default_opd"] = seed_mean_difference(opd, mine, clusters=clusters,
+                                                                    num_resamples=10_000, seed=0)  # fmt: skip
+            if row in ("ppo", "dtf") and len(chosen) >= 2:  # against the default as chosen
+                entry["mean_vs_action_only"] = seed_mean_difference(chosen, mine, clusters=clusters,
                                                                     num_resamples=10_000, seed=0)  # fmt: skip
         rows[row] = entry
     return {
@@ -160,6 +164,10 @@ def main(argv=None) -> dict:
         print(f"{row:18s} seeds {[round(v * 100, 1) for v in e['seeds'].values()]} "
               f"vs released {m.get('difference', float('nan')) * 100:+.1f} pp p={m.get('sign_flip_p')} "
               f"vs OPD {d.get('difference', float('nan')) * 100:+.1f} pp p={d.get('sign_flip_p')}")  # fmt: skip
+        if "mean_vs_action_only" in e:
+            a = e["mean_vs_action_only"]
+            print(f"{'':18s} vs action-only OPD (the default) {a['difference'] * 100:+.1f} pp "
+                  f"p={a['sign_flip_p']} [{a['ci_low'] * 100:+.1f}, {a['ci_high'] * 100:+.1f}]")  # fmt: skip
     return out
 
 
