@@ -148,13 +148,14 @@ def pool():
     bank = LockedNoiseBank("PushCube-v1", "teacher")
     local = TeacherLabeler(teacher, noise_bank=bank, batch_size=2)
     p = TeacherLabelerPool(teacher, num_workers=2, noise_bank=bank, batch_size=2, max_restarts=1)
-    try:
-        p.start()
-    except Exception as err:  # noqa: BLE001 -- Ray waits 30 s for its raylet; busy hosts exceed it
-        if "timed out during startup" not in str(err):
-            raise
-        p.close()
-        p.start()
+    for attempt in range(3):  # Ray waits 30 s for its raylet; a busy host can exceed that
+        try:
+            p.start()
+            break
+        except Exception as err:  # noqa: BLE001 -- re-raised unless it is that time-out
+            p.close()
+            if "timed out during startup" not in str(err) or attempt == 2:
+                raise
     yield p, local
     p.close()
     torch.set_num_threads(threads)
