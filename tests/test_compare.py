@@ -256,7 +256,8 @@ def test_off_policy_methods_are_points_with_counted_env_steps(tmp_path):
     assert set(rec["points"]) == {"off_policy_teacher@32", "off_policy_demos@32"}
     for method, source in OFF_POLICY_METHODS.items():
         run = json.loads((tmp_path / "runs" / method / "config.json").read_text())
-        assert (run["collect"]["context_source"], run["mode"], run["contexts"]) == (source, "iterative", 4)
+        assert run["collect"]["context_source"] == source
+        assert (run["mode"], run["contexts"]) == ("iterative", 4)
         p = rec["points"][f"{method}@32"]
         assert p["env_steps"] == p["env_steps_train"] and p["env_steps_selection"] == 0
     assert rec["points"]["off_policy_teacher@32"]["env_steps"] == 32  # 4 contexts x H = 8
