@@ -265,7 +265,11 @@ def test_ppo_config_control_mode():
 @pytest.mark.parametrize(
     "kw, err, culprit",
     [
-        ({"methods": ()}, ValueError, r"CompareConfig\.methods must name at least one"),
+        (
+            {"methods": ("opd_fixed",) * 2},
+            ValueError,
+            r"CompareConfig\.methods must name each method once",
+        ),
         ({"methods": "ppo_scratch"}, TypeError, r"CompareConfig\.methods must be a list"),
         ({"banks": "01"}, TypeError, r"CompareConfig\.banks must be a list"),
         ({"banks": (0, 0)}, ValueError, r"CompareConfig\.banks must be distinct"),

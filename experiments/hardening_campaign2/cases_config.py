@@ -311,10 +311,11 @@ def compare_config_unknown_method():
 
 
 @case("config", "methods")
-def compare_config_no_methods():
+def compare_config_repeated_methods():
+    # (was "no methods": that is documented, the references only of ``--refs-only``)
     from torchrl_wamopd.compare import CompareConfig
 
-    CompareConfig(methods=())
+    CompareConfig(methods=("opd_fixed", "opd_fixed"))
 
 
 @case("config", "banks")

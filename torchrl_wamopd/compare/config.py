@@ -231,9 +231,9 @@ class CompareConfig(JsonConfig):
         unknown = [m for m in self.methods if m not in METHODS]
         if unknown:
             raise ValueError(f"{n}.methods: unknown methods {unknown}; known: {list(METHODS)}")
-        if not self.methods or len(set(self.methods)) != len(self.methods):
+        if len(set(self.methods)) != len(self.methods):  # none: the references only
             raise ValueError(
-                f"{n}.methods must name at least one method, each once, got {list(self.methods)}"
+                f"{n}.methods must name each method once, got {list(self.methods)}"
                 f"; known: {list(METHODS)}"
             )
         if isinstance(self.train_seeds, int) or not self.train_seeds:
