@@ -96,9 +96,9 @@ def test_sparse_reward_is_success(tmp_path):
 
 def test_cli_helpers_round_trip():
     parser = add_ppo_arguments(argparse.ArgumentParser())
-    args = parser.parse_args(["--task", "PickCube-v1", "--frames", "1234", "--reward", "sparse"])
+    args = parser.parse_args(["--task", "PickCube-v1", "--frames", "4321", "--reward", "sparse"])
     cfg = ppo_config_from_args(args)
-    assert (cfg.task, cfg.total_frames, cfg.reward) == ("PickCube-v1", 1234, "sparse")
+    assert (cfg.task, cfg.total_frames, cfg.reward) == ("PickCube-v1", 4321, "sparse")
     assert (
         cfg.update.gamma == 0.8
         and cfg.update.gae_lambda == 0.9

@@ -64,6 +64,7 @@ def test_recipe_flag_refuses_the_old_names(capsys):
 def test_config_file_reproduces_the_old_long_iter_act_preset():
     cfg = _opd(["--config", str(RECIPES / "long_iter_act.json")]).flat_dict()
     assert cfg.pop("context_source") == "student"
+    assert cfg.pop("label_workers") == 0  # (the preset predates the labelling pool)
     assert cfg == OLD_LONG_ITER_ACT
 
 

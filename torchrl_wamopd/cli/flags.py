@@ -416,9 +416,9 @@ def add_student_ppo_arguments(parser: argparse.ArgumentParser) -> argparse.Argum
     Examples:
         >>> import argparse
         >>> p = add_student_ppo_arguments(argparse.ArgumentParser())
-        >>> args = p.parse_args(["--task", "PushCube-v1", "--frames", "400"])
+        >>> args = p.parse_args(["--task", "PushCube-v1", "--frames", "3200"])
         >>> student_ppo_config_from_args(args).total_frames, args.release
-        (400, None)
+        (3200, None)
     """
     from torchrl_wamopd.baselines.ppo_config import StudentPPOConfig
 
