@@ -357,13 +357,7 @@ class DistributedOPDStepper(OPDOptimizationStepper):
         gn = torch.tensor(float("nan"))
         stepped = False
         if torch.isfinite(total):
-            if self.clip_norm is not None:
-                gn = torch.nn.utils.clip_grad_norm_(self.params, self.clip_norm)
-            else:
-                gn = torch.sqrt(sum(p.grad.pow(2).sum() for p in self.params if p.grad is not None))
-            if torch.isfinite(gn):
-                trainer.optimizer.step()
-                stepped = True
+            gn, stepped = self.clipped_step(trainer.optimizer)
         if not stepped:  # a non-finite loss or gradient: no update on any rank
             self.skipped += 1
             metrics["skipped_nonfinite"] = torch.as_tensor(float(self.skipped))

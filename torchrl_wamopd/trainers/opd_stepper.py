@@ -93,13 +93,8 @@ class OPDOptimizationStepper(OptimizationStepper):
         total = sum(v for k, v in losses.items() if k.startswith("loss_"))
         if torch.isfinite(total):
             total.backward()
-            if self.clip_norm is not None:
-                gn = torch.nn.utils.clip_grad_norm_(self.params, self.clip_norm)
-            else:
-                gn = torch.sqrt(sum(p.grad.pow(2).sum() for p in self.params if p.grad is not None))
-            if torch.isfinite(gn):
-                trainer.optimizer.step()
-            else:  # a non-finite gradient would poison AdamW's moments: skip the update
+            gn, stepped = self.clipped_step(trainer.optimizer)
+            if not stepped:  # a non-finite gradient would poison AdamW's moments: skip the update
                 self.skipped += 1
                 metrics["skipped_nonfinite"] = torch.as_tensor(float(self.skipped))
         else:  # NaN / inf loss: no update (counted and logged, never propagated)
@@ -119,6 +114,21 @@ class OPDOptimizationStepper(OptimizationStepper):
         # (the every-N metrics are logged, not returned: a trainer averages the returned
         # entries over an epoch's steps and needs the same keys at every step)
         return out
+
+    def clipped_step(self, optimizer) -> tuple[torch.Tensor, bool]:
+        """Clip (or measure) the adapter gradient norm; step ``optimizer`` only if it is finite.
+
+        Returns:
+            ``(gradient norm, whether the optimiser stepped)``.
+        """
+        if self.clip_norm is not None:
+            gn = torch.nn.utils.clip_grad_norm_(self.params, self.clip_norm)
+        else:
+            gn = torch.sqrt(sum(p.grad.pow(2).sum() for p in self.params if p.grad is not None))
+        if torch.isfinite(gn):
+            optimizer.step()
+            return gn, True
+        return gn, False
 
     def state_dict(self) -> dict[str, Any]:
         return {"steps": self.steps, "skipped": self.skipped}
