@@ -48,6 +48,7 @@ def test_two_named_recipes_and_the_default_for_every_task():
     )
     assert cfg.collect.act_noise_scale is None  # the release card's student temperature
     assert cfg.loss.action_only  # chosen on the second-generation screening units
+    assert not cfg.screening.selection_includes_start  # OPD returns a trained round
     assert (
         _opd([]) == _opd(["--recipe", "default"]) == OPDConfig(**DEFAULT_RECIPE, task="PushCube-v1")
     )

@@ -227,8 +227,10 @@ class OPDConfig(SectionedConfig):
 #: the student collecting at its release card's deployment temperature
 #: (``act_noise_scale=None``), and the action-only update (``action_only=True``: the
 #: adapters learn from the action and flow-matching terms; the student's plan is still
-#: predicted and still conditions its chunk). ``wamopd opd`` and ``wamopd quickstart`` run
-#: it unless ``--recipe paper`` is given; ``OPDConfig()`` itself stays the paper's recipe.
+#: predicted and still conditions its chunk). The selection rule picks among the trained
+#: rounds only (``selection_includes_start=False``): OPD returns a student it trained, and
+#: whether that beats the released one is the held-out evaluation's question.
+#: ``wamopd opd`` and ``wamopd quickstart`` run it unless ``--recipe paper`` is given; ``OPDConfig()`` itself stays the paper's recipe.
 DEFAULT_RECIPE: dict = {
     "mode": "iterative",
     "rounds": 6,
@@ -242,6 +244,7 @@ DEFAULT_RECIPE: dict = {
     "beta_decay": 0.5,
     "act_noise_scale": None,
     "action_only": True,
+    "selection_includes_start": False,
 }
 
 #: The named OPD recipes: ``OPDConfig`` field overrides of its defaults. ``"default"``
