@@ -18,7 +18,7 @@ labeller and with a :class:`~torchrl_wamopd.transforms.TeacherLabelerPool` of N 
 prints both labels/s and their ratio, side by side in one run; ``--only-pool`` stops
 after it (``--device cuda``: both on the GPU, the actors sharing it).
 
-    .venv/bin/python benchmarks/labelling_throughput.py --pool-workers 2 --only-pool --contexts 64
+    .venv/bin/python benchmarks/labelling_throughput.py --pool-workers 2 --only-pool --contexts 512
 
 Threads default to 1: on a shared 2-core machine two intra-op threads spin against other
 jobs and run ~10x slower than one.
