@@ -9,7 +9,8 @@ One step path serves one CPU env and a batch of GPU envs alike.
 
 The ManiSkill private members this needs are in :mod:`~torchrl_wamopd.envs.compat`,
 the specs in :mod:`~torchrl_wamopd.envs.specs`, the checks before building in
-:mod:`~torchrl_wamopd.envs.build`.
+:mod:`~torchrl_wamopd.envs.build`, those of the wrapper's own arguments in
+:mod:`~torchrl_wamopd.envs.wrapper_args`.
 """
 
 from __future__ import annotations
@@ -21,9 +22,8 @@ from torchrl.data import Bounded
 from torchrl.envs import EnvBase
 
 from torchrl_wamopd.envs import compat
-from torchrl_wamopd.envs.build import SUPPORTED_OBS_MODES, registered_envs
 from torchrl_wamopd.envs.specs import check_action, flat_state, make_specs, misuse, reset_seeds
-from torchrl_wamopd.envs.tasks import get_task_spec
+from torchrl_wamopd.envs.wrapper_args import resolve_wrapper_args
 from torchrl_wamopd.utils.checks import check_int, check_seed
 
 __all__ = ["ManiSkillWrapper"]
@@ -99,33 +99,11 @@ class ManiSkillWrapper(EnvBase):
         task_info: bool = True,
     ):
         base = env.unwrapped
-        compat.check_wrappable(base)
-        if task is None:
-            spec = getattr(base, "spec", None) or getattr(env, "spec", None)
-            task = getattr(spec, "id", None) or type(base).__name__
-        if max_episode_steps is None:
-            spec = getattr(env, "spec", None)
-            max_episode_steps = getattr(spec, "max_episode_steps", None)
-            if max_episode_steps is None:
-                max_episode_steps = getattr(registered_envs().get(task), "max_episode_steps", None)
-        if not isinstance(action_chunk, int) or action_chunk < 1:
-            raise ValueError(f"action_chunk must be a positive int, got {action_chunk!r}")
-        task_spec = get_task_spec(task)
-        limit = task_spec.max_control_steps
-        if limit is not None and (max_episode_steps is None or max_episode_steps > limit):
-            raise ValueError(
-                f"{task} runs at most {limit} control steps (ManiSkill keeps one paint dot "
-                f"per step in a fixed buffer), got max_episode_steps={max_episode_steps}"
-            )
+        task, max_episode_steps, task_spec = resolve_wrapper_args(
+            env, base, action_chunk=action_chunk, relative_actions=relative_actions,
+            max_episode_steps=max_episode_steps, task=task,
+        )  # fmt: skip
         obs_mode = base.obs_mode
-        if obs_mode not in SUPPORTED_OBS_MODES:
-            raise ValueError(
-                f"unsupported obs_mode {obs_mode!r}; ManiSkillEnv supports {SUPPORTED_OBS_MODES}"
-            )
-        if relative_actions and base.control_mode != "pd_joint_pos":
-            raise ValueError(
-                f"relative_actions=True needs control_mode='pd_joint_pos', got {base.control_mode!r}"
-            )
         ms_device = _ordinal(base.device)  # (ManiSkill's GPU device is "cuda", no index)
         device = None if device is None else _ordinal(device)  # as EnvBase makes it
         super().__init__(

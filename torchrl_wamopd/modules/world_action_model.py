@@ -11,6 +11,9 @@ Normalisation convention (one rule, everywhere):
   proprio are normalised with the model's buffers ``action_mean/std`` and
   ``proprio_mean/std``, which travel with the checkpoint. Losses compare actions in
   this normalised space (:meth:`WorldActionModel.normalize_action`).
+
+The samplers' numerics (grids, Karras coefficients, the integration loop) are in
+:mod:`~torchrl_wamopd.modules.flow_sampling` (``shifted_sigmas`` is re-exported here).
 """
 
 from __future__ import annotations
@@ -26,6 +29,7 @@ from tensordict.nn import TensorDictModuleBase
 from tensordict.utils import NestedKey
 
 from torchrl_wamopd.models.transformer import WAMConfig, WorldActionTransformer
+from torchrl_wamopd.modules.flow_sampling import karras_coefficients, shifted_sigmas, solve_flow
 from torchrl_wamopd.utils.checks import check_float, check_int, check_tensor
 
 __all__ = ["WAMKeys", "WorldActionModel", "shifted_sigmas"]
@@ -47,22 +51,6 @@ class WAMKeys:
     action_chunk: NestedKey = "action_chunk"
     noise_video: NestedKey = ("noise", "video")
     noise_action: NestedKey = ("noise", "action")
-
-
-def shifted_sigmas(num_steps: int, shift: float, *, device=None) -> torch.Tensor:
-    """Euler grid ``[num_steps + 1]`` from 1 to 0 with the flow schedule shift.
-
-    ``sigma' = shift * s / (1 + (shift - 1) * s)`` on a uniform grid ``s`` (DESIGN §3:
-    shift 5 for video, 1 for action).
-
-    Examples:
-        >>> shifted_sigmas(2, 1.0)
-        tensor([1.0000, 0.5000, 0.0000])
-    """
-    if num_steps < 1:
-        raise ValueError(f"num_steps must be >= 1, got {num_steps}")
-    s = torch.linspace(1.0, 0.0, num_steps + 1, device=device)
-    return shift * s / (1.0 + (shift - 1.0) * s)
 
 
 class WorldActionModel(TensorDictModuleBase):
@@ -354,11 +342,8 @@ class WorldActionModel(TensorDictModuleBase):
         )  # fmt: skip
 
     def karras_coefficients(self, sigma: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """``(c_skip, c_out)`` of the video consistency map at ``sigma``."""
-        sd2 = self.sigma_data**2
-        c_skip = sd2 / (sigma**2 + sd2)
-        c_out = sigma * self.sigma_data / torch.sqrt(sigma**2 + sd2)
-        return c_skip, c_out
+        """``(c_skip, c_out)`` of the video consistency map at ``sigma`` (:func:`karras_coefficients`)."""
+        return karras_coefficients(sigma, self.sigma_data)
 
     def video_endpoint(self, td, x_video: torch.Tensor, sigma) -> torch.Tensor:
         """Clean-endpoint estimate ``f_vid(x_sigma, sigma)`` under this model's parameterisation.
@@ -389,24 +374,8 @@ class WorldActionModel(TensorDictModuleBase):
 
     # -- samplers (differentiable; model space) --------------------------------------------
     def _solve(self, noise: torch.Tensor, steps: int, shift: float, endpoint, velocity):
-        """Integrate a flow from ``noise`` (sigma = 1) to sigma = 0 in ``steps`` steps.
-
-        Consistency sampler: jump to the endpoint ``endpoint(x, sigma)`` and re-noise
-        with the same ``noise`` at the next sigma (linear grid). Flow sampler: Euler on
-        ``velocity(x, sigma)`` over the shifted grid.
-        """
-        n = noise.shape[0]
-        x = noise
-        if self.sampler == "consistency":
-            sig = torch.linspace(1.0, 0.0, steps + 1, device=noise.device)
-            for i in range(steps):
-                x0 = endpoint(x, sig[i].expand(n))
-                x = (1 - sig[i + 1]) * x0 + sig[i + 1] * noise
-            return x0
-        sig = shifted_sigmas(steps, shift, device=noise.device)
-        for i in range(steps):
-            x = x + (sig[i + 1] - sig[i]) * velocity(x, sig[i].expand(n))
-        return x
+        """Integrate a flow from ``noise`` to sigma = 0 with this model's sampler (:func:`solve_flow`)."""
+        return solve_flow(noise, steps, shift, endpoint, velocity, sampler=self.sampler)
 
     def sample_video(
         self, td, noise: torch.Tensor, *, num_steps: int | None = None
