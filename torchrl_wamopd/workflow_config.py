@@ -132,6 +132,11 @@ class EvalConfig(JsonConfig):
         noise_scales: also evaluate the released student and every adapters student at
             these deployment temperatures (the noise times S; 0: the deterministic
             solve), named NAME@S; the teacher stays at its own.
+        randomize: randomise every scene from its scene seed
+            (:class:`~torchrl_wamopd.envs.randomize.RandomizeSpec` text: ``"default"``,
+            ``"camera_pos=0.02,light_intensity=0.3,seed=0"``, or both); every policy of a
+            unit sees the same randomised scene. ``None``: the task's own scenes (and
+            ``to_dict`` leaves the field out, as configs written before it).
 
     Examples:
         >>> cfg = EvalConfig(adapters=("opd=run/selected/adapters.safetensors",), banks=(0,))
@@ -155,6 +160,7 @@ class EvalConfig(JsonConfig):
     banks: tuple[int, ...] = (0, 1)
     max_macro_steps: int | None = None
     noise_scales: tuple[float, ...] = ()
+    randomize: str | None = None
 
     def __post_init__(self):
         n = type(self).__name__
@@ -184,6 +190,33 @@ class EvalConfig(JsonConfig):
         )
         if len(set(self.noise_scales)) != len(self.noise_scales):
             raise ValueError(f"{n}.noise_scales has repeats: {list(self.noise_scales)}")
+        if self.randomize is not None:
+            try:
+                self.randomize_spec().check_task(self.task)
+            except (TypeError, ValueError, KeyError) as err:
+                raise type(err)(f"{n}.randomize: {err}") from err
+
+    def to_dict(self) -> dict:
+        """JSON-able dict (without ``randomize`` when it is ``None``)."""
+        data = super().to_dict()
+        if data.get("randomize") is None:
+            data.pop("randomize", None)
+        return data
+
+    def randomize_spec(self):
+        """:attr:`randomize` as a :class:`~torchrl_wamopd.envs.randomize.RandomizeSpec`.
+
+        Examples:
+            >>> EvalConfig(randomize="camera_pos=0.02,seed=4").randomize_spec().describe()
+            'camera_pos=0.02, seed=4'
+            >>> EvalConfig().randomize_spec() is None
+            True
+        """
+        if self.randomize is None:
+            return None
+        from torchrl_wamopd.envs.randomize import RandomizeSpec
+
+        return RandomizeSpec.from_string(self.randomize, task=self.task)
 
     @property
     def seeds(self) -> list[int]:

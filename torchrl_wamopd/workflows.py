@@ -168,6 +168,7 @@ def wam_spec(
     workers: int = 1,
     cache_dir: str | Path | None = None,
     progress: bool = True,
+    randomize=None,
 ) -> PairedSpec:
     """The :class:`~torchrl_wamopd.evaluation.PairedSpec` of World Action Models in ``make_wam_env``.
 
@@ -189,6 +190,8 @@ def wam_spec(
             (keyed by the codec's weights) for the outcomes of unchanging policies
             (pass ``cached=cached_policies(policies, spec)`` to :func:`paired_evaluate`).
         progress: show a progress bar.
+        randomize: a :class:`~torchrl_wamopd.envs.randomize.RandomizeSpec` that
+            randomises every scene (``PairedSpec.randomize``); ``None``: the task's own.
 
     Examples:
         >>> from torchrl_wamopd.models import WAMConfig
@@ -216,6 +219,7 @@ def wam_spec(
         num_workers=workers,
         cache=cache,
         progress_bar=progress,
+        randomize=randomize,
     )
 
 

@@ -210,8 +210,10 @@ def _cmd_eval(args) -> int:
     seeds = cfg.seeds
     out = Path(args.out)
     _write_config(out, args)
+    randomize = cfg.randomize_spec()
     spec = wam_spec(cfg.task, codec, teacher.config, seeds=seeds, banks=list(cfg.banks),
-                    max_macro_steps=horizon, workers=args.workers, cache_dir=args.cache)  # fmt: skip
+                    max_macro_steps=horizon, workers=args.workers, cache_dir=args.cache,
+                    randomize=randomize)  # fmt: skip
     # with a cache, the models that run keep their own resumable file beside the report
     run_file = out / ("paired.json" if args.cache is None else "paired_run.json")
     with torch.no_grad():
@@ -225,7 +227,7 @@ def _cmd_eval(args) -> int:
 
         videos = record_model_videos(cfg.task, models, codec, seeds=seeds, banks=list(cfg.banks),
                                      num_units=args.video, out_dir=out / "videos",
-                                     max_macro_steps=horizon)  # fmt: skip
+                                     max_macro_steps=horizon, randomize=randomize)  # fmt: skip
         print(f"{len(videos)} videos in {out / 'videos'}")
     print(result.to_markdown())
     if cfg.noise_scales:

@@ -158,6 +158,11 @@ EVAL_FLAGS = (
     Flag("banks"),
     Flag("max_macro_steps"),
     Flag("noise_scales"),
+    Flag(
+        "randomize",
+        help="randomise every scene from its scene seed: 'default' (the task's "
+        "factors) and/or FACTOR=V,...,seed=S (docs/randomized_eval.md)",
+    ),
 )
 
 #: ``wamopd quickstart`` -> :class:`~torchrl_wamopd.workflow_config.QuickstartConfig`; the

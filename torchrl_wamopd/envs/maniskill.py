@@ -49,6 +49,8 @@ class ManiSkillEnv(ManiSkillWrapper):
             when a reset does not name one (same as :meth:`set_seed`).
         task_info (bool): see :class:`ManiSkillWrapper` (``False``: no
             ``"task_cond"`` and no ``("info", "progress")``).
+        randomize (RandomizeSpec, optional): randomise every scene by its scene seed
+            (:func:`~torchrl_wamopd.envs.randomize.randomize_env`; one env only).
         **maniskill_kwargs: passed on to ``gym.make``.
 
     Raises:
@@ -87,6 +89,7 @@ class ManiSkillEnv(ManiSkillWrapper):
         camera_fov: float | None = None,
         seed: int | None = None,
         task_info: bool = True,
+        randomize=None,
         **maniskill_kwargs,
     ):
         import gymnasium as gym
@@ -108,6 +111,18 @@ class ManiSkillEnv(ManiSkillWrapper):
             task_info=task_info,
             maniskill_kwargs=maniskill_kwargs,
         )
+        if randomize is not None:  # refused before the (slow) build
+            from torchrl_wamopd.envs.randomize import RandomizeSpec
+
+            if not isinstance(randomize, RandomizeSpec):
+                raise TypeError(
+                    f"ManiSkillEnv randomize must be a RandomizeSpec, got {randomize!r}"
+                )
+            if num_envs != 1:
+                raise ValueError(
+                    f"ManiSkillEnv randomize runs one scene (num_envs=1), got {num_envs}"
+                )
+            randomize.check_task(task, obs_mode=obs_mode)
         control_mode = kwargs.get("control_mode")
         try:
             env = gym.make(task, **kwargs)
@@ -130,5 +145,10 @@ class ManiSkillEnv(ManiSkillWrapper):
             device=device,
             task_info=task_info,
         )
+        self.randomize = randomize
+        if randomize is not None:
+            from torchrl_wamopd.envs.randomize import randomize_env
+
+            randomize_env(self, randomize, task=task)
         if seed is not None:
             self.set_seed(seed)

@@ -2,7 +2,7 @@
 
 A unit's outcome depends only on the policy's weights, the unit (task, scene seed,
 noise bank) and the evaluation settings (episode cap, noise role, fresh scene, thread
-count) on one machine: the teacher and the released student of a task give the same
+count, scene randomisation) on one machine: the teacher and the released student of a task give the same
 160 outcomes in every comparison of OPD variants. :class:`OutcomeCache` stores them
 per ``(task, policy fingerprint)``; :func:`~torchrl_wamopd.evaluation.paired_evaluate`
 with ``PairedSpec(cache=...)`` runs only the policies (and units) it lacks and merges
@@ -81,8 +81,25 @@ class OutcomeCache:
         return cls(root, env_key=f"codec:{policy_fingerprint(codec)}")
 
     def unit_key(self, seed: int, bank: Any, settings: Mapping[str, Any]) -> str:
-        """The key of one unit under ``settings`` (missing ones take their defaults)."""
+        """The key of one unit under ``settings`` (missing ones take their defaults).
+
+        A ``"randomize"`` setting (a ``RandomizeSpec`` or its ``to_dict()``) enters the
+        key, so a randomised unit never takes an unrandomised outcome (nor one of another
+        spec); without it the key is the one of caches written before it existed.
+
+        Examples:
+            >>> from torchrl_wamopd.envs.randomize import RandomizeSpec
+            >>> cache = OutcomeCache("/tmp/unused")
+            >>> plain = cache.unit_key(7, 0, {})
+            >>> plain == cache.unit_key(7, 0, {"randomize": None})
+            True
+            >>> plain == cache.unit_key(7, 0, {"randomize": RandomizeSpec(camera_pos=0.02)})
+            False
+        """
         s = {k: settings.get(k, v) for k, v in _SETTINGS.items()}
+        randomize = _randomize_dict(settings.get("randomize"))
+        if randomize is not None:
+            s["randomize"] = randomize
         return json.dumps([int(seed), str(bank), s, self.env_key], sort_keys=True)
 
     def _file(self, task: str, fingerprint: str) -> Path:
@@ -132,6 +149,7 @@ class OutcomeCache:
         if missing:
             raise KeyError(f"the result names no fingerprint for {missing}")
         settings = {k: result.config.get(k, v) for k, v in _SETTINGS.items()}
+        settings["randomize"] = result.config.get("randomize")
         per: dict[tuple[str, str], dict] = {}
         for u in result.units:
             for p in policies:
@@ -140,6 +158,13 @@ class OutcomeCache:
         for (task, fp), outcomes in per.items():
             self.put(task, fp, outcomes)
         return sum(len(v) for v in per.values())
+
+
+def _randomize_dict(value: Any) -> dict | None:
+    """A randomisation setting as the dict a record states (``None``: none)."""
+    if value is None or isinstance(value, Mapping):
+        return None if value is None else dict(value)
+    return value.to_dict()
 
 
 def _with_cache(
@@ -171,8 +196,10 @@ def _with_cache(
         raise KeyError(f"reference {reference!r} is not among the policies {names}")
     seeds, banks = list(spec.seeds), list(spec.noise_banks)
     settings = {k: getattr(spec, k) for k in _SETTINGS}
+    randomize = _randomize_dict(spec.randomize)
     prints = {n: policy_fingerprint(p) for n, p in policies.items()}
-    keys = {(s, str(b)): cache.unit_key(s, b, settings) for s in seeds for b in banks}
+    keys = {(s, str(b)): cache.unit_key(s, b, {**settings, "randomize": randomize})
+            for s in seeds for b in banks}  # fmt: skip
     hits = {
         n: {u: cache.get(task, prints[n], k) for u, k in keys.items()} for n in names if n in cached
     }
@@ -229,6 +256,7 @@ def _with_cache(
             "policy_fingerprints": prints,
             "cached": from_cache,
             **settings,
+            **({} if randomize is None else {"randomize": randomize}),
         }
     )
     ordered = [{**units[u], "outcomes": {n: units[u]["outcomes"][n] for n in names}} for u in keys]

@@ -56,6 +56,7 @@ _MATCHED_CONFIG = (
     "policy_fingerprints",
     "fresh_scene",
     "num_threads",
+    "randomize",
 )
 
 
@@ -236,6 +237,8 @@ def _evaluate(
             "confidence": 0.95,
         },
     }
+    if spec.randomize is not None:  # (absent, not null, in unrandomised records)
+        config["randomize"] = spec.randomize.to_dict()
 
     finished: dict[tuple, dict] = {}
     if out_path is not None and Path(out_path).is_file():
@@ -243,9 +246,9 @@ def _evaluate(
         old.config.setdefault("fresh_scene", False)  # files from before the options
         old.config.setdefault("num_threads", None)
         diff = {
-            k: (old.config.get(k), config[k])
+            k: (old.config.get(k), config.get(k))
             for k in _MATCHED_CONFIG
-            if json.loads(json.dumps(old.config.get(k))) != json.loads(json.dumps(config[k]))
+            if json.loads(json.dumps(old.config.get(k))) != json.loads(json.dumps(config.get(k)))
         }
         if diff:
             detail = "; ".join(f"{k}: file has {a!r}, now {b!r}" for k, (a, b) in diff.items())
@@ -294,6 +297,7 @@ def _evaluate(
         "exploration_type": exploration_type,
         "on_step": on_step,
         "fresh_scene": bool(fresh_scene),
+        "randomize": spec.randomize,
     }
     runner = None
     threads_before = torch.get_num_threads()

@@ -284,6 +284,15 @@ class PairedResult:
             f"{'scene seeds (the banks of one scene stay together)' if boot['cluster'] == 'seed' else 'units'}"
             f", seed {boot['seed']}. Units sharing a scene seed are not independent scene samples.",
         ]
+        randomize = self.config.get("randomize")
+        if randomize:
+            text = ", ".join(f"{k}={v}" for k, v in randomize.items())
+            lines += [
+                "",
+                f"Randomised scenes ({text}): each scene seed's camera, lighting, robot start "
+                "and object draws come from that seed and the randomisation seed alone, the "
+                "same for every policy (docs/randomized_eval.md).",
+            ]
         return "\n".join(lines) + "\n"
 
     def _maniskill_table(self) -> list[str]:

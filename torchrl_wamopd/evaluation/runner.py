@@ -304,6 +304,8 @@ class UnitRunner:
         fresh_scene: rebuild a ManiSkill env's scene before every episode
             (:func:`rebuild_scene`), so that an episode depends only on its unit, not on
             the episodes the env ran before.
+        randomize: a :class:`~torchrl_wamopd.envs.randomize.RandomizeSpec` every env is
+            randomised by when first used (``None``: none).
 
     Examples:
         >>> runner = UnitRunner({}, {})
@@ -326,6 +328,7 @@ class UnitRunner:
         on_step: Callable[..., Any] | None = None,
         envs: Mapping[str, Any] | None = None,
         fresh_scene: bool = False,
+        randomize: Any = None,
     ):
         self.policies = dict(policies)
         self.factories = dict(factories)
@@ -343,13 +346,20 @@ class UnitRunner:
         self.on_step = on_step
         self.envs: dict[str, Any] = dict(envs or {})
         self.fresh_scene = bool(fresh_scene)
+        self.randomize = randomize
+        self._randomized: set[str] = set()
 
     def env(self, task: str) -> Any:
-        """The env of ``task`` (built on first use)."""
+        """The env of ``task`` (built on first use; randomised by ``randomize``)."""
         if task not in self.envs:
             if task not in self.factories:
                 raise KeyError(f"no env factory for task {task!r}; tasks: {list(self.factories)}")
             self.envs[task] = self.factories[task]()
+        if self.randomize is not None and task not in self._randomized:
+            from torchrl_wamopd.envs.randomize import randomize_env
+
+            randomize_env(self.envs[task], self.randomize, task=task)
+            self._randomized.add(task)
         return self.envs[task]
 
     def run(self, task: str, seed: int, bank: Any) -> dict[str, Any]:

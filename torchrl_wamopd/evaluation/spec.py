@@ -74,6 +74,12 @@ class PairedSpec:
             is the faster, history-dependent behaviour of results files that record no
             ``fresh_scene`` (they read as ``False``). Envs that wrap no ManiSkill env are
             simply reset.
+        randomize: a :class:`~torchrl_wamopd.envs.randomize.RandomizeSpec`: every env
+            the units run in is randomised by it
+            (:func:`~torchrl_wamopd.envs.randomize.randomize_env`), each scene from its
+            scene seed and the spec's seed alone, so all policies of a unit see the same
+            randomised scene. Stated in the result's config and part of the outcome
+            cache's keys. ``None``: the tasks' own scenes.
         num_threads: torch intra-op threads while units run (restored afterwards; every
             worker uses it too). The thread count changes the order of float
             reductions, hence trajectories: ``1`` (default) makes the serial run equal to
@@ -134,6 +140,7 @@ class PairedSpec:
     num_workers: int = 1
     start_method: str = "forkserver"
     fresh_scene: bool = True
+    randomize: Any = None
     num_threads: int | None = 1
     cache: Any = None
     progress_bar: bool = True
@@ -196,6 +203,13 @@ class PairedSpec:
                 f"{self.num_workers} needs backend='process' (or 'ray')"
             )
         check_bool(self.fresh_scene, "PairedSpec.fresh_scene")
+        if self.randomize is not None:
+            from torchrl_wamopd.envs.randomize import RandomizeSpec
+
+            if not isinstance(self.randomize, RandomizeSpec):
+                raise TypeError(
+                    f"PairedSpec.randomize must be a RandomizeSpec or None, got {self.randomize!r}"
+                )
         if self.num_threads is not None:
             put("num_threads", check_int(self.num_threads, "PairedSpec.num_threads", low=1))
         if self.cache is not None:

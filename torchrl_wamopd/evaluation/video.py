@@ -238,11 +238,13 @@ def record_model_videos(
     out_dir: str | Path,
     max_macro_steps: int,
     fps: int = 5,
+    randomize: Any = None,
 ) -> list[Path]:
     """:func:`record_videos` for World Action Models in ``make_wam_env`` (``wamopd eval --video``).
 
     Each model runs as ``WAMPolicy(model)`` in the env ``wamopd eval`` builds, and its
-    plans are decoded with ``codec``: the videos are those episodes of the evaluation.
+    plans are decoded with ``codec``: the videos are those episodes of the evaluation
+    (``randomize``: of its randomised scenes, ``PairedSpec.randomize``).
     """
     from torchrl_wamopd.evaluation.spec import PairedSpec
     from torchrl_wamopd.modules import WAMPolicy
@@ -258,7 +260,12 @@ def record_model_videos(
 
     with torch.no_grad():
         spec = PairedSpec(
-            env_fn, seeds=seeds, noise_banks=banks, task=task, max_macro_steps=max_macro_steps
+            env_fn,
+            seeds=seeds,
+            noise_banks=banks,
+            task=task,
+            max_macro_steps=max_macro_steps,
+            randomize=randomize,
         )
         return record_videos(
             {name: WAMPolicy(m) for name, m in models.items()},
