@@ -229,6 +229,35 @@ def test_a_randomised_unit_never_takes_an_unrandomised_cached_outcome(tmp_path):
     assert rnd2.units == rnd.units
 
 
+def _state_env():
+    return ManiSkillEnv(TASK, obs_mode="state")
+
+
+def _by_unit(result) -> dict:
+    return {
+        (u["seed"], u["bank"]): {
+            n: {k: v for k, v in o.items() if k != "wall_s"} for n, o in u["outcomes"].items()
+        }
+        for u in result.units
+    }
+
+
+@pytest.mark.slow
+def test_a_units_scene_depends_neither_on_the_order_nor_on_the_process():
+    """Seeds in reverse order and two worker processes give each unit's serial outcomes."""
+    spec = RandomizeSpec(robot_qpos_noise=0.1, object_scale=0.2, seed=9)
+    policies = {"a": _linear(0, "observation", 35), "b": _linear(1, "observation", 35)}
+    kw = dict(task=TASK, noise_banks=[0], max_macro_steps=2, progress_bar=False, randomize=spec)
+    seeds = [SEED, SEED + 1, SEED + 2]
+    serial = paired_evaluate(policies, PairedSpec(_state_env, seeds=seeds, **kw))
+    backwards = paired_evaluate(policies, PairedSpec(_state_env, seeds=seeds[::-1], **kw))
+    workers = paired_evaluate(
+        policies, PairedSpec(_state_env, seeds=seeds, backend="process", num_workers=2, **kw)
+    )
+    assert _by_unit(backwards) == _by_unit(serial) == _by_unit(workers)
+    assert workers.config["randomize"] == spec.to_dict()
+
+
 @pytest.mark.slow
 def test_eval_cli_randomize_states_the_spec_in_the_record_and_the_report(tmp_path):
     """`wamopd eval --randomize default,seed=1` on one unit of the packaged PushCube pair."""

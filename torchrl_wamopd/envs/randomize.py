@@ -303,8 +303,8 @@ def unit_draws(
 
 
 def _unit_seed(seed: Any) -> int:
-    if seed is not None and not isinstance(seed, (int, np.integer)) and len(seed) == 1:
-        seed = seed[0]
+    if isinstance(seed, (list, tuple, np.ndarray)) and len(seed) == 1:
+        seed = seed[0]  # (ManiSkill takes a list of one seed too)
     if seed is None or isinstance(seed, bool) or not isinstance(seed, (int, np.integer)):
         raise ValueError(
             f"a randomised env resets on one named scene seed (reset(seed=S)): its scene's "
