@@ -164,6 +164,25 @@ def test_one_scene_seed_gives_one_scene_in_two_builds_and_on_a_revisit(plain):
         assert torch.equal(got["qpos"], first["qpos"]) and got["cube_z"] == first["cube_z"]
 
 
+@pytest.mark.slow
+def test_drawsvg_default_factors_change_the_scene_and_repeat_per_scene_seed():
+    """DrawSVG-v1 (panda_stick, no object): camera, lighting and arm start, all at once."""
+    kw = dict(obs_mode="rgb", image_size=SIZE, control_mode="pd_joint_pos", relative_actions=True)
+    spec = RandomizeSpec.from_string("default", task="DrawSVG-v1")
+    assert spec.factors == supported_factors("DrawSVG-v1")
+    plain, rnd = ManiSkillEnv("DrawSVG-v1", **kw), ManiSkillEnv("DrawSVG-v1", randomize=spec, **kw)
+    try:
+        ref, got = _first(plain), _first(rnd)
+        _first(rnd, SEED + 1)
+        again = _first(rnd)
+    finally:
+        plain.close()
+        rnd.close()
+    assert not torch.equal(got["pixels"], ref["pixels"])
+    assert (got["qpos"] - ref["qpos"]).abs().max() > 1e-3
+    assert torch.equal(again["pixels"], got["pixels"]) and torch.equal(again["qpos"], got["qpos"])
+
+
 def test_randomize_env_twice_and_refusals():
     spec = RandomizeSpec(robot_qpos_noise=0.1)
     env = ManiSkillEnv(TASK, obs_mode="state", randomize=spec)
