@@ -28,7 +28,7 @@ def _same_weights(a: torch.nn.Module, b: torch.nn.Module) -> bool:
 
 
 def test_the_packaged_releases():
-    assert PACKAGED == ["DrawSVG-v1", "PushCube-v1"]
+    assert PACKAGED == ["DrawSVG-v1", "PullCube-v1", "PushCube-v1"]
 
 
 @pytest.mark.parametrize("task", PACKAGED)
@@ -46,7 +46,7 @@ def test_packaged_release_is_the_tuple_load_released_gives(task):
     assert release.student.sampler == "consistency" and release.teacher.sampler == "euler"
     assert release.student.config == release.teacher.config == student.config
     assert release.horizon == card["release_config"]["max_macro_steps"] == release_horizon(card)
-    assert release.horizon == {"PushCube-v1": 20, "DrawSVG-v1": 62}[task]
+    assert release.horizon == {"PushCube-v1": 20, "DrawSVG-v1": 62, "PullCube-v1": 20}[task]
 
 
 # (each case builds two ManiSkill envs: one in the fast lane, the others slow)
