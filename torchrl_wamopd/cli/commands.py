@@ -110,6 +110,12 @@ def _cmd_demos(args) -> int:
     return 0
 
 
+def _demos_folder(args) -> str | None:
+    """``--demos`` as a demonstrations folder (``None`` for a ManiSkill trajectory ``.h5``)."""
+    demos = getattr(args, "demos", None)
+    return None if demos is None or str(demos).endswith(".h5") else demos
+
+
 def _stage_inputs(args):
     """A release stage's config, output folder (its config written) and demos."""
     from torchrl_wamopd.trainers.release import load_demo_data
@@ -117,7 +123,9 @@ def _stage_inputs(args):
     cfg = release_config_from_args(args)
     out = Path(args.out)
     _write_config(out, args, release_config=cfg.to_dict())
-    demos, _ = load_demo_data(cfg, args.demos)
+    # (a trajectory file's episodes are replayed into OUT/work/demos, as release does)
+    folder = args.demos if cfg.demos.demo_file is None else _demos_folder(args)
+    demos, _ = load_demo_data(cfg, out / "work" / "demos" if folder is None else folder)
     return cfg, out, demos
 
 
@@ -161,7 +169,7 @@ def _cmd_release(args) -> int:
     from torchrl_wamopd.trainers.release import release
 
     cfg = release_config_from_args(args)
-    card = release(cfg, out_dir=args.out, demos_dir=args.demos, command=" ".join(sys.argv))
+    card = release(cfg, out_dir=args.out, demos_dir=_demos_folder(args), command=" ".join(sys.argv))
     _print(card["screening"])
     return 0
 

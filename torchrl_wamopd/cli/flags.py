@@ -216,15 +216,30 @@ def add_release_arguments(parser: argparse.ArgumentParser, *, demos: bool = True
     _config_option(parser, "ReleaseConfig")
     add_config_flags(parser, ReleaseConfig, RELEASE_FLAGS)
     if demos:
-        parser.add_argument("--demos", default=None, help="folder of demonstrations")
+        parser.add_argument("--demos", default=None, metavar="PATH",
+                            help="folder of demonstrations, or a ManiSkill trajectory file "
+                                 "(.h5 beside its .json) whose episodes replace the motion "
+                                 "planner (sets demos.demo_file)")  # fmt: skip
     return parser
 
 
 def release_config_from_args(args: argparse.Namespace):
-    """The :class:`~torchrl_wamopd.trainers.ReleaseConfig` of parsed release options."""
+    """The :class:`~torchrl_wamopd.trainers.ReleaseConfig` of parsed release options.
+
+    ``--demos FILE.h5`` (a ManiSkill trajectory file) sets ``demos.demo_file``, over
+    the ``--config`` file's.
+
+    Examples:
+        >>> import argparse
+        >>> p = add_release_arguments(argparse.ArgumentParser())
+        >>> release_config_from_args(p.parse_args(["--demos", "push.h5"])).demos.demo_file
+        'push.h5'
+    """
     from torchrl_wamopd.trainers.release_config import ReleaseConfig
 
-    return resolve_layers(ReleaseConfig, args, _names(RELEASE_FLAGS))
+    demos = getattr(args, "demos", None)
+    over = {"demos.demo_file": str(demos)} if str(demos).endswith(".h5") else None
+    return resolve_layers(ReleaseConfig, args, _names(RELEASE_FLAGS), over=over)
 
 
 # ---------------------------------------------------------------------- OPD

@@ -158,7 +158,7 @@ def _resolve_smoke(args) -> dict:
 
 def _check_inputs(args) -> None:
     """Input folders named by flags exist (checked before anything is written)."""
-    # (--demos may name a folder to generate demonstrations into)
+    # (--demos may name a folder to generate demonstrations into, or a trajectory file)
     checks = (("release", "card.json"), ("codec", None), ("teacher", None))
     for flag, marker in checks:
         value = getattr(args, flag, None)
@@ -171,9 +171,26 @@ def _check_inputs(args) -> None:
             raise FileNotFoundError(f"--{flag} {path}: no {marker} (not a release folder)")
 
 
+def _check_demo_file(cfg) -> None:
+    """A ManiSkill trajectory file the release replays (``--demos FILE.h5``) is usable.
+
+    Read without a simulator: both files, the task, every episode's control mode and
+    seed (inside the demo split); a bad file raises ``TrajectoryFileError`` naming it.
+    """
+    if getattr(cfg.demos, "demo_file", None) is None:
+        return
+    from torchrl_wamopd.envs.trajectory_files import CONTROL_MODE, read_trajectory_file
+    from torchrl_wamopd.utils.checks import DEMO_SEEDS
+
+    read_trajectory_file(cfg.demos.demo_file, task=cfg.task, control_mode=CONTROL_MODE,
+                         seed_range=DEMO_SEEDS)  # fmt: skip
+
+
 def _resolve_release(args) -> dict:
     _check_inputs(args)
-    return flags.release_config_from_args(args).to_dict()
+    cfg = flags.release_config_from_args(args)
+    _check_demo_file(cfg)
+    return cfg.to_dict()
 
 
 def _resolve_opd(args) -> dict:

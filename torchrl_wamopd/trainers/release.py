@@ -3,8 +3,9 @@
 This mirrors how the paper's starting point came about (LingBot-VA teacher, Flash-WAM
 student distilled from it) at a scale a 2-core CPU can run:
 
-1. motion-planner demonstrations replayed through ``ManiSkillEnv`` (rgb, macro-steps
-   of ``H`` relative joint targets),
+1. motion-planner demonstrations (or a ManiSkill trajectory file's episodes,
+   ``demos.demo_file``) replayed through ``ManiSkillEnv`` (rgb, macro-steps of ``H``
+   relative joint targets),
 2. a frozen conv frame codec fitted on the demo frames,
 3. the teacher: a flow-matching WAM (:class:`~torchrl_wamopd.objectives.WAMFlowMatchingLoss`)
    on history contexts built from the demos, with +-``pixel_shift`` px random-shift
@@ -323,7 +324,7 @@ def train_student(config: ReleaseConfig, teacher: WorldActionModel, contexts: Te
 
 _STAGES = ("codec", "teacher", "student")
 _STAGE_FIELDS = {
-    "codec": ("task", "num_demos", "demo_seed", "demo_max_steps", "action_chunk", "image_size", "camera_fov", "latent_channels",
+    "codec": ("task", "num_demos", "demo_seed", "demo_max_steps", "demo_file", "action_chunk", "image_size", "camera_fov", "latent_channels",
               "latent_size", "codec_hidden", "codec_epochs", "codec_foreground_weight", "seed"),
     "teacher": ("history", "num_blocks", "width", "num_heads", "patch_size", "history_actions",
                 "plan_residual", "shift_mode", "plan_mix", "action_proprio_dropout", "pixel_shift", "proprio_noise", "proprio_dropout", "first_chunk_weight", "augment_copies", "teacher_steps", "teacher_batch_size",
@@ -331,6 +332,8 @@ _STAGE_FIELDS = {
     "student": ("student_steps", "student_batch_size", "student_lr"),
 }  # fmt: skip
 """Config fields each release stage depends on (a rerun retrains from the first changed)."""
+_NEWER_FIELDS = ("demo_file",)
+"""Stage fields added after teacher loop checkpoints were keyed (left out of the key while ``None``)."""
 
 
 _TEMPERATURE_FIELDS = ("temperature_seeds", "temperature_banks", "noise_scales", "max_macro_steps")
@@ -404,7 +407,9 @@ def release(
         teacher = WorldActionModel.from_pretrained(out_dir / "teacher")
     else:
         # a killed teacher training resumes from its last checkpoint, bit for bit
-        key = json.dumps({f: now[f] for st in _STAGES[:2] for f in _STAGE_FIELDS[st]})
+        # (a field newer than the key leaves it while unset: earlier runs' keys still match)
+        key = json.dumps({f: now[f] for st in _STAGES[:2] for f in _STAGE_FIELDS[st]
+                          if not (f in _NEWER_FIELDS and now[f] is None)})  # fmt: skip
         ckpt = LoopCheckpoint(out_dir / "work" / "teacher_loop.pt", every=checkpoint_every, key=key)
         teacher, teacher_curve = train_teacher(cfg, contexts, progress=progress, checkpoint=ckpt)
         teacher.save_pretrained(out_dir / "teacher")

@@ -82,6 +82,7 @@ def model_card(
             "planner_successes": demo_metadata.get("planner_successes"),
             "planner_failures": demo_metadata.get("planner_failures"),
             "replay_failures": demo_metadata.get("replay_failures"),
+            "demo_source": _demo_source(demo_metadata),
         },
         "training": {
             "codec_final_mse": codec_curve[-1] if codec_curve else None,
@@ -112,6 +113,22 @@ def model_card(
     return card
 
 
+def _demo_source(meta: dict) -> dict:
+    """Where the demos came from: the planner, or a trajectory file and its replay fidelity.
+
+    Examples:
+        >>> _demo_source({"planner_successes": 3})
+        {'type': 'motion_planner'}
+        >>> src = {"type": "maniskill_trajectory", "file": "d.h5", "sha256": "ab", "episodes": []}
+        >>> sorted(_demo_source({"source": src}))
+        ['file', 'sha256', 'type']
+    """
+    source = meta.get("source")
+    if not isinstance(source, dict):
+        return {"type": "motion_planner"}
+    return {k: v for k, v in source.items() if k != "episodes"}  # (demos.json lists them)
+
+
 def _tail_mean(curve: list[float], n: int) -> float | None:
     """Mean of the last ``n`` entries of ``curve`` (``None`` for an empty curve).
 
@@ -120,6 +137,25 @@ def _tail_mean(curve: list[float], n: int) -> float | None:
         (2.0, None)
     """
     return sum(curve[-n:]) / len(curve[-n:]) if curve else None
+
+
+def _demo_words(data: dict) -> str:
+    """What the card's demos are, in words (planner, or a file and its replay counts).
+
+    Examples:
+        >>> _demo_words({})
+        'motion-planner demos'
+        >>> _demo_words({"demo_source": {"type": "maniskill_trajectory", "file": "d.h5",
+        ...     "episodes_tried": 3, "reproduced": 2, "not_reproduced": [], "unsuccessful_in_file": 1}})
+        'demos replayed from the ManiSkill trajectory file `d.h5` (2 of 3 episodes tried reproduced; 1 unsuccessful in the file, 0 not reproduced)'
+    """
+    src = data.get("demo_source") or {}
+    if src.get("type") != "maniskill_trajectory":
+        return "motion-planner demos"
+    return (f"demos replayed from the ManiSkill trajectory file `{src.get('file')}` "
+            f"({src.get('reproduced')} of {src.get('episodes_tried')} episodes tried reproduced; "
+            f"{src.get('unsuccessful_in_file')} unsuccessful in the file, "
+            f"{len(src.get('not_reproduced') or [])} not reproduced)")  # fmt: skip
 
 
 def _reliance_lines(reliance: dict | None) -> list[str]:
@@ -290,7 +326,7 @@ def card_markdown(card: dict) -> str:
         "",
         "## Data",
         "",
-        f"- {card['data']['demos']} motion-planner demos ({card['data']['demo_transitions']} macro-steps of "
+        f"- {card['data']['demos']} {_demo_words(card['data'])} ({card['data']['demo_transitions']} macro-steps of "
         f"{cfg['action_chunk']} actions), {card['data']['training_contexts']} training contexts "
         f"({cfg['augment_copies']} copies, +-{cfg['pixel_shift']} px shift).",
         f"- Teacher: flow matching, {cfg['teacher_steps']} steps x batch {cfg['teacher_batch_size']}.",

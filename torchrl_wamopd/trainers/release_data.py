@@ -1,4 +1,4 @@
-"""A release's training data: motion-planner demos and shift-augmented history contexts."""
+"""A release's training data: demos (planner or trajectory file) and shift-augmented history contexts."""
 
 from __future__ import annotations
 
@@ -96,9 +96,14 @@ def augmented_contexts(
 def load_demo_data(config: ReleaseConfig, demos_dir: str | Path, *, progress: bool = True):
     """The first ``config.demos.num_demos`` demo episodes at ``demos_dir`` (generated there if absent).
 
+    With ``config.demos.demo_file`` (a ManiSkill trajectory ``.h5``) the episodes are
+    that file's, replayed into ``demos_dir`` once
+    (:func:`~torchrl_wamopd.envs.trajectory_demos.import_maniskill_demos`) instead of
+    planned; demos already there are reused only if they came from that file, unchanged.
+
     Args:
         config: the release's config (task, demo count and seed, chunk, image size,
-            camera, control-step limit).
+            camera, control-step limit, demo file).
         demos_dir: the demo folder (``demos.json`` + replay buffer).
 
     Keyword Args:
@@ -110,6 +115,8 @@ def load_demo_data(config: ReleaseConfig, demos_dir: str | Path, *, progress: bo
     Raises:
         ValueError: existing demos were made with other settings or hold too few
             episodes (the message names the mismatch).
+        TrajectoryFileError: ``config.demos.demo_file`` is unusable or too few of its
+            episodes reproduce (a ``ValueError``; the message names the file).
 
     Examples:
         >>> import json, tempfile
@@ -131,16 +138,27 @@ def load_demo_data(config: ReleaseConfig, demos_dir: str | Path, *, progress: bo
             ("image_size", cfg.image_size),
             ("camera_fov", cfg.camera_fov),
             ("max_steps", cfg.demos.demo_max_steps),
+            ("demo_file", cfg.demos.demo_file),
         ):
             if meta.get(k) != want:
                 raise ValueError(
                     f"demos at {demos_dir} have {k}={meta.get(k)!r}, config wants {want!r}"
                 )
+        if cfg.demos.demo_file is not None:
+            _check_unchanged(cfg.demos.demo_file, meta, demos_dir)
         if meta["num_episodes"] < cfg.demos.num_demos:
             raise ValueError(
                 f"demos at {demos_dir} hold {meta['num_episodes']} < {cfg.demos.num_demos} episodes"
             )
         rb = load_demos(demos_dir)
+    elif cfg.demos.demo_file is not None:
+        from torchrl_wamopd.envs.trajectory_demos import import_maniskill_demos
+
+        rb = import_maniskill_demos(cfg.demos.demo_file, out_dir=demos_dir, task=cfg.task,
+                                    num_episodes=cfg.demos.num_demos, action_chunk=cfg.action_chunk,
+                                    image_size=cfg.image_size, camera_fov=cfg.camera_fov,
+                                    max_steps=cfg.demos.demo_max_steps, progress=progress)  # fmt: skip
+        meta = read_demo_metadata(demos_dir)
     else:
         rb = generate_demos(cfg.task, cfg.demos.num_demos, out_dir=demos_dir, action_chunk=cfg.action_chunk,
                             image_size=cfg.image_size, camera_fov=cfg.camera_fov, seed=cfg.demos.demo_seed,
@@ -149,6 +167,23 @@ def load_demo_data(config: ReleaseConfig, demos_dir: str | Path, *, progress: bo
     demos = rb[:]
     keep = torch.unique(demos["episode"])[: cfg.demos.num_demos]
     return demos[torch.isin(demos["episode"], keep)], meta
+
+
+def _check_unchanged(demo_file: str, meta: dict, demos_dir: Path) -> None:
+    """The trajectory file's bytes are those its demos at ``demos_dir`` were replayed from."""
+    from torchrl_wamopd.envs.trajectory_files import TrajectoryFileError, file_sha256
+
+    want = (meta.get("source") or {}).get("sha256")
+    try:
+        now = file_sha256(demo_file)
+    except OSError as err:
+        raise TrajectoryFileError(demo_file, f"unreadable ({err})") from err
+    if now != want:
+        raise TrajectoryFileError(
+            demo_file, f"changed since its demos at {demos_dir} were replayed from it (sha256 "
+                       f"{now[:12]}..., they record {str(want)[:12]}...); remove {demos_dir} to "
+                       "replay it again"
+        )  # fmt: skip
 
 
 def demo_contexts(

@@ -51,21 +51,32 @@ def _positive(obj, names) -> None:
 
 @dataclass
 class ReleaseDemosConfig:
-    """The motion-planner demonstrations.
+    """The demonstrations: the motion planner's, or a ManiSkill trajectory file's.
 
     Attributes:
-        num_demos: demonstrations (scene seeds ``demo_seed, demo_seed + 1, ...``).
+        num_demos: demonstrations (scene seeds ``demo_seed, demo_seed + 1, ...``; with
+            ``demo_file``, the file's first ``num_demos`` episodes that reproduce).
         demo_seed: the first demo scene seed (inside the demo split).
         demo_max_steps: control-step limit of a demo (longer plans count as failures);
             DrawSVG-v1's plans run 460-500 steps.
+        demo_file: a ManiSkill trajectory file (``.h5``, its ``.json`` beside it, as
+            ``RecordEpisode`` writes them) whose episodes, replayed in the project's env,
+            replace the motion planner (``None``: the planner); see
+            :func:`~torchrl_wamopd.envs.trajectory_demos.import_maniskill_demos`.
     """
 
     num_demos: int = 150
     demo_seed: int = 0
     demo_max_steps: int = 400
+    demo_file: str | None = None
 
     def __post_init__(self):
         n = type(self).__name__
+        if self.demo_file is not None:
+            if not isinstance(self.demo_file, str) or not self.demo_file.endswith(".h5"):
+                raise ValueError(
+                    f"{n}.demo_file={self.demo_file!r} is not a ManiSkill trajectory file (.h5)"
+                )
         if self.demo_max_steps < 1:
             raise ValueError(f"{n}.demo_max_steps={self.demo_max_steps} is not positive")
         _ints(self, ("num_demos",), 1)
