@@ -249,6 +249,11 @@ def _bad_files(recorded, folder):
         "lists no episodes",
     )
 
+    cases["fewer episodes than num_demos"] = (
+        _copy(recorded, folder / "short.h5", lambda d: d.update(episodes=d["episodes"][:1])),
+        "short.json lists 1 episodes, 2 are wanted",
+    )
+
     def screening_seed(d):
         d["episodes"][0]["reset_kwargs"]["seed"] = d["episodes"][0]["episode_seed"] = 900_001
 

@@ -183,7 +183,7 @@ def _check_demo_file(cfg) -> None:
     from torchrl_wamopd.utils.checks import DEMO_SEEDS
 
     read_trajectory_file(cfg.demos.demo_file, task=cfg.task, control_mode=CONTROL_MODE,
-                         seed_range=DEMO_SEEDS)  # fmt: skip
+                         seed_range=DEMO_SEEDS, min_episodes=cfg.demos.num_demos)  # fmt: skip
 
 
 def _resolve_release(args) -> dict:

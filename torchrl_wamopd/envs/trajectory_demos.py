@@ -229,10 +229,11 @@ def import_maniskill_demos(
     from torchrl_wamopd.envs.demos import _META, _replay_limit, _write_buffer, load_demos
     from torchrl_wamopd.envs.maniskill import ManiSkillEnv
 
-    tfile = read_trajectory_file(path, task=task, control_mode=CONTROL_MODE, seed_range=seed_range)
-    task, out_dir = tfile.env_id, Path(out_dir)
     if num_episodes is not None and num_episodes < 1:
         raise ValueError(f"num_episodes must be >= 1 or None, got {num_episodes}")
+    tfile = read_trajectory_file(path, task=task, control_mode=CONTROL_MODE, seed_range=seed_range,
+                                 min_episodes=num_episodes or 1)  # fmt: skip
+    task, out_dir = tfile.env_id, Path(out_dir)
     if (out_dir / _META).exists():
         raise ValueError(f"{out_dir} already holds demonstrations ({_META}); pick a new out_dir")
     t0, limit = time.perf_counter(), _replay_limit(task, max_steps)

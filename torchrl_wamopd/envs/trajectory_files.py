@@ -278,6 +278,7 @@ def read_trajectory_file(
     task: str | None = None,
     control_mode: str | None = None,
     seed_range: range | None = None,
+    min_episodes: int = 1,
 ) -> TrajectoryFile:
     """Check a ManiSkill trajectory pair (no simulator) and describe it.
 
@@ -290,6 +291,7 @@ def read_trajectory_file(
         seed_range: the range every episode's reset seed must lie in (``None``: any),
             e.g. :data:`~torchrl_wamopd.utils.checks.DEMO_SEEDS`, so that demonstrations
             never share a scene with screening or held-out evaluation.
+        min_episodes: the episodes the file must list at least (e.g. the demos wanted).
 
     Returns:
         A :class:`TrajectoryFile`.
@@ -297,8 +299,9 @@ def read_trajectory_file(
     Raises:
         TrajectoryFileError: no such ``.h5`` or no ``.json`` beside it, either file
             unreadable or torn, no episode, another task, an episode in another control
-            mode or with a seed outside ``seed_range``, or the two files disagree. The
-            message names the file (and the episode).
+            mode or with a seed outside ``seed_range``, fewer than ``min_episodes``
+            episodes, or the two files disagree. The message names the file (and the
+            episode).
 
     Examples:
         >>> import tempfile, h5py
@@ -331,8 +334,9 @@ def read_trajectory_file(
             raise TrajectoryFileError(
                 path,
                 f"episode {ep.episode_id} was recorded in control mode {ep.control_mode!r}, the "
-                f"project's env needs {control_mode!r} (ManiSkill's replay_trajectory converts "
-                "pd_joint_pos to other modes, not back)",
+                f"project's env needs {control_mode!r} (ManiSkill's replay_trajectory "
+                f"--target-control-mode {control_mode} --save-traj converts a pd_joint_delta_pos "
+                "file; the end-effector modes cannot be converted back)",
             )
         if seed_range is not None and ep.seed is not None and ep.seed not in seed_range:
             raise TrajectoryFileError(
@@ -341,6 +345,10 @@ def read_trajectory_file(
                 f"[{seed_range.start}, {seed_range.stop}): demonstrations must not share a scene "
                 "with screening or held-out evaluation",
             )
+    if len(episodes) < min_episodes:
+        raise TrajectoryFileError(
+            path, f"{json_path.name} lists {len(episodes)} episodes, {min_episodes} are wanted"
+        )
     action_dim = _check_h5(path, episodes)
     kwargs = info.get("env_kwargs") or {}
     steps = info.get("max_episode_steps")
