@@ -157,8 +157,9 @@ def _kill_at(monkeypatch, target, attr, match, nth=2):
 #: checkpoint step -> (where the kill is injected, the iteration a resume restarts from)
 POINTS = {
     "adapters": ((ckpt_module, "save_lora_adapters", lambda p: p.name == "adapters.safetensors"), 1),
-    "optimizer": ((torch, "save", lambda p: p.name == "optimizer.pt"), 1),
-    "rng": ((torch, "save", lambda p: p.name == "rng.pt"), 1),
+    # (serialised in memory by torch.save, then written by atomic_write_bytes)
+    "optimizer": ((ckpt_module, "atomic_write_bytes", lambda p: p.name == "optimizer.pt"), 1),
+    "rng": ((ckpt_module, "atomic_write_bytes", lambda p: p.name == "rng.pt"), 1),
     "buffer": ((TensorDict, "memmap", lambda p: p.name == "buffer"), 1),
     "state": ((ckpt_module, "atomic_write_json", lambda p: p.name == "state.json"), 1),
     "rename": ((io_module.os, "replace", lambda p: p.name.startswith("iter_")), 1),

@@ -453,16 +453,16 @@ def test_loop_checkpoint_save_survives_a_full_disk(tmp_path, monkeypatch):
     ckpt = LoopCheckpoint(tmp_path / "loop.pt", every=1, key="k")
     ckpt.maybe_save(1, net, opt, sched, gen, losses=[1.0])
     before = _files(tmp_path)
-    real = torch.save
+    real_write = os.write
 
-    def save(obj, f, *a, **k):
-        real(obj, f, *a, **k)
-        Path(f).write_bytes(Path(f).read_bytes()[:10])
+    def write(fd, data):  # 10 bytes reach the disk, then it is full
+        real_write(fd, bytes(data[:10]))
         raise _enospc()
 
-    monkeypatch.setattr(torch, "save", save)
+    monkeypatch.setattr(io_module.os, "write", write)
     with pytest.raises(OSError, match="loop.pt"):
         ckpt.maybe_save(2, net, opt, sched, gen, losses=[1.0, 0.5])
+    monkeypatch.undo()
     assert _files(tmp_path) == before
 
 

@@ -69,6 +69,32 @@ def test_labelling_throughput_smallest(capsys):
     assert 0 < res["teacher_share"] < 1 and math.isnan(res["collect_s"])
 
 
+def test_input_checks_smallest(capsys):
+    spec = importlib.util.spec_from_file_location(
+        "input_checks", ROOT / "benchmarks" / "input_checks.py"
+    )
+    bench = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(bench)
+    threads = torch.get_num_threads()
+    try:
+        res = bench.main(["--tiny", "--repeats", "1"])
+    finally:
+        torch.set_num_threads(threads)
+    printed = capsys.readouterr().out
+    for name, short in (("policy forward", "policy"), ("OPD forward + backward", "opd")):
+        match = re.search(rf"{re.escape(name)}: median checked +\S+ ms.*\n  ratio checked / "
+                          rf"unchecked (\S+)x", printed)  # fmt: skip
+        assert match, printed
+        assert math.isclose(float(match.group(1)), res[f"{short} ratio"], rel_tol=1e-2)
+        assert res[f"{short} checks_s"] > 0  # the shipped checks ran (and were timed)
+    assert re.search(r"input checks on the hot path: (PASS|FAIL)$", printed, re.M), printed
+    # the script's patches are undone: the package refuses NaN again
+    td = bench.make_inputs(bench.TINY, 1, 0)
+    td["proprio"][0, 0] = float("nan")
+    with pytest.raises(ValueError, match="'proprio' holds NaN or inf"):
+        WorldActionModel(bench.TINY, sampler="consistency")(td)
+
+
 @pytest.mark.slow
 def test_bc_ceiling_trains_and_evaluates_on_real_demos(tmp_path, capsys):
     from torchrl_wamopd.envs import generate_demos

@@ -27,6 +27,7 @@ runner owns the rest:
 from __future__ import annotations
 
 import dataclasses
+import io
 import json
 import math
 import time
@@ -51,7 +52,7 @@ from torchrl_wamopd.baselines.ppo_parts import (
     make_collector,
 )
 from torchrl_wamopd.models._checkpoint import load_torch_file
-from torchrl_wamopd.utils.io import atomic_file, atomic_write_json, read_json
+from torchrl_wamopd.utils.io import atomic_write_bytes, atomic_write_json, read_json
 
 __all__ = ["RESUME_FREE", "PPOParts", "PPOTrainer", "check_resume_config", "read_resume_state"]
 
@@ -409,8 +410,9 @@ class PPOTrainer(Trainer):
             "env_steps": int(self.collected_frames),
             "budget_unit": self.budget_unit,
         }
-        with atomic_file(self.checkpoint_path) as tmp:
-            torch.save(state, tmp)
+        buf = io.BytesIO()  # in memory: a full disk then raises OSError naming the file
+        torch.save(state, buf)
+        atomic_write_bytes(self.checkpoint_path, buf.getbuffer())
         self._after_save()
         self._saved_iteration = self.iteration
         return self.checkpoint_path

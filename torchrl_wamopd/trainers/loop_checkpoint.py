@@ -5,19 +5,20 @@ should continue where it stopped and end with exactly the weights an uninterrupt
 gives. :class:`LoopCheckpoint` stores everything the next step depends on: the loss
 module's state (model, target networks), the optimiser and scheduler, the loop's
 minibatch generator, the loss's own generator, the step and the loss curve so far. The
-file is written atomically (a kill mid-write leaves the previous checkpoint) and read
-with ``torch.load(weights_only=True)``.
+file is written atomically (a kill mid-write or a full disk leaves the previous
+checkpoint; the error names the file) and read with ``torch.load(weights_only=True)``.
 """
 
 from __future__ import annotations
 
 import glob
+import io
 from pathlib import Path
 from typing import Any
 
 import torch
 
-from torchrl_wamopd.utils.io import atomic_file
+from torchrl_wamopd.utils.io import atomic_write_bytes
 
 __all__ = ["LoopCheckpoint"]
 
@@ -106,8 +107,9 @@ class LoopCheckpoint:
         }
         if loss_generator is not None:
             state["loss_generator"] = loss_generator.get_state()
-        with atomic_file(self.path) as tmp:
-            torch.save(state, tmp)
+        buf = io.BytesIO()  # in memory: a full disk then raises OSError naming the file
+        torch.save(state, buf)
+        atomic_write_bytes(self.path, buf.getbuffer())
         return True
 
     def remove(self) -> None:

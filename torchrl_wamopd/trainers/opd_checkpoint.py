@@ -12,6 +12,7 @@ with ``weights_only=True``.
 
 from __future__ import annotations
 
+import io
 import shutil
 import time
 import warnings
@@ -24,7 +25,7 @@ from tensordict import TensorDict, TensorDictBase
 from torchrl_wamopd.modules import WorldActionModel, load_lora_adapters, save_lora_adapters
 from torchrl_wamopd.trainers.config import OPDConfig, extends_rounds
 from torchrl_wamopd.trainers.opd_ema import TRAIN_ADAPTERS, AdapterEMA
-from torchrl_wamopd.utils.io import atomic_dir, atomic_write_json, read_json
+from torchrl_wamopd.utils.io import atomic_dir, atomic_write_bytes, atomic_write_json, read_json
 
 __all__ = ["OPDCheckpointer", "Restored", "record_extension", "store_config"]
 
@@ -124,8 +125,11 @@ class OPDCheckpointer:
             save_lora_adapters(self.student, tmp / "adapters.safetensors")  # the policy
             if self.ema is not None:  # and the raw adapters the optimiser goes on from
                 self.ema.save_raw(tmp / TRAIN_ADAPTERS)
-            torch.save(self.optimizer.state_dict(), tmp / "optimizer.pt")
-            torch.save({"torch": torch.get_rng_state()}, tmp / "rng.pt")
+            for name, obj in (("optimizer.pt", self.optimizer.state_dict()),
+                              ("rng.pt", {"torch": torch.get_rng_state()})):  # fmt: skip
+                buf = io.BytesIO()  # in memory: a full disk then raises OSError naming the file
+                torch.save(obj, buf)
+                atomic_write_bytes(tmp / name, buf.getbuffer())
             # Buffer and calibration set as memory-mapped TensorDicts (JSON + raw arrays, no
             # pickle), never a shared folder rewritten in place: each checkpoint stores the
             # contexts added since the previous one and lists the parts that make its buffer.

@@ -7,7 +7,10 @@ together (weights and their config) are written aside first and then replaced on
 one, the earlier ones put back if a later one fails. A folder is built under a
 temporary name and renamed into place the same way. An ``OSError`` on the way (a full
 disk, a read-only folder) is raised with the target file's name and the previous
-version is left as it was.
+version is left as it was; so is the OS error a serializer reports in its own type
+(safetensors' ``SafetensorError: ... (os error 28)``). ``torch.save`` to a path reports
+a full disk as an unrelated ``RuntimeError``: the package's torch files are serialised
+in memory and written with :func:`atomic_write_bytes` instead.
 """
 
 from __future__ import annotations
@@ -15,6 +18,7 @@ from __future__ import annotations
 import contextlib
 import json
 import os
+import re
 import shutil
 import tempfile
 from collections.abc import Iterator
@@ -25,11 +29,38 @@ __all__ = [
     "atomic_dir",
     "atomic_file",
     "atomic_files",
+    "atomic_write_bytes",
     "atomic_write_json",
     "atomic_write_text",
     "read_json",
     "writing",
 ]
+
+
+# Rust's std::io::Error as safetensors' messages carry it: "... (os error 28)".
+_RUST_OS_ERROR = re.compile(r"\(os error (\d+)\)")
+
+
+def _os_error(err: BaseException) -> OSError | None:
+    """The operating system's error behind ``err`` (a write that failed), else ``None``.
+
+    ``err`` itself when it is an ``OSError``; for a serializer's own exception type
+    that reports the failed write as ``(os error N)`` in its message (safetensors
+    does), ``OSError(N)`` rebuilt from it.
+
+    Examples:
+        >>> _os_error(RuntimeError("I/O error: No space left on device (os error 28)")).errno
+        28
+        >>> _os_error(ValueError("not a write error")) is None
+        True
+    """
+    if isinstance(err, OSError):
+        return err
+    match = _RUST_OS_ERROR.search(str(err)) if isinstance(err, Exception) else None
+    if match is None:
+        return None
+    code = int(match.group(1))
+    return OSError(code, os.strerror(code))
 
 
 def _named(err: OSError, target: Path | str, tmp: Path | str | None = None) -> OSError:
@@ -131,9 +162,10 @@ def atomic_files(*paths: str | Path) -> Iterator[list[Path]]:
     except BaseException as err:
         for tmp in tmps:
             tmp.unlink(missing_ok=True)
-        if isinstance(err, OSError):
-            failed = current or _which(err, tmps, targets)
-            raise _named(err, failed, dict(zip(targets, tmps)).get(failed)) from err
+        os_err = _os_error(err)
+        if os_err is not None:
+            failed = current or _which(os_err, tmps, targets)
+            raise _named(os_err, failed, dict(zip(targets, tmps)).get(failed)) from err
         raise
 
 
@@ -148,6 +180,9 @@ def _which(err: OSError, tmps: list[Path], targets: list[Path]) -> Path:
 def writing(path: str | Path) -> Iterator[None]:
     """Re-raise an ``OSError`` of the block (e.g. a full disk) naming ``path``.
 
+    A serializer's exception that reports a failed write (``(os error N)``, as
+    safetensors does) is raised as that ``OSError`` too.
+
     Examples:
         >>> import errno
         >>> with writing("m/model.safetensors"):
@@ -158,8 +193,11 @@ def writing(path: str | Path) -> Iterator[None]:
     """
     try:
         yield
-    except OSError as err:
-        raise _named(err, path) from err
+    except Exception as err:
+        os_err = _os_error(err)
+        if os_err is None:
+            raise
+        raise _named(os_err, path) from err
 
 
 @contextlib.contextmanager
@@ -228,8 +266,30 @@ def atomic_write_text(path: str | Path, text: str) -> Path:
         >>> p.read_text()
         '# card'
     """
+    return atomic_write_bytes(path, text.encode("utf-8"))
+
+
+def atomic_write_bytes(path: str | Path, data: bytes | bytearray | memoryview) -> Path:
+    """Write ``data`` to ``path`` atomically (temporary file, fsync, ``os.replace``).
+
+    For files a serializer builds in memory first, e.g. ``torch.save`` into an
+    ``io.BytesIO``: written here, a full disk raises ``OSError(ENOSPC)`` naming ``path``
+    (``torch.save`` to a path raises an unrelated ``RuntimeError`` instead).
+
+    Raises:
+        OSError: the write failed (e.g. a full disk); names ``path``, which is unchanged.
+
+    Examples:
+        >>> import io, tempfile, torch
+        >>> from pathlib import Path
+        >>> buf = io.BytesIO()
+        >>> torch.save({"step": torch.tensor(3)}, buf)
+        >>> p = atomic_write_bytes(Path(tempfile.mkdtemp()) / "state.pt", buf.getbuffer())
+        >>> int(torch.load(p, weights_only=True)["step"])
+        3
+    """
     path = Path(path)
-    data = memoryview(text.encode("utf-8"))
+    data = memoryview(data).cast("B")
     with atomic_file(path) as tmp:
         fd = os.open(tmp, os.O_WRONLY | os.O_TRUNC)
         try:
@@ -296,8 +356,9 @@ def atomic_dir(path: str | Path) -> Iterator[Path]:
         yield tmp
     except BaseException as err:
         shutil.rmtree(tmp, ignore_errors=True)
-        if isinstance(err, OSError) and (err.filename is None or str(tmp) in str(err.filename)):
-            raise _named(err, path) from err
+        os_err = _os_error(err)
+        if os_err is not None and (os_err.filename is None or str(tmp) in str(os_err.filename)):
+            raise _named(os_err, path) from err
         raise
     old = None
     if path.exists():
