@@ -35,9 +35,18 @@ def _close(a, b, keys):
     return all(a[k] == pytest.approx(b[k], abs=1e-12) for k in keys)
 
 
-def test_opd_table_recomputes_the_record(tmp_path, capsys):
-    out = _script("opd_table").main([str(_eval_dir(tmp_path, PUSH / "opd", "opd"))])
-    ref = json.loads((PUSH / "opd" / "opd_table.json").read_text())
+@pytest.mark.parametrize(
+    "record",
+    [
+        PUSH / "opd",
+        PUSH.parent / "DrawSVG-v1" / "opd_amend3",
+        PUSH.parents[1] / "randomized_eval" / "PushCube-v1",
+    ],
+    ids=["PushCube-v1", "DrawSVG-v1-amendment3", "PushCube-v1-randomised"],
+)
+def test_opd_table_recomputes_the_record(record, tmp_path, capsys):
+    out = _script("opd_table").main([str(_eval_dir(tmp_path, record, "opd"))])
+    ref = json.loads((record / "opd_table.json").read_text())
     assert out["units"] == ref["units"] == 160
     assert out["success"] == ref["success"]
     assert _close(out["mean_vs_released"], ref["mean_vs_released"],
