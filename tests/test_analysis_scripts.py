@@ -41,8 +41,9 @@ def _close(a, b, keys):
         PUSH / "opd",
         PUSH.parent / "DrawSVG-v1" / "opd_amend3",
         PUSH.parents[1] / "randomized_eval" / "PushCube-v1",
+        PUSH.parents[1] / "randomized_eval" / "DrawSVG-v1",
     ],
-    ids=["PushCube-v1", "DrawSVG-v1-amendment3", "PushCube-v1-randomised"],
+    ids=["PushCube-v1", "DrawSVG-v1-amendment3", "PushCube-v1-randomised", "DrawSVG-v1-randomised"],
 )
 def test_opd_table_recomputes_the_record(record, tmp_path, capsys):
     out = _script("opd_table").main([str(_eval_dir(tmp_path, record, "opd"))])
