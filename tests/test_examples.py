@@ -23,6 +23,23 @@ from torchrl_wamopd.modules import (
 ROOT = Path(__file__).resolve().parent.parent
 
 
+def _benchmark(name: str):
+    """Import ``benchmarks/<name>.py`` as a module."""
+    spec = importlib.util.spec_from_file_location(name, ROOT / "benchmarks" / f"{name}.py")
+    bench = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(bench)
+    return bench
+
+
+def _main_keeping_threads(bench, argv):
+    """``bench.main(argv)``, restoring torch's thread count the script sets."""
+    threads = torch.get_num_threads()
+    try:
+        return bench.main(argv)
+    finally:
+        torch.set_num_threads(threads)
+
+
 @pytest.mark.slow
 def test_custom_opd_loop_random_init(tmp_path):
     out = tmp_path / "run"
@@ -49,17 +66,9 @@ def test_custom_opd_loop_random_init(tmp_path):
 
 
 def test_labelling_throughput_smallest(capsys):
-    spec = importlib.util.spec_from_file_location(
-        "labelling_throughput", ROOT / "benchmarks" / "labelling_throughput.py"
-    )
-    bench = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(bench)
-    threads = torch.get_num_threads()
-    try:
-        res = bench.main(["--contexts", "4", "--batch-sizes", "4", "--package", "8",
-                          "--opd-steps", "2", "--collect-steps", "0"])  # fmt: skip
-    finally:
-        torch.set_num_threads(threads)
+    bench = _benchmark("labelling_throughput")
+    res = _main_keeping_threads(bench, ["--contexts", "4", "--batch-sizes", "4", "--package", "8",
+                                        "--opd-steps", "2", "--collect-steps", "0"])  # fmt: skip
     printed = capsys.readouterr().out
     match = re.search(r"speed-up ratio \(best batched / one at a time\): (\S+)", printed)
     assert match, printed
@@ -70,16 +79,8 @@ def test_labelling_throughput_smallest(capsys):
 
 
 def test_input_checks_smallest(capsys):
-    spec = importlib.util.spec_from_file_location(
-        "input_checks", ROOT / "benchmarks" / "input_checks.py"
-    )
-    bench = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(bench)
-    threads = torch.get_num_threads()
-    try:
-        res = bench.main(["--tiny", "--repeats", "1"])
-    finally:
-        torch.set_num_threads(threads)
+    bench = _benchmark("input_checks")
+    res = _main_keeping_threads(bench, ["--tiny", "--repeats", "1"])
     printed = capsys.readouterr().out
     for name, short in (("policy forward", "policy"), ("OPD forward + backward", "opd")):
         match = re.search(rf"{re.escape(name)}: median checked +\S+ ms.*\n  ratio checked / "
@@ -100,11 +101,7 @@ def test_bc_ceiling_trains_and_evaluates_on_real_demos(tmp_path, capsys):
     from torchrl_wamopd.envs import generate_demos
 
     generate_demos("PickCube-v1", 1, out_dir=tmp_path / "d", image_size=16, progress=False)
-    spec = importlib.util.spec_from_file_location(
-        "bc_ceiling", ROOT / "benchmarks" / "bc_ceiling.py"
-    )
-    bench = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(bench)
+    bench = _benchmark("bc_ceiling")
     res = bench.main(["--demos", str(tmp_path / "d"), "--iters", "3", "--batch-size", "4",
                       "--seeds", "2", "--max-macro-steps", "2"])  # fmt: skip
     printed = capsys.readouterr().out

@@ -22,6 +22,7 @@ from torchrl_wamopd.cli.flags import (
     release_config_from_args,
     student_ppo_config_from_args,
 )
+from torchrl_wamopd.cli.flags_base import is_trajectory_file
 from torchrl_wamopd.utils.io import atomic_write_json
 
 #: ``args`` entries that are not part of a command's config (run control, plumbing).
@@ -113,7 +114,7 @@ def _cmd_demos(args) -> int:
 def _demos_folder(args) -> str | None:
     """``--demos`` as a demonstrations folder (``None`` for a ManiSkill trajectory ``.h5``)."""
     demos = getattr(args, "demos", None)
-    return None if demos is None or str(demos).endswith(".h5") else demos
+    return None if is_trajectory_file(demos) else demos
 
 
 def _stage_inputs(args):
@@ -124,7 +125,7 @@ def _stage_inputs(args):
     out = Path(args.out)
     _write_config(out, args, release_config=cfg.to_dict())
     # (a trajectory file's episodes are replayed into OUT/work/demos, as release does)
-    folder = args.demos if cfg.demos.demo_file is None else _demos_folder(args)
+    folder = _demos_folder(args)
     demos, _ = load_demo_data(cfg, out / "work" / "demos" if folder is None else folder)
     return cfg, out, demos
 

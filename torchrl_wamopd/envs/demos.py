@@ -142,15 +142,21 @@ def plan_demo(
     return torch.from_numpy(np.stack(actions))
 
 
-def replay_demo(env: ManiSkillEnv, targets: torch.Tensor, scene_seed: int):
+def replay_demo(env: ManiSkillEnv, targets: torch.Tensor, scene_seed: int, *, reset_td=None,
+                on_step=None):  # fmt: skip
     """Replay absolute joint targets through a relative-action chunked env.
+
+    Keyword Args:
+        reset_td: the observation of an ``env.reset(seed=scene_seed)`` the caller already
+            made (default: reset here).
+        on_step: called with the env after every chunk is stepped.
 
     Returns:
         (transitions ``[T]`` TensorDict, success bool).
     """
     H = env.action_chunk
     arm = env.arm_slice
-    td = env.reset(seed=int(scene_seed))
+    td = env.reset(seed=int(scene_seed)) if reset_td is None else reset_td
     steps = []
     n_chunks = math.ceil(targets.shape[0] / H)
     for k in range(n_chunks):
@@ -166,6 +172,8 @@ def replay_demo(env: ManiSkillEnv, targets: torch.Tensor, scene_seed: int):
         td.set("action_mask", mask.unsqueeze(0))
         td = env.step(td)
         steps.append(td.clone())
+        if on_step is not None:
+            on_step(env)
         if td["next", "done"].any():
             break
         td = step_mdp(td, exclude_action=True)

@@ -32,7 +32,6 @@ states and its own success labels, and ManiSkill's tools (``replay_trajectory``,
 
 from __future__ import annotations
 
-import math
 import os
 import time
 import uuid
@@ -42,8 +41,8 @@ import numpy as np
 import torch
 from tensordict import TensorDict
 from torchrl.data import TensorDictReplayBuffer
-from torchrl.envs.utils import step_mdp
 
+from torchrl_wamopd.envs.demos import replay_demo
 from torchrl_wamopd.envs.trajectory_files import (
     CONTROL_MODE,
     TrajectoryEpisode,
@@ -112,7 +111,6 @@ def _replay(env, tfile: TrajectoryFile, ep: TrajectoryEpisode, report: dict):
     targets = torch.from_numpy(tfile.actions(ep))
     states = tfile.env_states(ep)
     recorded = _flat_state(states) if states is not None else None
-    H, arm = env.action_chunk, env.arm_slice
     td = env.reset(seed=int(ep.seed))
     if recorded is not None:
         live = _live_state(env)
@@ -130,28 +128,17 @@ def _replay(env, tfile: TrajectoryFile, ep: TrajectoryEpisode, report: dict):
                 f"{err0:.3g} (recorded with other env_kwargs or another sim backend?)"
             )
             return None
-    steps, drift, T = [], 0.0, targets.shape[0]
-    for k in range(math.ceil(T / H)):
-        chunk = targets[k * H : (k + 1) * H]
-        mask = torch.zeros(H, dtype=torch.bool)
-        mask[: chunk.shape[0]] = True
-        if chunk.shape[0] < H:  # pad: hold the last target
-            chunk = torch.cat([chunk, chunk[-1:].expand(H - chunk.shape[0], -1)])
-        action = chunk.clone()
-        action[:, arm] -= td["proprio"][0, env.arm_joints.cpu()]
-        td.set("action", action.unsqueeze(0) if H > 1 else action[:1])
-        td.set("action_mask", mask.unsqueeze(0))
-        td = env.step(td)
-        steps.append(td.clone())
+    drift, T = 0.0, targets.shape[0]
+
+    def track_drift(env) -> None:
+        nonlocal drift
         n = int(env.unwrapped.elapsed_steps.reshape(-1)[0])
-        if recorded is not None and n <= T:
+        if n <= T:
             drift = max(drift, _position_error(_live_state(env), recorded, n))
-        if td["next", "done"].any():
-            break
-        td = step_mdp(td, exclude_action=True)
-        td.exclude("action_mask", inplace=True)
-    traj = torch.cat(steps, 0)
-    report["replay_success"] = bool(traj["next", "info", "success"][-1])
+
+    track = track_drift if recorded is not None else None
+    traj, success = replay_demo(env, targets, int(ep.seed), reset_td=td, on_step=track)
+    report["replay_success"] = success
     report["max_position_error_m"] = drift if recorded is not None else None
     if report["replay_success"] != report["file_success"]:
         report["reason"] = (
