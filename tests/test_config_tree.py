@@ -17,8 +17,8 @@ def test_at_most_15_top_level_fields(cls):
     assert len(dataclasses.fields(cls)) <= 15
     leaves = cls.leaf_owners()
     # every leaf of the flat layout is somewhere (OPDConfig: 42, and label.label_workers;
-    # ReleaseConfig: 42, and demos.demo_file)
-    expected = {"OPDConfig": 43, "ReleaseConfig": 43}[cls.__name__]
+    # ReleaseConfig: 42, demos.demo_file and tasks)
+    expected = {"OPDConfig": 43, "ReleaseConfig": 44}[cls.__name__]
     assert len(leaves) + len(dataclasses.fields(cls)) - len(cls.sections) == expected
 
 

@@ -90,13 +90,16 @@ def release_card(task_or_dir: str | Path | None, *, path: str | Path | None = No
 
 
 def _with_defaults(config_cls, values: dict) -> dict:
-    """``values`` completed with ``config_cls``'s defaults for the fields it lacks."""
+    """``values`` completed with ``config_cls``'s defaults for the fields it lacks.
+
+    JSON lists (a multi-task model's ``tasks``) become tuples, as the configs hold them.
+    """
     defaults = {
         f.name: f.default
         for f in dataclasses.fields(config_cls)
         if f.default is not dataclasses.MISSING
     }
-    return {**defaults, **values}
+    return {k: tuple(v) if isinstance(v, list) else v for k, v in {**defaults, **values}.items()}
 
 
 def _release_folder(task_or_dir: str | Path | None, path: str | Path | None) -> Path:
@@ -160,7 +163,11 @@ class Release:
             if card_task is None:
                 raise ValueError("Release needs a task: pass task= or a card with a 'task' entry")
             self.task = card_task
-        elif card_task is not None and card_task != self.task:
+        elif self.card.get("tasks") and self.task not in self.card["tasks"]:
+            raise ValueError(
+                f"Release(task={self.task!r}) but its card is for the tasks {self.card['tasks']}"
+            )
+        elif not self.card.get("tasks") and card_task is not None and card_task != self.task:
             raise ValueError(f"Release(task={self.task!r}) but its card is for {card_task!r}")
         if self.path is not None:
             self.path = Path(self.path)
@@ -272,6 +279,16 @@ class Release:
         return WAMPolicy(model, noise_scale=scale, **kwargs)
 
     @property
+    def tasks(self) -> list[str]:
+        """Every task the pair was released on: ``[task]``, or a multi-task pair's tasks.
+
+        Examples:
+            >>> Release.load("PushCube-v1").tasks
+            ['PushCube-v1']
+        """
+        return list(self.card.get("tasks") or [self.task])
+
+    @property
     def horizon(self) -> int:
         """Episode length in macro-steps the release was screened with (:func:`release_horizon`)."""
         return release_horizon(self.card)
@@ -285,7 +302,8 @@ class Release:
         collector or evaluation workers.
 
         Keyword Args:
-            task: another task to build the env of (default: :attr:`task`).
+            task: another task to build the env of (default: :attr:`task`); a multi-task
+                pair's env of any of its :attr:`tasks` gets that task's one-hot.
             **overrides: keyword arguments of ``make_wam_env`` that replace or extend
                 the defaults (``max_macro_steps``, ``seed``, ``config``,
                 ``reward_mode``, ...).

@@ -38,6 +38,11 @@ class WAMConfig:
             a velocity, so a head that outputs zero plans "the latest frame again"
             (the copy baseline) and every improvement is a prediction of motion.
             ``False`` is the original velocity head on absolute latents.
+        tasks: ``None`` for a single-task model; a multi-task model's tasks, in order:
+            its ``"task_cond"`` is the task's own conditioning followed by a one-hot of
+            the task's index here (``task_cond_dim`` counts both), which
+            :func:`~torchrl_wamopd.transforms.make_wam_env` appends
+            (:class:`~torchrl_wamopd.transforms.TaskIdentity`).
 
     Examples:
         >>> WAMConfig(num_blocks=1, width=32, num_heads=2).latent_shape
@@ -59,6 +64,7 @@ class WAMConfig:
     mlp_ratio: float = 4.0
     history_actions: bool = True
     plan_residual: bool = False
+    tasks: tuple[str, ...] | None = None
 
     def __post_init__(self):
         from torchrl_wamopd.utils.checks import check_bool, check_float, check_int
@@ -71,6 +77,17 @@ class WAMConfig:
         self.mlp_ratio = check_float(self.mlp_ratio, "WAMConfig.mlp_ratio", low=0.0, low_open=True)
         for name in ("history_actions", "plan_residual"):
             check_bool(getattr(self, name), f"WAMConfig.{name}")
+        if self.tasks is not None:
+            if isinstance(self.tasks, str) or not all(isinstance(t, str) for t in self.tasks):
+                raise TypeError(f"WAMConfig.tasks must be a list of task ids, got {self.tasks!r}")
+            self.tasks = tuple(self.tasks)
+            if len(self.tasks) < 2 or len(set(self.tasks)) != len(self.tasks):
+                raise ValueError(f"WAMConfig.tasks must name two or more distinct tasks, got {list(self.tasks)}")
+            if self.task_cond_dim <= len(self.tasks) - 1:
+                raise ValueError(
+                    f"WAMConfig.task_cond_dim={self.task_cond_dim} cannot hold the one-hot of "
+                    f"{len(self.tasks)} tasks"
+                )
         if self.width % self.num_heads:
             raise ValueError(f"width={self.width} is not divisible by num_heads={self.num_heads}")
         if self.latent_size % self.patch_size:

@@ -58,6 +58,7 @@ from torchrl_wamopd.trainers.release_card import (  # noqa: F401
 )
 from torchrl_wamopd.trainers.release_config import ReleaseConfig
 from torchrl_wamopd.trainers.release_data import augmented_contexts, demo_contexts, load_demo_data
+from torchrl_wamopd.trainers.release_multitask import finish_multitask_release, load_multitask_demos
 from torchrl_wamopd.trainers.release_rule import (
     choose_release_temperatures,
     paired_screening,
@@ -324,7 +325,7 @@ def train_student(config: ReleaseConfig, teacher: WorldActionModel, contexts: Te
 
 _STAGES = ("codec", "teacher", "student")
 _STAGE_FIELDS = {
-    "codec": ("task", "num_demos", "demo_seed", "demo_max_steps", "demo_file", "action_chunk", "image_size", "camera_fov", "latent_channels",
+    "codec": ("task", "tasks", "num_demos", "demo_seed", "demo_max_steps", "demo_file", "action_chunk", "image_size", "camera_fov", "latent_channels",
               "latent_size", "codec_hidden", "codec_epochs", "codec_foreground_weight", "seed"),
     "teacher": ("history", "num_blocks", "width", "num_heads", "patch_size", "history_actions",
                 "plan_residual", "shift_mode", "plan_mix", "action_proprio_dropout", "pixel_shift", "proprio_noise", "proprio_dropout", "first_chunk_weight", "augment_copies", "teacher_steps", "teacher_batch_size",
@@ -332,7 +333,7 @@ _STAGE_FIELDS = {
     "student": ("student_steps", "student_batch_size", "student_lr"),
 }  # fmt: skip
 """Config fields each release stage depends on (a rerun retrains from the first changed)."""
-_NEWER_FIELDS = ("demo_file",)
+_NEWER_FIELDS = ("demo_file", "tasks")
 """Stage fields added after teacher loop checkpoints were keyed (left out of the key while ``None``)."""
 
 
@@ -348,13 +349,15 @@ def release(
     command: str | None = None,
     checkpoint_every: int = 1000,
 ) -> dict:
-    """Run the whole release of one task and return its model card.
+    """Run the whole release of one task (or of ``config.tasks``) and return its model card.
 
     Writes ``codec/``, ``teacher/``, ``student/``, ``card.json`` and ``card.md`` into
     ``out_dir`` (demos and screening results under ``out_dir/work`` unless
     ``demos_dir`` names demonstrations generated with the same settings). The
     teacher's training saves its whole state every ``checkpoint_every`` steps; a
     release killed part-way and run again continues from there to the same weights.
+    A multi-task config (``config.tasks``) reads one demo folder per task under
+    ``demos_dir`` and is judged per task (:mod:`~torchrl_wamopd.trainers.release_multitask`).
     """
     cfg = config
     out_dir = Path(out_dir)
@@ -392,7 +395,11 @@ def release(
         atomic_write_json(out_dir / "work" / "timings.json", timings)
 
     t0 = time.time()
-    demos, meta = load_demo_data(cfg, demos_dir or out_dir / "work" / "demos", progress=progress)
+    if cfg.tasks is None:
+        demos, meta = load_demo_data(cfg, demos_dir or out_dir / "work" / "demos", progress=progress)
+    else:  # one demo folder per task under demos_dir (see release_multitask)
+        demos, meta = load_multitask_demos(cfg, demos_dir or out_dir / "work" / "demos",
+                                           progress=progress)  # fmt: skip
     timings.setdefault("demos_s", round(time.time() - t0, 1))
     t = time.time()
     if done("codec", "codec.safetensors"):
@@ -422,6 +429,14 @@ def release(
         student, student_curve = train_student(cfg, teacher, contexts, progress=progress)
         student.save_pretrained(out_dir / "student")
         record("student", t, student_curve)
+    same_temps = reused == set(_STAGES) and previous is not None and all(
+        previous.get(f) == now[f] for f in _TEMPERATURE_FIELDS)  # fmt: skip
+    if cfg.tasks is not None:
+        return finish_multitask_release(
+            cfg, out_dir=out_dir, teacher=teacher, student=student, codec=codec, demos=demos,
+            contexts=contexts, meta=meta, curves=curves, timings=timings,
+            fresh_temperatures=not same_temps, progress=progress,
+            command=command or " ".join(shlex.quote(a) for a in sys.argv))  # fmt: skip
     t = time.time()
     screen_path = out_dir / "work" / "screening.json"
     screen_fields = ("screening_seeds", "screening_banks", "max_macro_steps")
@@ -461,8 +476,7 @@ def release(
         out_path=out_dir / "work" / "temperatures.json",
         cache_dir=out_dir / "work" / "outcome_cache",
         env_key=policy_fingerprint(codec),
-        fresh=not (reused == set(_STAGES) and previous is not None and all(
-            previous.get(f) == now[f] for f in _TEMPERATURE_FIELDS)),
+        fresh=not same_temps,
         progress=progress,
     )  # fmt: skip
     timings["temperature_s"] = round(time.time() - t, 1)

@@ -310,12 +310,16 @@ def card_markdown(card: dict) -> str:
     """
     s = card["screening"]
     cfg = flat_view(card["release_config"])
+    from torchrl_wamopd.trainers.release_multitask import multitask_card_lines
+
+    title = " + ".join(card["tasks"]) if card.get("tasks") else card["task"]
+    pooled = " (pooled over tasks)" if card.get("tasks") else ""
     lines = [
-        f"# Released WAM pair: {card['task']}",
+        f"# Released {'multi-task ' if card.get('tasks') else ''}WAM pair: {title}",
         "",
         f"Made by: `{card['command']}`",
         "",
-        "| | success on screening seeds | units |",
+        f"| | success on screening seeds{pooled} | units |",
         "|---|---|---|",
         f"| teacher (Euler {card['teacher_sampler']['video_steps']}/{card['teacher_sampler']['action_steps']} steps) "
         f"| {100 * s['teacher_success']:.1f}% ({s['teacher_successes']}/{s['units']}) | {s['units']} |",
@@ -334,6 +338,7 @@ def card_markdown(card: dict) -> str:
         f"{cfg['student_batch_size']}.",
         f"- Screening seeds {s['seeds'][0]}..{s['seeds'][-1]}, banks {s['banks']}.",
         "",
+        *multitask_card_lines(card),
         *deployment_lines(card),
         *_reliance_lines(card.get("input_reliance")),
         *plan_diagnostic_lines(card.get("plan_diagnostics")),

@@ -31,7 +31,13 @@ class ReleaseConfig(SectionedConfig):
     layout before sections) is read by :meth:`from_dict` and the constructor's keywords.
 
     Attributes:
-        task: ManiSkill task id.
+        task: ManiSkill task id (of a multi-task release: its first task).
+        tasks: ``None`` for a single-task release; two or more tasks for one
+            task-conditioned pair over all of them (``task`` must be the first): one
+            codec, one teacher, one student trained on every task's demos, whose
+            ``"task_cond"`` ends with the task's one-hot (``WAMConfig.tasks``); screened,
+            gated and reported per task, with one deployment temperature per model
+            chosen on every task's temperature units together.
         seed: seeds demos order, codec, teacher and student training.
         action_chunk: control steps per macro-step.
         image_size: camera image side; ``image_size / codec.latent_size`` must be a power of
@@ -70,6 +76,7 @@ class ReleaseConfig(SectionedConfig):
     }
 
     task: str = "PushCube-v1"
+    tasks: tuple[str, ...] | None = None
     seed: int = 0
     action_chunk: int = 8
     image_size: int = 64
@@ -85,6 +92,17 @@ class ReleaseConfig(SectionedConfig):
     def __post_init__(self):
         self.coerce_sections()
         n = "ReleaseConfig"
+        if self.tasks is not None:
+            if isinstance(self.tasks, str) or not all(isinstance(t, str) for t in self.tasks):
+                raise TypeError(f"{n}.tasks must be a list of task ids, got {self.tasks!r}")
+            self.tasks = tuple(self.tasks)
+            if len(self.tasks) < 2 or len(set(self.tasks)) != len(self.tasks):
+                raise ValueError(f"{n}.tasks must name two or more distinct tasks, got {list(self.tasks)}")
+            if self.task != self.tasks[0]:
+                raise ValueError(
+                    f"{n}.task={self.task!r} must be the first of tasks={list(self.tasks)} "
+                    "(a multi-task release is named by its first task)"
+                )
         if self.camera_fov is not None and not 0.0 < float(self.camera_fov) < math.pi:
             raise ValueError(f"{n}.camera_fov={self.camera_fov} is not in (0, pi) radians")
         for name in ("action_chunk", "image_size"):
@@ -120,7 +138,7 @@ class ReleaseConfig(SectionedConfig):
     def model_config(
         self, *, action_dim: int = 8, proprio_dim: int = 18, task_cond_dim: int = 3
     ) -> WAMConfig:
-        """The WAM's config (dims of the task's env)."""
+        """The WAM's config (dims of the task's env; ``task_cond_dim`` counts a multi-task one-hot)."""
         return WAMConfig(
             num_blocks=self.model.num_blocks,
             width=self.model.width,
@@ -135,4 +153,5 @@ class ReleaseConfig(SectionedConfig):
             task_cond_dim=task_cond_dim,
             history_actions=self.model.history_actions,
             plan_residual=self.model.plan_residual,
+            tasks=self.tasks,
         )

@@ -8,6 +8,7 @@ from torchrl_wamopd.envs import ManiSkillEnv
 from torchrl_wamopd.models import FrameAutoencoder, WAMConfig
 from torchrl_wamopd.transforms.encode_frames import EncodeFrames
 from torchrl_wamopd.transforms.history import WAMHistory
+from torchrl_wamopd.transforms.task_identity import TaskIdentity
 
 __all__ = ["WAMEnv", "make_wam_env"]
 
@@ -44,7 +45,9 @@ def make_wam_env(
     keys the teacher's locked noise), :class:`EncodeFrames` (``"pixels"`` ->
     ``"latent"``) and :class:`WAMHistory` (the window of the last ``K`` latents and
     executed chunks), so a :class:`~torchrl_wamopd.modules.WAMPolicy` can run in it
-    statelessly -- in a collector or an evaluator.
+    statelessly -- in a collector or an evaluator. A multi-task model
+    (``config.tasks``) gets :class:`TaskIdentity` first: ``task``'s one-hot among its
+    tasks is appended to ``"task_cond"``.
 
     Args:
         task: ManiSkill task id.
@@ -89,6 +92,9 @@ def make_wam_env(
             f"with camera_fov={fov!r}"
         )
     env_kwargs["camera_fov"] = fov
+    tasks = getattr(config, "tasks", None)
+    if tasks is not None and task not in tasks:
+        raise ValueError(f"task {task!r} is not one of the multi-task model's tasks {list(tasks)}")
     max_steps = None if max_macro_steps is None else int(max_macro_steps) * config.chunk
     env_kwargs.setdefault("relative_actions", True)
     base = ManiSkillEnv(
@@ -105,7 +111,16 @@ def make_wam_env(
         raise ValueError(
             f"task {task!r} has action dim {base.action_dim}, the model expects {config.action_dim}"
         )
+    own = tuple(base.observation_spec["task_cond"].shape[-1:]) if tasks is not None else ()
+    if tasks is not None and own[0] + len(tasks) != config.task_cond_dim:
+        base.close()
+        raise ValueError(
+            f"task {task!r} has task_cond width {own[0]}; with the one-hot of {len(tasks)} tasks "
+            f"that is {own[0] + len(tasks)}, the model expects task_cond_dim={config.task_cond_dim}"
+        )
+    identity = [TaskIdentity(task, tasks)] if tasks is not None else []
     transforms = Compose(
+        *identity,
         StepCounter(step_count_key="macro_step"),
         EncodeFrames(codec),
         WAMHistory(

@@ -1,0 +1,113 @@
+"""Multi-task pairs on real ManiSkill: the task one-hot in env and demos, the release, its card."""
+
+import json
+
+import pytest
+import torch
+
+from torchrl_wamopd.models import FrameAutoencoder, WAMConfig
+from torchrl_wamopd.releases import Release
+from torchrl_wamopd.trainers.release import ReleaseConfig, release
+from torchrl_wamopd.trainers.release_multitask import EPISODE_STRIDE, load_multitask_demos
+from torchrl_wamopd.transforms import make_wam_env
+from torchrl_wamopd.transforms.task_identity import TaskIdentity, append_task_identity
+
+TASKS = ("PushCube-v1", "PullCube-v1")
+TINY = dict(task=TASKS[0], tasks=TASKS, num_demos=2, codec_hidden=4, codec_epochs=1, num_blocks=1,
+            width=32, num_heads=2, augment_copies=1, teacher_steps=4, teacher_batch_size=4,
+            teacher_video_steps=2, teacher_action_steps=2, student_steps=2, student_batch_size=4,
+            screening_seeds=(900_000,), temperature_seeds=(900_100,), noise_scales=(1.0, 0.0),
+            max_macro_steps=2)  # fmt: skip
+
+
+def _cfg(**kw):
+    base = dict(num_blocks=1, width=32, num_heads=2, history=2, chunk=4, action_dim=8,
+                proprio_dim=18)  # fmt: skip
+    return WAMConfig(**{**base, **kw})
+
+
+def test_wam_config_tasks_are_checked():
+    assert _cfg(task_cond_dim=5, tasks=list(TASKS)).tasks == TASKS
+    with pytest.raises(ValueError, match="two or more distinct"):
+        _cfg(task_cond_dim=5, tasks=["PushCube-v1", "PushCube-v1"])
+    with pytest.raises(TypeError, match="list of task ids"):
+        _cfg(task_cond_dim=5, tasks="PushCube-v1")
+    with pytest.raises(ValueError, match="cannot hold the one-hot of 2 tasks"):
+        _cfg(task_cond_dim=1, tasks=list(TASKS))
+
+
+def test_release_config_tasks_are_checked():
+    assert ReleaseConfig(task=TASKS[0], tasks=list(TASKS)).tasks == TASKS
+    assert ReleaseConfig(task=TASKS[0], tasks=TASKS).model_config(task_cond_dim=5).tasks == TASKS
+    with pytest.raises(ValueError, match="must be the first of tasks"):
+        ReleaseConfig(task="PullCube-v1", tasks=TASKS)
+    with pytest.raises(ValueError, match="two or more distinct"):
+        ReleaseConfig(task=TASKS[0], tasks=[TASKS[0]])
+    cfg = ReleaseConfig(task=TASKS[0], tasks=TASKS)
+    assert ReleaseConfig.from_dict(json.loads(json.dumps(cfg.to_dict()))) == cfg
+
+
+def test_env_appends_the_tasks_one_hot_and_refuses_other_tasks():
+    cfg = _cfg(task_cond_dim=5, tasks=TASKS)
+    for i, task in enumerate(TASKS):
+        env = make_wam_env(task, codec=FrameAutoencoder(), config=cfg, max_macro_steps=2)
+        td = env.rand_step(env.reset(seed=0))
+        want = torch.zeros(5)
+        want[3 + i] = 1
+        assert torch.equal(td["task_cond"][0], want) and torch.equal(td["next", "task_cond"][0], want)
+        assert env.observation_spec["task_cond"].shape[-1] == 5
+        env.close()
+    with pytest.raises(ValueError, match="'PickCube-v1' is not one of the multi-task model's tasks"):
+        make_wam_env("PickCube-v1", codec=FrameAutoencoder(), config=cfg)
+    with pytest.raises(ValueError, match="the model expects task_cond_dim=6"):
+        make_wam_env("PushCube-v1", codec=FrameAutoencoder(), config=_cfg(task_cond_dim=6, tasks=TASKS))
+    single = make_wam_env("PushCube-v1", codec=FrameAutoencoder(), config=_cfg())
+    assert single.reset(seed=0)["task_cond"].shape[-1] == 3  # a single-task model: unchanged
+    single.close()
+
+
+def test_demos_and_env_carry_the_same_identity():
+    from tensordict import TensorDict
+
+    td = TensorDict({"task_cond": torch.zeros(4, 3)}, [4])
+    a = append_task_identity(td.clone(), "PullCube-v1", TASKS)["task_cond"]
+    b = TaskIdentity("PullCube-v1", TASKS)(td.clone())["task_cond"]
+    assert torch.equal(a, b)
+    with pytest.raises(KeyError, match="no 'cond' entry"):
+        append_task_identity(td, "PullCube-v1", TASKS, key="cond")
+
+
+@pytest.mark.slow
+def test_multitask_release_is_judged_per_task(tmp_path):
+    cfg = ReleaseConfig(**TINY)
+    demos, meta = load_multitask_demos(cfg, tmp_path / "demos", progress=False)
+    band = demos["episode"] // EPISODE_STRIDE
+    assert sorted(band.unique().tolist()) == [0, 1] and set(meta["tasks"]) == set(TASKS)
+    assert torch.equal(demos["task_cond"][band == 1][:, 3:], torch.tensor([[0.0, 1.0]]).expand(
+        int((band == 1).sum()), 2))  # fmt: skip
+    card = release(cfg, out_dir=tmp_path / "rel", demos_dir=tmp_path / "demos", progress=False,
+                   command="test")  # fmt: skip
+    assert card["tasks"] == list(TASKS) and card["model_config"]["task_cond_dim"] == 5
+    assert card["data"]["per_task_demos"] == {t: 2 for t in TASKS}
+    for t in TASKS:
+        e = card["per_task"][t]
+        assert e["screening"]["units"] == 1 and set(e["plan_diagnostics"]) >= {"teacher", "student"}
+        assert card["teacher_gate"]["checks"][f"{t}: success"] == e["teacher_gate"]["checks"]["success"]
+    assert card["teacher_gate"]["passed"] == all(card["per_task"][t]["teacher_gate"]["passed"]
+                                                 for t in TASKS)  # fmt: skip
+    dep = card["deployment"]
+    assert dep["units"] == 2 and set(dep["per_task"]) == set(TASKS)
+    for who in ("teacher", "student"):  # one scale per model, over both tasks' units
+        total = {s: sum(dep["per_task"][t][who][s] for t in TASKS) for s in ("1", "0")}
+        assert dep["successes"][who] == total
+    md = (tmp_path / "rel" / "card.md").read_text()
+    assert md.startswith("# Released multi-task WAM pair: PushCube-v1 + PullCube-v1")
+    assert "## Per task (2 tasks" in md
+    rel = Release.load(tmp_path / "rel")
+    assert rel.tasks == list(TASKS) and rel.student.config.tasks == TASKS
+    env = rel.env_fn(task="PullCube-v1", max_macro_steps=1)()
+    assert env.reset(seed=3)["task_cond"][0, 3:].tolist() == [0.0, 1.0]
+    env.close()
+    with pytest.raises(ValueError, match="its card is for the tasks"):
+        Release(student=rel.student, teacher=rel.teacher, codec=rel.codec, card=rel.card,
+                task="PickCube-v1")  # fmt: skip
