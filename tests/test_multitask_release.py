@@ -111,3 +111,29 @@ def test_multitask_release_is_judged_per_task(tmp_path):
     with pytest.raises(ValueError, match="its card is for the tasks"):
         Release(student=rel.student, teacher=rel.teacher, codec=rel.codec, card=rel.card,
                 task="PickCube-v1")  # fmt: skip
+    # wamopd eval: every task of the pair in one command, each task reported on its own
+    from torchrl_wamopd.cli import main
+    from torchrl_wamopd.evaluation import PairedResult
+
+    out = tmp_path / "eval"
+    assert main(["eval", "--release", str(tmp_path / "rel"), "--seeds", "1", "--banks", "0",
+                 "--max-macro-steps", "1", "--out", str(out)]) == 0  # fmt: skip
+    result = PairedResult.from_json(out / "paired.json")
+    assert result.tasks == list(TASKS)
+    with pytest.raises(ValueError, match="tasks are never pooled"):
+        result.success_rate("teacher")
+    md = (out / "paired.md").read_text()
+    assert all(t in md for t in TASKS)
+    assert main(["eval", "--release", str(tmp_path / "rel"), "--tasks", "PullCube-v1", "--seeds", "1",
+                 "--banks", "0", "--max-macro-steps", "1", "--out", str(tmp_path / "e2")]) == 0  # fmt: skip
+    assert PairedResult.from_json(tmp_path / "e2" / "paired.json").tasks == ["PullCube-v1"]
+    # OPD on one task of the pair: rolls out in that task's env, with its one-hot
+    from torchrl_wamopd.trainers import OPDConfig
+    from torchrl_wamopd.workflows import opd_from_release
+
+    opd = OPDConfig(task="PullCube-v1", mode="iterative", rounds=1, epochs=1, num_trajectories=1,
+                    contexts=2, batch_size=2, screening_seeds=(), calibration_trajectories=0,
+                    grad_interaction_every=0)  # fmt: skip
+    adapted, summary = opd_from_release(opd, out_dir=tmp_path / "opd", release_path=tmp_path / "rel",
+                                        progress=False, screen=False)  # fmt: skip
+    assert adapted.config.tasks == TASKS and (tmp_path / "opd" / "checkpoints").exists()

@@ -137,6 +137,9 @@ class EvalConfig(JsonConfig):
             ``"camera_pos=0.02,light_intensity=0.3,seed=0"``, or both); every policy of a
             unit sees the same randomised scene. ``None``: the task's own scenes (and
             ``to_dict`` leaves the field out, as configs written before it).
+        tasks: the tasks to evaluate, each reported on its own (never pooled); ``None``:
+            every task of a multi-task release, else ``task`` (``to_dict`` leaves
+            ``None`` out).
 
     Examples:
         >>> cfg = EvalConfig(adapters=("opd=run/selected/adapters.safetensors",), banks=(0,))
@@ -161,11 +164,18 @@ class EvalConfig(JsonConfig):
     max_macro_steps: int | None = None
     noise_scales: tuple[float, ...] = ()
     randomize: str | None = None
+    tasks: tuple[str, ...] | None = None
 
     def __post_init__(self):
         n = type(self).__name__
         self.schema_version = _check_version(self.schema_version, f"{n}.schema_version")
         _check_task(self.task, f"{n}.task")
+        if self.tasks is not None:
+            self.tasks = _check_list(self.tasks, f"{n}.tasks")
+            for t in self.tasks:
+                _check_task(t, f"{n}.tasks entry")
+            if not self.tasks or len(set(self.tasks)) != len(self.tasks):
+                raise ValueError(f"{n}.tasks must name distinct tasks, got {list(self.tasks)}")
         _check_release(self.release, f"{n}.release")
         self.adapters = _check_list(self.adapters, f"{n}.adapters")
         names = []
@@ -197,10 +207,11 @@ class EvalConfig(JsonConfig):
                 raise type(err)(f"{n}.randomize: {err}") from err
 
     def to_dict(self) -> dict:
-        """JSON-able dict (without ``randomize`` when it is ``None``)."""
+        """JSON-able dict (without ``randomize`` or ``tasks`` when they are ``None``)."""
         data = super().to_dict()
-        if data.get("randomize") is None:
-            data.pop("randomize", None)
+        for name in ("randomize", "tasks"):
+            if data.get(name) is None:
+                data.pop(name, None)
         return data
 
     def randomize_spec(self):

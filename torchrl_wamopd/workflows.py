@@ -96,7 +96,7 @@ def opd_from_release(
         resume=resume,
         progress=progress,
         screen=screen,
-        demo_source=DemoContextSource.from_release(rel)
+        demo_source=DemoContextSource.from_release(rel, task=config.task)
         if config.collect.context_source == "demos"
         else None,
     )

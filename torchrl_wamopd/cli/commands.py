@@ -193,7 +193,7 @@ def _cmd_eval(args) -> int:
     import torch
 
     from torchrl_wamopd.cli.resolve import eval_config
-    from torchrl_wamopd.evaluation import paired_evaluate, write_report
+    from torchrl_wamopd.evaluation import PairedResult, paired_evaluate, write_report
     from torchrl_wamopd.modules import WAMPolicy
     from torchrl_wamopd.releases import Release
     from torchrl_wamopd.workflows import cached_policies, load_adapted, save_plan_strips, wam_spec
@@ -220,21 +220,29 @@ def _cmd_eval(args) -> int:
     out = Path(args.out)
     _write_config(out, args)
     randomize = cfg.randomize_spec()
-    spec = wam_spec(cfg.task, codec, teacher.config, seeds=seeds, banks=list(cfg.banks),
-                    max_macro_steps=horizon, workers=args.workers, cache_dir=args.cache,
-                    randomize=randomize)  # fmt: skip
-    # with a cache, the models that run keep their own resumable file beside the report
-    run_file = out / ("paired.json" if args.cache is None else "paired_run.json")
-    with torch.no_grad():
-        result = paired_evaluate(policies, spec, reference="released", out_path=run_file,
-                                 cached=cached_policies(policies, spec))  # fmt: skip
+    # every task of a multi-task release unless --tasks names some; each its own units
+    tasks = list(cfg.tasks or (rel.tasks if len(rel.tasks) > 1 else [cfg.task]))
+    results, specs = [], {}
+    for task in tasks:
+        if randomize is not None:
+            randomize.check_task(task)
+        specs[task] = spec = wam_spec(task, codec, teacher.config, seeds=seeds, banks=list(cfg.banks),
+                                      max_macro_steps=horizon, workers=args.workers,
+                                      cache_dir=args.cache, randomize=randomize)  # fmt: skip
+        # with a cache, the models that run keep their own resumable file beside the report
+        stem = "paired" if args.cache is None else "paired_run"
+        run_file = out / (f"{stem}.json" if len(tasks) == 1 else f"{stem}_{task}.json")
+        with torch.no_grad():
+            results.append(paired_evaluate(policies, spec, reference="released", out_path=run_file,
+                                           cached=cached_policies(policies, spec)))  # fmt: skip
+    result = results[0] if len(results) == 1 else PairedResult.concat(results)
     write_report(result, out)
-    save_plan_strips(policies[plan_policy], plan_policy, spec, codec=codec, teacher=teacher,
-                     out_dir=out)  # fmt: skip
+    save_plan_strips(policies[plan_policy], plan_policy, specs[tasks[0]], codec=codec,
+                     teacher=teacher, out_dir=out)  # fmt: skip
     if args.video:
         from torchrl_wamopd.evaluation.video import record_model_videos
 
-        videos = record_model_videos(cfg.task, models, codec, seeds=seeds, banks=list(cfg.banks),
+        videos = record_model_videos(tasks[0], models, codec, seeds=seeds, banks=list(cfg.banks),
                                      num_units=args.video, out_dir=out / "videos",
                                      max_macro_steps=horizon, randomize=randomize)  # fmt: skip
         print(f"{len(videos)} videos in {out / 'videos'}")
@@ -247,13 +255,15 @@ def _cmd_eval(args) -> int:
 def _write_temperatures(out: Path, result, variants: dict, split: str) -> None:
     """``temperatures.json``: each student's successes by scale and the scale chosen.
 
-    ``variants`` maps each student to ``{scale: the name it was evaluated under}``.
+    ``variants`` maps each student to ``{scale: the name it was evaluated under}``. A
+    multi-task result counts every task's units (one scale per model, as a release's).
     """
     from torchrl_wamopd.evaluation import choose_noise_scale
 
     table = {}
     for name, keys in variants.items():
-        wins = {sc: sum(bool(x) for x in result.outcomes(key)) for sc, key in keys.items()}
+        wins = {sc: sum(bool(x) for t in result.tasks for x in result.outcomes(key, task=t))
+                for sc, key in keys.items()}  # fmt: skip
         table[name] = {"successes": {f"{sc:g}": w for sc, w in wins.items()},
                        "chosen": choose_noise_scale(wins)}  # fmt: skip
         print(f"{name}: " + ", ".join(f"{w} at {sc:g}" for sc, w in wins.items())

@@ -201,7 +201,7 @@ class _Comparison:
         if getattr(self, "_demo_source", None) is None:
             from torchrl_wamopd.trainers import DemoContextSource
 
-            self._demo_source = DemoContextSource.from_release(self.release)
+            self._demo_source = DemoContextSource.from_release(self.release, task=self.config.task)
         return self._demo_source
 
     def adapted(self, adapters: Path, *, rank: int, alpha: float | None):

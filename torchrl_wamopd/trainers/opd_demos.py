@@ -47,6 +47,8 @@ class DemoContextSource:
         action_chunk: control actions per macro-step, ``H``.
         max_steps: control-step limit of planning and replay.
         max_attempts: scenes tried per call at most (``None``: ``10 + 3 * contexts``).
+        tasks: a multi-task model's tasks (``WAMConfig.tasks``): ``task``'s one-hot is
+            appended to every context's ``"task_cond"``, as its env does.
 
     Examples:
         >>> from torchrl_wamopd.models import FrameAutoencoder
@@ -69,8 +71,12 @@ class DemoContextSource:
         action_chunk: int = 8,
         max_steps: int = 400,
         max_attempts: int | None = None,
+        tasks=None,
     ):
         n = type(self).__name__
+        self.tasks = None if tasks is None else tuple(tasks)
+        if self.tasks is not None and task not in self.tasks:
+            raise ValueError(f"{n}: task {task!r} is not one of the model's tasks {list(self.tasks)}")
         if not isinstance(codec, FrameAutoencoder):
             raise TypeError(f"{n} codec must be a FrameAutoencoder, got {type(codec).__name__}")
         self.task = str(task)
@@ -85,9 +91,9 @@ class DemoContextSource:
         self.last_stats: dict[str, int] = {}
 
     @classmethod
-    def from_release(cls, release, **kwargs) -> DemoContextSource:
-        """The source for a :class:`~torchrl_wamopd.releases.Release`: its task, codec,
-        history, chunk and demonstration step limit.
+    def from_release(cls, release, *, task: str | None = None, **kwargs) -> DemoContextSource:
+        """The source for a :class:`~torchrl_wamopd.releases.Release`: its task (or ``task``,
+        one of a multi-task pair's), codec, history, chunk, tasks and demo step limit.
 
         Examples:
             >>> from torchrl_wamopd.releases import Release
@@ -98,8 +104,8 @@ class DemoContextSource:
         rc = flat_view(release.card.get("release_config", {}))
         kwargs.setdefault("max_steps", int(rc.get("demo_max_steps") or 400))
         cfg = release.student.config
-        return cls(release.task, release.codec, history=cfg.history, action_chunk=cfg.chunk,
-                   **kwargs)  # fmt: skip
+        return cls(task or release.task, release.codec, history=cfg.history, action_chunk=cfg.chunk,
+                   tasks=getattr(cfg, "tasks", None), **kwargs)  # fmt: skip
 
     @torch.no_grad()
     def __call__(self, contexts: int, *, seed: int) -> tuple[TensorDict, int]:
@@ -176,6 +182,10 @@ class DemoContextSource:
         data = torch.cat(episodes, 0)
         ctx = build_history_contexts(data, history=self.history, codec=self.codec)
         ctx = ctx.exclude("target")
+        if self.tasks is not None:
+            from torchrl_wamopd.transforms.task_identity import append_task_identity
+
+            append_task_identity(ctx, self.task, self.tasks)
         ctx.set("success", data.get(("next", "info", "success")).reshape(-1).bool())
         stats["episodes"] = len(episodes)
         self.last_stats = stats
