@@ -1,0 +1,28 @@
+#!/usr/bin/env bash
+# The multi-task pair as run (RELEASE_RULE.md "A multi-task pair", RETENTION_PROTOCOL.md); resumable:
+#   1. the release (demos: each task's second-generation folder), 2. held-out checks of teacher and
+#   released student on both tasks (one eval), 3. default OPD on PushCube-v1, seeds 0-2,
+#   4. the retention evaluation (every task, every seed). CORE picks the core (default 0).
+set -euo pipefail
+cd "$(dirname "$0")/../../.."
+export OMP_NUM_THREADS=1 MKL_NUM_THREADS=1
+G=runs/gen2 M=runs/gen2/multi P=runs/gen2/multi/PushCube-v1+PullCube-v1 CORE=${CORE:-0}
+W="taskset -c $CORE .venv/bin/wamopd"
+mkdir -p "$M/demos_root"
+ln -sfn "$PWD/$G/PushCube-v1/work/demos" "$M/demos_root/PushCube-v1"
+ln -sfn "$PWD/$G/PullCube-v1-60k/work/demos" "$M/demos_root/PullCube-v1"
+[ -f "$P/card.json" ] || $W release --config "experiments/releases_gen2/multitask/PushCube-v1+PullCube-v1.json" \
+  --demos "$M/demos_root" --out "$P" > "$M/release.log" 2>&1
+passed=$(.venv/bin/python -c "import json; print(json.load(open('$P/card.json'))['teacher_gate']['passed'])")
+[ "$passed" = True ] || { echo "teacher gate failed: no retention study (RETENTION_PROTOCOL.md)"; exit 0; }
+[ -f "$M/heldout/paired.json" ] || $W eval --release "$P" --seeds 80 --banks 0 1 --cache "$M/cache" \
+  --out "$M/heldout" > "$M/heldout.log" 2>&1
+ads=()
+for s in 0 1 2; do
+  [ -f "$M/opd/seed$s/selected/adapters.safetensors" ] || $W opd --task PushCube-v1 --release "$P" \
+    --recipe default --seed "$s" --out "$M/opd/seed$s" > "$M/opd$s.log" 2>&1
+  ads+=("opd_s$s=$M/opd/seed$s/selected/adapters.safetensors")
+done
+[ -f "$M/retention/paired.json" ] || $W eval --release "$P" --seeds 80 --banks 0 1 --cache "$M/cache" \
+  --adapters "${ads[@]}" --out "$M/retention" > "$M/retention.log" 2>&1
+echo "done $(date)"
