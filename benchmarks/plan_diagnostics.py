@@ -8,7 +8,8 @@ For the teacher and the released student of a release, on held-out scene seeds
   how far two action-noise draws move it (``sqrt(other_plan_ratio)``, target >= 2),
 
 each printed beside its target as a ratio. Without ``--task`` / ``--release`` every
-packaged release is measured.
+packaged release is measured; a multi-task release is measured on each of its tasks
+(one entry per task).
 
 Usage::
 
@@ -46,20 +47,22 @@ def main(argv=None) -> int:
     torch.set_num_threads(1)
     if args.task is None and args.release is None:
         tasks = sorted(q.name for q in RELEASED_ROOT.glob("*") if (q / "card.json").exists())
-        results = [measure(Release.load(t), args) for t in tasks]
+        releases = [Release.load(t) for t in tasks]
     else:
-        results = [measure(Release.load(args.task, path=args.release), args)]
+        releases = [Release.load(args.task, path=args.release)]
+    results = [measure(rel, args, task=t) for rel in releases for t in rel.tasks]
     if args.json:
         Path(args.json).write_text(json.dumps(results, indent=2))
     return 0
 
 
-def measure(release: Release, args) -> dict:
-    """Plan diagnostics of ``args.models`` of one release on held-out roll-outs."""
-    task, horizon, codec = release.task, release.horizon, release.codec
+def measure(release: Release, args, *, task: str | None = None) -> dict:
+    """Plan diagnostics of ``args.models`` of one release on held-out roll-outs of ``task``."""
+    task = task or release.task
+    horizon, codec = release.horizon, release.codec
     seeds = list(range(EVAL_SEED_BASE, EVAL_SEED_BASE + args.seeds))
     out = {"task": task, "seeds": [seeds[0], seeds[-1]], "banks": args.banks}
-    env_fn = release.env_fn()  # (Release.load checked that both models share one config)
+    env_fn = release.env_fn(task=task)  # (Release.load checked that both models share one config)
     for name in args.models:
         model = getattr(release, name)
         t0 = time.time()

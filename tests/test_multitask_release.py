@@ -127,6 +127,29 @@ def test_multitask_release_is_judged_per_task(tmp_path):
     assert main(["eval", "--release", str(tmp_path / "rel"), "--tasks", "PullCube-v1", "--seeds", "1",
                  "--banks", "0", "--max-macro-steps", "1", "--out", str(tmp_path / "e2")]) == 0  # fmt: skip
     assert PairedResult.from_json(tmp_path / "e2" / "paired.json").tasks == ["PullCube-v1"]
+    # the held-out checks go into the card per task (experiments/releases_gen2/card_heldout.py)
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[1] / "experiments" / "releases_gen2" / "card_heldout.py"
+    spec = importlib.util.spec_from_file_location("mt_card_heldout", path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    bench = Path(__file__).resolve().parents[1] / "benchmarks" / "plan_diagnostics.py"
+    spec_b = importlib.util.spec_from_file_location("mt_plan_diagnostics", bench)
+    plan = importlib.util.module_from_spec(spec_b)
+    spec_b.loader.exec_module(plan)
+    assert plan.main(["--release", str(tmp_path / "rel"), "--seeds", "1",
+                      "--json", str(tmp_path / "plan.json")]) == 0  # fmt: skip
+    diags = json.loads((tmp_path / "plan.json").read_text())
+    assert [d["task"] for d in diags] == list(TASKS)  # one entry per task of the pair
+    mod.main([str(tmp_path / "rel"), str(out), str(tmp_path / "plan.json")])
+    card = json.loads((tmp_path / "rel" / "card.json").read_text())
+    for t in TASKS:
+        held = card["per_task"][t]["heldout"]
+        assert held["units"] == 1 and held["success"]["teacher"] == result.success_rate("teacher", task=t)
+        assert held["plan_diagnostics"]["teacher"]["contexts"] >= 1
+    assert "heldout" not in card and "### PullCube-v1" in (tmp_path / "rel" / "card.md").read_text()
     # OPD on one task of the pair: rolls out in that task's env, with its one-hot
     from torchrl_wamopd.trainers import OPDConfig
     from torchrl_wamopd.workflows import opd_from_release

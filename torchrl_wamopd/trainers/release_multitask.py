@@ -209,7 +209,14 @@ def multitask_card_lines(card: dict) -> list[str]:
             f"{100 * s['student_success']:.1f} % ({s['student_successes']}/{s['units']}) | "
             f"{s['gap_pp']:+.1f} pp | {'passed' if e['teacher_gate']['passed'] else 'FAILED'} |"
         )
-    return [*lines, ""]
+    lines.append("")
+    from torchrl_wamopd.trainers.release_card import heldout_lines
+
+    for t in card["tasks"]:
+        held = heldout_lines({"heldout": card["per_task"][t].get("heldout")})
+        if held:
+            lines += [f"### {t}", "", *held]
+    return lines
 
 
 def contexts_of_task(contexts: TensorDictBase, task_index: int) -> TensorDictBase:

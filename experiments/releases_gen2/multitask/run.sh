@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # The multi-task pair as run (RELEASE_RULE.md "A multi-task pair", RETENTION_PROTOCOL.md); resumable:
 #   1. the release (demos: each task's second-generation folder), 2. held-out checks of teacher and
-#   released student on both tasks (one eval), 3. default OPD on PushCube-v1, seeds 0-2,
+#   released student on both tasks (one eval) and their plan diagnostics, into the card, 3. default OPD on PushCube-v1, seeds 0-2,
 #   4. the retention evaluation (every task, every seed). CORE picks the core (default 0).
 set -euo pipefail
 cd "$(dirname "$0")/../../.."
@@ -17,6 +17,9 @@ passed=$(.venv/bin/python -c "import json; print(json.load(open('$P/card.json'))
 [ "$passed" = True ] || { echo "teacher gate failed: no retention study (RETENTION_PROTOCOL.md)"; exit 0; }
 [ -f "$M/heldout/paired.json" ] || $W eval --release "$P" --seeds 80 --banks 0 1 --cache "$M/cache" \
   --out "$M/heldout" > "$M/heldout.log" 2>&1
+[ -f "$M/plan.json" ] || taskset -c "$CORE" .venv/bin/python benchmarks/plan_diagnostics.py --release "$P" \
+  --seeds 20 --models teacher student --json "$M/plan.json" > "$M/plan.log" 2>&1
+.venv/bin/python experiments/releases_gen2/card_heldout.py "$P" "$M/heldout" "$M/plan.json"
 ads=()
 for s in 0 1 2; do
   [ -f "$M/opd/seed$s/selected/adapters.safetensors" ] || $W opd --task PushCube-v1 --release "$P" \
