@@ -77,6 +77,20 @@ def test_new_methods_are_constructed():
         CompareConfig(train_seeds=(1, 1))
 
 
+def test_joint_and_action_only_arms_are_the_one_opd_iterative_is_not():
+    # the default recipe is action-only: its other arm is opd_joint, and opd_action_only
+    # (which would run opd_iterative again) is refused with the arm to use instead
+    cfg = CompareConfig(opd_recipe="default", methods=("opd_iterative", "opd_joint"))
+    assert cfg.opd.loss.action_only and "opd_joint" in METHODS and "opd_joint" in POINT_LOOPS
+    with pytest.raises(ValueError, match="'opd_action_only' would repeat 'opd_iterative'.*'opd_joint'"):
+        CompareConfig(opd_recipe="default", methods=("opd_iterative", "opd_action_only"))
+    with pytest.raises(ValueError, match="'opd_joint' would repeat 'opd_iterative'.*'opd_action_only'"):
+        CompareConfig(methods=("opd_iterative", "opd_joint"))  # COMPARE_OPD: the joint loss
+    from torchrl_wamopd.compare.report import LABELS
+
+    assert "joint" in LABELS["opd_joint"]
+
+
 @pytest.mark.slow
 def test_action_only_and_distill_then_finetune_run_end_to_end(tmp_path):
     """Two seeds, one 64-env-step budget (2 OPD rounds of 4 contexts at H = 8): the

@@ -12,8 +12,9 @@ Methods, all starting from the task's release (``torchrl_wamopd/released/<task>`
   teacher, labels per round and selection -- on contexts the student did not
   visit: the teacher's closed-loop roll-outs / fresh motion-planner demonstrations
   (``OPDConfig.collect.context_source``);
-* ``opd_action_only`` (not in :data:`DEFAULT_METHODS`): ``opd_iterative``'s run with
-  the action loss only (``OPDConfig.loss.action_only``);
+* ``opd_action_only`` / ``opd_joint`` (not in :data:`DEFAULT_METHODS`): ``opd_iterative``'s
+  run with the action loss only / the joint video + action loss
+  (``OPDConfig.loss.action_only``), whichever arm ``opd_iterative`` is not;
 * ``distill_then_finetune`` (not in :data:`DEFAULT_METHODS`): OPD for the first half of
   each budget's rounds, then PPO post-training from its selected adapters for the rest;
 * ``ppo_student``: PPO post-training of the same released student through the

@@ -44,7 +44,7 @@ CONFIG_SCHEMA = "torchrl_wamopd.compare_config/v2"
 #: teacher's roll-outs / from motion-planner demonstrations (``OPDConfig.collect.context_source``).
 OFF_POLICY_METHODS = {"off_policy_teacher": "teacher", "off_policy_demos": "demos"}
 #: The methods a comparison can run, in report order.
-METHODS = ("opd_fixed", "opd_iterative", "opd_action_only", *OFF_POLICY_METHODS,
+METHODS = ("opd_fixed", "opd_iterative", "opd_action_only", "opd_joint", *OFF_POLICY_METHODS,
            "distill_then_finetune", "ppo_student", "ppo_scratch")  # fmt: skip
 #: The methods a comparison runs unless ``methods`` names others.
 DEFAULT_METHODS = ("opd_fixed", "opd_iterative", "ppo_student", "ppo_scratch")
@@ -159,8 +159,12 @@ class CompareConfig(JsonConfig):
         methods: which of :data:`METHODS` to run (default :data:`DEFAULT_METHODS`).
             ``off_policy_teacher`` / ``off_policy_demos`` are off-policy distillation:
             ``opd_iterative``'s run with its contexts from the teacher's closed-loop
-            roll-outs / from fresh motion-planner demonstrations; ``opd_action_only`` is
-            ``opd_iterative``'s run with the action loss only (``OPDConfig.loss.action_only``);
+            roll-outs / from fresh motion-planner demonstrations; ``opd_action_only`` /
+            ``opd_joint`` are ``opd_iterative``'s run with the action loss only / with the
+            joint video + action loss (``OPDConfig.loss.action_only`` True / False): the
+            arm of the action-only-vs-joint question that ``opd_iterative`` is not (the
+            default recipe is action-only, so with it the other arm is ``opd_joint``;
+            naming the arm ``opd_iterative`` already runs is refused);
             ``distill_then_finetune`` runs OPD for the first half of each budget's
             rounds, then PPO post-training from its selected adapters for the rest of
             the budget's env steps.
@@ -257,6 +261,14 @@ class CompareConfig(JsonConfig):
         base = OPD_RECIPES[self.opd_recipe] if self.opd_recipe else COMPARE_OPD
         opd = _section(n, "opd", OPDConfig, self.opd, {**base, "task": self.task, "seed": seed})
         self.opd = replace(opd, task=self.task, seed=seed)
+        same = "opd_action_only" if self.opd.loss.action_only else "opd_joint"
+        if same in self.methods:
+            kind = "action-only" if self.opd.loss.action_only else "joint"
+            other = "opd_joint" if self.opd.loss.action_only else "opd_action_only"
+            raise ValueError(
+                f"{n}.methods: {same!r} would repeat 'opd_iterative' (its opd section is already "
+                f"{kind}, loss.action_only={self.opd.loss.action_only}); the other arm is {other!r}"
+            )
         if self.opd.collect.beta_schedule == "linear":
             # a prefix of a linear schedule depends on the total number of rounds
             raise ValueError(

@@ -11,7 +11,8 @@ to turn the artefact into a policy -- is the subclasses' part:
   run, its screening-selected adapters after every budget's rounds), and the
   off-policy distillation runs ``off_policy_teacher`` / ``off_policy_demos``
   (``opd_iterative`` with contexts from the teacher's roll-outs / demonstrations);
-  and ``opd_action_only`` (``opd_iterative`` with the action loss only);
+  and ``opd_action_only`` / ``opd_joint`` (``opd_iterative`` with the action loss only /
+  the joint video + action loss);
 * :class:`_StudentPPOPoints`: PPO post-training of the released student;
 * :class:`_DistillFinetunePoints`: ``distill_then_finetune``, OPD for the first half of a
   budget's rounds then PPO post-training from its selected adapters;
@@ -157,7 +158,8 @@ class _OPDPoints(_PointLoop):
         else:
             rounds = self.targets(cmp, method)[-1][1]
             source = OFF_POLICY_METHODS.get(method)  # None: the recipe's (the student)
-            extra = {"action_only": True} if method == "opd_action_only" else {}
+            arms = {"opd_action_only": True, "opd_joint": False}
+            extra = {"action_only": arms[method]} if method in arms else {}
             opd = self.config.opd_config("iterative", rounds=rounds, context_source=source,
                                          seed=s, **extra)  # fmt: skip
         self.opd = opd.resolved(student_scale)
@@ -380,6 +382,7 @@ POINT_LOOPS: dict[str, type[_PointLoop]] = {
     "opd_fixed": _OPDPoints,
     "opd_iterative": _OPDPoints,
     "opd_action_only": _OPDPoints,
+    "opd_joint": _OPDPoints,
     "off_policy_teacher": _OPDPoints,
     "off_policy_demos": _OPDPoints,
     "distill_then_finetune": _DistillFinetunePoints,

@@ -24,6 +24,7 @@ LABELS = {
     "opd_fixed": "OPD, fixed package",
     "opd_iterative": "OPD, iterative",
     "opd_action_only": "OPD, iterative, action loss only",
+    "opd_joint": "OPD, iterative, joint video + action loss",
     "off_policy_teacher": "off-policy distillation, teacher roll-outs",
     "off_policy_demos": "off-policy distillation, demonstrations",
     "distill_then_finetune": "OPD then PPO post-training (distill-then-finetune)",
@@ -203,10 +204,10 @@ def _plot_curves(record: dict[str, Any], path: Path) -> Path:
     refs, points = record["references"], record["points"]
     fig, ax = plt.subplots(figsize=(7.5, 4.5))
     xs_all = [p["env_steps"] for p in points.values()] or [1]
-    colors = {"opd_fixed": "C0", "opd_iterative": "C2", "opd_action_only": "C6",
+    colors = {"opd_fixed": "C0", "opd_iterative": "C2", "opd_action_only": "C6", "opd_joint": "C8",
               "off_policy_teacher": "C4", "off_policy_demos": "C5",
               "distill_then_finetune": "C7", "ppo_student": "C3", "ppo_scratch": "C1"}  # fmt: skip
-    markers = {"opd_fixed": "*", "opd_iterative": "o", "opd_action_only": "P",
+    markers = {"opd_fixed": "*", "opd_iterative": "o", "opd_action_only": "P", "opd_joint": "p",
                "off_policy_teacher": "D", "off_policy_demos": "v", "distill_then_finetune": "X",
                "ppo_student": "s", "ppo_scratch": "^"}  # fmt: skip
     means = record.get("seed_means") or {}
