@@ -111,6 +111,16 @@ def _cmd_demos(args) -> int:
     return 0
 
 
+def _cmd_ppo_demos(args) -> int:
+    from torchrl_wamopd.baselines.ppo_demos import record_ppo_demos
+
+    info = record_ppo_demos(args.expert, args.out, num_episodes=args.num_episodes,
+                            first_seed=args.first_seed, max_attempts=args.max_attempts,
+                            max_steps=args.max_steps, overwrite=args.overwrite)  # fmt: skip
+    _print({k: v for k, v in info.items() if k != "seeds"})
+    return 0
+
+
 def _demos_folder(args) -> str | None:
     """``--demos`` as a demonstrations folder (``None`` for a ManiSkill trajectory ``.h5``)."""
     demos = getattr(args, "demos", None)

@@ -37,6 +37,7 @@ COMMANDS: dict[str, str] = {
     "compare": "OPD vs PPO at matched env-step budgets (paired eval)",
     "ppo": "PPO from scratch on state observations",
     "ppo-student": "PPO post-training of a released student",
+    "ppo-demos": "a state PPO expert's successful episodes as a ManiSkill trajectory file",
 }
 
 #: Commands whose ``--out`` is refused when another config wrote it (``release`` reuses
@@ -84,6 +85,18 @@ def _release_stage(body: str, *, demos: bool = True, codec: bool = False, teache
     return build
 
 
+def _ppo_demos(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--expert", required=True, help="a `wamopd ppo` run folder or its checkpoint.pt")
+    p.add_argument("--num-episodes", type=int, required=True, help="successful episodes to keep")
+    p.add_argument("--first-seed", type=int, default=0, help="first demo-split scene seed tried")
+    p.add_argument("--max-attempts", type=int, default=None,
+                   help="episodes tried at most (default: 4 x num-episodes + 10)")  # fmt: skip
+    p.add_argument("--max-steps", type=int, default=None, help="control steps per episode")
+    p.add_argument("--overwrite", action="store_true", help="replace an existing file pair")
+    p.add_argument("--out", required=True, help="the .h5 to write (its .json beside it)")
+    p.set_defaults(func=_body("_cmd_ppo_demos"))
+
+
 def _opd(p: argparse.ArgumentParser) -> None:
     from torchrl_wamopd.cli.flags import add_opd_arguments
 
@@ -116,6 +129,7 @@ _BUILDERS: dict[str, Callable[[argparse.ArgumentParser], None]] = {
     "compare": _from_flags("add_compare_arguments", "_cmd_compare"),
     "ppo": _from_flags("add_ppo_arguments", "_cmd_ppo"),
     "ppo-student": _from_flags("add_student_ppo_arguments", "_cmd_ppo_student"),
+    "ppo-demos": _ppo_demos,
 }
 
 

@@ -222,6 +222,17 @@ def _resolve_ppo_student(args) -> dict:
     return flags.student_ppo_config_from_args(args).to_dict()
 
 
+def _resolve_ppo_demos(args) -> dict:
+    check_int(args.num_episodes, "--num-episodes", low=1)
+    check_seed(args.first_seed, "--first-seed")
+    for name in ("max_attempts", "max_steps"):
+        if getattr(args, name) is not None:
+            check_int(getattr(args, name), f"--{name.replace('_', '-')}", low=1)
+    if not str(args.out).endswith(".h5"):
+        raise ValueError(f"--out {args.out} must end in .h5 (ManiSkill's trajectory files)")
+    return _flags_config(args)
+
+
 def _resolve_compare(args) -> dict:
     return flags.compare_config_from_args(args).to_dict()
 
@@ -239,6 +250,7 @@ _RESOLVERS = {
     "compare": _resolve_compare,
     "ppo": _resolve_ppo,
     "ppo-student": _resolve_ppo_student,
+    "ppo-demos": _resolve_ppo_demos,
 }
 
 
