@@ -162,7 +162,7 @@ def test_load_errors(tmp_path):
     with pytest.raises(ValueError, match=f"corrupt demonstration buffer at {bad}"):
         load_demos(bad)
     with pytest.raises(ValueError, match="no motion planner registered for task 'PokeCube-v1'"):
-        generate_demos("PokeCube-v1", 1, out_dir=tmp_path / "x")  # not in the task registry
+        generate_demos("PokeCube-v1", 1, out_dir=tmp_path / "x")  # registered, with no planner
 
 
 class _Boom:

@@ -207,7 +207,7 @@ def test_task_cond_registry():
     for name, actor in base.scene.actors.items():  # the fast read is the pose, exactly
         assert torch.equal(actor_position(actor), actor.pose.p), name
     pick.close()
-    other = ManiSkillEnv("PokeCube-v1", obs_mode="state")  # not in the registry
+    other = ManiSkillEnv("PullCubeTool-v1", obs_mode="state")  # not in the registry
     td = other.reset(seed=0)
     assert torch.isnan(td["info", "progress"]).all()
     assert torch.equal(td["task_cond"], torch.zeros(1, 3))
@@ -499,4 +499,18 @@ def test_drawing_task_step_limit_is_a_clear_error():
         ManiSkillEnv("DrawTriangle-v1", obs_mode="state", max_episode_steps=301)
     env = ManiSkillEnv("DrawTriangle-v1", obs_mode="state")  # the task's own limit
     assert env.max_episode_steps == 300 and env.action_spec.shape[-1] == 7
+    env.close()
+
+
+@pytest.mark.parametrize("task,obj", [("PokeCube-v1", "cube"), ("RollBall-v1", "ball")])
+def test_planner_less_tasks_measure_progress(task, obj):
+    env = ManiSkillEnv(task, obs_mode="state")
+    td = env.reset(seed=3)
+    base = env._base
+    d0 = torch.linalg.norm((getattr(base, obj).pose.p - base.goal_region.pose.p)[..., :2], dim=-1)
+    for _ in range(3):
+        td = env.rand_step(td)["next"]
+    d = torch.linalg.norm((getattr(base, obj).pose.p - base.goal_region.pose.p)[..., :2], dim=-1)
+    torch.testing.assert_close(td["info", "progress"].squeeze(-1), (1 - d / d0).clamp(0, 1))
+    assert torch.equal(td["task_cond"], torch.zeros(1, 3))
     env.close()

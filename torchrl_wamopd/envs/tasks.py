@@ -17,6 +17,8 @@ their progress is NaN.
 | PlaceSphere-v1 | zeros (the bin is visible) | sphere to its resting pose in the bin (3-D) | ``solvePlaceSphere`` |
 | DrawTriangle-v1 | G = 6: the goal triangle's three corners (x, y) in drawing order (the outline is visible, but its three-fold symmetry hides which corner the demos start from, and one corner alone leaves the turn open) | uncovered fraction of the goal outline's 153 points | ``solveDrawTriangle`` |
 | DrawSVG-v1 | zeros (the goal outline is visible) | uncovered fraction of the goal outline's points | ``solveDrawSVG`` |
+| PokeCube-v1 | zeros (the goal region is visible) | cube-to-goal distance (x-y) | none: demos from a PPO expert (``wamopd ppo-demos``) |
+| RollBall-v1 | zeros (the goal region is visible) | ball-to-goal distance (x-y) | none: demos from a PPO expert (``wamopd ppo-demos``) |
 
 The drawing tasks use ManiSkill's ``panda_stick`` robot (7 arm joints, no gripper: the
 stick is its end effector), so nothing is grasped. They keep one paint dot per
@@ -95,6 +97,16 @@ def _norm(x: torch.Tensor) -> torch.Tensor:
     # (not ``linalg.vector_norm``: this order of float32 operations is what every
     # progress value written so far was computed with)
     return (x * x).sum(-1) ** 0.5
+
+
+def _ball_distance(env, _cond=None):
+    delta = actor_position(env.ball) - actor_position(env.goal_region)
+    return _norm(delta[..., :2])
+
+
+def _poke_distance(env, _cond=None):
+    delta = actor_position(env.cube) - actor_position(env.goal_region)
+    return _norm(delta[..., :2])
 
 
 def _pick_goal(env):
@@ -196,6 +208,14 @@ TASKS: dict[str, TaskSpec] = {
         max_control_steps=500,
         description="task_cond = zeros (goal outline visible); progress = fraction of the outline drawn",
     ),
+    "PokeCube-v1": TaskSpec(
+        distance=_poke_distance,
+        description="task_cond = zeros (goal visible); progress = cube-to-goal in x-y; no planner",
+    ),
+    "RollBall-v1": TaskSpec(
+        distance=_ball_distance,
+        description="task_cond = zeros (goal visible); progress = ball-to-goal in x-y; no planner",
+    ),
 }
 """Registry of first-class tasks. Add an entry to give a new task conditioning,
 progress and demonstrations.
@@ -204,7 +224,7 @@ Examples:
     >>> from torchrl_wamopd.envs.tasks import TASKS
     >>> sorted(TASKS)
     ['DrawSVG-v1', 'DrawTriangle-v1', 'LiftPegUpright-v1', 'PickCube-v1', 'PlaceSphere-v1',
-     'PullCube-v1', 'PushCube-v1', 'StackCube-v1']
+     'PokeCube-v1', 'PullCube-v1', 'PushCube-v1', 'RollBall-v1', 'StackCube-v1']
     >>> TASKS["PickCube-v1"].planner
     'solvePickCube'
 """
