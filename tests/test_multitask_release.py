@@ -160,3 +160,43 @@ def test_multitask_release_is_judged_per_task(tmp_path):
     adapted, summary = opd_from_release(opd, out_dir=tmp_path / "opd", release_path=tmp_path / "rel",
                                         progress=False, screen=False)  # fmt: skip
     assert adapted.config.tasks == TASKS and (tmp_path / "opd" / "checkpoints").exists()
+
+
+def test_retention_table_reads_each_task_and_the_margin(tmp_path):
+    """The retention protocol's analysis on a synthetic two-task record (no simulator)."""
+    import importlib.util
+    import random
+    from pathlib import Path
+
+    from torchrl_wamopd.evaluation.result import PairedResult
+
+    rng = random.Random(0)
+    policies = ["teacher", "released", "opd_s0", "opd_s1", "opd_s2"]
+    rates = {"PushCube-v1": [0.85, 0.6, 0.85, 0.85, 0.85], "PullCube-v1": [0.99, 0.97, 0.97, 0.97, 0.97]}
+    units = []
+    for task, p in rates.items():
+        for seed in range(40):
+            for bank in (0, 1):
+                base = rng.random()
+                units.append({"task": task, "seed": seed, "bank": bank, "outcomes": {
+                    n: {"success": base < q} for n, q in zip(policies, p)}})  # fmt: skip
+    result = PairedResult({"policies": policies, "reference": "released", "tasks": list(rates)}, units)
+    (tmp_path / "e").mkdir()
+    result.to_json(tmp_path / "e" / "paired.json")
+    path = Path(__file__).resolve().parents[1] / "experiments/releases_gen2/multitask/retention_table.py"
+    spec = importlib.util.spec_from_file_location("retention_table", path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    out = mod.main([str(tmp_path / "e")])
+    push = out["tasks"]["PushCube-v1"]["mean_vs_released"]
+    assert out["gain_shown"] and push["difference"] > 0.2  # 0.85 vs 0.6 on the same draws
+    pull = out["tasks"]["PullCube-v1"]["mean_vs_released"]
+    assert pull["difference"] == 0 and out["retained"] == {"PullCube-v1": True}
+    assert json.loads((tmp_path / "e" / "retention_table.json").read_text())["margin"] == -0.03
+    for u in units:  # OPD now forgets a tenth of PullCube-v1's successes: not retained
+        if u["task"] == "PullCube-v1" and u["seed"] % 5 == 0:
+            for n in ("opd_s0", "opd_s1", "opd_s2"):
+                u["outcomes"][n]["success"] = False
+    PairedResult({"policies": policies, "reference": "released", "tasks": list(rates)},
+                 units).to_json(tmp_path / "e" / "paired.json")  # fmt: skip
+    assert mod.main([str(tmp_path / "e")])["retained"] == {"PullCube-v1": False}
