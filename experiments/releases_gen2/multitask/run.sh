@@ -28,4 +28,5 @@ for s in 0 1 2; do
 done
 [ -f "$M/retention/paired.json" ] || $W eval --release "$P" --seeds 80 --banks 0 1 --cache "$M/cache" \
   --adapters "${ads[@]}" --out "$M/retention" > "$M/retention.log" 2>&1
+.venv/bin/python experiments/releases_gen2/multitask/retention_table.py "$M/retention"
 echo "done $(date)"
