@@ -55,11 +55,17 @@ def test_opd_table_recomputes_the_record(record, tmp_path, capsys):
     assert out["target_met"] is ref["target_met"]
 
 
-def test_offpolicy_table_recomputes_the_record(tmp_path, capsys):
-    on = _eval_dir(tmp_path, PUSH / "opd", "on")
-    off = _eval_dir(tmp_path, PUSH / "offpolicy", "off")
+@pytest.mark.parametrize(
+    "on_record,off_record",
+    [(PUSH / "opd", PUSH / "offpolicy"),
+     (GEN2 / "DrawSVG-v1" / "opd_amend3", GEN2 / "DrawSVG-v1" / "offpolicy")],
+    ids=["PushCube-v1", "DrawSVG-v1-amendment4"],
+)  # fmt: skip
+def test_offpolicy_table_recomputes_the_record(on_record, off_record, tmp_path, capsys):
+    on = _eval_dir(tmp_path, on_record, "on")
+    off = _eval_dir(tmp_path, off_record, "off")
     out = _script("offpolicy_table").main([str(on), str(off)])
-    ref = json.loads((PUSH / "offpolicy" / "offpolicy_table.json").read_text())
+    ref = json.loads((off_record / "offpolicy_table.json").read_text())
     assert out["off_policy"] == ref["off_policy"]
     assert _close(out["on_minus_off"], ref["on_minus_off"], ("difference", "sign_flip_p"))
     # units that do not pair are refused, not silently matched
