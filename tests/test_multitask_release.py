@@ -88,6 +88,9 @@ def test_multitask_release_is_judged_per_task(tmp_path):
     card = release(cfg, out_dir=tmp_path / "rel", demos_dir=tmp_path / "demos", progress=False,
                    command="test")  # fmt: skip
     assert card["tasks"] == list(TASKS) and card["model_config"]["task_cond_dim"] == 5
+    s = card["screening"]  # pooled: both tasks' units
+    assert s["units"] == 2 and s["teacher_successes"] == sum(
+        card["per_task"][t]["screening"]["teacher_successes"] for t in TASKS)  # fmt: skip
     assert card["data"]["per_task_demos"] == {t: 2 for t in TASKS}
     for t in TASKS:
         e = card["per_task"][t]

@@ -277,6 +277,7 @@ def finish_multitask_release(cfg, *, out_dir: Path, teacher, student, codec, dem
                       screening=_Pooled(results), input_reliance=reliance,
                       plan_diagnostics=diag["pooled"], wall_time_s=timings)  # fmt: skip
     card["tasks"] = list(cfg.tasks)
+    card["screening"]["units"] *= len(cfg.tasks)  # (model_card counts one task's units)
     card["screening"]["pooled_over_tasks"] = list(cfg.tasks)
     card["deployment"] = deployment
     gate = multitask_gate(results, diag, cfg.tasks, gate_fn=teacher_gate)
