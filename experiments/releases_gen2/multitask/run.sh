@@ -2,17 +2,25 @@
 # The multi-task pair as run (RELEASE_RULE.md "A multi-task pair", RETENTION_PROTOCOL.md); resumable:
 #   1. the release (demos: each task's second-generation folder), 2. held-out checks of teacher and
 #   released student on both tasks (one eval) and their plan diagnostics, into the card, 3. default OPD on PushCube-v1, seeds 0-2,
-#   4. the retention evaluation (every task, every seed). CORE picks the core (default 0).
+#   4. the retention evaluation (every task, every seed). CORE picks the core (default 0); NAME the
+#   attempt's config (default PushCube-v1+PullCube-v1, the first; PushCube-v1+PullCube-v1-120k the second).
 set -euo pipefail
 cd "$(dirname "$0")/../../.."
 export OMP_NUM_THREADS=1 MKL_NUM_THREADS=1
-G=runs/gen2 M=runs/gen2/multi P=runs/gen2/multi/PushCube-v1+PullCube-v1 CORE=${CORE:-0}
+NAME=${NAME:-PushCube-v1+PullCube-v1}
+G=runs/gen2 P=runs/gen2/multi/$NAME M=runs/gen2/multi/${NAME}_runs CORE=${CORE:-0}
 W="taskset -c $CORE .venv/bin/wamopd"
-mkdir -p "$M/demos_root"
-ln -sfn "$PWD/$G/PushCube-v1/work/demos" "$M/demos_root/PushCube-v1"
-ln -sfn "$PWD/$G/PullCube-v1-60k/work/demos" "$M/demos_root/PullCube-v1"
-[ -f "$P/card.json" ] || $W release --config "experiments/releases_gen2/multitask/PushCube-v1+PullCube-v1.json" \
-  --demos "$M/demos_root" --out "$P" > "$M/release.log" 2>&1
+D=runs/gen2/multi/demos_root
+mkdir -p "$D" "$M"
+ln -sfn "$PWD/$G/PushCube-v1/work/demos" "$D/PushCube-v1"
+ln -sfn "$PWD/$G/PullCube-v1-60k/work/demos" "$D/PullCube-v1"
+FIRST=runs/gen2/multi/PushCube-v1+PullCube-v1
+if [ "$P" != "$FIRST" ] && [ ! -d "$P/codec" ] && [ -f "$FIRST/codec/codec.safetensors" ]; then
+  mkdir -p "$P"  # a later attempt reuses the first one's codec (same codec-stage fields)
+  cp -r "$FIRST/codec" "$P/codec" && cp "$FIRST/release_config.json" "$P/release_config.json"
+fi
+[ -f "$P/card.json" ] || $W release --config "experiments/releases_gen2/multitask/$NAME.json" \
+  --demos "$D" --out "$P" > "$M/release.log" 2>&1
 passed=$(.venv/bin/python -c "import json; print(json.load(open('$P/card.json'))['teacher_gate']['passed'])")
 [ "$passed" = True ] || { echo "teacher gate failed: no retention study (RETENTION_PROTOCOL.md)"; exit 0; }
 [ -f "$M/heldout/paired.json" ] || $W eval --release "$P" --seeds 80 --banks 0 1 --cache "$M/cache" \
