@@ -82,9 +82,13 @@ def test_joint_and_action_only_arms_are_the_one_opd_iterative_is_not():
     # (which would run opd_iterative again) is refused with the arm to use instead
     cfg = CompareConfig(opd_recipe="default", methods=("opd_iterative", "opd_joint"))
     assert cfg.opd.loss.action_only and "opd_joint" in METHODS and "opd_joint" in POINT_LOOPS
-    with pytest.raises(ValueError, match="'opd_action_only' would repeat 'opd_iterative'.*'opd_joint'"):
+    with pytest.raises(
+        ValueError, match="'opd_action_only' would repeat 'opd_iterative'.*'opd_joint'"
+    ):
         CompareConfig(opd_recipe="default", methods=("opd_iterative", "opd_action_only"))
-    with pytest.raises(ValueError, match="'opd_joint' would repeat 'opd_iterative'.*'opd_action_only'"):
+    with pytest.raises(
+        ValueError, match="'opd_joint' would repeat 'opd_iterative'.*'opd_action_only'"
+    ):
         CompareConfig(methods=("opd_iterative", "opd_joint"))  # COMPARE_OPD: the joint loss
     from torchrl_wamopd.compare.report import LABELS
 

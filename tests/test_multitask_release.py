@@ -54,13 +54,19 @@ def test_env_appends_the_tasks_one_hot_and_refuses_other_tasks():
         td = env.rand_step(env.reset(seed=0))
         want = torch.zeros(5)
         want[3 + i] = 1
-        assert torch.equal(td["task_cond"][0], want) and torch.equal(td["next", "task_cond"][0], want)
+        assert torch.equal(td["task_cond"][0], want) and torch.equal(
+            td["next", "task_cond"][0], want
+        )
         assert env.observation_spec["task_cond"].shape[-1] == 5
         env.close()
-    with pytest.raises(ValueError, match="'PickCube-v1' is not one of the multi-task model's tasks"):
+    with pytest.raises(
+        ValueError, match="'PickCube-v1' is not one of the multi-task model's tasks"
+    ):
         make_wam_env("PickCube-v1", codec=FrameAutoencoder(), config=cfg)
     with pytest.raises(ValueError, match="the model expects task_cond_dim=6"):
-        make_wam_env("PushCube-v1", codec=FrameAutoencoder(), config=_cfg(task_cond_dim=6, tasks=TASKS))
+        make_wam_env(
+            "PushCube-v1", codec=FrameAutoencoder(), config=_cfg(task_cond_dim=6, tasks=TASKS)
+        )
     single = make_wam_env("PushCube-v1", codec=FrameAutoencoder(), config=_cfg())
     assert single.reset(seed=0)["task_cond"].shape[-1] == 3  # a single-task model: unchanged
     single.close()
@@ -95,7 +101,10 @@ def test_multitask_release_is_judged_per_task(tmp_path):
     for t in TASKS:
         e = card["per_task"][t]
         assert e["screening"]["units"] == 1 and set(e["plan_diagnostics"]) >= {"teacher", "student"}
-        assert card["teacher_gate"]["checks"][f"{t}: success"] == e["teacher_gate"]["checks"]["success"]
+        assert (
+            card["teacher_gate"]["checks"][f"{t}: success"]
+            == e["teacher_gate"]["checks"]["success"]
+        )
     assert card["teacher_gate"]["passed"] == all(card["per_task"][t]["teacher_gate"]["passed"]
                                                  for t in TASKS)  # fmt: skip
     dep = card["deployment"]
@@ -150,7 +159,9 @@ def test_multitask_release_is_judged_per_task(tmp_path):
     card = json.loads((tmp_path / "rel" / "card.json").read_text())
     for t in TASKS:
         held = card["per_task"][t]["heldout"]
-        assert held["units"] == 1 and held["success"]["teacher"] == result.success_rate("teacher", task=t)
+        assert held["units"] == 1 and held["success"]["teacher"] == result.success_rate(
+            "teacher", task=t
+        )
         assert held["plan_diagnostics"]["teacher"]["contexts"] >= 1
     assert "heldout" not in card and "### PullCube-v1" in (tmp_path / "rel" / "card.md").read_text()
     # OPD on one task of the pair: rolls out in that task's env, with its one-hot
@@ -175,7 +186,10 @@ def test_retention_table_reads_each_task_and_the_margin(tmp_path):
 
     rng = random.Random(0)
     policies = ["teacher", "released", "opd_s0", "opd_s1", "opd_s2"]
-    rates = {"PushCube-v1": [0.85, 0.6, 0.85, 0.85, 0.85], "PullCube-v1": [0.99, 0.97, 0.97, 0.97, 0.97]}
+    rates = {
+        "PushCube-v1": [0.85, 0.6, 0.85, 0.85, 0.85],
+        "PullCube-v1": [0.99, 0.97, 0.97, 0.97, 0.97],
+    }
     units = []
     for task, p in rates.items():
         for seed in range(40):
@@ -183,10 +197,15 @@ def test_retention_table_reads_each_task_and_the_margin(tmp_path):
                 base = rng.random()
                 units.append({"task": task, "seed": seed, "bank": bank, "outcomes": {
                     n: {"success": base < q} for n, q in zip(policies, p)}})  # fmt: skip
-    result = PairedResult({"policies": policies, "reference": "released", "tasks": list(rates)}, units)
+    result = PairedResult(
+        {"policies": policies, "reference": "released", "tasks": list(rates)}, units
+    )
     (tmp_path / "e").mkdir()
     result.to_json(tmp_path / "e" / "paired.json")
-    path = Path(__file__).resolve().parents[1] / "experiments/releases_gen2/multitask/retention_table.py"
+    path = (
+        Path(__file__).resolve().parents[1]
+        / "experiments/releases_gen2/multitask/retention_table.py"
+    )
     spec = importlib.util.spec_from_file_location("retention_table", path)
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)

@@ -80,12 +80,16 @@ def _delta_mode_robot_path(expert, seed, *, steps):
 
 
 def test_too_few_successes_write_nothing(expert, tmp_path):
-    with pytest.raises(ValueError, match="succeeded on 0 of 2 PushCube-v1 scenes.*nothing was written"):
+    with pytest.raises(
+        ValueError, match="succeeded on 0 of 2 PushCube-v1 scenes.*nothing was written"
+    ):
         record_ppo_demos(expert, tmp_path / "d.h5", num_episodes=1, max_attempts=2, max_steps=2,
                          progress=False)  # fmt: skip
     assert list(tmp_path.iterdir()) == []
     with pytest.raises(ValueError, match="leave the demo split"):
-        record_ppo_demos(expert, tmp_path / "d.h5", num_episodes=1, first_seed=899_999, max_attempts=5)
+        record_ppo_demos(
+            expert, tmp_path / "d.h5", num_episodes=1, first_seed=899_999, max_attempts=5
+        )
     (tmp_path / "d.h5").write_text("x")
     with pytest.raises(FileExistsError, match="pass overwrite=True"):
         record_ppo_demos(expert, tmp_path / "d.h5", num_episodes=1)

@@ -176,11 +176,15 @@ def record_ppo_demos(
                 obs, _ = rec.reset(seed=seed)
                 success = False
                 while True:
-                    td = TensorDict({"observation": torch.as_tensor(obs).float().reshape(1, -1)}, [1])
+                    td = TensorDict(
+                        {"observation": torch.as_tensor(obs).float().reshape(1, -1)}, [1]
+                    )
                     action = to_targets(actor(td)["action"].reshape(1, -1))
                     obs, _, terminated, truncated, info = rec.step(action)
                     success = bool(torch.as_tensor(info["success"]).any())
-                    if success or bool(torch.as_tensor(terminated).any() | torch.as_tensor(truncated).any()):
+                    if success or bool(
+                        torch.as_tensor(terminated).any() | torch.as_tensor(truncated).any()
+                    ):
                         break
                 keep = success or not success_only
                 rec.flush_trajectory(save=keep)

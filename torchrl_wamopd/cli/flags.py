@@ -139,8 +139,11 @@ EVAL_FLAGS = (
         help="randomise every scene from its scene seed: 'default' (the task's "
         "factors) and/or FACTOR=V,...,seed=S (docs/randomized_eval.md)",
     ),
-    Flag("tasks", help="tasks to evaluate, each reported on its own (default: every task "
-                       "of a multi-task release, else --task)"),  # fmt: skip
+    Flag(
+        "tasks",
+        help="tasks to evaluate, each reported on its own (default: every task "
+        "of a multi-task release, else --task)",
+    ),  # fmt: skip
 )
 
 #: ``wamopd quickstart`` -> :class:`~torchrl_wamopd.workflow_config.QuickstartConfig`; the

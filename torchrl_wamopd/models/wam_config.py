@@ -82,7 +82,9 @@ class WAMConfig:
                 raise TypeError(f"WAMConfig.tasks must be a list of task ids, got {self.tasks!r}")
             self.tasks = tuple(self.tasks)
             if len(self.tasks) < 2 or len(set(self.tasks)) != len(self.tasks):
-                raise ValueError(f"WAMConfig.tasks must name two or more distinct tasks, got {list(self.tasks)}")
+                raise ValueError(
+                    f"WAMConfig.tasks must name two or more distinct tasks, got {list(self.tasks)}"
+                )
             if self.task_cond_dim <= len(self.tasks) - 1:
                 raise ValueError(
                     f"WAMConfig.task_cond_dim={self.task_cond_dim} cannot hold the one-hot of "

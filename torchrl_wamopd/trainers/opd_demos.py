@@ -76,7 +76,9 @@ class DemoContextSource:
         n = type(self).__name__
         self.tasks = None if tasks is None else tuple(tasks)
         if self.tasks is not None and task not in self.tasks:
-            raise ValueError(f"{n}: task {task!r} is not one of the model's tasks {list(self.tasks)}")
+            raise ValueError(
+                f"{n}: task {task!r} is not one of the model's tasks {list(self.tasks)}"
+            )
         if not isinstance(codec, FrameAutoencoder):
             raise TypeError(f"{n} codec must be a FrameAutoencoder, got {type(codec).__name__}")
         self.task = str(task)

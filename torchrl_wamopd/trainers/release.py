@@ -396,7 +396,9 @@ def release(
 
     t0 = time.time()
     if cfg.tasks is None:
-        demos, meta = load_demo_data(cfg, demos_dir or out_dir / "work" / "demos", progress=progress)
+        demos, meta = load_demo_data(
+            cfg, demos_dir or out_dir / "work" / "demos", progress=progress
+        )
     else:  # one demo folder per task under demos_dir (see release_multitask)
         demos, meta = load_multitask_demos(cfg, demos_dir or out_dir / "work" / "demos",
                                            progress=progress)  # fmt: skip

@@ -97,7 +97,9 @@ class ReleaseConfig(SectionedConfig):
                 raise TypeError(f"{n}.tasks must be a list of task ids, got {self.tasks!r}")
             self.tasks = tuple(self.tasks)
             if len(self.tasks) < 2 or len(set(self.tasks)) != len(self.tasks):
-                raise ValueError(f"{n}.tasks must name two or more distinct tasks, got {list(self.tasks)}")
+                raise ValueError(
+                    f"{n}.tasks must name two or more distinct tasks, got {list(self.tasks)}"
+                )
             if self.task != self.tasks[0]:
                 raise ValueError(
                     f"{n}.task={self.task!r} must be the first of tasks={list(self.tasks)} "

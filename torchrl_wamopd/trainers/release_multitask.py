@@ -90,7 +90,7 @@ def screen_tasks(models, codec, config, *, screen_fn, out_dir: Path, progress: b
     for task in config.tasks:
         recorders = {name: PlanRecorder(name, context_keys=m.in_keys) for name, m in models.items()}
 
-        def record(**step):
+        def record(recorders=recorders, **step):
             recorders[step["policy"]](**step)
             pooled[step["policy"]](**step)
 

@@ -95,7 +95,9 @@ class TaskIdentity(Transform):
         hot = self.one_hot.to(device=cond.device, dtype=cond.dtype)
         return torch.cat([cond, hot.expand(*cond.shape[:-1], hot.numel())], -1)
 
-    def _reset(self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase) -> TensorDictBase:
+    def _reset(
+        self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase
+    ) -> TensorDictBase:
         return self._call(tensordict_reset)
 
     def transform_observation_spec(self, observation_spec: Composite) -> Composite:
