@@ -67,7 +67,7 @@ class WAMConfig:
     tasks: tuple[str, ...] | None = None
 
     def __post_init__(self):
-        from torchrl_wamopd.utils.checks import check_bool, check_float, check_int
+        from torchrl_wamopd.utils.checks import check_bool, check_float, check_int, check_tasks
 
         for name in ("num_blocks", "width", "num_heads", "history", "chunk", "action_dim",
                      "latent_channels", "latent_size", "plan_frames", "patch_size"):  # fmt: skip
@@ -78,13 +78,7 @@ class WAMConfig:
         for name in ("history_actions", "plan_residual"):
             check_bool(getattr(self, name), f"WAMConfig.{name}")
         if self.tasks is not None:
-            if isinstance(self.tasks, str) or not all(isinstance(t, str) for t in self.tasks):
-                raise TypeError(f"WAMConfig.tasks must be a list of task ids, got {self.tasks!r}")
-            self.tasks = tuple(self.tasks)
-            if len(self.tasks) < 2 or len(set(self.tasks)) != len(self.tasks):
-                raise ValueError(
-                    f"WAMConfig.tasks must name two or more distinct tasks, got {list(self.tasks)}"
-                )
+            self.tasks = check_tasks(self.tasks, "WAMConfig.tasks")
             if self.task_cond_dim <= len(self.tasks) - 1:
                 raise ValueError(
                     f"WAMConfig.task_cond_dim={self.task_cond_dim} cannot hold the one-hot of "

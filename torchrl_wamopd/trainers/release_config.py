@@ -16,7 +16,7 @@ from torchrl_wamopd.trainers.release_sections import (
     ReleaseTeacherConfig,
     ReleaseTemperatureConfig,
 )
-from torchrl_wamopd.utils.checks import check_int, check_seed
+from torchrl_wamopd.utils.checks import check_int, check_seed, check_tasks
 
 __all__ = ["ReleaseConfig"]
 
@@ -93,13 +93,7 @@ class ReleaseConfig(SectionedConfig):
         self.coerce_sections()
         n = "ReleaseConfig"
         if self.tasks is not None:
-            if isinstance(self.tasks, str) or not all(isinstance(t, str) for t in self.tasks):
-                raise TypeError(f"{n}.tasks must be a list of task ids, got {self.tasks!r}")
-            self.tasks = tuple(self.tasks)
-            if len(self.tasks) < 2 or len(set(self.tasks)) != len(self.tasks):
-                raise ValueError(
-                    f"{n}.tasks must name two or more distinct tasks, got {list(self.tasks)}"
-                )
+            self.tasks = check_tasks(self.tasks, f"{n}.tasks")
             if self.task != self.tasks[0]:
                 raise ValueError(
                     f"{n}.task={self.task!r} must be the first of tasks={list(self.tasks)} "

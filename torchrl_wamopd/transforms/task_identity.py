@@ -18,13 +18,13 @@ from tensordict import TensorDictBase
 from torchrl.data import Composite, Unbounded
 from torchrl.envs.transforms import Transform
 
+from torchrl_wamopd.utils.checks import check_tasks
+
 __all__ = ["TaskIdentity", "append_task_identity", "task_one_hot"]
 
 
 def _index(task: str, tasks: Sequence[str]) -> int:
-    tasks = list(tasks)
-    if len(tasks) < 2 or len(set(tasks)) != len(tasks):
-        raise ValueError(f"a multi-task WAM needs two or more distinct tasks, got {tasks}")
+    tasks = list(check_tasks(tasks, "tasks"))
     if task not in tasks:
         raise ValueError(f"task {task!r} is not one of the multi-task WAM's tasks {tasks}")
     return tasks.index(task)

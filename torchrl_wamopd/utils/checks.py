@@ -22,6 +22,7 @@ __all__ = [
     "check_int",
     "check_seed",
     "check_seeds",
+    "check_tasks",
     "check_tensor",
     "screening_seeds",
 ]
@@ -133,6 +134,25 @@ def check_choice(value: Any, name: str, choices: Sequence[Any]) -> Any:
     if value not in tuple(choices):
         raise ValueError(f"{name} must be one of {tuple(choices)}, got {value!r}")
     return value
+
+
+def check_tasks(value: Any, name: str) -> tuple[str, ...]:
+    """The tasks of a multi-task model or release: two or more distinct task ids, as a tuple.
+
+    Examples:
+        >>> check_tasks(["PushCube-v1", "PullCube-v1"], "tasks")
+        ('PushCube-v1', 'PullCube-v1')
+        >>> check_tasks(["PushCube-v1"], "tasks")
+        Traceback (most recent call last):
+        ...
+        ValueError: tasks must name two or more distinct tasks, got ['PushCube-v1']
+    """
+    if isinstance(value, str) or not all(isinstance(t, str) for t in value):
+        raise TypeError(f"{name} must be a list of task ids, got {value!r}")
+    tasks = tuple(value)
+    if len(tasks) < 2 or len(set(tasks)) != len(tasks):
+        raise ValueError(f"{name} must name two or more distinct tasks, got {list(tasks)}")
+    return tasks
 
 
 def check_seed(value: Any, name: str = "seed") -> int:
