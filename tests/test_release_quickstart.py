@@ -133,20 +133,21 @@ def test_release_then_quickstart_writes_a_complete_report(tmp_path):
 def test_packaged_release_loads_and_matches_its_card(task):
     rel = Release.load(task)
     student, teacher, codec, card = rel.student, rel.teacher, rel.codec, rel.card
-    assert card["task"] == task == rel.task
+    assert rel.name == task and card["task"] == rel.task == rel.tasks[0]
     # a card older than a model field has no entry for it: the field's default applies
-    model_config = {**asdict(WAMConfig()), **card["model_config"]}
-    assert asdict(teacher.config) == model_config == asdict(student.config)
+    model_config = json.loads(json.dumps({**asdict(WAMConfig()), **card["model_config"]}))
+    as_json = [json.loads(json.dumps(asdict(m.config))) for m in (teacher, student)]  # (tuples)
+    assert as_json == [model_config, model_config]
     assert set(card["model_config"]) <= set(asdict(teacher.config))
     # a card older than a codec field has no entry for it: the field's default applies
     assert asdict(codec.config) == {**asdict(CodecConfig()), **card["codec_config"]}
     assert set(card["codec_config"]) <= set(asdict(codec.config))
     rc = ReleaseConfig.from_dict(card["release_config"])
     assert rc.camera_fov == codec.config.camera_fov
-    assert rc.task == task
+    assert rc.task == rel.task and list(rc.tasks or [rc.task]) == rel.tasks
     assert rc.model.history_actions == teacher.config.history_actions
     s = card["screening"]
-    assert s["units"] == len(s["seeds"]) * len(s["banks"])
+    assert s["units"] == len(s["seeds"]) * len(s["banks"]) * len(rel.tasks)  # (pooled over tasks)
     assert 0.0 <= s["student_success"] <= 1.0 and 0.0 <= s["teacher_success"] <= 1.0
 
 
@@ -292,13 +293,15 @@ def test_packaged_release_reproduces_its_recorded_plan_diagnostics(task):
 
     rel = Release.load(task)
     rc = ReleaseConfig.from_dict(rel.card["release_config"])
-    recorded = rel.card["plan_diagnostics"]["student"]
     assert rel.horizon == rc.screening.max_macro_steps  # env_fn()'s episode length
-    got = plan_quality(rel.student, rel.codec, rel.env_fn(), seeds=rc.screening.screening_seeds,
-                       banks=rc.screening.screening_banks, max_macro_steps=rc.screening.max_macro_steps,
-                       task=task)  # fmt: skip
-    # float kernels differ between CPUs, and closed loop amplifies it: same roll-out
-    # lengths within a few steps, the same plan error within 10 %
-    assert abs(got["contexts"] - recorded["contexts"]) <= max(3, recorded["contexts"] // 10)
-    assert got["ratio"] == pytest.approx(recorded["ratio"], rel=0.1)
-    assert got["copy_mse"] == pytest.approx(recorded["copy_mse"], rel=0.1)
+    for t in rel.tasks:  # (a multi-task card records each task's own numbers)
+        card = rel.card["per_task"][t] if len(rel.tasks) > 1 else rel.card
+        recorded = card["plan_diagnostics"]["student"]
+        got = plan_quality(rel.student, rel.codec, rel.env_fn(task=t),
+                           seeds=rc.screening.screening_seeds, banks=rc.screening.screening_banks,
+                           max_macro_steps=rc.screening.max_macro_steps, task=t)  # fmt: skip
+        # float kernels differ between CPUs, and closed loop amplifies it: same roll-out
+        # lengths within a few steps, the same plan error within 10 %
+        assert abs(got["contexts"] - recorded["contexts"]) <= max(3, recorded["contexts"] // 10), t
+        assert got["ratio"] == pytest.approx(recorded["ratio"], rel=0.1), t
+        assert got["copy_mse"] == pytest.approx(recorded["copy_mse"], rel=0.1), t

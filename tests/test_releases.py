@@ -15,6 +15,7 @@ from torchrl_wamopd.releases import (
     release_horizon,
     released_dir,
 )
+from torchrl_wamopd.trainers.config_tree import flat_view
 from torchrl_wamopd.transforms import make_wam_env
 
 PACKAGED = sorted(p.name for p in RELEASED_ROOT.glob("*") if (p / "card.json").exists())
@@ -35,7 +36,7 @@ def test_the_packaged_releases():
 def test_packaged_release_is_the_tuple_load_released_gives(task):
     release = Release.load(task)
     student, teacher, codec, card = load_released(task)
-    assert release.task == task == card["task"]
+    assert release.name == task and release.task == card["task"] == release.tasks[0]
     assert release.path == released_dir(task)
     assert release.card == card == json.loads((released_dir(task) / "card.json").read_text())
     for got, want in ((release.student, student), (release.teacher, teacher),
@@ -45,8 +46,15 @@ def test_packaged_release_is_the_tuple_load_released_gives(task):
         assert not any(p.requires_grad for p in got.parameters())
     assert release.student.sampler == "consistency" and release.teacher.sampler == "euler"
     assert release.student.config == release.teacher.config == student.config
-    assert release.horizon == card["release_config"]["max_macro_steps"] == release_horizon(card)
-    assert release.horizon == {"PushCube-v1": 20, "DrawSVG-v1": 62, "PullCube-v1": 20}[task]
+    assert release.horizon == flat_view(card["release_config"])["max_macro_steps"]
+    assert release.horizon == release_horizon(card)
+    horizons = {
+        "PushCube-v1": 20,
+        "DrawSVG-v1": 62,
+        "PullCube-v1": 20,
+        "PushCube-v1+PullCube-v1": 20,
+    }
+    assert release.horizon == horizons[task]
 
 
 # (each case builds two ManiSkill envs: one in the fast lane, the others slow)
@@ -58,7 +66,7 @@ def test_env_fn_builds_the_env_of_load_released_and_the_closure(task):
     student, _, codec, card = load_released(task)
 
     def closure():  # the make_wam_env closure that callers wrote before Release
-        return make_wam_env(task, codec=codec, config=student.config,
+        return make_wam_env(release.task, codec=codec, config=student.config,
                             max_macro_steps=release_horizon(card))  # fmt: skip
 
     new, old = release.env_fn()(), closure()
@@ -150,19 +158,24 @@ def test_every_packaged_pair_passes_the_release_rule(task):
     deployment temperatures and the generation's one student budget."""
     from torchrl_wamopd.trainers.release_rule import NOISE_SCALES, STUDENT_BUDGETS, teacher_gate
 
-    card = Release.load(task).card
+    release = Release.load(task)
+    card = release.card
     gate = card["teacher_gate"]
-    assert gate["passed"] and gate["checks"]["plan_reliance"]["value"] >= 2.0
-    # the recorded gate is what the card's own screening numbers give
-    again = teacher_gate(card["screening"]["teacher_success"], card["plan_diagnostics"]["teacher"])
-    assert again == gate
+    assert gate["passed"]
+    # each task's recorded gate is what the card's own screening numbers for it give
+    for t in release.tasks:
+        numbers = card["per_task"][t] if len(release.tasks) > 1 else card
+        again = teacher_gate(numbers["screening"]["teacher_success"],
+                             numbers["plan_diagnostics"]["teacher"])  # fmt: skip
+        assert again["passed"] and again["checks"]["plan_reliance"]["value"] >= 2.0
+        assert again == (gate["per_task"][t] if len(release.tasks) > 1 else gate)
     dep = card["deployment"]
     assert dep["scales"] == list(NOISE_SCALES) and dep["units"] >= 20
     assert not set(dep["seeds"]) & set(card["screening"]["seeds"])  # units of their own
     for role in ("teacher", "student"):
         by_scale = {float(k): v for k, v in dep["successes"][role].items()}
         assert dep[f"{role}_noise_scale"] == max(by_scale, key=lambda s: (by_scale[s], s))
-    assert card["release_config"]["student_steps"] in STUDENT_BUDGETS
-    assert {card["release_config"]["student_steps"]} == {
-        Release.load(t).card["release_config"]["student_steps"] for t in PACKAGED
+    steps = {
+        t: flat_view(Release.load(t).card["release_config"])["student_steps"] for t in PACKAGED
     }
+    assert steps[task] in STUDENT_BUDGETS and set(steps.values()) == {steps[task]}

@@ -289,6 +289,19 @@ class Release:
         return list(self.card.get("tasks") or [self.task])
 
     @property
+    def name(self) -> str:
+        """The release's name: its task, or a multi-task pair's tasks joined by ``+``.
+
+        A packaged release lives in ``torchrl_wamopd/released/<name>``, so
+        ``Release.load(release.name)`` loads it again.
+
+        Examples:
+            >>> Release.load("PushCube-v1").name
+            'PushCube-v1'
+        """
+        return "+".join(self.tasks)
+
+    @property
     def horizon(self) -> int:
         """Episode length in macro-steps the release was screened with (:func:`release_horizon`)."""
         return release_horizon(self.card)

@@ -4,12 +4,16 @@
 #   released student on both tasks (one eval) and their plan diagnostics, into the card, 3. default OPD on PushCube-v1, seeds 0-2,
 #   4. the retention evaluation (every task, every seed). CORE picks the core (default 0); NAME the
 #   attempt's config (default PushCube-v1+PullCube-v1, the first; PushCube-v1+PullCube-v1-120k the second).
+#   CORES (default CORE) lists the cores the stages after the release may use, e.g. CORES=0,1: the
+#   evaluations run one worker per core and the OPD seeds run side by side, one per core.
 set -euo pipefail
 cd "$(dirname "$0")/../../.."
 export OMP_NUM_THREADS=1 MKL_NUM_THREADS=1
 NAME=${NAME:-PushCube-v1+PullCube-v1}
 G=runs/gen2 P=runs/gen2/multi/$NAME M=runs/gen2/multi/${NAME}_runs CORE=${CORE:-0}
-W="taskset -c $CORE .venv/bin/wamopd"
+CORES=${CORES:-$CORE}
+IFS=, read -r -a CORE_LIST <<< "$CORES"
+W="taskset -c $CORE .venv/bin/wamopd" WE="taskset -c $CORES .venv/bin/wamopd" NW=${#CORE_LIST[@]}
 D=runs/gen2/multi/demos_root
 mkdir -p "$D" "$M"
 ln -sfn "$PWD/$G/PushCube-v1/work/demos" "$D/PushCube-v1"
@@ -23,18 +27,22 @@ fi
   --demos "$D" --out "$P" > "$M/release.log" 2>&1
 passed=$(.venv/bin/python -c "import json; print(json.load(open('$P/card.json'))['teacher_gate']['passed'])")
 [ "$passed" = True ] || { echo "teacher gate failed: no retention study (RETENTION_PROTOCOL.md)"; exit 0; }
-[ -f "$M/heldout/paired.json" ] || $W eval --release "$P" --seeds 80 --banks 0 1 --cache "$M/cache" \
-  --out "$M/heldout" > "$M/heldout.log" 2>&1
+[ -f "$M/heldout/paired.json" ] || $WE eval --release "$P" --seeds 80 --banks 0 1 --cache "$M/cache" \
+  --workers "$NW" --out "$M/heldout" > "$M/heldout.log" 2>&1
 [ -f "$M/plan.json" ] || taskset -c "$CORE" .venv/bin/python benchmarks/plan_diagnostics.py --release "$P" \
   --seeds 20 --models teacher student --json "$M/plan.json" > "$M/plan.log" 2>&1
 .venv/bin/python experiments/releases_gen2/card_heldout.py "$P" "$M/heldout" "$M/plan.json"
-ads=()
-for s in 0 1 2; do
-  [ -f "$M/opd/seed$s/selected/adapters.safetensors" ] || $W opd --task PushCube-v1 --release "$P" \
-    --recipe default --seed "$s" --out "$M/opd/seed$s" > "$M/opd$s.log" 2>&1
+ads=() i=0
+for s in 0 1 2; do  # one seed per core at a time
+  c=${CORE_LIST[$((i % NW))]} i=$((i + 1))
+  [ -f "$M/opd/seed$s/selected/adapters.safetensors" ] || taskset -c "$c" .venv/bin/wamopd opd \
+    --task PushCube-v1 --release "$P" --recipe default --seed "$s" --out "$M/opd/seed$s" > "$M/opd$s.log" 2>&1 &
+  [ $((i % NW)) -eq 0 ] && wait
   ads+=("opd_s$s=$M/opd/seed$s/selected/adapters.safetensors")
 done
-[ -f "$M/retention/paired.json" ] || $W eval --release "$P" --seeds 80 --banks 0 1 --cache "$M/cache" \
-  --adapters "${ads[@]}" --out "$M/retention" > "$M/retention.log" 2>&1
+wait
+for a in "${ads[@]}"; do [ -f "${a#*=}" ] || { echo "missing ${a#*=}: see $M/opd*.log"; exit 1; }; done
+[ -f "$M/retention/paired.json" ] || $WE eval --release "$P" --seeds 80 --banks 0 1 --cache "$M/cache" \
+  --workers "$NW" --adapters "${ads[@]}" --out "$M/retention" > "$M/retention.log" 2>&1
 .venv/bin/python experiments/releases_gen2/multitask/retention_table.py "$M/retention"
 echo "done $(date)"
