@@ -742,3 +742,18 @@ def test_release_config_refuses_bad_fields(field, value, err, match):
 
     with pytest.raises(err, match=match):
         ReleaseConfig(**{field: value})
+
+
+def test_release_flag_takes_a_packaged_release_name(tmp_path, monkeypatch, capsys):
+    """``--release NAME`` with no folder NAME here reads the packaged release of that name;
+    a name that is neither still fails before anything is written, naming the flag."""
+    from torchrl_wamopd.releases import released_dir
+
+    monkeypatch.chdir(tmp_path)  # no folder called PushCube-v1 here
+    out = tmp_path / "out"
+    argv = ["eval", "--release", "PushCube-v1", "--out", str(out), "--print-config"]
+    assert main(argv) == 0
+    assert json.loads(capsys.readouterr().out)["release"] == str(released_dir("PushCube-v1"))
+    with pytest.raises(FileNotFoundError, match="--release NoSuch-v1: no such folder"):
+        main(["eval", "--release", "NoSuch-v1", "--out", str(out)])
+    assert not out.exists()

@@ -126,7 +126,9 @@ COMPARE_FLAGS = (
 #: ``wamopd eval`` -> :class:`~torchrl_wamopd.workflow_config.EvalConfig`.
 EVAL_FLAGS = (
     Flag("task"),
-    Flag("release", help="release folder (default: packaged)"),
+    Flag(
+        "release", help="release folder or packaged release name (default: the task's packaged one)"
+    ),
     Flag("adapters", help="NAME=PATH of OPD adapters (safetensors)"),
     Flag("num_seeds", "--seeds"),
     Flag("first_seed"),
@@ -150,7 +152,9 @@ EVAL_FLAGS = (
 #: OPD flags (:data:`QUICKSTART_OPD_FLAGS`) set its ``opd`` section.
 QUICKSTART_FLAGS = (
     Flag("task"),
-    Flag("release", help="release folder (default: packaged)"),
+    Flag(
+        "release", help="release folder or packaged release name (default: the task's packaged one)"
+    ),
     Flag("mode"),
     Flag("num_seeds", "--seeds", help="held-out scene seeds (x banks)"),
     Flag("banks"),
@@ -228,7 +232,11 @@ def add_opd_arguments(parser: argparse.ArgumentParser):
                              "same for every task) or 'paper' (the paper's protocol); any "
                              "other setting is an OPDConfig JSON file for --config "
                              "(default: default)")  # fmt: skip
-    parser.add_argument("--release", default=None, help="release folder (default: packaged)")
+    parser.add_argument(
+        "--release",
+        default=None,
+        help="release folder or packaged release name (default: the task's packaged one)",
+    )
     add_config_flags(parser, OPDConfig, OPD_FLAGS)
     parser.add_argument("--no-screen", dest="no_screen", action="store_true",
                         help="no screening roll-outs: the last iteration is the selected "

@@ -100,7 +100,11 @@ def add_student_ppo_arguments(parser: argparse.ArgumentParser) -> argparse.Argum
     from torchrl_wamopd.baselines.ppo_config import StudentPPOConfig
 
     _config_option(parser, "StudentPPOConfig")
-    parser.add_argument("--release", default=None, help="release folder (default: packaged)")
+    parser.add_argument(
+        "--release",
+        default=None,
+        help="release folder or packaged release name (default: the task's packaged one)",
+    )
     add_config_flags(parser, StudentPPOConfig, STUDENT_PPO_FLAGS)
     _run_control(parser, "outputs/ppo_student", resume="continue from OUT")
     return parser

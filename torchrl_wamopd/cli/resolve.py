@@ -157,7 +157,13 @@ def _resolve_smoke(args) -> dict:
 
 
 def _check_inputs(args) -> None:
-    """Input folders named by flags exist (checked before anything is written)."""
+    """Input folders named by flags exist (checked before anything is written).
+
+    ``--release`` also takes the name of a packaged release that is no folder here
+    (``PushCube-v1+PullCube-v1``); it is replaced by that release's folder.
+    """
+    from torchrl_wamopd.releases import released_dir
+
     # (--demos may name a folder to generate demonstrations into, or a trajectory file)
     checks = (("release", "card.json"), ("codec", None), ("teacher", None))
     for flag, marker in checks:
@@ -165,6 +171,10 @@ def _check_inputs(args) -> None:
         if value is None:
             continue
         path = Path(value)
+        packaged = released_dir(str(value))
+        if flag == "release" and not path.is_dir() and (packaged / "card.json").is_file():
+            args.release = str(packaged)
+            continue
         if not path.is_dir():
             raise FileNotFoundError(f"--{flag} {path}: no such folder")
         if marker is not None and not (path / marker).is_file():
