@@ -21,7 +21,6 @@ Usage::
 from __future__ import annotations
 
 import argparse
-import json
 import time
 from pathlib import Path
 
@@ -30,6 +29,7 @@ import torch
 from torchrl_wamopd.evaluation import plan_quality
 from torchrl_wamopd.releases import RELEASED_ROOT, Release
 from torchrl_wamopd.trainers.release_rule import rms_plan_reliance
+from torchrl_wamopd.utils.io import atomic_write_json
 from torchrl_wamopd.workflows import EVAL_SEED_BASE
 
 
@@ -52,7 +52,7 @@ def main(argv=None) -> int:
         releases = [Release.load(args.task, path=args.release)]
     results = [measure(rel, args, task=t) for rel in releases for t in rel.tasks]
     if args.json:
-        Path(args.json).write_text(json.dumps(results, indent=2))
+        atomic_write_json(Path(args.json), results)  # (a killed run leaves no torn file)
     return 0
 
 

@@ -757,3 +757,23 @@ def test_release_flag_takes_a_packaged_release_name(tmp_path, monkeypatch, capsy
     with pytest.raises(FileNotFoundError, match="--release NoSuch-v1: no such folder"):
         main(["eval", "--release", "NoSuch-v1", "--out", str(out)])
     assert not out.exists()
+
+
+def test_release_flag_sets_the_task_and_refuses_another(tmp_path, capsys):
+    """``--release DIR`` without ``--task`` runs on the release's own task (not the flag's
+    PushCube-v1 default); a ``--task`` the release was not made for is refused, naming both."""
+    import shutil
+
+    from torchrl_wamopd.releases import released_dir
+
+    folder = tmp_path / "pull"
+    shutil.copytree(released_dir("PullCube-v1"), folder)
+    out = tmp_path / "out"
+    for command in ("eval", "opd", "quickstart"):
+        assert main([command, "--release", str(folder), "--out", str(out), "--print-config"]) == 0
+        assert json.loads(capsys.readouterr().out)["task"] == "PullCube-v1", command
+        with pytest.raises(
+            ValueError, match=r"--task PushCube-v1: the release .*pull.*PullCube-v1"
+        ):
+            main([command, "--release", str(folder), "--task", "PushCube-v1", "--out", str(out)])
+    assert not out.exists()

@@ -136,6 +136,13 @@ def test_multitask_release_is_judged_per_task(tmp_path):
         result.success_rate("teacher")
     md = (out / "paired.md").read_text()
     assert all(t in md for t in TASKS)
+    strips = sorted(p.name for p in (out / "plan_strips").glob("*.png"))
+    assert all(any(t in name for name in strips) for t in TASKS), strips  # every task's strips
+    # a single task's stage command refuses the pair's config, naming what to run instead
+    with pytest.raises(ValueError, match=r"runs one task's stage.*tasks=.*wamopd release"):
+        main(["train-codec", "--config", str(tmp_path / "rel" / "release_config.json"),
+              "--out", str(tmp_path / "stage")])  # fmt: skip
+    assert not (tmp_path / "stage").exists()
     assert main(["eval", "--release", str(tmp_path / "rel"), "--tasks", "PullCube-v1", "--seeds", "1",
                  "--banks", "0", "--max-macro-steps", "1", "--out", str(tmp_path / "e2")]) == 0  # fmt: skip
     assert PairedResult.from_json(tmp_path / "e2" / "paired.json").tasks == ["PullCube-v1"]
@@ -155,6 +162,9 @@ def test_multitask_release_is_judged_per_task(tmp_path):
                       "--json", str(tmp_path / "plan.json")]) == 0  # fmt: skip
     diags = json.loads((tmp_path / "plan.json").read_text())
     assert [d["task"] for d in diags] == list(TASKS)  # one entry per task of the pair
+    (tmp_path / "plan_one.json").write_text(json.dumps(diags[:1]))  # a stale file: one task only
+    with pytest.raises(ValueError, match=r"holds no diagnostics of \['PullCube-v1'\]"):
+        mod.main([str(tmp_path / "rel"), str(out), str(tmp_path / "plan_one.json")])
     mod.main([str(tmp_path / "rel"), str(out), str(tmp_path / "plan.json")])
     card = json.loads((tmp_path / "rel" / "card.json").read_text())
     for t in TASKS:

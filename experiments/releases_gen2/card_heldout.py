@@ -36,11 +36,16 @@ def main(argv=None) -> dict:
         card["heldout"] = held
     else:
         by_task = {d["task"]: d for d in diags or []}
+        missing = [t for t in card["tasks"] if diags is not None and t not in by_task]
+        if missing:
+            raise ValueError(f"{args.plan_json} holds no diagnostics of {missing}")
         for t in card["tasks"]:
             held = card["per_task"][t]["heldout"] = heldout_entry(card, result, t, by_task.get(t))
+            print(t, json.dumps({k: v for k, v in held.items() if k != "plan_diagnostics"}, indent=1))
     atomic_write_json(args.release / "card.json", card)
     atomic_write_text(args.release / "card.md", card_markdown(card))
-    print(json.dumps({k: v for k, v in held.items() if k != "plan_diagnostics"}, indent=1))
+    if not card.get("tasks"):
+        print(json.dumps({k: v for k, v in held.items() if k != "plan_diagnostics"}, indent=1))
     return held
 
 

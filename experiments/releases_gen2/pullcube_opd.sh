@@ -9,10 +9,11 @@ export OMP_NUM_THREADS=1 MKL_NUM_THREADS=1
 G=runs/gen2 T=PullCube-v1 R=runs/gen2/PullCube-v1-60k C=${CORE:-1}
 W="taskset -c $C .venv/bin/wamopd"
 ads=()
-for s in 0 1 2; do
-  [ -f "$G/opd_$T/seed$s/selected/adapters.safetensors" ] || $W opd --task $T --release $R --recipe default \
-    --seed "$s" --out "$G/opd_$T/seed$s" > "$G/$T.opd$s.log" 2>&1
-  ads+=("opd_s$s=$G/opd_$T/seed$s/selected/adapters.safetensors")
+for s in 0 1 2; do  # done when the run exited cleanly (selected/ is rewritten every round); --resume continues
+  O=$G/opd_$T/seed$s
+  [ -f "$O/opd.done" ] || { $W opd --task $T --release $R --recipe default --seed "$s" --resume --out "$O" \
+    > "$G/$T.opd$s.log" 2>&1 && touch "$O/opd.done"; }
+  ads+=("opd_s$s=$O/selected/adapters.safetensors")
 done
 [ -f "$G/eval_$T/paired.json" ] || $W eval --task $T --release $R --seeds 80 --banks 0 1 \
   --cache "$G/cache_PullCube-v1-60k" --adapters "${ads[@]}" --out "$G/eval_$T" > "$G/$T.eval.log" 2>&1

@@ -247,15 +247,18 @@ def _cmd_eval(args) -> int:
                                            cached=cached_policies(policies, spec)))  # fmt: skip
     result = results[0] if len(results) == 1 else PairedResult.concat(results)
     write_report(result, out)
-    save_plan_strips(policies[plan_policy], plan_policy, specs[tasks[0]], codec=codec,
-                     teacher=teacher, out_dir=out)  # fmt: skip
+    for task in tasks:  # (the strips' file names carry the task)
+        save_plan_strips(policies[plan_policy], plan_policy, specs[task], codec=codec,
+                         teacher=teacher, out_dir=out)  # fmt: skip
     if args.video:
         from torchrl_wamopd.evaluation.video import record_model_videos
 
-        videos = record_model_videos(tasks[0], models, codec, seeds=seeds, banks=list(cfg.banks),
-                                     num_units=args.video, out_dir=out / "videos",
-                                     max_macro_steps=horizon, randomize=randomize)  # fmt: skip
-        print(f"{len(videos)} videos in {out / 'videos'}")
+        for task in tasks:
+            where = out / "videos" if len(tasks) == 1 else out / "videos" / task
+            videos = record_model_videos(task, models, codec, seeds=seeds, banks=list(cfg.banks),
+                                         num_units=args.video, out_dir=where,
+                                         max_macro_steps=horizon, randomize=randomize)  # fmt: skip
+            print(f"{len(videos)} videos in {where}")
     print(result.to_markdown())
     if cfg.noise_scales:
         _write_temperatures(out, result, variants, cfg.split)

@@ -179,6 +179,28 @@ def _check_inputs(args) -> None:
             raise FileNotFoundError(f"--{flag} {path}: no such folder")
         if marker is not None and not (path / marker).is_file():
             raise FileNotFoundError(f"--{flag} {path}: no {marker} (not a release folder)")
+    _task_of_release(args)
+
+
+def _task_of_release(args) -> None:
+    """``--release DIR`` without ``--task``: the task is the release's own (a pair's first).
+
+    A ``--task`` the release was not made for is refused, naming both; a task set by
+    ``--config`` still wins over the release's (it is the layer above).
+    """
+    from torchrl_wamopd.utils.io import read_json
+
+    release = getattr(args, "release", None)
+    if release is None or not hasattr(args, "task"):
+        return
+    card = read_json(Path(release) / "card.json")
+    tasks = list(card.get("tasks") or [card.get("task")])
+    explicit = getattr(args, "_explicit", None)
+    typed = args.task is not None and (explicit is None or "task" in explicit)
+    if not typed:
+        args.task = tasks[0]  # (not a typed flag, so a --config file's task is above it)
+    elif args.task not in tasks:
+        raise ValueError(f"--task {args.task}: the release {release} was made for {tasks}")
 
 
 def _check_demo_file(cfg) -> None:
@@ -199,6 +221,11 @@ def _check_demo_file(cfg) -> None:
 def _resolve_release(args) -> dict:
     _check_inputs(args)
     cfg = flags.release_config_from_args(args)
+    if cfg.tasks and args.command != "release":
+        raise ValueError(
+            f"wamopd {args.command} runs one task's stage; this config holds tasks={list(cfg.tasks)} "
+            "(a multi-task pair): run `wamopd release` with it, which runs every stage per task"
+        )
     _check_demo_file(cfg)
     return cfg.to_dict()
 

@@ -20,8 +20,9 @@ ln -sfn "$PWD/$G/PushCube-v1/work/demos" "$D/PushCube-v1"
 ln -sfn "$PWD/$G/PullCube-v1-60k/work/demos" "$D/PullCube-v1"
 FIRST=runs/gen2/multi/PushCube-v1+PullCube-v1
 if [ "$P" != "$FIRST" ] && [ ! -d "$P/codec" ] && [ -f "$FIRST/codec/codec.safetensors" ]; then
-  mkdir -p "$P"  # a later attempt reuses the first one's codec (same codec-stage fields)
-  cp -r "$FIRST/codec" "$P/codec" && cp "$FIRST/release_config.json" "$P/release_config.json"
+  mkdir -p "$P"  # a later attempt reuses the first one's codec (same codec-stage fields), copied whole
+  rm -rf "$P/codec.tmp" && cp -r "$FIRST/codec" "$P/codec.tmp" && cp "$FIRST/release_config.json" "$P/release_config.json"
+  mv "$P/codec.tmp" "$P/codec"
 fi
 [ -f "$P/card.json" ] || $W release --config "experiments/releases_gen2/multitask/$NAME.json" \
   --demos "$D" --out "$P" > "$M/release.log" 2>&1
@@ -33,15 +34,16 @@ passed=$(.venv/bin/python -c "import json; print(json.load(open('$P/card.json'))
   --seeds 20 --models teacher student --json "$M/plan.json" > "$M/plan.log" 2>&1
 .venv/bin/python experiments/releases_gen2/card_heldout.py "$P" "$M/heldout" "$M/plan.json"
 ads=() i=0
-for s in 0 1 2; do  # one seed per core at a time
-  c=${CORE_LIST[$((i % NW))]} i=$((i + 1))
-  [ -f "$M/opd/seed$s/selected/adapters.safetensors" ] || taskset -c "$c" .venv/bin/wamopd opd \
-    --task PushCube-v1 --release "$P" --recipe default --seed "$s" --out "$M/opd/seed$s" > "$M/opd$s.log" 2>&1 &
+for s in 0 1 2; do  # one seed per core at a time; a seed is done when its run exited cleanly (opd.done),
+  # since selected/ is rewritten after every round; --resume continues a killed run
+  c=${CORE_LIST[$((i % NW))]} i=$((i + 1)) O=$M/opd/seed$s
+  [ -f "$O/opd.done" ] || { taskset -c "$c" .venv/bin/wamopd opd --task PushCube-v1 --release "$P" \
+    --recipe default --seed "$s" --resume --out "$O" > "$M/opd$s.log" 2>&1 && touch "$O/opd.done"; } &
   [ $((i % NW)) -eq 0 ] && wait
-  ads+=("opd_s$s=$M/opd/seed$s/selected/adapters.safetensors")
+  ads+=("opd_s$s=$O/selected/adapters.safetensors")
 done
 wait
-for a in "${ads[@]}"; do [ -f "${a#*=}" ] || { echo "missing ${a#*=}: see $M/opd*.log"; exit 1; }; done
+for s in 0 1 2; do [ -f "$M/opd/seed$s/opd.done" ] || { echo "OPD seed $s did not finish: see $M/opd$s.log"; exit 1; }; done
 [ -f "$M/retention/paired.json" ] || $WE eval --release "$P" --seeds 80 --banks 0 1 --cache "$M/cache" \
   --workers "$NW" --adapters "${ads[@]}" --out "$M/retention" > "$M/retention.log" 2>&1
 .venv/bin/python experiments/releases_gen2/multitask/retention_table.py "$M/retention"
