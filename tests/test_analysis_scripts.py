@@ -45,8 +45,14 @@ def _close(a, b, keys):
         PUSH.parent / "PullCube-v1-60k" / "opd",
         PUSH.parents[1] / "randomized_eval" / "PullCube-v1",
     ],
-    ids=["PushCube-v1", "DrawSVG-v1-amendment3", "PushCube-v1-randomised", "DrawSVG-v1-randomised",
-         "PullCube-v1-amendment6", "PullCube-v1-randomised"],  # fmt: skip
+    ids=[
+        "PushCube-v1",
+        "DrawSVG-v1-amendment3",
+        "PushCube-v1-randomised",
+        "DrawSVG-v1-randomised",
+        "PullCube-v1-amendment6",
+        "PullCube-v1-randomised",
+    ],  # fmt: skip
 )
 def test_opd_table_recomputes_the_record(record, tmp_path, capsys):
     out = _script("opd_table").main([str(_eval_dir(tmp_path, record, "opd"))])
