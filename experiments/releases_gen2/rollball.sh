@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # RollBall-v1 as declared in RELEASE_RULE.md ("A fourth task without a motion planner"), on one core,
 # resumable (each stage is skipped when its output exists):
-#   1. the state PPO expert to 2 000 000 env steps, 2. its first 150 successes as a ManiSkill
+#   1. the state PPO expert to 2 000 000 env steps, 2. its first 170 successes (the release takes the first 150 that reproduce) as a ManiSkill
 #   trajectory file, 3. the release from that file, 4. if the teacher passed §1: the study (§3) and
 #   the generation's budget over every task whose teacher passed, then the held-out checks (§4).
 #   CORE=1 experiments/releases_gen2/rollball.sh
@@ -17,9 +17,9 @@ R=""; [ -f "$E/checkpoint.pt" ] && R="--resume"
 [ -f "$E/summary.json" ] || [ -f "$D/ppo_expert.h5" ] || $W ppo --task $T --frames 2000000 --max-episode-steps 80 \
   --gamma 0.95 --workers 1 --eval-every 25 --eval-episodes 8 --seed 0 --no-progress $R --out "$E" \
   >> runs/ppo_RollBall-v1.log 2>&1
-[ -f "$D/ppo_expert.h5" ] || $W ppo-demos --expert "$E" --num-episodes 150 --first-seed 0 --max-attempts 2000 \
+[ -f "$D/ppo_expert.h5" ] || $W ppo-demos --expert "$E" --num-episodes 170 --first-seed 0 --max-attempts 2000 \
   --max-steps 80 --out "$D/ppo_expert.h5" > "$D/ppo_demos.log" 2>&1 \
-  || { echo "fewer than 150 expert successes in 2000 attempts: the attempt ends here ($D/ppo_demos.log)"; exit 0; }
+  || { echo "fewer than 170 expert successes in 2000 attempts: the attempt ends here ($D/ppo_demos.log)"; exit 0; }
 [ -f "$G/$T/card.json" ] || $W release --config "experiments/releases_gen2/$T.json" --out "$G/$T" > "$G/$T.log" 2>&1
 passed=$($PY -c "import json; print(json.load(open('$G/$T/card.json'))['teacher_gate']['passed'])")
 [ "$passed" = True ] || { echo "teacher gate failed on $T: not released (RELEASE_RULE.md)"; exit 0; }
