@@ -171,10 +171,11 @@ def _check_inputs(args) -> None:
         if value is None:
             continue
         path = Path(value)
-        packaged = released_dir(str(value))
-        if flag == "release" and not path.is_dir() and (packaged / "card.json").is_file():
-            args.release = str(packaged)
-            continue
+        if flag == "release" and not path.is_dir():
+            packaged = released_dir(str(value))
+            if (packaged / "card.json").is_file():
+                args.release = str(packaged)
+                continue
         if not path.is_dir():
             raise FileNotFoundError(f"--{flag} {path}: no such folder")
         if marker is not None and not (path / marker).is_file():
@@ -188,12 +189,12 @@ def _task_of_release(args) -> None:
     A ``--task`` the release was not made for is refused, naming both; a task set by
     ``--config`` still wins over the release's (it is the layer above).
     """
-    from torchrl_wamopd.utils.io import read_json
+    from torchrl_wamopd.releases import release_card
 
     release = getattr(args, "release", None)
     if release is None or not hasattr(args, "task"):
         return
-    card = read_json(Path(release) / "card.json")
+    card = release_card(None, path=release)
     tasks = list(card.get("tasks") or [card.get("task")])
     explicit = getattr(args, "_explicit", None)
     typed = args.task is not None and (explicit is None or "task" in explicit)
