@@ -1,13 +1,14 @@
 #!/usr/bin/env bash
-# Issue 41's control rows on the second-generation PushCube-v1 pair (OPD_PROTOCOL.md, amendment 2).
-#   ROWS="action_only fixed_package off_policy_demos" (default) : OPD runs with controls/<row>.json
+# Issue 41's control rows on a second-generation pair (OPD_PROTOCOL.md, amendments 2 and 7).
+#   TASK=DrawSVG-v1 : the pair runs/gen2/<TASK> (default PushCube-v1)
+#   ROWS="action_only fixed_package off_policy_demos" (default) : OPD runs with controls/<row>.json (also joint)
 #   ROWS=ppo      : PPO post-training of the released student at default OPD's env steps
 #   ROWS=dtf      : distill-then-finetune (3 OPD rounds, then PPO from its adapters)
 #   ROWS=eval     : one evaluation of the EVAL_ROWS students on the 160 held-out units (into EVAL_OUT)
 set -euo pipefail
 cd "$(dirname "$0")/../.."
 export OMP_NUM_THREADS=1 MKL_NUM_THREADS=1
-T=PushCube-v1 G=runs/gen2 CORE=${CORE:-1}
+T=${TASK:-PushCube-v1} G=runs/gen2 CORE=${CORE:-1}
 R=$G/$T C=$G/ctrl_$T
 W="taskset -c $CORE .venv/bin/wamopd"
 mkdir -p "$C"
