@@ -160,3 +160,28 @@ def test_controls_table_rows_and_the_default_choice(tmp_path, capsys):
     (ev / "paired.json").write_text(json.dumps(off))
     with pytest.raises(ValueError, match="first observations differ"):
         mod.main([str(ev), str(on), *argv])
+
+
+def test_default_choice_reads_every_pairs_screening_records():
+    mod = _script("default_choice")
+    tie = {"action_only": 69, "joint": 69, "fixed_package": 60}
+    assert mod.choose(tie) == "action_only"  # ties go to the current default
+    assert mod.choose({**tie, "joint": 70}) == "joint"
+    assert mod.choose({**tie, "joint": None}) is None
+    out = mod.default_choice()
+    # PushCube-v1's counts are amendment 2's, stored independently in its controls table
+    ref = json.loads((PUSH / "controls" / "controls_table.json").read_text())["default_choice"]
+    names = {"action_only": "action_only", "joint": "opd", "fixed_package": "fixed_package"}
+    for cand, old in names.items():
+        push = out["per_candidate"][cand]["PushCube-v1"]
+        assert [r["screening_successes"] for r in push] == ref["screening_successes"][old]
+        assert {r["units"] for r in push} == {20}
+    # DrawSVG-v1's action-only seeds are amendment 3's selected rounds (seed 0 re-selected)
+    draw = out["per_candidate"]["action_only"]["DrawSVG-v1"]
+    assert [r["iteration"] for r in draw] == [4, 5, 6]
+    stored = GEN2 / "default_choice.json"
+    if stored.is_file():  # the record, once every candidate ran, recomputes exactly
+        assert json.loads(stored.read_text()) == json.loads(json.dumps(out))
+        assert out["chosen"] in mod.CANDIDATES
+    else:
+        assert out["chosen"] is None
