@@ -85,6 +85,21 @@ def test_offpolicy_table_recomputes_the_record(on_record, off_record, tmp_path, 
         _script("offpolicy_table").main([str(on), str(off)])
 
 
+def test_offpolicy_against_the_action_only_default_recomputes_the_record(tmp_path, capsys):
+    on = _eval_dir(tmp_path, PUSH / "controls", "on")  # the action-only default's seeds
+    off = _eval_dir(tmp_path, PUSH / "offpolicy", "off")
+    dest = tmp_path / "vs_default.json"
+    argv = [str(on), str(off), "--on-prefix", "action_only_s", "--out", str(dest)]
+    out = _script("offpolicy_table").main(argv)
+    ref = json.loads((PUSH / "offpolicy" / "offpolicy_vs_default.json").read_text())
+    assert json.loads(dest.read_text()) == ref and list(out["on_policy"]) == [
+        f"action_only_s{s}" for s in range(3)
+    ]
+    assert not (off / "offpolicy_table.json").exists()  # --out, not the folder's table
+    with pytest.raises(ValueError, match="no nothing_s"):
+        _script("offpolicy_table").main([str(on), str(off), "--on-prefix", "nothing_s"])
+
+
 def test_choose_budget_recomputes_the_record(tmp_path, capsys):
     def folders(*tasks):
         for task in tasks:

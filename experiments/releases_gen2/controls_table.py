@@ -119,7 +119,7 @@ def table(result: PairedResult) -> dict:
             if row != "opd" and len(opd) >= 2:
                 entry["mean_vs_default_opd"] = seed_mean_difference(opd, mine, clusters=clusters,
                                                                     num_resamples=10_000, seed=0)  # fmt: skip
-            if row in ("ppo", "dtf") and len(chosen) >= 2:  # against the default as chosen
+            if row != "action_only" and len(chosen) >= 2:  # against the default as chosen
                 entry["mean_vs_action_only"] = seed_mean_difference(chosen, mine, clusters=clusters,
                                                                     num_resamples=10_000, seed=0)  # fmt: skip
         rows[row] = entry

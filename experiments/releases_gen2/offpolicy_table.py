@@ -5,6 +5,10 @@ locked noise; the first-observation hashes are checked), so their units pair exa
 
     .venv/bin/python experiments/releases_gen2/offpolicy_table.py runs/gen2/eval_PushCube-v1 \
         runs/gen2/eval_offp_PushCube-v1
+
+``--on-prefix action_only_s --out FILE`` reads the on-policy seeds under another name (the
+action-only default's seeds in the controls evaluation) and writes the table to ``FILE``
+instead of ``offpolicy_table.json`` in the off-policy folder.
 """
 
 from __future__ import annotations
@@ -27,11 +31,15 @@ def main(argv=None) -> dict:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("on_policy_eval", type=Path)
     p.add_argument("off_policy_eval", type=Path)
+    p.add_argument("--on-prefix", default="opd_s", help="the on-policy seeds' name prefix")
+    p.add_argument("--out", type=Path, default=None, help="the table's file")
     args = p.parse_args(argv)
     on = PairedResult.from_json((args.on_policy_eval / "paired.json").read_text())
     off = PairedResult.from_json((args.off_policy_eval / "paired.json").read_text())
-    on_units, on_names = _by_unit(on, "opd_s")
+    on_units, on_names = _by_unit(on, args.on_prefix)
     off_units, off_names = _by_unit(off, "off_s")
+    if not on_names or not off_names:
+        raise ValueError(f"no {args.on_prefix}* or off_s* policies in the two evaluations")
     keys = sorted(on_units)
     if keys != sorted(off_units):
         raise ValueError("the two evaluations hold different units")
@@ -56,7 +64,8 @@ def main(argv=None) -> dict:
         "on_minus_off": mean,
         "on_policy_beats_off_policy": bool(mean["sign_flip_p"] < 0.05 and mean["difference"] > 0),
     }
-    (args.off_policy_eval / "offpolicy_table.json").write_text(json.dumps(out, indent=2))
+    out_path = args.out or args.off_policy_eval / "offpolicy_table.json"
+    out_path.write_text(json.dumps(out, indent=2))
     print(json.dumps({k: v for k, v in out.items() if k != "off_policy_vs_released"}, indent=1))
     return out
 
