@@ -41,7 +41,9 @@ def main(argv=None) -> dict:
             raise ValueError(f"{args.plan_json} holds no diagnostics of {missing}")
         for t in card["tasks"]:
             held = card["per_task"][t]["heldout"] = heldout_entry(card, result, t, by_task.get(t))
-            print(t, json.dumps({k: v for k, v in held.items() if k != "plan_diagnostics"}, indent=1))
+            print(
+                t, json.dumps({k: v for k, v in held.items() if k != "plan_diagnostics"}, indent=1)
+            )
     atomic_write_json(args.release / "card.json", card)
     atomic_write_text(args.release / "card.md", card_markdown(card))
     if not card.get("tasks"):
