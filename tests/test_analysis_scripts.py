@@ -100,6 +100,26 @@ def test_offpolicy_against_the_action_only_default_recomputes_the_record(tmp_pat
         _script("offpolicy_table").main([str(on), str(off), "--on-prefix", "nothing_s"])
 
 
+def test_controls_table_renames_a_row_and_reads_it_against_the_default(tmp_path, capsys):
+    mod = _script("controls_table")
+    ctrl = _eval_dir(tmp_path, PUSH / "controls", "ctrl")  # the action-only default's seeds
+    joint = _eval_dir(tmp_path, PUSH / "opd", "joint")  # joint OPD, evaluated as opd_s<seed>
+    out = mod.main([str(ctrl), str(joint), "--rename", "opd=joint"])
+    assert list(out["rows"]) == ["action_only", "joint", "fixed_package", "off_policy_demos"]
+    assert "default_choice" not in out  # default_choice.py makes amendment 7's choice
+    ref = json.loads((PUSH / "controls" / "controls_table.json").read_text())["rows"]
+    # joint against action-only is the stored action-only-against-joint, sign flipped
+    got = out["rows"]["joint"]["mean_vs_action_only"]["difference"]
+    assert got == pytest.approx(-ref["action_only"]["mean_vs_default_opd"]["difference"], abs=1e-12)
+    assert out["rows"]["joint"]["seeds"] == {
+        f"joint_s{k}": v for k, v in ((n[5:], r) for n, r in ref["opd"]["seeds"].items())
+    }
+    with pytest.raises(ValueError, match="no nothing_s<seed> policies"):
+        mod.main([str(ctrl), "--rename", "nothing=joint"])
+    with pytest.raises(ValueError, match="action_only_s<seed> policies exist already"):
+        mod.main([str(ctrl), str(joint), "--rename", "opd=action_only"])
+
+
 def test_choose_budget_recomputes_the_record(tmp_path, capsys):
     def folders(*tasks):
         for task in tasks:

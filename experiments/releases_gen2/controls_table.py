@@ -9,7 +9,13 @@ folders' ``selected/selection.json`` for the choice rule::
         runs/gen2/eval_PushCube-v1 runs/gen2/eval_ctrl_ppo_PushCube-v1 \
         --default-runs runs/gen2/opd_PushCube-v1 --control-runs runs/gen2/ctrl_PushCube-v1
 
-Writes ``controls_table.json`` into the first folder and prints the table.
+Writes ``controls_table.json`` into the first folder and prints the table. Amendment 7's
+DrawSVG-v1 rows, whose default OPD seeds (action-only) were evaluated as ``opd_s<seed>``, read
+them as the action-only row with ``--rename opd=action_only`` (the default's choice is then
+``default_choice.py``'s, so ``--default-runs`` and ``--control-runs`` are left out)::
+
+    .venv/bin/python experiments/releases_gen2/controls_table.py runs/gen2/eval_ctrl_joint_DrawSVG-v1 \
+        runs/gen2/eval_DrawSVG-v1_amend3 runs/gen2/eval_ctrl_fixed_DrawSVG-v1 --rename opd=action_only
 """
 
 from __future__ import annotations
@@ -21,7 +27,7 @@ from pathlib import Path
 from torchrl_wamopd.evaluation.result import PairedResult
 from torchrl_wamopd.evaluation.statistics import seed_mean_difference
 
-ROWS = ("opd", "action_only", "fixed_package", "off_policy_demos", "ppo", "dtf")
+ROWS = ("opd", "action_only", "joint", "fixed_package", "off_policy_demos", "ppo", "dtf")
 #: the candidates of the default's choice, the current default first (it wins ties)
 CANDIDATES = ("opd", "action_only", "fixed_package")
 
@@ -88,6 +94,28 @@ def merge(results: list[PairedResult]) -> PairedResult:
     return PairedResult({**first.config, "policies": policies}, [units[k] for k in keys])
 
 
+def rename(result: PairedResult, rows: dict[str, str]) -> PairedResult:
+    """``result`` with each row ``old``'s seeds ``old_s<k>`` named ``new_s<k>``.
+
+    Raises:
+        ValueError: a row to rename has no seeds, or its new name is taken.
+    """
+    if not rows:
+        return result
+    names = {}
+    for old, new in rows.items():
+        seeds = seed_names(result, old)
+        if not seeds:
+            raise ValueError(f"--rename {old}={new}: no {old}_s<seed> policies in the evaluations")
+        if seed_names(result, new):
+            raise ValueError(f"--rename {old}={new}: {new}_s<seed> policies exist already")
+        names.update({n: f"{new}_s{n.rsplit('_s', 1)[1]}" for n in seeds})
+    units = [{**u, "outcomes": {names.get(k, k): v for k, v in u["outcomes"].items()}}
+             for u in result.units]  # fmt: skip
+    policies = [names.get(n, n) for n in result.policies]
+    return PairedResult({**result.config, "policies": policies}, units)
+
+
 def table(result: PairedResult) -> dict:
     """Per row: seeds' success, each seed vs released, seed mean vs released and vs OPD."""
     units = result.units
@@ -134,13 +162,17 @@ def table(result: PairedResult) -> dict:
 def main(argv=None) -> dict:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("eval_dirs", type=Path, nargs="+")
-    p.add_argument("--default-runs", type=Path, required=True)
-    p.add_argument("--control-runs", type=Path, required=True)
+    p.add_argument("--default-runs", type=Path, default=None)
+    p.add_argument("--control-runs", type=Path, default=None)
+    p.add_argument("--rename", action="append", default=[], metavar="OLD=NEW",
+                   help="read the row OLD's seeds as the row NEW's")  # fmt: skip
     args = p.parse_args(argv)
-    result = merge(
-        [PairedResult.from_json((d / "paired.json").read_text()) for d in args.eval_dirs]
-    )
+    results = [PairedResult.from_json((d / "paired.json").read_text()) for d in args.eval_dirs]
+    result = rename(merge(results), dict(r.split("=", 1) for r in args.rename))
     out = table(result)
+    if args.default_runs is None or args.control_runs is None:
+        _write(args.eval_dirs[0], out)
+        return out
     roots = {"opd": args.default_runs, "action_only": args.control_runs / "action_only",
              "fixed_package": args.control_runs / "fixed_package"}  # fmt: skip
     per_seed = {}
@@ -156,7 +188,12 @@ def main(argv=None) -> dict:
         "units_per_candidate": 60,
         "chosen": choose_default(totals),
     }
-    (args.eval_dirs[0] / "controls_table.json").write_text(json.dumps(out, indent=2))
+    _write(args.eval_dirs[0], out)
+    return out
+
+
+def _write(folder: Path, out: dict) -> None:
+    (folder / "controls_table.json").write_text(json.dumps(out, indent=2))
     print(json.dumps({k: v for k, v in out.items() if k != "rows"}, indent=1))
     for row, e in out["rows"].items():
         m = e.get("mean_vs_released", {})
@@ -168,7 +205,6 @@ def main(argv=None) -> dict:
             a = e["mean_vs_action_only"]
             print(f"{'':18s} vs action-only OPD (the default) {a['difference'] * 100:+.1f} pp "
                   f"p={a['sign_flip_p']} [{a['ci_low'] * 100:+.1f}, {a['ci_high'] * 100:+.1f}]")  # fmt: skip
-    return out
 
 
 if __name__ == "__main__":
