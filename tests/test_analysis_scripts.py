@@ -206,7 +206,7 @@ def test_default_choice_reads_every_pairs_screening_records():
     out = mod.default_choice()
     # PushCube-v1's counts are amendment 2's, stored independently in its controls table
     ref = json.loads((PUSH / "controls" / "controls_table.json").read_text())["default_choice"]
-    names = {"action_only": "action_only", "joint": "opd", "fixed_package": "fixed_package"}
+    names = {"action_only": "action_only", "joint": "opd"}  # amendment 7b reruns the fixed package
     for cand, old in names.items():
         push = out["per_candidate"][cand]["PushCube-v1"]
         assert [r["screening_successes"] for r in push] == ref["screening_successes"][old]

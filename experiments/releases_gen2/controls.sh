@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # Issue 41's control rows on a second-generation pair (OPD_PROTOCOL.md, amendments 2 and 7).
-#   TASK=DrawSVG-v1 : the pair runs/gen2/<TASK> (default PushCube-v1)
+#   TASK=DrawSVG-v1 : the pair runs/gen2/<TASK> (default PushCube-v1); SEEDS="0 1": training seeds (default 0 1 2)
 #   ROWS="action_only fixed_package off_policy_demos" (default) : OPD runs with controls/<row>.json (also joint)
 #   ROWS=ppo      : PPO post-training of the released student at default OPD's env steps
 #   ROWS=dtf      : distill-then-finetune (3 OPD rounds, then PPO from its adapters)
@@ -13,7 +13,7 @@ R=$G/$T C=$G/ctrl_$T
 W="taskset -c $CORE .venv/bin/wamopd"
 mkdir -p "$C"
 for row in ${ROWS:-action_only fixed_package off_policy_demos}; do
-  for s in 0 1 2; do
+  for s in ${SEEDS:-0 1 2}; do
     case $row in
       ppo) [ -f "$C/ppo/seed$s/lora_adapters.safetensors" ] || $W ppo-student --release "$R" --task $T \
              --reward dense --frames 20800 --seed "$s" --no-progress --out "$C/ppo/seed$s" > "$C/ppo$s.log" 2>&1 ;;

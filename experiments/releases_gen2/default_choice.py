@@ -34,7 +34,8 @@ SOURCES = {
         "DrawSVG-v1": [f"{DRAW}controls/selection_joint_seed{s}.json" for s in range(3)],
     },
     "fixed_package": {
-        "PushCube-v1": [f"{PUSH}controls/selection_fixed_package_seed{s}.json" for s in range(3)],
+        # amendment 7b: the default (action-only) with the fixed-package override, as on DrawSVG-v1
+        "PushCube-v1": [f"{PUSH}controls/selection_fixed_package_ao_seed{s}.json" for s in range(3)],
         "DrawSVG-v1": [f"{DRAW}controls/selection_fixed_package_seed{s}.json" for s in range(3)],
     },
 }
