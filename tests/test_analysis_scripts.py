@@ -220,3 +220,21 @@ def test_default_choice_reads_every_pairs_screening_records():
         assert out["chosen"] in mod.CANDIDATES
     else:
         assert out["chosen"] is None
+
+
+def test_drawsvg_joint_rows_recompute_the_record(tmp_path, capsys):
+    """Amendment 7's held-out rows: joint OPD against the action-only default on DrawSVG-v1."""
+    draw = GEN2 / "DrawSVG-v1"
+    joint = _eval_dir(tmp_path, draw / "controls", "joint")
+    default = _eval_dir(tmp_path, draw / "opd_amend3", "default")
+    out = _script("controls_table").main([str(joint), str(default), "--rename", "opd=action_only"])
+    ref = json.loads((draw / "controls" / "controls_table.json").read_text())
+    assert out["units"] == ref["units"] == 160
+    for row in ("action_only", "joint"):
+        assert out["rows"][row]["seeds"] == ref["rows"][row]["seeds"]
+    keys = ("difference", "ci_low", "ci_high", "sign_flip_p")
+    assert _close(
+        out["rows"]["joint"]["mean_vs_action_only"],
+        ref["rows"]["joint"]["mean_vs_action_only"],
+        keys,
+    )

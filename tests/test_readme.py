@@ -46,6 +46,7 @@ def test_experiment_configs_are_complete():
     import json
 
     from torchrl_wamopd.trainers import ReleaseConfig
+    from torchrl_wamopd.trainers.config_tree import flat_view
 
     fields = {f.name for f in dataclasses.fields(ReleaseConfig)} | set(ReleaseConfig.flat_keys())
     configs = sorted((README.parent / "experiments").glob("*/*/config.json"))
@@ -56,8 +57,9 @@ def test_experiment_configs_are_complete():
         assert set(data) <= fields, f"{path}: unknown fields {sorted(set(data) - fields)}"
         card = json.loads((path.parent / "card.json").read_text())
         # the card is the authority: every field it records has that value here
-        cfg = ReleaseConfig.from_dict(data).flat_dict()  # the cards hold the flat layout
-        assert {k: cfg[k] for k in card["release_config"]} == card["release_config"], path
+        cfg = ReleaseConfig.from_dict(data).flat_dict()
+        recorded = flat_view(card["release_config"])  # newer cards hold the nested layout
+        assert {k: cfg[k] for k in recorded} == recorded, path
 
 
 def test_readme_is_short_and_for_users():
