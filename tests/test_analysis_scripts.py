@@ -238,3 +238,23 @@ def test_drawsvg_joint_rows_recompute_the_record(tmp_path, capsys):
         ref["rows"]["joint"]["mean_vs_action_only"],
         keys,
     )
+
+
+@pytest.mark.parametrize("task,folder,default", [("PushCube-v1", "fixed_ao", "controls")])
+def test_fixed_package_rows_recompute_the_record(task, folder, default, tmp_path, capsys):
+    """The rule's pick (amendment 7) against the action-only iterative default, held-out."""
+    rec = GEN2 / task / "controls" / folder
+    args = [
+        str(_eval_dir(tmp_path, rec, "fixed")),
+        str(_eval_dir(tmp_path, GEN2 / task / default, "dflt")),
+    ]
+    if default == "opd_amend3":
+        args += ["--rename", "opd=action_only"]
+    out = _script("controls_table").main(args)
+    ref = json.loads((rec / "controls_table.json").read_text())
+    row = "fixed_package_ao" if task == "PushCube-v1" else "fixed_package"
+    assert out["rows"][row]["seeds"] == ref["rows"][row]["seeds"]
+    keys = ("difference", "ci_low", "ci_high", "sign_flip_p")
+    assert _close(
+        out["rows"][row]["mean_vs_action_only"], ref["rows"][row]["mean_vs_action_only"], keys
+    )

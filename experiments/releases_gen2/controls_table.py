@@ -27,7 +27,16 @@ from pathlib import Path
 from torchrl_wamopd.evaluation.result import PairedResult
 from torchrl_wamopd.evaluation.statistics import seed_mean_difference
 
-ROWS = ("opd", "action_only", "joint", "fixed_package", "off_policy_demos", "ppo", "dtf")
+ROWS = (
+    "opd",
+    "action_only",
+    "joint",
+    "fixed_package",
+    "fixed_package_ao",
+    "off_policy_demos",
+    "ppo",
+    "dtf",
+)
 #: the candidates of the default's choice, the current default first (it wins ties)
 CANDIDATES = ("opd", "action_only", "fixed_package")
 
