@@ -240,7 +240,10 @@ def test_drawsvg_joint_rows_recompute_the_record(tmp_path, capsys):
     )
 
 
-@pytest.mark.parametrize("task,folder,default", [("PushCube-v1", "fixed_ao", "controls")])
+@pytest.mark.parametrize(
+    "task,folder,default",
+    [("PushCube-v1", "fixed_ao", "controls"), ("DrawSVG-v1", "fixed", "opd_amend3")],
+)
 def test_fixed_package_rows_recompute_the_record(task, folder, default, tmp_path, capsys):
     """The rule's pick (amendment 7) against the action-only iterative default, held-out."""
     rec = GEN2 / task / "controls" / folder
