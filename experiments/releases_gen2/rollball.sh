@@ -2,8 +2,9 @@
 # RollBall-v1 as declared in RELEASE_RULE.md ("A fourth task without a motion planner"), on one core,
 # resumable (each stage is skipped when its output exists):
 #   1. the state PPO expert to 2 000 000 env steps, 2. its first 170 successes as a ManiSkill trajectory
-#   file (the release takes the first 150 that reproduce), 3. the release from that file, 4. if the teacher passed §1: the study (§3) and
-#   the generation's budget over every task whose teacher passed, then the held-out checks (§4).
+#   file (the release takes the first 150 that reproduce), 3. the release from that file, 4. if the
+#   teacher passed §1: the study (§3) and the generation's budget over every task whose teacher passed,
+#   then the held-out checks (§4).
 #   CORE=1 experiments/releases_gen2/rollball.sh
 set -euo pipefail
 cd "$(dirname "$0")/../.."
