@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # Issue 41's control rows on a second-generation pair (OPD_PROTOCOL.md, amendments 2 and 7).
-#   TASK=DrawSVG-v1 : the pair runs/gen2/<TASK> (default PushCube-v1); SEEDS="0 1": training seeds (default 0 1 2)
+#   TASK=DrawSVG-v1 : the pair runs/gen2/<TASK> (default PushCube-v1; REL=DIR another folder, CACHE=DIR its cache)
+#   SEEDS="0 1": training seeds (default 0 1 2)
 #   ROWS="action_only fixed_package off_policy_demos" (default) : OPD runs with controls/<row>.json (also joint)
 #   ROWS=ppo      : PPO post-training of the released student at default OPD's env steps
 #   ROWS=dtf      : distill-then-finetune (3 OPD rounds, then PPO from its adapters)
@@ -9,7 +10,7 @@ set -euo pipefail
 cd "$(dirname "$0")/../.."
 export OMP_NUM_THREADS=1 MKL_NUM_THREADS=1
 T=${TASK:-PushCube-v1} G=runs/gen2 CORE=${CORE:-1}
-R=$G/$T C=$G/ctrl_$T
+R=${REL:-$G/$T} C=$G/ctrl_$T CACHE=${CACHE:-$G/cache_$T}
 W="taskset -c $CORE .venv/bin/wamopd"
 mkdir -p "$C"
 for row in ${ROWS:-action_only fixed_package off_policy_demos}; do
@@ -42,6 +43,6 @@ if [ "${ROWS:-}" = eval ]; then
       ads+=("${row}_s$s=$f")
     done
   done
-  $W eval --task $T --release "$R" --seeds 80 --banks 0 1 --cache "$G/cache_$T" \
+  $W eval --task $T --release "$R" --seeds 80 --banks 0 1 --cache "$CACHE" \
     --adapters "${ads[@]}" --out "$G/${EVAL_OUT:-eval_ctrl_$T}" > "$C/${EVAL_OUT:-eval}.log" 2>&1
 fi
