@@ -1,9 +1,10 @@
 """OPD with TorchRL's ``Trainer`` hook stages, and a hook of your own registered by ``register_op``.
 
 :class:`~torchrl_wamopd.trainers.OPDTrainer` runs the package's ``default`` recipe
-(iterative OPD: rounds of fresh student collection at the release card's temperature,
-DAgger-mixed with the teacher, labelled on write by the teacher, then epochs of AdamW on
-rank-8 JointLoRA adapters) through the hook stages of ``torchrl.trainers.Trainer``
+(one package of student collection at the release card's temperature, labelled on write
+by the teacher, then epochs of AdamW on rank-8 JointLoRA adapters; ``--rounds N`` makes
+it iterative: N rounds of fresh collection, DAgger-mixed with the teacher, over an
+aggregated buffer) through the hook stages of ``torchrl.trainers.Trainer``
 (``trainer.register_op(stage, hook)``, the same stage names and call signatures).
 Anything else you want to happen during training is one more hook. Here it is
 ``AdapterMonitor``, registered at ``"post_optim_log"`` (called after every optimiser
@@ -28,13 +29,15 @@ from torchrl_wamopd.releases import Release
 from torchrl_wamopd.trainers import OPDConfig, OPDTrainer
 from torchrl_wamopd.trainers.config import OPD_RECIPES
 from torchrl_wamopd.utils.gc_freeze import freeze_long_lived
+from torchrl_wamopd.workflow_config import ITERATIVE_ARM
 
 parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
 parser.add_argument("--task", default="PushCube-v1")
 parser.add_argument("--contexts", type=int, default=None, help="labelled macro-steps per round")
 parser.add_argument("--trajectories", type=int, default=None, help="student episodes per round")
-parser.add_argument("--epochs", type=int, default=None, help="epochs over the buffer per round")
-parser.add_argument("--rounds", type=int, default=None, help="collection rounds")
+parser.add_argument("--epochs", type=int, default=None, help="epochs over the buffer (per round)")
+parser.add_argument("--rounds", type=int, default=None,
+                    help="iterative OPD with this many collection rounds (default: one package)")  # fmt: skip
 parser.add_argument("--batch-size", type=int, default=None)
 parser.add_argument("--max-macro-steps", type=int, default=None,
                     help="screening episode length (default: the release's horizon)")  # fmt: skip
@@ -52,6 +55,8 @@ release = Release.load(args.task)
 flags = {"contexts": args.contexts, "num_trajectories": args.trajectories, "epochs": args.epochs,
          "rounds": args.rounds, "batch_size": args.batch_size}  # fmt: skip
 overrides = {k: v for k, v in flags.items() if v is not None}
+if args.rounds is not None:  # rounds of fresh collection, DAgger mixing, aggregated buffer
+    overrides = {**ITERATIVE_ARM, **overrides, "mode": "iterative"}
 config = OPDConfig.from_dict(
     {**OPD_RECIPES["default"], **overrides, "task": release.task, "seed": args.seed}
 )

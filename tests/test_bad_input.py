@@ -507,9 +507,9 @@ def test_cli_config_file_wins_over_flags_not_given(tmp_path):
     # a flag given on the command line still wins, even at its default value
     cfg = _resolved(["opd", "--config", str(path), "--task", "PushCube-v1", "--out", "x"])
     assert (cfg["task"], cfg["mode"]) == ("PushCube-v1", "iterative")
-    # without a file the flags' defaults and the default recipe (iterative) apply
+    # without a file the flags' defaults and the default recipe (one package) apply
     cfg = _resolved(["opd", "--out", "x"])
-    assert (cfg["task"], cfg["mode"], cfg["rounds"]) == ("PushCube-v1", "iterative", 6)
+    assert (cfg["task"], cfg["mode"], cfg["contexts"]) == ("PushCube-v1", "fixed_package", 960)
     cfg = _resolved(["opd", "--out", "x", "--recipe", "paper"])
     assert (cfg["mode"], cfg["rounds"], cfg["contexts"]) == ("fixed_package", 1, 160)
 
@@ -521,7 +521,7 @@ def test_cli_opd_default_recipe_is_the_same_for_every_task(tmp_path):
     assert not hasattr(trainers, "TASK_RECIPES") and not hasattr(trainers, "default_recipe")
     for task in ("DrawSVG-v1", "PullCube-v1", "PushCube-v1"):
         cfg = flat_view(_resolved(["opd", "--task", task, "--out", "x"]))
-        assert (cfg["mode"], cfg["rounds"], cfg["beta_schedule"]) == ("iterative", 6, "exponential")
+        assert (cfg["mode"], cfg["contexts"], cfg["epochs"]) == ("fixed_package", 960, 10)
         assert (cfg["label_noise"], cfg["label_draws"], cfg["act_noise_scale"]) == (
             "independent", 1, None
         )  # fmt: skip
@@ -529,7 +529,7 @@ def test_cli_opd_default_recipe_is_the_same_for_every_task(tmp_path):
     path = tmp_path / "opd.json"
     path.write_text(json.dumps({"task": "DrawSVG-v1", "lr": 1e-4}))
     cfg = flat_view(_resolved(["opd", "--config", str(path), "--out", "x"]))
-    assert (cfg["task"], cfg["rounds"], cfg["lr"]) == ("DrawSVG-v1", 6, 1e-4)
+    assert (cfg["task"], cfg["contexts"], cfg["lr"]) == ("DrawSVG-v1", 960, 1e-4)
 
 
 def test_cli_ppo_config_file(tmp_path):

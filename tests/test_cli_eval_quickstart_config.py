@@ -111,10 +111,13 @@ def test_quickstart_config_file_opd_config_and_flags_in_order(tmp_path):
     assert cfg["opd"] == {"epochs": 1, "contexts": 40, "lr": 1e-4, "label_draws": 1}
     assert (cfg["recipe"], cfg["screen"]) == ("default", False)
     q = QuickstartConfig.from_dict(cfg)
-    assert q.modes == ["iterative"]  # the default recipe's mode
+    assert q.modes == ["fixed_package"]  # the default recipe's mode
     over = q.opd_overrides()
-    assert (over["rounds"], over["contexts"], over["screening_seeds"]) == (6, 40, ())
-    assert "num_trajectories" not in over  # whole episodes of the horizon, in quickstart
+    assert (over["epochs"], over["contexts"], over["screening_seeds"]) == (1, 40, ())
+    assert "num_trajectories" not in over  # other contexts: whole episodes of the horizon
+    assert QuickstartConfig().opd_overrides()["num_trajectories"] == 48  # the recipe's own
+    both = QuickstartConfig(mode="both", opd={"contexts": 40})
+    assert both.modes == ["fixed_package", "iterative"]  # the iterative arm: ITERATIVE_ARM
 
 
 def test_printed_configs_read_back_as_config_files(tmp_path, capsys):

@@ -111,7 +111,7 @@ def test_literal_fields_give_their_choices(capsys):
 
 
 def test_opd_trajectories_are_whole_episodes_of_the_release_horizon(tmp_path, capsys):
-    """A release of 62 macro-steps: 3 whole episodes, unless trajectories are given."""
+    """A release of 62 macro-steps: 3 whole episodes, unless trajectories are given or pinned."""
     import json
     import shutil
 
@@ -130,10 +130,12 @@ def test_opd_trajectories_are_whole_episodes_of_the_release_horizon(tmp_path, ca
         out = json.loads(capsys.readouterr().out)
         return out["num_trajectories"], out["contexts"]
 
-    assert resolved() == (3, 186)
-    assert resolved("--trajectories", "5") == (5, 160)
+    assert resolved() == (48, 960)  # the default recipe pins its package on every horizon
+    assert resolved("--recipe", "paper") == (3, 186)  # whole 62-step episodes
+    assert resolved("--contexts", "160") == (3, 186)  # not the recipe's contexts: whole episodes
+    assert resolved("--trajectories", "16") == (16, 960)
     cfg = tmp_path / "c.json"
-    cfg.write_text(json.dumps({"num_trajectories": 4}))
+    cfg.write_text(json.dumps({"num_trajectories": 4, "contexts": 160}))
     assert resolved("--config", str(cfg)) == (4, 160)
 
 

@@ -143,29 +143,34 @@ def test_opd_recipe_runs_what_wamopd_opd_runs():
     from torchrl_wamopd.releases import release_card
 
     card = release_card("PushCube-v1")
-    cfg = CompareConfig(task="PushCube-v1", opd_recipe="default").resolved(card)
-    assert cfg.opd_recipe == "default" and cfg.opd.contexts == 160
+    cfg = CompareConfig(task="PushCube-v1", opd_recipe="default",
+                        training={"opd_fixed_epochs": None}).resolved(card)  # fmt: skip
+    assert cfg.opd_recipe == "default" and cfg.opd.contexts == 960
     args = add_opd_arguments(argparse.ArgumentParser()).parse_args(
         ["--task", "PushCube-v1", "--out", "unused"]
     )
-    opd = opd_config_from_args(args)  # the default recipe (6 rounds)
+    opd = opd_config_from_args(args)  # the default recipe (one package of 960 contexts)
     assert args.recipe == "default"
-    assert cfg.opd_config("iterative", rounds=opd.rounds) == opd
-    assert cfg.opd_config("iterative", rounds=2) == replace(opd, rounds=2)
-    fixed = cfg.opd_config("fixed_package")
-    assert (fixed.mode, fixed.rounds, fixed.collect.beta_schedule, fixed.optim.lr) == (
-        "fixed_package", 1, "none", opd.optim.lr
-    )  # fmt: skip
+    assert cfg.opd_config("fixed_package") == opd  # opd_fixed: the default, epochs its own
+    it = cfg.opd_config("iterative", rounds=2)
+    assert it == replace(opd, mode="iterative", rounds=2)  # the package's fields per round
+    # the recipe's 48 trajectories stay on a 62-step horizon, as wamopd opd keeps them
+    card62 = {**card, "task": "DrawSVG-v1"}
+    card62["release_config"] = {**card["release_config"], "max_macro_steps": 62}
+    d = CompareConfig(task="DrawSVG-v1", opd_recipe="default").resolved(card62)
+    assert (d.opd.num_trajectories, d.opd.contexts) == (48, 960)
+    assert (
+        CompareConfig(task="PushCube-v1", opd_recipe="default").opd_config("fixed_package").epochs
+        == 3
+    )
     # a recipe file's own fields reach OPD (opd_overrides): label draws and shared noise
     k16 = json.loads((RECIPES / "shared_iter_k16.json").read_text())
     draw = CompareConfig(task="DrawSVG-v1", opd_recipe="default", opd=k16)
-    card62 = {**release_card("PushCube-v1"), "task": "DrawSVG-v1"}  # a 62-macro-step release
-    card62["release_config"] = {**card62["release_config"], "max_macro_steps": 62}
     draw = draw.resolved(card62).opd_config("iterative", 3)
     assert (draw.label.label_draws, draw.label.label_noise, draw.rounds) == (16, "shared", 3)
     assert (draw.num_trajectories, draw.contexts) == (3, 186)  # whole 62-step episodes
     assert draw.collect.beta_schedule == "none"  # the file's, not the default recipe's
-    assert cfg.wam_rounds(8) == [1, 3, 10]  # budgets in rounds of the recipe's 160 contexts
+    assert cfg.wam_rounds(8) == [1, 2]  # budgets in rounds of the recipe's 960 contexts
     with pytest.raises(ValueError, match=r"opd_recipe 'long_iter' is not a named recipe"):
         CompareConfig(opd_recipe="long_iter")  # an old name: now a recipe file
     with pytest.raises(ValueError, match=r"\['opd_lr', 'iterative_beta0'\] set"):

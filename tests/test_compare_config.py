@@ -28,7 +28,7 @@ def test_nested_config_round_trips_through_json():
     data = json.loads(json.dumps(cfg.to_dict()))
     assert data["schema"] == "torchrl_wamopd.compare_config/v2"
     assert (
-        data["opd"]["rounds"] == 6 and data["opd"]["optim"]["lr"] == 1e-4
+        data["opd"]["contexts"] == 960 and data["opd"]["optim"]["lr"] == 1e-4
     )  # the recipe, overridden
     assert data["ppo_student"]["lr"] == 5e-4 and data["ppo_student"]["reward"] == "sparse"
     assert CompareConfig.from_dict(data) == cfg
@@ -57,7 +57,11 @@ def test_old_flat_config_loads_into_the_same_nested_values():
     # a recipe: overrides are the section's fields over it
     rec = CompareConfig.from_dict({"opd_overrides": {"act_noise_scale": 0.4}, "seed": 2,
                                    "ppo_student_lr": 3e-5, "ppo_frames": 8000})  # fmt: skip
-    assert (rec.opd_recipe, rec.opd.rounds, rec.opd.collect.act_noise_scale) == ("default", 6, 0.4)
+    assert (rec.opd_recipe, rec.opd.contexts, rec.opd.collect.act_noise_scale) == (
+        "default",
+        960,
+        0.4,
+    )
     assert rec.train_seeds == (2,) and rec.ppo_student.update.lr == 3e-5
     assert rec.ppo_scratch.total_frames == 8000 and rec.training.opd_fixed_epochs is None
     with pytest.raises(KeyError, match="bogus"):

@@ -39,20 +39,44 @@ def test_two_named_recipes_and_the_default_for_every_task():
     assert sorted(OPD_RECIPES) == ["default", "paper"]
     assert OPD_RECIPES["default"] is DEFAULT_RECIPE and OPD_RECIPES["paper"] == {}
     cfg = OPDConfig(**DEFAULT_RECIPE)
-    assert (cfg.mode, cfg.rounds, cfg.contexts, cfg.num_trajectories) == ("iterative", 6, 160, 8)
-    assert (cfg.optim.lr, cfg.collect.aggregate, cfg.epochs) == (3e-4, True, 3)
-    assert (cfg.collect.beta_schedule, cfg.collect.beta0, cfg.collect.beta_decay) == (
-        "exponential",
-        0.5,
-        0.5,
+    assert (cfg.mode, cfg.contexts, cfg.num_trajectories, cfg.epochs) == (
+        "fixed_package",
+        960,
+        48,
+        10,
     )
+    assert (cfg.optim.lr, cfg.total_optim_steps, cfg.collect.beta_schedule) == (3e-4, 2400, "none")
     assert cfg.collect.act_noise_scale is None  # the release card's student temperature
     assert cfg.loss.action_only  # chosen on the second-generation screening units
-    assert not cfg.screening.selection_includes_start  # OPD returns a trained round
+    assert not cfg.screening.selection_includes_start  # OPD returns a trained epoch
     assert (
         _opd([]) == _opd(["--recipe", "default"]) == OPDConfig(**DEFAULT_RECIPE, task="PushCube-v1")
     )
     assert _opd(["--recipe", "paper"]) == OPDConfig(task="PushCube-v1")
+
+
+def test_the_default_is_the_config_its_choice_measured():
+    """OPD_PROTOCOL amendment 7: the candidate ran as the old default (now iterative.json)
+    with controls/fixed_package_ao.json over it; the default is that config on every task,
+    48 trajectories of 20 macro-steps on DrawSVG-v1's 62-step horizon too."""
+    old = json.loads((RECIPES / "iterative.json").read_text())
+    ctrl = RECIPES.parent / "releases_gen2" / "controls" / "fixed_package_ao.json"
+    measured = OPDConfig.from_dict({**old, **json.loads(ctrl.read_text())})
+    assert OPDConfig(**DEFAULT_RECIPE) == measured
+    for task in ("PushCube-v1", "DrawSVG-v1", "PullCube-v1"):
+        assert _opd(["--task", task]) == OPDConfig(**DEFAULT_RECIPE, task=task)
+    # other contexts: whole episodes of the horizon again (62 macro-steps on DrawSVG-v1)
+    small = _opd(["--task", "DrawSVG-v1", "--contexts", "160"])
+    assert (small.num_trajectories, small.contexts) == (3, 186)
+    # the iterative recipe the default replaced, as a file
+    it = _opd(["--config", str(RECIPES / "iterative.json")])
+    assert (it.mode, it.rounds, it.contexts, it.collect.beta_schedule) == (
+        "iterative",
+        6,
+        160,
+        "exponential",
+    )
+    assert it.loss.action_only and not it.screening.selection_includes_start
 
 
 def test_recipe_flag_refuses_the_old_names(capsys):

@@ -22,7 +22,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field, fields
 from typing import Literal
 
-from torchrl_wamopd.trainers.config import DEFAULT_RECIPE, OPD_RECIPES, JsonConfig, OPDConfig
+from torchrl_wamopd.trainers.config import OPD_RECIPES, JsonConfig, OPDConfig, recipe_trajectories
 from torchrl_wamopd.utils.checks import (
     HELD_OUT_SEEDS,
     SCREENING_SEEDS,
@@ -34,6 +34,7 @@ from torchrl_wamopd.utils.checks import (
 )
 
 __all__ = [
+    "ITERATIVE_ARM",
     "ITERATIVE_FIELDS",
     "SCHEMA_VERSION",
     "EvalConfig",
@@ -49,8 +50,14 @@ SCHEMA_VERSION = 1
 SPLITS = {"heldout": HELD_OUT_SEEDS, "screening": SCREENING_SEEDS}
 #: Names of the reference models an evaluation always has.
 REFERENCES = ("teacher", "released")
+#: The fields only an iterative OPD run has, with the values an iterative run of the
+#: quickstart takes when its recipe sets no ``rounds`` (``--mode iterative`` or ``both``
+#: over a fixed-package recipe, such as the default): six rounds over the aggregated
+#: buffer, the teacher acting with probability 0.5, 0.25, ... (DAgger mixing).
+ITERATIVE_ARM = {"rounds": 6, "aggregate": True, "beta_schedule": "exponential", "beta0": 0.5,
+                 "beta_decay": 0.5}  # fmt: skip
 #: OPDConfig fields that only an iterative run has.
-ITERATIVE_FIELDS = ("rounds", "aggregate", "beta_schedule", "beta0", "beta_decay")
+ITERATIVE_FIELDS = tuple(ITERATIVE_ARM)
 _MODES = ("fixed_package", "iterative", "both")
 
 
@@ -312,7 +319,7 @@ class QuickstartConfig(JsonConfig):
         for mode in self.modes:  # each OPD run's config, as far as it is known without a card
             opd = mode_overrides(overrides, mode)
             if mode == "iterative" and "rounds" not in overrides:
-                opd = {**{k: DEFAULT_RECIPE[k] for k in ITERATIVE_FIELDS}, **opd}
+                opd = {**ITERATIVE_ARM, **opd}
             opd.setdefault("num_trajectories", 1)  # else whole episodes of the horizon
             try:
                 OPDConfig(**opd, task=self.task, mode=mode)
@@ -328,11 +335,18 @@ class QuickstartConfig(JsonConfig):
     def opd_overrides(self) -> dict:
         """The ``OPDConfig`` fields of the OPD runs (``workflows.quickstart``'s ``opd_overrides``).
 
-        The recipe's fields (less its trajectory count, which is for 20-step episodes),
-        then the opd section; ``screen=False`` empties ``screening_seeds``.
+        The recipe's fields, then the opd section; ``screen=False`` empties
+        ``screening_seeds``. The recipe's trajectory count stays only while its contexts do
+        (:func:`~torchrl_wamopd.trainers.config.recipe_trajectories`); otherwise the
+        trajectories become whole episodes of the horizon.
         """
-        out = {k: v for k, v in OPD_RECIPES[self.recipe].items() if k != "num_trajectories"}
-        out.update(self.opd)
+        recipe = OPD_RECIPES[self.recipe]
+        out = {**recipe, **self.opd}
+        if (
+            "num_trajectories" not in self.opd
+            and recipe_trajectories(recipe, out.get("contexts", OPDConfig.contexts)) is None
+        ):
+            out.pop("num_trajectories", None)
         if not self.screen:
             out["screening_seeds"] = ()
         return out

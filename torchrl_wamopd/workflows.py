@@ -32,12 +32,12 @@ from torchrl_wamopd.modules import (
     load_lora_adapters,
 )
 from torchrl_wamopd.releases import Release, release_horizon
-from torchrl_wamopd.trainers import DEFAULT_RECIPE, DemoContextSource, OPDConfig, OPDTrainer
+from torchrl_wamopd.trainers import DemoContextSource, OPDConfig, OPDTrainer
 from torchrl_wamopd.trainers.opd_sections import OPDLoRAConfig
 from torchrl_wamopd.transforms import TeacherLabeler, make_wam_env
 from torchrl_wamopd.utils.checks import check_int
 from torchrl_wamopd.utils.io import atomic_write_json
-from torchrl_wamopd.workflow_config import ITERATIVE_FIELDS, mode_overrides
+from torchrl_wamopd.workflow_config import ITERATIVE_ARM, mode_overrides
 
 __all__ = [
     "CACHED_POLICIES",
@@ -315,8 +315,8 @@ def quickstart(
     by default :data:`~torchrl_wamopd.trainers.config.DEFAULT_RECIPE`, under its ``opd``
     section); with one mode the adapted model is called ``"opd"``, with both
     ``"opd"`` and ``"opd_iterative"``. An iterative mode of overrides that set no
-    ``rounds`` (a fixed-package recipe) takes the iterative fields of
-    :data:`~torchrl_wamopd.trainers.config.DEFAULT_RECIPE`.
+    ``rounds`` (a fixed-package recipe, such as the default) takes
+    :data:`~torchrl_wamopd.workflow_config.ITERATIVE_ARM`.
 
     ``max_macro_steps`` (``None``: the release's horizon, :func:`release_horizon`) is the
     evaluation episode length; OPD trajectories have the same length, so when it is
@@ -347,7 +347,7 @@ def quickstart(
     for mode in modes:
         fields = mode_overrides(overrides, mode)
         if mode == "iterative" and "rounds" not in overrides:
-            fields = {**{k: DEFAULT_RECIPE[k] for k in ITERATIVE_FIELDS}, **fields}
+            fields = {**ITERATIVE_ARM, **fields}
         cfg = OPDConfig.from_dict({**fields, "task": task, "mode": mode})
         name = "opd" if len(modes) == 1 or mode == "fixed_package" else "opd_iterative"
         adapted, summary = opd_from_release(

@@ -221,8 +221,8 @@ def add_opd_arguments(parser: argparse.ArgumentParser):
         >>> args = add_opd_arguments(argparse.ArgumentParser()).parse_args(
         ...     ["--out", "/tmp/o", "--task", "DrawSVG-v1"])
         >>> cfg = opd_config_from_args(args)
-        >>> args.recipe, cfg.mode, cfg.rounds, cfg.collect.act_noise_scale
-        ('default', 'iterative', 6, None)
+        >>> args.recipe, cfg.mode, cfg.num_trajectories, cfg.contexts, cfg.collect.act_noise_scale
+        ('default', 'fixed_package', 48, 960, None)
     """
     from torchrl_wamopd.trainers.config import OPD_RECIPES, OPDConfig
 
@@ -254,33 +254,38 @@ def opd_config_from_args(args: argparse.Namespace):
     (the release card's student temperature) stays ``None`` here; the workflow that
     loads the release resolves it (:meth:`~torchrl_wamopd.trainers.OPDConfig.resolved`).
 
-    A recipe's trajectory count is for 20-step episodes. Unless ``--trajectories`` or the
-    ``--config`` file sets ``num_trajectories``, the trajectories become whole episodes
-    of the release's horizon (:func:`~torchrl_wamopd.workflows.opd_trajectories`; the
-    same at 20 macro-steps), e.g. 3 x 62 = 186 contexts per round on DrawSVG-v1.
+    Unless ``--trajectories`` or the ``--config`` file sets ``num_trajectories``, or the
+    recipe pins its own for the run's contexts
+    (:func:`~torchrl_wamopd.trainers.config.recipe_trajectories`: the default's 48 x 20
+    = 960 on every task), the trajectories become whole episodes of the release's horizon
+    (:func:`~torchrl_wamopd.workflows.opd_trajectories`; the same at 20 macro-steps),
+    e.g. 3 x 62 = 186 contexts per round on DrawSVG-v1 under ``--recipe paper``.
     ``--no-screen`` empties ``screening_seeds`` after all of them.
 
     Examples:
         >>> import argparse
         >>> p = add_opd_arguments(argparse.ArgumentParser())
         >>> cfg = opd_config_from_args(p.parse_args(["--out", "/tmp/o", "--no-screen"]))
-        >>> cfg.screening.screening_seeds, cfg.rounds
-        ((), 6)
+        >>> cfg.screening.screening_seeds, cfg.epochs
+        ((), 10)
     """
     from dataclasses import replace
 
-    from torchrl_wamopd.trainers.config import OPD_RECIPES, OPDConfig
+    from torchrl_wamopd.trainers.config import OPD_RECIPES, OPDConfig, recipe_trajectories
     from torchrl_wamopd.utils.cliargs import read_config_file
 
     if args.recipe is None:
         args.recipe = "default"
-    cfg = resolve_layers(OPDConfig, args, _names(OPD_FLAGS), recipe=OPD_RECIPES[args.recipe])
+    recipe = OPD_RECIPES[args.recipe]
+    cfg = resolve_layers(OPDConfig, args, _names(OPD_FLAGS), recipe=recipe)
     if getattr(args, "no_screen", False):
         cfg = replace(cfg, screening=replace(cfg.screening, screening_seeds=()))
     explicit = getattr(args, "_explicit", None)
     typed = args.trajectories is not None and (explicit is None or "trajectories" in explicit)
     path = getattr(args, "config", None)
     if typed or (path and "num_trajectories" in read_config_file(path, OPDConfig)):
+        return cfg
+    if recipe_trajectories(recipe, cfg.contexts) is not None:  # the recipe's own package
         return cfg
     from torchrl_wamopd.releases import release_card, release_horizon
     from torchrl_wamopd.workflows import opd_trajectories
@@ -344,8 +349,8 @@ def compare_config_from_args(args: argparse.Namespace):
         >>> _ = open(path, "w").write(json.dumps({"act_noise_scale": 0.4}))
         >>> p = add_compare_arguments(argparse.ArgumentParser())
         >>> cfg = compare_config_from_args(p.parse_args(["--opd-config", path]))
-        >>> cfg.opd_recipe, cfg.opd.rounds, cfg.opd.collect.act_noise_scale
-        ('default', 6, 0.4)
+        >>> cfg.opd_recipe, cfg.opd.contexts, cfg.opd.collect.act_noise_scale
+        ('default', 960, 0.4)
     """
     from dataclasses import replace
 

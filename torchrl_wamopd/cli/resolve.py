@@ -299,7 +299,7 @@ def resolve_config(args: argparse.Namespace) -> dict:
         >>> from torchrl_wamopd.cli.parser import build_parser
         >>> args = build_parser(["opd"]).parse_args(["opd", "--out", "/tmp/o", "--epochs", "2"])
         >>> cfg = resolve_config(args)
-        >>> cfg["task"], cfg["mode"], cfg["epochs"]  # the default recipe is iterative
-        ('PushCube-v1', 'iterative', 2)
+        >>> cfg["task"], cfg["mode"], cfg["epochs"]  # the default recipe: one package
+        ('PushCube-v1', 'fixed_package', 2)
     """
     return _as_json(_RESOLVERS[args.command](args))

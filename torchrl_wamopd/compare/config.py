@@ -24,7 +24,7 @@ from dataclasses import dataclass, field, replace
 
 from torchrl_wamopd.baselines.ppo_config import PPOConfig, StudentPPOConfig
 from torchrl_wamopd.compare.config_legacy import FLAT_FIELDS, nest_flat_fields
-from torchrl_wamopd.trainers.config import OPD_RECIPES, JsonConfig, OPDConfig
+from torchrl_wamopd.trainers.config import OPD_RECIPES, JsonConfig, OPDConfig, recipe_trajectories
 from torchrl_wamopd.utils.checks import check_int, check_seed
 
 __all__ = [
@@ -332,6 +332,9 @@ class CompareConfig(JsonConfig):
     def resolved(self, card: dict) -> CompareConfig:
         """A copy with ``max_macro_steps`` from a release card and OPD's whole episodes.
 
+        The trajectories of ``opd`` become whole episodes of the horizon unless they are
+        the named recipe's own (:func:`~torchrl_wamopd.trainers.config.recipe_trajectories`).
+
         Examples:
             >>> c = CompareConfig().resolved({"release_config": {"max_macro_steps": 32}})
             >>> c.max_macro_steps, c.opd.num_trajectories, c.opd.contexts
@@ -342,7 +345,9 @@ class CompareConfig(JsonConfig):
 
         horizon = int(self.max_macro_steps or release_horizon(card))
         opd = self.opd
-        if opd.contexts != opd.num_trajectories * horizon:
+        recipe = OPD_RECIPES[self.opd_recipe] if self.opd_recipe else {}
+        pinned = recipe_trajectories(recipe, opd.contexts) == opd.num_trajectories
+        if opd.contexts != opd.num_trajectories * horizon and not pinned:
             opd = replace(opd, **opd_trajectories(horizon, contexts=opd.contexts))
         return replace(self, max_macro_steps=horizon, opd=opd)
 

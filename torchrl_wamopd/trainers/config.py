@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass, field, replace
 from typing import Literal
 
@@ -28,6 +29,7 @@ __all__ = [
     "beta_at",
     "extends_rounds",
     "opd_recipe",
+    "recipe_trajectories",
 ]
 
 _MODES = ("fixed_package", "iterative")
@@ -221,27 +223,24 @@ class OPDConfig(SectionedConfig):
 
 
 #: OPD settings that differ from :class:`OPDConfig`'s defaults (the paper's protocol)
-#: and serve every task: iterative aggregation over 6 rounds of 160 fresh contexts from
-#: 8 trajectories, lr 3e-4, 3 epochs per round, DAgger mixing in which the teacher
-#: executes a chunk with probability 0.5, 0.25, ... (exponential, beta0 0.5, decay 0.5),
-#: the student collecting at its release card's deployment temperature
-#: (``act_noise_scale=None``), and the action-only update (``action_only=True``: the
-#: adapters learn from the action and flow-matching terms; the student's plan is still
-#: predicted and still conditions its chunk). The selection rule picks among the trained
-#: rounds only (``selection_includes_start=False``): OPD returns a student it trained, and
-#: whether that beats the released one is the held-out evaluation's question.
-#: ``wamopd opd`` and ``wamopd quickstart`` run it unless ``--recipe paper`` is given; ``OPDConfig()`` itself stays the paper's recipe.
+#: and serve every task: one fixed package of 960 labelled macro-step contexts from 48
+#: student trajectories, collected at the release card's student temperature
+#: (``act_noise_scale=None``), 10 epochs over it at lr 3e-4, the action-only update
+#: (``action_only=True``: the adapters learn from the action and flow-matching terms; the
+#: student's plan is still predicted and still conditions its chunk), and the selection
+#: rule picking among the trained epochs only (``selection_includes_start=False``): OPD
+#: returns a student it trained, and whether that beats the released one is the held-out
+#: evaluation's question. It was chosen over six iterative DAgger rounds of 160 contexts
+#: by a screening rule declared before its runs (the repository's results document says
+#: how; the iterative recipe is kept there as a config file). ``wamopd opd`` and ``wamopd
+#: quickstart`` run it unless ``--recipe paper`` is given; ``OPDConfig()`` itself stays
+#: the paper's recipe.
 DEFAULT_RECIPE: dict = {
-    "mode": "iterative",
-    "rounds": 6,
-    "contexts": 160,
-    "num_trajectories": 8,
+    "mode": "fixed_package",
+    "contexts": 960,
+    "num_trajectories": 48,
     "lr": 3e-4,
-    "aggregate": True,
-    "epochs": 3,
-    "beta_schedule": "exponential",
-    "beta0": 0.5,
-    "beta_decay": 0.5,
+    "epochs": 10,
     "act_noise_scale": None,
     "action_only": True,
     "selection_includes_start": False,
@@ -251,6 +250,26 @@ DEFAULT_RECIPE: dict = {
 #: is :data:`DEFAULT_RECIPE`; ``"paper"`` the paper's protocol (no override). Any other
 #: setting is an ``OPDConfig`` JSON file read by ``--config``.
 OPD_RECIPES: dict[str, dict] = {"default": DEFAULT_RECIPE, "paper": {}}
+
+
+def recipe_trajectories(recipe: Mapping, contexts: int) -> int | None:
+    """The trajectory count a recipe pins for ``contexts``, else ``None``.
+
+    A recipe that sets ``num_trajectories`` keeps it while the run keeps the recipe's
+    ``contexts`` (the default's 48 trajectories of 20 macro-steps, on every task's
+    horizon, as its choice measured them); a recipe without one, or a run with other
+    ``contexts``, gets whole episodes of the release's horizon
+    (:func:`~torchrl_wamopd.workflows.opd_trajectories`).
+
+    Examples:
+        >>> recipe_trajectories(DEFAULT_RECIPE, 960), recipe_trajectories(DEFAULT_RECIPE, 40)
+        (48, None)
+        >>> recipe_trajectories({}, 160) is None
+        True
+    """
+    if "num_trajectories" not in recipe or int(contexts) != int(recipe.get("contexts", 160)):
+        return None
+    return int(recipe["num_trajectories"])
 
 
 def opd_recipe(name: str, **overrides) -> OPDConfig:
@@ -270,8 +289,8 @@ def opd_recipe(name: str, **overrides) -> OPDConfig:
         >>> opd_recipe("paper").total_optim_steps
         120
         >>> c = opd_recipe("default", task="PullCube-v1")
-        >>> c.mode, c.rounds, c.collect.beta_schedule, c.collect.act_noise_scale
-        ('iterative', 6, 'exponential', None)
+        >>> c.mode, c.contexts, c.epochs, c.total_optim_steps, c.collect.act_noise_scale
+        ('fixed_package', 960, 10, 2400, None)
         >>> opd_recipe("long_iter")
         Traceback (most recent call last):
         ...
