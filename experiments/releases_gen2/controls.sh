@@ -2,7 +2,8 @@
 # Issue 41's control rows on a second-generation pair (OPD_PROTOCOL.md, amendments 2 and 7).
 #   TASK=DrawSVG-v1 : the pair runs/gen2/<TASK> (default PushCube-v1; REL=DIR another folder, CACHE=DIR its cache)
 #   SEEDS="0 1": training seeds (default 0 1 2)
-#   ROWS="action_only fixed_package off_policy_demos" (default) : OPD runs with controls/<row>.json (also joint)
+#   ROWS="action_only fixed_package off_policy_demos" (default) : OPD runs with controls/<row>.json (also joint,
+#                 fixed_package_ao, off_policy_fixed)
 #   ROWS=ppo      : PPO post-training of the released student at default OPD's env steps
 #   ROWS=dtf      : distill-then-finetune (3 OPD rounds, then PPO from its adapters)
 #   ROWS=eval     : one evaluation of the EVAL_ROWS students on the 160 held-out units (into EVAL_OUT)
