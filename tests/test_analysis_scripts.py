@@ -242,20 +242,22 @@ def test_drawsvg_joint_rows_recompute_the_record(tmp_path, capsys):
 
 @pytest.mark.parametrize(
     "task,folder,default",
-    [("PushCube-v1", "fixed_ao", "controls"), ("DrawSVG-v1", "fixed", "opd_amend3")],
-)
+    [("PushCube-v1", "fixed_ao", "controls"), ("DrawSVG-v1", "fixed", "opd_amend3"),
+     ("PullCube-v1-60k", "fixed_ao", "opd")],
+)  # fmt: skip
 def test_fixed_package_rows_recompute_the_record(task, folder, default, tmp_path, capsys):
-    """The rule's pick (amendment 7) against the action-only iterative default, held-out."""
+    """The rule's pick (amendment 7, the default since amendment 9) against the action-only
+    iterative recipe, held-out, on every packaged task."""
     rec = GEN2 / task / "controls" / folder
     args = [
         str(_eval_dir(tmp_path, rec, "fixed")),
         str(_eval_dir(tmp_path, GEN2 / task / default, "dflt")),
     ]
-    if default == "opd_amend3":
+    if default != "controls":  # the iterative default's seeds, evaluated as opd_s<seed>
         args += ["--rename", "opd=action_only"]
     out = _script("controls_table").main(args)
     ref = json.loads((rec / "controls_table.json").read_text())
-    row = "fixed_package_ao" if task == "PushCube-v1" else "fixed_package"
+    row = "fixed_package" if task == "DrawSVG-v1" else "fixed_package_ao"
     assert out["rows"][row]["seeds"] == ref["rows"][row]["seeds"]
     keys = ("difference", "ci_low", "ci_high", "sign_flip_p")
     assert _close(
