@@ -178,9 +178,11 @@ class CompareConfig(JsonConfig):
         opd: the OPD run of every OPD method (an ``OPDConfig``, or a mapping of
             ``OPDConfig`` fields over the recipe). ``opd_iterative`` runs as many rounds
             as the largest budget needs, ``opd_fixed`` one package of its contexts
-            without beta mixing. Its trajectories are whole evaluation episodes: where
-            ``contexts`` is not ``num_trajectories x`` the horizon, they become the
-            fewest whole episodes holding ``contexts``. Screening seeds ``()``: no
+            without beta mixing (with ``opd_recipe="default"`` and
+            ``training.opd_fixed_epochs=None``, ``opd_fixed`` is the default recipe
+            exactly). Its trajectories are whole evaluation episodes: where ``contexts``
+            is not ``num_trajectories x`` the horizon, they become the fewest whole
+            episodes holding ``contexts``, unless they are the recipe's own. Screening seeds ``()``: no
             checkpoint selection (the screening roll-outs count as env steps).
         ppo_student: PPO post-training of the student (a ``StudentPPOConfig`` or a
             mapping over the comparison's: dense reward); its budgets, horizon, batch
