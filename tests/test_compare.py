@@ -143,8 +143,7 @@ def test_opd_recipe_runs_what_wamopd_opd_runs():
     from torchrl_wamopd.releases import release_card
 
     card = release_card("PushCube-v1")
-    cfg = CompareConfig(task="PushCube-v1", opd_recipe="default",
-                        training={"opd_fixed_epochs": None}).resolved(card)  # fmt: skip
+    cfg = CompareConfig(task="PushCube-v1", opd_recipe="default").resolved(card)
     assert cfg.opd_recipe == "default" and cfg.opd.contexts == 960
     args = add_opd_arguments(argparse.ArgumentParser()).parse_args(
         ["--task", "PushCube-v1", "--out", "unused"]
@@ -159,10 +158,19 @@ def test_opd_recipe_runs_what_wamopd_opd_runs():
     card62["release_config"] = {**card["release_config"], "max_macro_steps": 62}
     d = CompareConfig(task="DrawSVG-v1", opd_recipe="default").resolved(card62)
     assert (d.opd.num_trajectories, d.opd.contexts) == (48, 960)
-    assert (
-        CompareConfig(task="PushCube-v1", opd_recipe="default").opd_config("fixed_package").epochs
-        == 3
-    )
+    assert CompareConfig().opd_config("fixed_package").epochs == 3  # the paper's, iterative section
+    # the default's control arms are one package each, as the recipe under test
+    from torchrl_wamopd.compare.points import one_package, opd_method_config
+
+    off = opd_method_config(cfg, "off_policy_teacher", seed=0)
+    assert off == replace(opd, collect=replace(opd.collect, context_source="teacher"))
+    joint = opd_method_config(cfg, "opd_joint", seed=2)
+    assert joint == replace(opd, seed=2, loss=replace(opd.loss, action_only=False))
+    assert [one_package(cfg, m) for m in ("opd_fixed", "opd_iterative", "off_policy_demos")] == [
+        True, False, True
+    ]  # fmt: skip
+    with pytest.raises(ValueError, match="'opd_action_only' would repeat 'opd_fixed'"):
+        CompareConfig(opd_recipe="default", methods=("opd_fixed", "opd_action_only"))
     # a recipe file's own fields reach OPD (opd_overrides): label draws and shared noise
     k16 = json.loads((RECIPES / "shared_iter_k16.json").read_text())
     draw = CompareConfig(task="DrawSVG-v1", opd_recipe="default", opd=k16)

@@ -81,15 +81,19 @@ def test_new_methods_are_constructed():
         CompareConfig(train_seeds=(1, 1))
 
 
-def test_joint_and_action_only_arms_are_the_one_opd_iterative_is_not():
-    # the default recipe is action-only: its other arm is opd_joint, and opd_action_only
-    # (which would run opd_iterative again) is refused with the arm to use instead
-    cfg = CompareConfig(opd_recipe="default", methods=("opd_iterative", "opd_joint"))
+def test_joint_and_action_only_arms_are_the_one_the_recipe_is_not():
+    # an action-only section: its other arm is opd_joint, and opd_action_only (which would
+    # run opd_iterative again) is refused with the arm to use instead
+    ao = {"action_only": True}
+    cfg = CompareConfig(opd=ao, methods=("opd_iterative", "opd_joint"))
     assert cfg.opd.loss.action_only and "opd_joint" in METHODS and "opd_joint" in POINT_LOOPS
     with pytest.raises(
         ValueError, match="'opd_action_only' would repeat 'opd_iterative'.*'opd_joint'"
     ):
-        CompareConfig(opd_recipe="default", methods=("opd_iterative", "opd_action_only"))
+        CompareConfig(opd=ao, methods=("opd_iterative", "opd_action_only"))
+    # the default recipe is an action-only package: the arm would repeat opd_fixed
+    with pytest.raises(ValueError, match="'opd_action_only' would repeat 'opd_fixed'"):
+        CompareConfig(opd_recipe="default", methods=("opd_fixed", "opd_action_only"))
     with pytest.raises(
         ValueError, match="'opd_joint' would repeat 'opd_iterative'.*'opd_action_only'"
     ):

@@ -52,6 +52,8 @@ DEFAULT_METHODS = ("opd_fixed", "opd_iterative", "ppo_student", "ppo_scratch")
 #: paper's package) for iterative rounds of 1 epoch with exponential DAgger mixing.
 COMPARE_OPD = {"mode": "iterative", "epochs": 1, "beta_schedule": "exponential",
                "beta0": 0.5, "beta_decay": 0.5}  # fmt: skip
+#: Epochs over ``opd_fixed``'s package when the ``opd`` section is iterative (the paper's).
+PAPER_FIXED_EPOCHS = 3
 #: ``OPDConfig`` fields only an iterative run has (``opd_fixed`` takes their defaults).
 _ITERATIVE = ("rounds", "aggregate", "beta_schedule", "beta0", "beta_decay")
 #: The comparison's default PPO sections (the runs' budgets and cadence are set per point).
@@ -101,8 +103,9 @@ class CompareTraining:
         ppo_budgets: env-step budgets of ``ppo_scratch``; empty: ``ppo_points``
             log-spaced up to ``ppo_scratch.total_frames`` (:func:`log_budgets`).
         ppo_points: see ``ppo_budgets``.
-        opd_fixed_epochs: epochs over ``opd_fixed``'s one package (the paper's 3);
-            ``None``: the ``opd`` section's epochs (per round).
+        opd_fixed_epochs: epochs over ``opd_fixed``'s one package; ``None``: the
+            ``opd`` section's own epochs when it is a fixed package (the default
+            recipe's 10), else the paper's 3.
         num_threads: torch intra-op threads during the run (``None``: leave).
 
     Examples:
@@ -113,7 +116,7 @@ class CompareTraining:
     wam_budgets: tuple[int, ...] = (1280, 3840, 12800)
     ppo_budgets: tuple[int, ...] = ()
     ppo_points: int = 5
-    opd_fixed_epochs: int | None = 3
+    opd_fixed_epochs: int | None = None
     num_threads: int | None = 1
 
     def __post_init__(self) -> None:
@@ -158,13 +161,15 @@ class CompareConfig(JsonConfig):
             release's horizon (:func:`~torchrl_wamopd.releases.release_horizon`).
         methods: which of :data:`METHODS` to run (default :data:`DEFAULT_METHODS`).
             ``off_policy_teacher`` / ``off_policy_demos`` are off-policy distillation:
-            ``opd_iterative``'s run with its contexts from the teacher's closed-loop
-            roll-outs / from fresh motion-planner demonstrations; ``opd_action_only`` /
-            ``opd_joint`` are ``opd_iterative``'s run with the action loss only / with the
-            joint video + action loss (``OPDConfig.loss.action_only`` True / False): the
-            arm of the action-only-vs-joint question that ``opd_iterative`` is not (the
-            default recipe is action-only, so with it the other arm is ``opd_joint``;
-            naming the arm ``opd_iterative`` already runs is refused);
+            the recipe's run (``opd_iterative``'s; ``opd_fixed``'s when the ``opd``
+            section is a fixed package, as the default recipe is) with its contexts from
+            the teacher's closed-loop roll-outs / from fresh motion-planner
+            demonstrations; ``opd_action_only`` / ``opd_joint`` are that run with the
+            action loss only / with the joint video + action loss
+            (``OPDConfig.loss.action_only`` True / False): the arm of the
+            action-only-vs-joint question the recipe is not (the default recipe is
+            action-only, so with it the other arm is ``opd_joint``; naming the arm the
+            recipe already runs is refused);
             ``distill_then_finetune`` runs OPD for the first half of each budget's
             rounds, then PPO post-training from its selected adapters for the rest of
             the budget's env steps.
@@ -178,9 +183,8 @@ class CompareConfig(JsonConfig):
         opd: the OPD run of every OPD method (an ``OPDConfig``, or a mapping of
             ``OPDConfig`` fields over the recipe). ``opd_iterative`` runs as many rounds
             as the largest budget needs, ``opd_fixed`` one package of its contexts
-            without beta mixing (with ``opd_recipe="default"`` and
-            ``training.opd_fixed_epochs=None``, ``opd_fixed`` is the default recipe
-            exactly). Its trajectories are whole evaluation episodes: where ``contexts``
+            without beta mixing (with ``opd_recipe="default"``, ``opd_fixed`` is the
+            default recipe exactly). Its trajectories are whole evaluation episodes: where ``contexts``
             is not ``num_trajectories x`` the horizon, they become the fewest whole
             episodes holding ``contexts``, unless they are the recipe's own. Screening seeds ``()``: no
             checkpoint selection (the screening roll-outs count as env steps).
@@ -267,8 +271,9 @@ class CompareConfig(JsonConfig):
         if same in self.methods:
             kind = "action-only" if self.opd.loss.action_only else "joint"
             other = "opd_joint" if self.opd.loss.action_only else "opd_action_only"
+            base = "opd_fixed" if self.opd.mode == "fixed_package" else "opd_iterative"
             raise ValueError(
-                f"{n}.methods: {same!r} would repeat 'opd_iterative' (its opd section is already "
+                f"{n}.methods: {same!r} would repeat {base!r} (its opd section is already "
                 f"{kind}, loss.action_only={self.opd.loss.action_only}); the other arm is {other!r}"
             )
         if self.opd.collect.beta_schedule == "linear":
@@ -383,7 +388,7 @@ class CompareConfig(JsonConfig):
 
         Args:
             mode: ``"fixed_package"`` (one package, the iterative fields at their
-                defaults, ``training.opd_fixed_epochs``) or ``"iterative"``.
+                defaults, ``training.opd_fixed_epochs`` epochs) or ``"iterative"``.
             rounds: iterative rounds.
 
         Keyword Args:
@@ -404,7 +409,9 @@ class CompareConfig(JsonConfig):
         if mode == "fixed_package":
             default = OPDConfig().flat_dict()
             reset = {k: default[k] for k in _ITERATIVE}
-            epochs = self.training.opd_fixed_epochs or o.epochs
+            epochs = self.training.opd_fixed_epochs or (
+                o.epochs if o.mode == "fixed_package" else PAPER_FIXED_EPOCHS
+            )
             o = replace(o, mode="fixed_package", **reset, epochs=epochs)
         elif mode == "iterative":
             o = replace(o, mode="iterative", rounds=int(rounds))

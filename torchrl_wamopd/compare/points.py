@@ -141,32 +141,23 @@ class _PointLoop(abc.ABC):
 
 class _OPDPoints(_PointLoop):
     """``opd_fixed`` (one point), or ``opd_iterative`` and the off-policy distillation
-    methods (one run, a point per budget).
+    methods (one run, a point per budget; one point when the ``opd`` section is a fixed
+    package, :func:`one_package`).
 
     The run collects at the OPD config's ``act_noise_scale``, the release card's student
     temperature where that is ``None``, and its points are deployed at it.
     """
 
     def __init__(self, cmp: _Comparison, method: str, seed: int | None = None):
-        from torchrl_wamopd.compare.config import OFF_POLICY_METHODS
-
         super().__init__(cmp, method, seed)
-        student_scale = cmp.release.noise_scale("student")
-        s = self.train_seed
-        if method == "opd_fixed":
-            opd = self.config.opd_config("fixed_package", seed=s)
-        else:
-            rounds = self.targets(cmp, method)[-1][1]
-            source = OFF_POLICY_METHODS.get(method)  # None: the recipe's (the student)
-            arms = {"opd_action_only": True, "opd_joint": False}
-            extra = {"action_only": arms[method]} if method in arms else {}
-            opd = self.config.opd_config("iterative", rounds=rounds, context_source=source,
-                                         seed=s, **extra)  # fmt: skip
-        self.opd = opd.resolved(student_scale)
+        rounds = self.targets(cmp, method)[-1][1]
+        opd = opd_method_config(self.config, method, seed=self.train_seed, rounds=rounds)
+        self.opd = opd.resolved(cmp.release.noise_scale("student"))
 
-    @staticmethod
-    def targets(cmp: _Comparison, method: str) -> list[tuple[int, int]]:
-        rounds = [1] if method == "opd_fixed" else cmp.config.wam_rounds(cmp.chunk)
+    @classmethod
+    def targets(cls, cmp: _Comparison, method: str) -> list[tuple[int, int]]:
+        one = one_package(cmp.config, method)
+        rounds = [1] if one else cmp.config.wam_rounds(cmp.chunk)
         return [(r * cmp.config.round_env_steps(cmp.chunk), r) for r in rounds]
 
     def train(self, key: str, target: int) -> tuple[dict[str, Any], Path]:
@@ -184,7 +175,7 @@ class _OPDPoints(_PointLoop):
             screen=bool(cfg.screening.screening_seeds),
             demo_source=cmp.demo_source() if cfg.collect.context_source == "demos" else None,
         )
-        todo = cfg.iterations if self.method == "opd_fixed" else target
+        todo = cfg.iterations if cfg.mode == "fixed_package" else target
         if trainer.iteration > todo:
             raise ValueError(
                 f"{run_dir} is already past {todo} iterations but point {key} is missing; "
@@ -213,6 +204,39 @@ class _OPDPoints(_PointLoop):
             scale = self.cmp.release.noise_scale("student")
         return self._adapted_policy(artifact, rank=o.lora.lora_rank, alpha=o.lora.lora_alpha,
                                     noise_scale=scale)  # fmt: skip
+
+
+def one_package(config, method: str) -> bool:
+    """Whether an OPD method of ``config`` (a ``CompareConfig``) trains one package.
+
+    ``opd_fixed`` does, and so do the control arms (off-policy, action-only / joint) of
+    a fixed-package ``opd`` section such as the default recipe: they vary the recipe
+    under test. ``opd_iterative`` never does.
+    """
+    return method == "opd_fixed" or (
+        method != "opd_iterative" and config.opd.mode == "fixed_package"
+    )
+
+
+def opd_method_config(config, method: str, *, seed: int, rounds: int = 1):
+    """The ``OPDConfig`` an OPD method of ``config`` trains (before the card's temperature).
+
+    Examples:
+        >>> from torchrl_wamopd.compare import CompareConfig
+        >>> c = opd_method_config(CompareConfig(opd_recipe="default"), "off_policy_teacher", seed=1)
+        >>> c.mode, c.contexts, c.epochs, c.collect.context_source, c.seed
+        ('fixed_package', 960, 10, 'teacher', 1)
+        >>> opd_method_config(CompareConfig(), "opd_joint", seed=0, rounds=3).rounds
+        3
+    """
+    from torchrl_wamopd.compare.config import OFF_POLICY_METHODS
+
+    source = OFF_POLICY_METHODS.get(method)  # None: the recipe's (the student)
+    arms = {"opd_action_only": True, "opd_joint": False}
+    extra = {"action_only": arms[method]} if method in arms else {}
+    if one_package(config, method):
+        return config.opd_config("fixed_package", context_source=source, seed=seed, **extra)
+    return config.opd_config("iterative", rounds=rounds, context_source=source, seed=seed, **extra)
 
 
 class _StudentPPOPoints(_PointLoop):
