@@ -100,6 +100,22 @@ def test_offpolicy_against_the_action_only_default_recomputes_the_record(tmp_pat
         _script("offpolicy_table").main([str(on), str(off), "--on-prefix", "nothing_s"])
 
 
+def test_offpolicy_control_of_the_fixed_package_default_recomputes_the_record(tmp_path, capsys):
+    """Amendment 10: the default (the action-only fixed package) against its off-policy arm."""
+    rec = PUSH / "controls" / "offp_fixed"
+    on = _eval_dir(tmp_path, PUSH / "controls" / "fixed_ao", "on")
+    off = _eval_dir(tmp_path, rec, "off")
+    dest = tmp_path / "table.json"
+    argv = [str(on), str(off), "--on-prefix", "fixed_package_ao_s",
+            "--off-prefix", "off_policy_fixed_s", "--out", str(dest)]  # fmt: skip
+    out = _script("offpolicy_table").main(argv)
+    assert json.loads(dest.read_text()) == json.loads((rec / "offpolicy_table.json").read_text())
+    assert list(out["off_policy"]) == [f"off_policy_fixed_s{s}" for s in range(3)]
+    assert out["on_policy_beats_off_policy"] is False
+    with pytest.raises(ValueError, match="no fixed_package_ao_s\\* or off_s\\* policies"):
+        _script("offpolicy_table").main([str(on), str(off), "--on-prefix", "fixed_package_ao_s"])
+
+
 def test_controls_table_renames_a_row_and_reads_it_against_the_default(tmp_path, capsys):
     mod = _script("controls_table")
     ctrl = _eval_dir(tmp_path, PUSH / "controls", "ctrl")  # the action-only default's seeds

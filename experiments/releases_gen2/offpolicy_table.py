@@ -8,7 +8,8 @@ locked noise; the first-observation hashes are checked), so their units pair exa
 
 ``--on-prefix action_only_s --out FILE`` reads the on-policy seeds under another name (the
 action-only default's seeds in the controls evaluation) and writes the table to ``FILE``
-instead of ``offpolicy_table.json`` in the off-policy folder.
+instead of ``offpolicy_table.json`` in the off-policy folder; ``--off-prefix`` does the
+same for the off-policy seeds (amendment 10: ``off_policy_fixed_s``).
 """
 
 from __future__ import annotations
@@ -32,14 +33,17 @@ def main(argv=None) -> dict:
     p.add_argument("on_policy_eval", type=Path)
     p.add_argument("off_policy_eval", type=Path)
     p.add_argument("--on-prefix", default="opd_s", help="the on-policy seeds' name prefix")
+    p.add_argument("--off-prefix", default="off_s", help="the off-policy seeds' name prefix")
     p.add_argument("--out", type=Path, default=None, help="the table's file")
     args = p.parse_args(argv)
     on = PairedResult.from_json((args.on_policy_eval / "paired.json").read_text())
     off = PairedResult.from_json((args.off_policy_eval / "paired.json").read_text())
     on_units, on_names = _by_unit(on, args.on_prefix)
-    off_units, off_names = _by_unit(off, "off_s")
+    off_units, off_names = _by_unit(off, args.off_prefix)
     if not on_names or not off_names:
-        raise ValueError(f"no {args.on_prefix}* or off_s* policies in the two evaluations")
+        raise ValueError(
+            f"no {args.on_prefix}* or {args.off_prefix}* policies in the two evaluations"
+        )
     keys = sorted(on_units)
     if keys != sorted(off_units):
         raise ValueError("the two evaluations hold different units")
