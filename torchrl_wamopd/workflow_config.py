@@ -10,8 +10,8 @@ defaults. Run control (``--out``, ``--workers``, ``--video``, ``--cache``) is no
 
 Examples:
     >>> cfg = QuickstartConfig(opd={"epochs": 1}, mode="both")
-    >>> cfg.modes, cfg.opd_overrides()["epochs"], cfg.opd_overrides()["rounds"]
-    (['fixed_package', 'iterative'], 1, 6)
+    >>> cfg.modes, cfg.opd_overrides()["epochs"], cfg.opd_overrides()["contexts"]
+    (['fixed_package', 'iterative'], 1, 960)
     >>> EvalConfig(num_seeds=2, split="screening", first_seed=5).seeds
     [900005, 900006]
 """
