@@ -279,3 +279,27 @@ def test_fixed_package_rows_recompute_the_record(task, folder, default, tmp_path
     assert _close(
         out["rows"][row]["mean_vs_action_only"], ref["rows"][row]["mean_vs_action_only"], keys
     )
+
+
+def test_ppo_scratch_table_applies_amendment_8s_rule():
+    """E_PPO is the first budget whose seed mean reaches 77.5 %; no ratio before every point."""
+    mod = _script("ppo_scratch_table")
+
+    def recs(successes):  # successes[budget index][seed]
+        return {s: {"points": {f"ppo_scratch@{b}": {"successes": successes[i][s], "n_units": 160}
+                               for i, b in enumerate(mod.BUDGETS)}} for s in mod.SEEDS}  # fmt: skip
+
+    below = [[100, 110, 120]] * 5  # mean 68.75 % everywhere
+    out = mod.table(recs(below), reference_160k=[100, 110, 120])
+    assert out["e_ppo"] is None and out["target_met"] and out["host_check"]["same_host"]
+    assert out["ratio_below"]["iterative"] == pytest.approx(20_461 / 1_024_000)
+    reach = [[100, 110, 120], [124, 124, 124], [130, 120, 125], [0, 0, 0], [0, 0, 0]]
+    out = mod.table(recs(reach), reference_160k=[90, 40, 92])
+    assert out["e_ppo"] == 256_000 and not out["target_met"]  # 124 / 160 = 77.5 %
+    assert out["ratio"]["default"] == pytest.approx(27_624 / 256_000)
+    assert out["host_check"]["same_host"] is False
+    partial = recs(below)
+    del partial[2]["points"]["ppo_scratch@1024000"]
+    with pytest.raises(ValueError, match=r"no ratio before every point exists; missing \['seed 2"):
+        mod.table(partial)
+    assert mod.first_generation_160k() == [90, 40, 92]  # the committed first-generation points
