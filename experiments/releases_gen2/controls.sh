@@ -1,5 +1,7 @@
 #!/usr/bin/env bash
 # Issue 41's control rows on a second-generation pair (OPD_PROTOCOL.md, amendments 2 and 7).
+# Rows other than fixed_package_ao and off_policy_fixed ran over the iterative default of their time (`--recipe
+# default` before OPD_PROTOCOL.md amendment 9): rerun those from commit df391b6 to reproduce their records.
 #   TASK=DrawSVG-v1 : the pair runs/gen2/<TASK> (default PushCube-v1; REL=DIR another folder, CACHE=DIR its cache)
 #   SEEDS="0 1": training seeds (default 0 1 2)
 #   ROWS="action_only fixed_package off_policy_demos" (default) : OPD runs with controls/<row>.json (also joint,

@@ -1,4 +1,6 @@
 #!/usr/bin/env bash
+# `--recipe default` here is the iterative default of its time: rerun from commit df391b6 (the last with it;
+# OPD_PROTOCOL.md amendment 9 moved the default) to reproduce these records.
 # OPD_PROTOCOL.md amendment 6: PullCube-v1's default OPD, training seeds 0-2, then the held-out and the
 # randomised evaluations of all three students (each skipped when its output exists).
 #   CORE=1 experiments/releases_gen2/pullcube_opd.sh

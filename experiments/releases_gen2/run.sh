@@ -1,4 +1,6 @@
 #!/usr/bin/env bash
+# `--recipe default` here is the iterative default of its time: rerun from commit df391b6 (the last with it;
+# OPD_PROTOCOL.md amendment 9 moved the default) to reproduce these records.
 # The second-generation releases as run (RELEASE_RULE.md, OPD_PROTOCOL.md): one core per task.
 #   stage 1 (started first): wamopd release --config experiments/releases_gen2/$T.json --out runs/gen2/$T
 #   stage 2: the study (candidate budgets, temperatures on S2, gaps on S3), per task

@@ -1,4 +1,6 @@
 #!/usr/bin/env bash
+# `--recipe default` here is the iterative default of its time: rerun from commit df391b6 (the last with it;
+# OPD_PROTOCOL.md amendment 9 moved the default) to reproduce these records.
 # The multi-task pair as run (RELEASE_RULE.md "A multi-task pair", RETENTION_PROTOCOL.md); resumable:
 #   1. the release (demos: each task's second-generation folder), 2. held-out checks of teacher and
 #   released student on both tasks (one eval) and their plan diagnostics, into the card, 3. default OPD on PushCube-v1, seeds 0-2,
