@@ -303,3 +303,12 @@ def test_ppo_scratch_table_applies_amendment_8s_rule():
     with pytest.raises(ValueError, match=r"no ratio before every point exists; missing \['seed 2"):
         mod.table(partial)
     assert mod.first_generation_160k() == [90, 40, 92]  # the committed first-generation points
+
+
+def test_ppo_scratch_table_recomputes_the_record(tmp_path, capsys):
+    """Amendment 8's outcome, from the committed points of the three seeds."""
+    rec = PUSH / "ppo_scratch"
+    out = _script("ppo_scratch_table").main([str(rec)])
+    ref = json.loads((rec / "ppo_scratch_table.json").read_text())
+    assert out == ref
+    assert [r["budget"] for r in out["rows"]] == [160_000, 256_000, 400_000, 640_000, 1_024_000]
