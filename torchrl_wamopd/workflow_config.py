@@ -74,12 +74,20 @@ def eval_split(name: str) -> range:
 def mode_overrides(overrides: Mapping, mode: str) -> dict:
     """A recipe's fields for ``mode``: its own mode dropped, iterative fields only if iterative.
 
+    An iterative run of a recipe that sets no ``rounds`` (a fixed-package recipe) takes
+    :data:`ITERATIVE_ARM` under the recipe's fields.
+
     Examples:
         >>> mode_overrides({"mode": "iterative", "rounds": 6, "lr": 3e-4}, "fixed_package")
         {'lr': 0.0003}
+        >>> mode_overrides({"lr": 3e-4}, "iterative")["rounds"]
+        6
     """
     drop = ("task", "mode") + (ITERATIVE_FIELDS if mode == "fixed_package" else ())
-    return {k: v for k, v in overrides.items() if k not in drop}
+    fields = {k: v for k, v in overrides.items() if k not in drop}
+    if mode == "iterative" and "rounds" not in overrides:
+        fields = {**ITERATIVE_ARM, **fields}
+    return fields
 
 
 def _check_version(value, name: str) -> int:
@@ -318,8 +326,6 @@ class QuickstartConfig(JsonConfig):
         overrides = self.opd_overrides()
         for mode in self.modes:  # each OPD run's config, as far as it is known without a card
             opd = mode_overrides(overrides, mode)
-            if mode == "iterative" and "rounds" not in overrides:
-                opd = {**ITERATIVE_ARM, **opd}
             opd.setdefault("num_trajectories", 1)  # else whole episodes of the horizon
             try:
                 OPDConfig(**opd, task=self.task, mode=mode)

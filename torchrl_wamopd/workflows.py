@@ -37,7 +37,7 @@ from torchrl_wamopd.trainers.opd_sections import OPDLoRAConfig
 from torchrl_wamopd.transforms import TeacherLabeler, make_wam_env
 from torchrl_wamopd.utils.checks import check_int
 from torchrl_wamopd.utils.io import atomic_write_json
-from torchrl_wamopd.workflow_config import ITERATIVE_ARM, mode_overrides
+from torchrl_wamopd.workflow_config import mode_overrides
 
 __all__ = [
     "CACHED_POLICIES",
@@ -346,8 +346,6 @@ def quickstart(
     opd_summaries = {}
     for mode in modes:
         fields = mode_overrides(overrides, mode)
-        if mode == "iterative" and "rounds" not in overrides:
-            fields = {**ITERATIVE_ARM, **fields}
         cfg = OPDConfig.from_dict({**fields, "task": task, "mode": mode})
         name = "opd" if len(modes) == 1 or mode == "fixed_package" else "opd_iterative"
         adapted, summary = opd_from_release(

@@ -267,7 +267,8 @@ def recipe_trajectories(recipe: Mapping, contexts: int) -> int | None:
         >>> recipe_trajectories({}, 160) is None
         True
     """
-    if "num_trajectories" not in recipe or int(contexts) != int(recipe.get("contexts", 160)):
+    own = int(recipe.get("contexts", OPDConfig.contexts))
+    if "num_trajectories" not in recipe or int(contexts) != own:
         return None
     return int(recipe["num_trajectories"])
 
