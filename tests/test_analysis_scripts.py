@@ -312,3 +312,33 @@ def test_ppo_scratch_table_recomputes_the_record(tmp_path, capsys):
     ref = json.loads((rec / "ppo_scratch_table.json").read_text())
     assert out == ref
     assert [r["budget"] for r in out["rows"]] == [160_000, 256_000, 400_000, 640_000, 1_024_000]
+
+
+def test_host_check_finds_each_kind_of_difference(tmp_path, capsys):
+    """Amendment 10b's host check: same weights, same outcomes, same scenes, or where not."""
+    rec = GEN2 / "DrawSVG-v1" / "controls" / "fixed"
+    new = _eval_dir(tmp_path, rec, "new")
+    mod = _script("host_check")
+    same = mod.main([str(new), str(rec)])
+    assert same["units"] == 160 and same["first_obs_differ"] == []
+    assert all(r["same_weights"] and r["same_outcome_units"] == 160 for r in same["policies"].values())
+    data = json.loads((new / "paired.json").read_text())
+    data["config"]["policy_fingerprints"]["fixed_package_s1"] = "0" * 64
+    unit = data["units"][5]
+    unit["outcomes"]["teacher"]["success"] = not unit["outcomes"]["teacher"]["success"]
+    data["units"][7]["outcomes"]["released"]["first_obs_sha256"] = "f" * 64
+    (new / "paired.json").write_text(json.dumps(data))
+    dest = tmp_path / "check.json"
+    out = mod.main([str(new), str(rec), "--out", str(dest)])
+    assert json.loads(dest.read_text()) == out
+    key = [data["units"][7]["seed"], data["units"][7]["bank"]]
+    assert out["first_obs_differ"] == [key]
+    assert not out["policies"]["fixed_package_s1"]["same_weights"]
+    assert out["policies"]["fixed_package_s0"]["same_weights"]
+    teacher = out["policies"]["teacher"]
+    assert teacher["same_outcome_units"] == 159
+    assert teacher["units_differing"] == [[unit["seed"], unit["bank"]]]
+    data["units"] = data["units"][:-1]
+    (new / "paired.json").write_text(json.dumps(data))
+    with pytest.raises(ValueError, match="different units"):
+        mod.main([str(new), str(rec)])
