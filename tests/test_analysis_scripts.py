@@ -321,7 +321,9 @@ def test_host_check_finds_each_kind_of_difference(tmp_path, capsys):
     mod = _script("host_check")
     same = mod.main([str(new), str(rec)])
     assert same["units"] == 160 and same["first_obs_differ"] == []
-    assert all(r["same_weights"] and r["same_outcome_units"] == 160 for r in same["policies"].values())
+    assert all(
+        r["same_weights"] and r["same_outcome_units"] == 160 for r in same["policies"].values()
+    )
     data = json.loads((new / "paired.json").read_text())
     data["config"]["policy_fingerprints"]["fixed_package_s1"] = "0" * 64
     unit = data["units"][5]
