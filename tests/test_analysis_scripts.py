@@ -344,3 +344,39 @@ def test_host_check_finds_each_kind_of_difference(tmp_path, capsys):
     (new / "paired.json").write_text(json.dumps(data))
     with pytest.raises(ValueError, match="different units"):
         mod.main([str(new), str(rec)])
+
+
+def test_selection_order_picks_the_papers_epoch_from_a_runs_own_history(tmp_path, capsys):
+    """Amendment 11: the screening order applied to the screening history a run kept."""
+    runs = []
+    for s in range(3):
+        run = tmp_path / f"seed{s}"
+        (run / "selected").mkdir(parents=True)
+        src = GEN2 / "DrawSVG-v1" / "controls" / f"selection_fixed_package_seed{s}.json"
+        shutil.copy(src, run / "selected" / "selection.json")
+        for k in range(1, 11):
+            (run / "checkpoints" / f"iter_{k:03d}").mkdir(parents=True)
+            (run / "checkpoints" / f"iter_{k:03d}" / "adapters.safetensors").write_bytes(b"x")
+        runs.append(run)
+    mod = _script("selection_order")
+    dest = tmp_path / "picks.json"
+    out = mod.main([str(r) for r in runs] + ["--out", str(dest)])
+    assert json.loads(dest.read_text()) == out
+    got = {
+        n: (e["disagreement_epoch"], e["screening_epoch"], e["screening_successes"])
+        for n, e in out.items()
+    }
+    assert got == {
+        "screening_sel_s0": (3, 4, 11),
+        "screening_sel_s1": (1, 1, 9),
+        "screening_sel_s2": (3, 1, 10),
+    }
+    assert (
+        capsys.readouterr().out.splitlines()[0]
+        == f"screening_sel_s0={out['screening_sel_s0']['adapters']}"
+    )
+    (runs[0] / "checkpoints" / "iter_004" / "adapters.safetensors").unlink()
+    with pytest.raises(FileNotFoundError, match="no adapters for epoch 4"):
+        mod.main([str(runs[0])])
+    with pytest.raises(ValueError, match="named seed<s>"):
+        mod.main([str(tmp_path)])
