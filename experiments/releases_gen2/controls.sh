@@ -9,7 +9,7 @@
 #   ROWS=ppo      : PPO post-training of the released student at default OPD's env steps
 #   ROWS=dtf      : distill-then-finetune (3 OPD rounds, then PPO from its adapters)
 #   ROWS=eval     : one evaluation of the EVAL_ROWS students on the 160 held-out units (into EVAL_OUT;
-#                 WORKERS=2 CORE=0,1 shards the units over two processes)
+#                 WORKERS=2 CORE=0,1 shards the units over two processes; EXTRA="NAME=FILE ..." adds policies)
 set -euo pipefail
 cd "$(dirname "$0")/../.."
 export OMP_NUM_THREADS=1 MKL_NUM_THREADS=1
@@ -47,6 +47,7 @@ if [ "${ROWS:-}" = eval ]; then
       ads+=("${row}_s$s=$f")
     done
   done
+  ads+=(${EXTRA:-})
   $W eval --task $T --release "$R" --seeds 80 --banks 0 1 --cache "$CACHE" \
     --adapters "${ads[@]}" ${WORKERS:+--workers $WORKERS} --out "$G/${EVAL_OUT:-eval_ctrl_$T}" > "$C/${EVAL_OUT:-eval}.log" 2>&1
 fi
