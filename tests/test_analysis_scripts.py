@@ -380,3 +380,36 @@ def test_selection_order_picks_the_papers_epoch_from_a_runs_own_history(tmp_path
         mod.main([str(runs[0])])
     with pytest.raises(ValueError, match="named seed<s>"):
         mod.main([str(tmp_path)])
+
+
+def test_seed_cache_serves_a_records_reference_rows_to_a_new_evaluation(tmp_path, capsys):
+    """Amendment 10c: the record's teacher and released outcomes, keyed as `wamopd eval` reads them."""
+    from torchrl_wamopd.evaluation.cache import OutcomeCache
+    from torchrl_wamopd.evaluation.result import PairedResult
+    from torchrl_wamopd.releases import Release
+
+    rec = PUSH / "controls" / "fixed_ao"
+    out = _script("seed_cache").main(
+        [str(rec), "--release", "PushCube-v1", "--cache", str(tmp_path / "cache")]
+    )
+    assert out["outcomes_stored"] == 320
+    record = PairedResult.from_json((rec / "paired.json").read_text())
+    cache = OutcomeCache.for_codec(tmp_path / "cache", Release.load("PushCube-v1").codec)
+    unit = record.units[3]
+    key = cache.unit_key(
+        unit["seed"], unit["bank"], {"max_macro_steps": record.config["max_macro_steps"]}
+    )
+    fp = record.config["policy_fingerprints"]["teacher"]
+    assert cache.get("PushCube-v1", fp, key) == unit["outcomes"]["teacher"]
+    with pytest.raises(KeyError, match="no fingerprint"):
+        _script("seed_cache").main(
+            [
+                str(rec),
+                "--release",
+                "PushCube-v1",
+                "--cache",
+                str(tmp_path / "c2"),
+                "--policies",
+                "nobody",
+            ]
+        )
