@@ -413,3 +413,28 @@ def test_seed_cache_serves_a_records_reference_rows_to_a_new_evaluation(tmp_path
                 "nobody",
             ]
         )
+
+
+def test_merge_evals_joins_a_records_rows_and_copies_a_row(tmp_path, capsys):
+    """Amendment 10d: this host's rows first, a record's missing rows after, a copied row."""
+    a = _eval_dir(tmp_path, GEN2 / "DrawSVG-v1" / "controls" / "fixed", "a")
+    b = _eval_dir(tmp_path, GEN2 / "DrawSVG-v1" / "offpolicy", "b")
+    mod = _script("merge_evals")
+    out = tmp_path / "merged"
+    res = mod.main([str(out), str(a), str(b), "--copy", "sel_s1=fixed_package_s1"])
+    rb = json.loads((b / "paired.json").read_text())
+    extra = [n for n in rb["config"]["policies"] if n not in ("teacher", "released")]
+    assert res.policies[:5] == ["teacher", "released"] + [f"fixed_package_s{s}" for s in range(3)]
+    assert res.policies[5:] == extra + ["sel_s1"]
+    assert res.outcomes("sel_s1") == res.outcomes("fixed_package_s1")
+    assert res.outcomes(extra[0]) == [u["outcomes"][extra[0]]["success"] for u in rb["units"]]
+    again = json.loads((out / "paired.json").read_text())
+    assert again["config"]["copies"] == {"sel_s1": "fixed_package_s1"}
+    assert (out / "paired.md").read_text().startswith("|")
+    with pytest.raises(ValueError, match="no row 'nobody'"):
+        mod.main([str(out), str(a), "--copy", "x=nobody"])
+    bad = json.loads((b / "paired.json").read_text())
+    bad["units"][0]["outcomes"]["released"]["first_obs_sha256"] = "0" * 64
+    (b / "paired.json").write_text(json.dumps(bad))
+    with pytest.raises(ValueError, match="first observations differ"):
+        mod.main([str(out), str(a), str(b)])
