@@ -348,16 +348,10 @@ def test_host_check_finds_each_kind_of_difference(tmp_path, capsys):
 
 def test_selection_order_picks_the_papers_epoch_from_a_runs_own_history(tmp_path, capsys):
     """Amendment 11: the screening order applied to the screening history a run kept."""
-    runs = []
-    for s in range(3):
-        run = tmp_path / f"seed{s}"
-        (run / "selected").mkdir(parents=True)
-        src = GEN2 / "DrawSVG-v1" / "controls" / f"selection_fixed_package_seed{s}.json"
-        shutil.copy(src, run / "selected" / "selection.json")
-        for k in range(1, 11):
-            (run / "checkpoints" / f"iter_{k:03d}").mkdir(parents=True)
-            (run / "checkpoints" / f"iter_{k:03d}" / "adapters.safetensors").write_bytes(b"x")
-        runs.append(run)
+    sel = [
+        GEN2 / "DrawSVG-v1" / "controls" / f"selection_fixed_package_seed{s}.json" for s in range(3)
+    ]
+    runs = _fake_runs(tmp_path, sel)
     mod = _script("selection_order")
     dest = tmp_path / "picks.json"
     out = mod.main([str(r) for r in runs] + ["--out", str(dest)])
@@ -438,3 +432,47 @@ def test_merge_evals_joins_a_records_rows_and_copies_a_row(tmp_path, capsys):
     (b / "paired.json").write_text(json.dumps(bad))
     with pytest.raises(ValueError, match="first observations differ"):
         mod.main([str(out), str(a), str(b)])
+
+
+def _fake_runs(tmp_path, selections):
+    """Run folders ``seed<s>`` holding a record's selection.json and an adapters file per epoch."""
+    runs = []
+    for s, src in enumerate(selections):
+        run = tmp_path / f"seed{s}"
+        (run / "selected").mkdir(parents=True)
+        shutil.copy(src, run / "selected" / "selection.json")
+        for k in range(1, 11):
+            (run / "checkpoints" / f"iter_{k:03d}").mkdir(parents=True)
+            (run / "checkpoints" / f"iter_{k:03d}" / "adapters.safetensors").write_bytes(b"x")
+        runs.append(run)
+    return runs
+
+
+def test_amendment_11_pushcube_records_recompute(tmp_path, capsys):
+    """Amendment 11 on PushCube-v1: the epochs, the host check and D recompute from the records."""
+    rec = PUSH / "controls" / "selection"
+    sel = [PUSH / "controls" / f"selection_fixed_package_ao_seed{s}.json" for s in range(3)]
+    picks = _script("selection_order").main([str(r) for r in _fake_runs(tmp_path, sel)])
+    stored = json.loads((rec / "screening_picks.json").read_text())
+    for name in stored:
+        got = {
+            k: picks[name][k]
+            for k in ("disagreement_epoch", "screening_epoch", "screening_successes")
+        }
+        assert got == {k: stored[name][k] for k in got}
+    check = _script("host_check").main([str(rec), str(PUSH / "controls" / "fixed_ao")])
+    assert check == json.loads((rec / "host_check.json").read_text())
+    assert all(
+        r["same_weights"] and r["same_outcome_units"] == 160 for r in check["policies"].values()
+    )
+    argv = [
+        str(rec),
+        str(rec),
+        "--on-prefix",
+        "screening_sel_s",
+        "--off-prefix",
+        "fixed_package_ao_s",
+    ]
+    out = _script("offpolicy_table").main(argv + ["--out", str(tmp_path / "t.json")])
+    assert out == json.loads((rec / "selection_table.json").read_text())
+    assert out["on_minus_off"]["difference"] < 0  # so the default's selection does not move
