@@ -476,3 +476,30 @@ def test_amendment_11_pushcube_records_recompute(tmp_path, capsys):
     out = _script("offpolicy_table").main(argv + ["--out", str(tmp_path / "t.json")])
     assert out == json.loads((rec / "selection_table.json").read_text())
     assert out["on_minus_off"]["difference"] < 0  # so the default's selection does not move
+
+
+def test_amendment_10b_drawsvg_records_recompute(tmp_path, capsys):
+    """DrawSVG-v1's off-policy arm of the default and amendment 11's DrawSVG-v1 rows, from the records."""
+    rec = GEN2 / "DrawSVG-v1" / "controls" / "offp_fixed"
+    fixed = GEN2 / "DrawSVG-v1" / "controls" / "fixed"
+    merged = tmp_path / "merged"
+    _script("merge_evals").main(
+        [str(merged), str(rec), str(fixed), "--copy", "screening_sel_s1=fixed_package_s1"]
+    )
+    got, ref = (json.loads((d / "paired.json").read_text()) for d in (merged, rec / "merged"))
+    assert got["config"].pop("merged_from") == [str(rec), str(fixed)]
+    assert ref["config"].pop("merged_from") == [
+        "experiments/releases_gen2/DrawSVG-v1/controls/offp_fixed",
+        "experiments/releases_gen2/DrawSVG-v1/controls/fixed",
+    ]
+    assert got == ref
+    check = _script("host_check").main([str(rec), str(fixed)])
+    assert check == json.loads((rec / "host_check.json").read_text())
+    table = _script("offpolicy_table")
+    on_off = table.main([str(merged), str(merged), "--on-prefix", "fixed_package_s",
+                         "--off-prefix", "off_policy_fixed_s", "--out", str(tmp_path / "a.json")])  # fmt: skip
+    assert on_off == json.loads((rec / "offpolicy_table.json").read_text())
+    assert on_off["on_policy_beats_off_policy"] is True
+    sel = table.main([str(merged), str(merged), "--on-prefix", "screening_sel_s",
+                      "--off-prefix", "fixed_package_s", "--out", str(tmp_path / "b.json")])  # fmt: skip
+    assert sel == json.loads((rec / "selection_table.json").read_text())
