@@ -503,3 +503,22 @@ def test_amendment_10b_drawsvg_records_recompute(tmp_path, capsys):
     sel = table.main([str(merged), str(merged), "--on-prefix", "screening_sel_s",
                       "--off-prefix", "fixed_package_s", "--out", str(tmp_path / "b.json")])  # fmt: skip
     assert sel == json.loads((rec / "selection_table.json").read_text())
+
+
+def test_amendment_12_randomised_default_recomputes(tmp_path, capsys):
+    """The default's PushCube-v1 seeds under randomised scenes; teacher and released are the record's."""
+    rec = PUSH.parents[1] / "randomized_eval" / "PushCube-v1-default"
+    d = _eval_dir(tmp_path, rec, "rand")
+    out = _script("opd_table").main([str(d), "--prefix", "fixed_package_ao_s"])
+    ref = json.loads((rec / "opd_table.json").read_text())
+    assert out["success"] == ref["success"]
+    assert _close(out["mean_vs_released"], ref["mean_vs_released"],
+                  ("difference", "ci_low", "ci_high", "sign_flip_p"))  # fmt: skip
+    assert out["mean_vs_released"]["difference"] > 0  # the gain keeps its sign
+    old = json.loads(
+        (PUSH.parents[1] / "randomized_eval" / "PushCube-v1" / "paired.json").read_text()
+    )
+    new = json.loads((rec / "paired.json").read_text())
+    assert new["config"]["randomize"] == old["config"]["randomize"]
+    for a, b in zip(new["units"], old["units"]):
+        assert a["outcomes"]["released"] == b["outcomes"]["released"]
