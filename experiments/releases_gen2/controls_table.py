@@ -79,6 +79,9 @@ def choose_default(totals: dict[str, int | None]) -> str:
 def merge(results: list[PairedResult]) -> PairedResult:
     """One result holding every policy of ``results``, which must hold the same units.
 
+    The first result's rows (and their fingerprints) win; later results add only the rows
+    it lacks.
+
     Raises:
         ValueError: the results hold different units, or a unit's first observation
             (of the reference policy) differs between them.
@@ -100,7 +103,12 @@ def merge(results: list[PairedResult]) -> PairedResult:
                 {n: o for n, o in u["outcomes"].items() if n not in policies}
             )
         policies += [n for n in r.policies if n not in policies]
-    return PairedResult({**first.config, "policies": policies}, [units[k] for k in keys])
+    prints: dict = {}  # each row's fingerprint from the result its outcomes came from
+    for r in results:
+        for n, fp in (r.config.get("policy_fingerprints") or {}).items():
+            prints.setdefault(n, fp)
+    config = {**first.config, "policies": policies, "policy_fingerprints": prints}
+    return PairedResult(config, [units[k] for k in keys])
 
 
 def rename(result: PairedResult, rows: dict[str, str]) -> PairedResult:

@@ -49,9 +49,7 @@ def main(argv=None) -> PairedResult:
         policies.append(new)
     units = [{**u, "outcomes": {**u["outcomes"], **{n: u["outcomes"][o] for n, o in copies.items()}}}
              for u in merged.units]  # fmt: skip
-    prints = dict(merged.config.get("policy_fingerprints") or {})
-    for r in results:
-        prints = {**(r.config.get("policy_fingerprints") or {}), **prints}
+    prints = dict(merged.config["policy_fingerprints"])
     prints.update({n: prints[o] for n, o in copies.items() if o in prints})
     config = {**merged.config, "policies": policies, "policy_fingerprints": prints,
               "merged_from": [str(e) for e in args.evals], "copies": copies}  # fmt: skip
