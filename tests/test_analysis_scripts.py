@@ -522,3 +522,29 @@ def test_amendment_12_randomised_default_recomputes(tmp_path, capsys):
     assert new["config"]["randomize"] == old["config"]["randomize"]
     for a, b in zip(new["units"], old["units"]):
         assert a["outcomes"]["released"] == b["outcomes"]["released"]
+
+
+def test_amendment_13_whole_episode_rows_recompute(tmp_path, capsys):
+    """The default's package in whole 62-step episodes on DrawSVG-v1, against the default, from the records."""
+    rec = GEN2 / "DrawSVG-v1" / "controls" / "whole"
+    fixed = GEN2 / "DrawSVG-v1" / "controls" / "fixed"
+    merged = tmp_path / "merged"
+    _script("merge_evals").main([str(merged), str(rec), str(fixed)])
+    got, ref = (json.loads((d / "paired.json").read_text()) for d in (merged, rec / "merged"))
+    assert got["config"].pop("merged_from") == [str(rec), str(fixed)]
+    assert ref["config"].pop("merged_from")[1:] == ["experiments/releases_gen2/DrawSVG-v1/controls/fixed"]
+    assert got == ref
+    table = _script("offpolicy_table").main(
+        [str(merged), str(merged), "--on-prefix", "fixed_package_whole_s",
+         "--off-prefix", "fixed_package_s", "--out", str(tmp_path / "d.json")]
+    )  # fmt: skip
+    assert table == json.loads((rec / "whole_table.json").read_text())
+    d = table["on_minus_off"]  # whole episodes − the default
+    assert not (d["difference"] > 0 and d["sign_flip_p"] < 0.05)  # amendment 13: no move
+    out = _script("opd_table").main([str(merged), "--prefix", "fixed_package_whole_s"])
+    assert out == json.loads((rec / "opd_table.json").read_text())
+    for s in range(3):  # 16 whole episodes of 62 macro-steps, 992 labels
+        sel = json.loads((rec / f"selection_seed{s}.json").read_text())
+        assert sel["selected"]["env_steps"] == 8928  # 7 936 training + 992 calibration
+    cfg = json.loads((rec / "opd_config_seed0.json").read_text())
+    assert (cfg["num_trajectories"], cfg["contexts"]) == (16, 992)
