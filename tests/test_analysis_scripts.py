@@ -532,7 +532,9 @@ def test_amendment_13_whole_episode_rows_recompute(tmp_path, capsys):
     _script("merge_evals").main([str(merged), str(rec), str(fixed)])
     got, ref = (json.loads((d / "paired.json").read_text()) for d in (merged, rec / "merged"))
     assert got["config"].pop("merged_from") == [str(rec), str(fixed)]
-    assert ref["config"].pop("merged_from")[1:] == ["experiments/releases_gen2/DrawSVG-v1/controls/fixed"]
+    assert ref["config"].pop("merged_from")[1:] == [
+        "experiments/releases_gen2/DrawSVG-v1/controls/fixed"
+    ]
     assert got == ref
     table = _script("offpolicy_table").main(
         [str(merged), str(merged), "--on-prefix", "fixed_package_whole_s",
@@ -548,3 +550,29 @@ def test_amendment_13_whole_episode_rows_recompute(tmp_path, capsys):
         assert sel["selected"]["env_steps"] == 8928  # 7 936 training + 992 calibration
     cfg = json.loads((rec / "opd_config_seed0.json").read_text())
     assert (cfg["num_trajectories"], cfg["contexts"]) == (16, 992)
+
+
+def test_amendment_14_randomised_drawsvg_default_recomputes(tmp_path, capsys):
+    """The default's DrawSVG-v1 seeds under randomised scenes (amendments 14 and 14b), from the records:
+    seed 2 from ``c/`` (the record's epoch-3 weights), seed 0 from ``a/`` (whose seed-2 row, a stopped
+    rerun's epoch 1, is discarded), seed 1 from ``b/``; teacher and released are the randomised record's."""
+    rec = PUSH.parents[1] / "randomized_eval" / "DrawSVG-v1-default"
+    merged = tmp_path / "merged"
+    _script("merge_evals").main([str(merged), str(rec / "c"), str(rec / "a"), str(rec / "b")])
+    got, ref = (json.loads((d / "paired.json").read_text()) for d in (merged, rec / "merged"))
+    got["config"].pop("merged_from"), ref["config"].pop("merged_from")
+    assert got == ref
+    record = json.loads((GEN2 / "DrawSVG-v1" / "controls" / "fixed" / "paired.json").read_text())
+    assert (
+        got["config"]["policy_fingerprints"] == record["config"]["policy_fingerprints"]
+    )  # same weights
+    stale = json.loads((rec / "a" / "paired.json").read_text())["config"]["policy_fingerprints"]
+    assert stale["fixed_package_s2"] != record["config"]["policy_fingerprints"]["fixed_package_s2"]
+    out = _script("opd_table").main([str(merged), "--prefix", "fixed_package_s"])
+    assert out == json.loads((rec / "opd_table.json").read_text())
+    old = json.loads(
+        (PUSH.parents[1] / "randomized_eval" / "DrawSVG-v1" / "paired.json").read_text()
+    )
+    assert got["config"]["randomize"] == old["config"]["randomize"]
+    for a, b in zip(got["units"], old["units"]):
+        assert a["outcomes"]["released"] == b["outcomes"]["released"]
