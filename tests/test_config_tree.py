@@ -84,6 +84,9 @@ def test_every_stored_flat_config_loads_to_the_same_values():
     assert any(cls is ReleaseConfig for cls, _, _ in stored)
     for cls, path, data in stored:
         cfg = cls.from_dict(data)
-        flat = cfg.flat_dict()
-        assert {k: flat[k] for k in data} == data, path
+        if "schema" in data:  # a sectioned config, as runs write them: it round-trips exactly
+            assert cfg.to_dict() == data, path
+        else:
+            flat = cfg.flat_dict()
+            assert {k: flat[k] for k in data} == data, path
         assert cls.from_dict(cfg.to_dict()) == cfg, path
