@@ -35,6 +35,14 @@ def _close(a, b, keys):
     return all(a[k] == pytest.approx(b[k], abs=1e-12) for k in keys)
 
 
+def _same_reference_rows(result: dict, record: Path):
+    """``result`` (a paired.json) has ``record``'s randomisation and released outcomes, unit by unit."""
+    old = json.loads((record / "paired.json").read_text())
+    assert result["config"]["randomize"] == old["config"]["randomize"]
+    for a, b in zip(result["units"], old["units"]):
+        assert a["outcomes"]["released"] == b["outcomes"]["released"]
+
+
 @pytest.mark.parametrize(
     "record",
     [
@@ -515,13 +523,8 @@ def test_amendment_12_randomised_default_recomputes(tmp_path, capsys):
     assert _close(out["mean_vs_released"], ref["mean_vs_released"],
                   ("difference", "ci_low", "ci_high", "sign_flip_p"))  # fmt: skip
     assert out["mean_vs_released"]["difference"] > 0  # the gain keeps its sign
-    old = json.loads(
-        (PUSH.parents[1] / "randomized_eval" / "PushCube-v1" / "paired.json").read_text()
-    )
     new = json.loads((rec / "paired.json").read_text())
-    assert new["config"]["randomize"] == old["config"]["randomize"]
-    for a, b in zip(new["units"], old["units"]):
-        assert a["outcomes"]["released"] == b["outcomes"]["released"]
+    _same_reference_rows(new, PUSH.parents[1] / "randomized_eval" / "PushCube-v1")
 
 
 def test_amendment_13_whole_episode_rows_recompute(tmp_path, capsys):
@@ -570,9 +573,4 @@ def test_amendment_14_randomised_drawsvg_default_recomputes(tmp_path, capsys):
     assert stale["fixed_package_s2"] != record["config"]["policy_fingerprints"]["fixed_package_s2"]
     out = _script("opd_table").main([str(merged), "--prefix", "fixed_package_s"])
     assert out == json.loads((rec / "opd_table.json").read_text())
-    old = json.loads(
-        (PUSH.parents[1] / "randomized_eval" / "DrawSVG-v1" / "paired.json").read_text()
-    )
-    assert got["config"]["randomize"] == old["config"]["randomize"]
-    for a, b in zip(got["units"], old["units"]):
-        assert a["outcomes"]["released"] == b["outcomes"]["released"]
+    _same_reference_rows(got, PUSH.parents[1] / "randomized_eval" / "DrawSVG-v1")
