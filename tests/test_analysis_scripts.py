@@ -513,9 +513,11 @@ def test_amendment_10b_drawsvg_records_recompute(tmp_path, capsys):
     assert sel == json.loads((rec / "selection_table.json").read_text())
 
 
-def test_amendment_12_randomised_default_recomputes(tmp_path, capsys):
-    """The default's PushCube-v1 seeds under randomised scenes; teacher and released are the record's."""
-    rec = PUSH.parents[1] / "randomized_eval" / "PushCube-v1-default"
+@pytest.mark.parametrize("task", ["PushCube-v1", "PullCube-v1"])
+def test_amendments_12_and_16_randomised_default_recomputes(task, tmp_path, capsys):
+    """The default's seeds under randomised scenes (PushCube-v1: amendment 12; PullCube-v1: amendment 16);
+    teacher and released are the randomised record's."""
+    rec = PUSH.parents[1] / "randomized_eval" / f"{task}-default"
     d = _eval_dir(tmp_path, rec, "rand")
     out = _script("opd_table").main([str(d), "--prefix", "fixed_package_ao_s"])
     ref = json.loads((rec / "opd_table.json").read_text())
@@ -524,7 +526,11 @@ def test_amendment_12_randomised_default_recomputes(tmp_path, capsys):
                   ("difference", "ci_low", "ci_high", "sign_flip_p"))  # fmt: skip
     assert out["mean_vs_released"]["difference"] > 0  # the gain keeps its sign
     new = json.loads((rec / "paired.json").read_text())
-    _same_reference_rows(new, PUSH.parents[1] / "randomized_eval" / "PushCube-v1")
+    _same_reference_rows(new, PUSH.parents[1] / "randomized_eval" / task)
+    pair = {"PushCube-v1": "PushCube-v1", "PullCube-v1": "PullCube-v1-60k"}[task]
+    held_out = json.loads((GEN2 / pair / "controls" / "fixed_ao" / "paired.json").read_text())
+    # the held-out record's weights and temperatures
+    assert new["config"]["policy_fingerprints"] == held_out["config"]["policy_fingerprints"]
 
 
 def test_amendment_13_whole_episode_rows_recompute(tmp_path, capsys):
@@ -574,3 +580,76 @@ def test_amendment_14_randomised_drawsvg_default_recomputes(tmp_path, capsys):
     out = _script("opd_table").main([str(merged), "--prefix", "fixed_package_s"])
     assert out == json.loads((rec / "opd_table.json").read_text())
     _same_reference_rows(got, PUSH.parents[1] / "randomized_eval" / "DrawSVG-v1")
+
+
+_PACKAGE_ROWS = {  # record: (sources merged in order, candidate prefix, default prefix, table, env steps)
+    "DrawSVG-v1/controls/wide": (
+        ["a", "b", "../fixed"],
+        "fixed_package_wide_s",
+        "fixed_package_s",
+        "wide_table.json",
+        15680,
+    ),
+    "PushCube-v1/controls/wide": (
+        [".", "../fixed_ao"],
+        "fixed_package_wide_s",
+        "fixed_package_ao_s",
+        "wide_table.json",
+        15680,
+    ),
+    "PullCube-v1-60k/controls/joint_package": (
+        [".", "../fixed_ao"],
+        "fixed_package_joint_s",
+        "fixed_package_ao_s",
+        "joint_table.json",
+        8000,
+    ),
+    "PushCube-v1/controls/joint_package": (
+        [".", "../fixed_ao"],
+        "fixed_package_joint_s",
+        "fixed_package_ao_s",
+        "joint_table.json",
+        8000,
+    ),
+}
+
+
+@pytest.mark.parametrize("folder", sorted(_PACKAGE_ROWS))
+def test_amendments_15_and_17_package_rows_recompute(folder, tmp_path, capsys):
+    """A candidate package's seeds against the default's, from the records (OPD_PROTOCOL.md amendments 15
+    and 17): the merge of this host's evaluation with the record's default rows, the candidate − default
+    table, each seed against the released student, and the training env steps of every seed."""
+    rec = GEN2 / folder
+    sources, cand, default, table_name, env_steps = _PACKAGE_ROWS[folder]
+    merged = tmp_path / "merged"
+    _script("merge_evals").main([str(merged)] + [str((rec / s).resolve()) for s in sources])
+    got, ref = (json.loads((d / "paired.json").read_text()) for d in (merged, rec / "merged"))
+    sizes = {len(r["config"].pop("merged_from")) for r in (got, ref)}
+    assert sizes == {len(sources)}
+    assert got == ref
+    table = _script("offpolicy_table").main(
+        [str(merged), str(merged), "--on-prefix", cand, "--off-prefix", default,
+         "--out", str(tmp_path / "t.json")]
+    )  # fmt: skip
+    assert table == json.loads((rec / table_name).read_text())
+    out = _script("opd_table").main([str(merged), "--prefix", cand])
+    assert out == json.loads((rec / "opd_table.json").read_text())
+    for s in range(3):
+        sel = json.loads((rec / f"selection_seed{s}.json").read_text())
+        assert sel["history"][-1]["env_steps"] == env_steps
+
+
+def test_amendment_15_rule_keeps_the_default():
+    """Amendment 11's rule on amendment 15's tables (recomputed above): the default moves only if the
+    candidate − default is >= 0 on both pairs and > 0 with p < 0.05 on one."""
+    d = [
+        json.loads((GEN2 / f / "controls" / "wide" / "wide_table.json").read_text())["on_minus_off"]
+        for f in ("DrawSVG-v1", "PushCube-v1")
+    ]
+    moves = all(x["difference"] >= 0 for x in d) and any(
+        x["difference"] > 0 and x["sign_flip_p"] < 0.05 for x in d
+    )
+    assert not moves
+    assert (
+        d[0]["difference"] < 0 and d[0]["sign_flip_p"] < 0.05
+    )  # DrawSVG-v1: the wide package loses
