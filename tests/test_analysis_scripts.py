@@ -533,27 +533,41 @@ def test_amendments_12_and_16_randomised_default_recomputes(task, tmp_path, caps
     assert new["config"]["policy_fingerprints"] == held_out["config"]["policy_fingerprints"]
 
 
+def _recompute_package_rows(tmp_path, rec, sources, cand, default, table_name):
+    """Merge ``sources`` (folders relative to ``rec``, the first wins) as the record did and recompute
+    its candidate − default table and its per-seed table: both must equal the committed files. Returns
+    the table and both results' ``merged_from`` lists (this run's, the record's)."""
+    merged = tmp_path / "merged"
+    _script("merge_evals").main([str(merged)] + [str((rec / s).resolve()) for s in sources])
+    got, ref = (json.loads((d / "paired.json").read_text()) for d in (merged, rec / "merged"))
+    got_from, ref_from = got["config"].pop("merged_from"), ref["config"].pop("merged_from")
+    assert got == ref
+    table = _script("offpolicy_table").main(
+        [str(merged), str(merged), "--on-prefix", cand, "--off-prefix", default,
+         "--out", str(tmp_path / "t.json")]
+    )  # fmt: skip
+    assert table == json.loads((rec / table_name).read_text())
+    out = _script("opd_table").main([str(merged), "--prefix", cand])
+    assert out == json.loads((rec / "opd_table.json").read_text())
+    return table, got_from, ref_from
+
+
 def test_amendment_13_whole_episode_rows_recompute(tmp_path, capsys):
     """The default's package in whole 62-step episodes on DrawSVG-v1, against the default, from the records."""
     rec = GEN2 / "DrawSVG-v1" / "controls" / "whole"
     fixed = GEN2 / "DrawSVG-v1" / "controls" / "fixed"
-    merged = tmp_path / "merged"
-    _script("merge_evals").main([str(merged), str(rec), str(fixed)])
-    got, ref = (json.loads((d / "paired.json").read_text()) for d in (merged, rec / "merged"))
-    assert got["config"].pop("merged_from") == [str(rec), str(fixed)]
-    assert ref["config"].pop("merged_from")[1:] == [
-        "experiments/releases_gen2/DrawSVG-v1/controls/fixed"
-    ]
-    assert got == ref
-    table = _script("offpolicy_table").main(
-        [str(merged), str(merged), "--on-prefix", "fixed_package_whole_s",
-         "--off-prefix", "fixed_package_s", "--out", str(tmp_path / "d.json")]
-    )  # fmt: skip
-    assert table == json.loads((rec / "whole_table.json").read_text())
+    table, got_from, ref_from = _recompute_package_rows(
+        tmp_path,
+        rec,
+        [".", "../fixed"],
+        "fixed_package_whole_s",
+        "fixed_package_s",
+        "whole_table.json",
+    )
+    assert got_from == [str(rec), str(fixed)]
+    assert ref_from[1:] == ["experiments/releases_gen2/DrawSVG-v1/controls/fixed"]
     d = table["on_minus_off"]  # whole episodes − the default
     assert not (d["difference"] > 0 and d["sign_flip_p"] < 0.05)  # amendment 13: no move
-    out = _script("opd_table").main([str(merged), "--prefix", "fixed_package_whole_s"])
-    assert out == json.loads((rec / "opd_table.json").read_text())
     for s in range(3):  # 16 whole episodes of 62 macro-steps, 992 labels
         sel = json.loads((rec / f"selection_seed{s}.json").read_text())
         assert sel["selected"]["env_steps"] == 8928  # 7 936 training + 992 calibration
@@ -621,19 +635,10 @@ def test_amendments_15_and_17_package_rows_recompute(folder, tmp_path, capsys):
     table, each seed against the released student, and the training env steps of every seed."""
     rec = GEN2 / folder
     sources, cand, default, table_name, env_steps = _PACKAGE_ROWS[folder]
-    merged = tmp_path / "merged"
-    _script("merge_evals").main([str(merged)] + [str((rec / s).resolve()) for s in sources])
-    got, ref = (json.loads((d / "paired.json").read_text()) for d in (merged, rec / "merged"))
-    sizes = {len(r["config"].pop("merged_from")) for r in (got, ref)}
-    assert sizes == {len(sources)}
-    assert got == ref
-    table = _script("offpolicy_table").main(
-        [str(merged), str(merged), "--on-prefix", cand, "--off-prefix", default,
-         "--out", str(tmp_path / "t.json")]
-    )  # fmt: skip
-    assert table == json.loads((rec / table_name).read_text())
-    out = _script("opd_table").main([str(merged), "--prefix", cand])
-    assert out == json.loads((rec / "opd_table.json").read_text())
+    _, got_from, ref_from = _recompute_package_rows(
+        tmp_path, rec, sources, cand, default, table_name
+    )
+    assert {len(got_from), len(ref_from)} == {len(sources)}
     for s in range(3):
         sel = json.loads((rec / f"selection_seed{s}.json").read_text())
         assert sel["history"][-1]["env_steps"] == env_steps
@@ -650,6 +655,5 @@ def test_amendment_15_rule_keeps_the_default():
         x["difference"] > 0 and x["sign_flip_p"] < 0.05 for x in d
     )
     assert not moves
-    assert (
-        d[0]["difference"] < 0 and d[0]["sign_flip_p"] < 0.05
-    )  # DrawSVG-v1: the wide package loses
+    # DrawSVG-v1: the wide package loses
+    assert d[0]["difference"] < 0 and d[0]["sign_flip_p"] < 0.05
