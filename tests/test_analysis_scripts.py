@@ -313,6 +313,35 @@ def test_ppo_scratch_table_applies_amendment_8s_rule():
     assert mod.first_generation_160k() == [90, 40, 92]  # the committed first-generation points
 
 
+def test_ppo_scratch_table_applies_amendment_18s_budget_and_record_check(tmp_path, capsys):
+    """Amendment 18: the sixth budget B50' = 1 382 000 decides, and the new run's points are compared
+    unit for unit with amendment 8's committed ones (equal on every shared point: it extends them)."""
+    mod = _script("ppo_scratch_table")
+    rec = PUSH / "ppo_scratch"
+    budgets = (*mod.BUDGETS, 1_382_000)
+    committed = {s: json.loads((rec / f"points_seed{s}.json").read_text()) for s in mod.SEEDS}
+    runs = tmp_path / "runs"
+    for s, pts in committed.items():  # the committed points plus a 1 382 000 point below the level
+        top = {**pts["ppo_scratch@1024000"], "budget": 1_382_000, "env_steps": 1_382_000}
+        (runs / f"seed{s}").mkdir(parents=True)
+        points = {**pts, "ppo_scratch@1382000": {**top, "successes": 100}}
+        (runs / f"seed{s}" / "compare.json").write_text(json.dumps({"points": points}))
+    args = [str(runs), "--budgets", *map(str, budgets), "--b50", "1382000", "--record", str(rec)]
+    out = mod.main(args)
+    assert out["e_ppo"] is None and out["target_met"] and out["b50"] == 1_382_000
+    assert out["ratio_below"]["default"] == pytest.approx(27_624 / 1_382_000)  # below 1/50
+    assert out["record_check"]["extends_record"]
+    assert out["record_check"]["seeds"]["0"]["shared"][-1] == "ppo_scratch@1024000"
+    data = json.loads((runs / "seed1" / "compare.json").read_text())
+    data["points"]["ppo_scratch@400000"]["units"][3] = "changed"
+    (runs / "seed1" / "compare.json").write_text(json.dumps(data))
+    out = mod.main(args)
+    assert not out["record_check"]["extends_record"]
+    assert "ppo_scratch@400000" not in out["record_check"]["seeds"]["1"]["equal"]
+    with pytest.raises(ValueError, match=r"missing \['seed 0 @ 1382000"):
+        mod.main([str(rec), "--budgets", *map(str, budgets), "--b50", "1382000"])
+
+
 def test_ppo_scratch_table_recomputes_the_record(tmp_path, capsys):
     """Amendment 8's outcome, from the committed points of the three seeds."""
     rec = PUSH / "ppo_scratch"

@@ -13,6 +13,15 @@ or first reaches it at E_PPO >= B50. The 160 000 point is the host check: each s
 must equal the first-generation comparison's (``PushCube-v1/compare_default/summary.json``),
 since the state policy never sees the WAM pair. Nothing is given unless all three seeds hold
 every budget. Writes ``ppo_scratch_table.json`` (and each seed's points) into ``--out``.
+
+Amendment 18 (B50' = 1 382 000, 50 x E_fixed in whole 2 000-step batches)::
+
+    .venv/bin/python experiments/releases_gen2/ppo_scratch_table.py runs/gen2/scratch50_PushCube-v1 \
+        --budgets 160000 256000 400000 640000 1024000 1382000 --b50 1382000 \
+        --record experiments/releases_gen2/PushCube-v1/ppo_scratch --out <record folder>
+
+``--record`` adds its host check: every point both runs hold, compared unit for unit with
+amendment 8's committed points (equal: the new run extends that record).
 """
 
 from __future__ import annotations
@@ -37,14 +46,23 @@ def first_generation_160k(path: Path = FIRST_GEN) -> list[int]:
     return [int(p["successes"]) for p in row["points"]]
 
 
-def table(records: dict[int, dict], *, reference_160k: list[int] | None = None) -> dict:
-    """Amendment 8's table from each seed's ``compare.json`` record."""
-    missing = [f"seed {s} @ {b}" for s in SEEDS for b in BUDGETS
+def table(
+    records: dict[int, dict],
+    *,
+    reference_160k: list[int] | None = None,
+    budgets: tuple[int, ...] = BUDGETS,
+    b50: int = B50,
+    record_points: dict[int, dict] | None = None,
+) -> dict:
+    """Amendment 8's table (or amendment 18's, with its ``budgets`` and ``b50``) from each seed's
+    ``compare.json`` record; ``record_points`` (seed: points) adds the unit-for-unit check against
+    an earlier run's committed points."""
+    missing = [f"seed {s} @ {b}" for s in SEEDS for b in budgets
                if f"ppo_scratch@{b}" not in records.get(s, {}).get("points", {})]  # fmt: skip
     if missing:
         raise ValueError(f"amendment 8 gives no ratio before every point exists; missing {missing}")
     rows = []
-    for b in BUDGETS:
+    for b in budgets:
         pts = [records[s]["points"][f"ppo_scratch@{b}"] for s in SEEDS]
         units = {int(p["n_units"]) for p in pts}
         if units != {160}:
@@ -56,10 +74,15 @@ def table(records: dict[int, dict], *, reference_160k: list[int] | None = None) 
     if reference_160k is not None:
         host = {"reference": list(reference_160k), "measured": rows[0]["successes"],
                 "same_host": rows[0]["successes"] == list(reference_160k)}  # fmt: skip
-    met = reached is None or reached >= B50
+    met = reached is None or reached >= b50
     ratio = {name: (None if reached is None else e / reached)
              for name, e in (("iterative", E_OPD), ("default", E_FIXED))}  # fmt: skip
-    bound = {name: e / B50 for name, e in (("iterative", E_OPD), ("default", E_FIXED))}
+    bound = {name: e / b50 for name, e in (("iterative", E_OPD), ("default", E_FIXED))}
+    extra = {}
+    if b50 != B50:
+        extra["b50"] = b50
+    if record_points is not None:
+        extra["record_check"] = _record_check(records, record_points)
     return {
         "level": LEVEL,
         "rows": rows,
@@ -68,7 +91,20 @@ def table(records: dict[int, dict], *, reference_160k: list[int] | None = None) 
         "ratio_below": bound if reached is None else None,
         "target_met": met,
         "host_check": host,
+        **extra,
     }
+
+
+def _record_check(records: dict[int, dict], record_points: dict[int, dict]) -> dict:
+    """Per seed, the points both runs hold and whether their unit outcomes are equal."""
+    seeds, same = {}, True
+    for s in SEEDS:
+        ref, new = record_points.get(s, {}), records[s]["points"]
+        shared = sorted((k for k in ref if k in new), key=lambda k: int(k.split("@")[1]))
+        equal = [k for k in shared if ref[k]["units"] == new[k]["units"]]
+        seeds[str(s)] = {"shared": shared, "equal": equal}
+        same = same and bool(shared) and equal == shared
+    return {"seeds": seeds, "extends_record": same}
 
 
 def main(argv=None) -> dict:
@@ -76,6 +112,12 @@ def main(argv=None) -> dict:
     p.add_argument("runs", type=Path,
                    help="the folder of seed<s>/compare.json (or a record's points_seed<s>.json)")  # fmt: skip
     p.add_argument("--out", type=Path, default=None, help="the record folder")
+    p.add_argument(
+        "--budgets", type=int, nargs="+", default=list(BUDGETS), help="every budget read"
+    )
+    p.add_argument("--b50", type=int, default=B50, help="50 x OPD's env steps, in whole batches")
+    p.add_argument("--record", type=Path, default=None,
+                   help="an earlier run's record folder (points_seed<s>.json) to check unit for unit")  # fmt: skip
     args = p.parse_args(argv)
     records = {}
     for s in SEEDS:
@@ -84,7 +126,13 @@ def main(argv=None) -> dict:
             records[s] = json.loads(path.read_text())
         elif (args.runs / f"points_seed{s}.json").is_file():  # a committed record's points
             records[s] = {"points": json.loads((args.runs / f"points_seed{s}.json").read_text())}
-    out = table(records, reference_160k=first_generation_160k())
+    ref_points = None
+    if args.record is not None:
+        ref_points = {
+            s: json.loads((args.record / f"points_seed{s}.json").read_text()) for s in SEEDS
+        }
+    out = table(records, reference_160k=first_generation_160k(), budgets=tuple(args.budgets),
+                b50=args.b50, record_points=ref_points)  # fmt: skip
     if args.out is not None:
         args.out.mkdir(parents=True, exist_ok=True)
         (args.out / "ppo_scratch_table.json").write_text(json.dumps(out, indent=2))
