@@ -640,6 +640,13 @@ _PACKAGE_ROWS = {  # record: (sources merged in order, candidate prefix, default
         "wide_table.json",
         15680,
     ),
+    "DrawSVG-v1/controls/joint_package": (
+        ["a", "b", "../fixed"],
+        "fixed_package_joint_s",
+        "fixed_package_s",
+        "joint_table.json",
+        8000,
+    ),
     "PullCube-v1-60k/controls/joint_package": (
         [".", "../fixed_ao"],
         "fixed_package_joint_s",
@@ -671,6 +678,19 @@ def test_amendments_15_and_17_package_rows_recompute(folder, tmp_path, capsys):
     for s in range(3):
         sel = json.loads((rec / f"selection_seed{s}.json").read_text())
         assert sel["history"][-1]["env_steps"] == env_steps
+
+
+def test_amendment_17_reports_joint_against_action_only_on_every_pair():
+    """Issue 41: action-only vs joint at the default's package on every packaged pair, each with its p
+    (recomputed above); the video term costs success on PushCube-v1 only."""
+    d = {
+        f: json.loads((GEN2 / f / "controls" / "joint_package" / "joint_table.json").read_text())
+        for f in ("DrawSVG-v1", "PushCube-v1", "PullCube-v1-60k")
+    }
+    sig = {f: t["on_minus_off"]["sign_flip_p"] < 0.05 for f, t in d.items()}
+    assert sig == {"DrawSVG-v1": False, "PushCube-v1": True, "PullCube-v1-60k": False}
+    assert d["PushCube-v1"]["on_minus_off"]["difference"] < 0  # joint − action-only
+    assert all(len(t["on_policy"]) == len(t["off_policy"]) == 3 for t in d.values())
 
 
 def test_amendment_15_rule_keeps_the_default():
