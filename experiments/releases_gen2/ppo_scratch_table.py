@@ -60,7 +60,9 @@ def table(
     missing = [f"seed {s} @ {b}" for s in SEEDS for b in budgets
                if f"ppo_scratch@{b}" not in records.get(s, {}).get("points", {})]  # fmt: skip
     if missing:
-        raise ValueError(f"amendment 8 gives no ratio before every point exists; missing {missing}")
+        raise ValueError(
+            f"amendments 8 and 18 give no ratio before every point exists; missing {missing}"
+        )
     rows = []
     for b in budgets:
         pts = [records[s]["points"][f"ppo_scratch@{b}"] for s in SEEDS]
@@ -107,6 +109,11 @@ def _record_check(records: dict[int, dict], record_points: dict[int, dict]) -> d
     return {"seeds": seeds, "extends_record": same}
 
 
+def _record_points(folder: Path, seed: int) -> dict:
+    """A committed record's points of one seed (``points_seed<s>.json``, as ``--out`` writes them)."""
+    return json.loads((folder / f"points_seed{seed}.json").read_text())
+
+
 def main(argv=None) -> dict:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("runs", type=Path,
@@ -125,12 +132,10 @@ def main(argv=None) -> dict:
         if path.is_file():
             records[s] = json.loads(path.read_text())
         elif (args.runs / f"points_seed{s}.json").is_file():  # a committed record's points
-            records[s] = {"points": json.loads((args.runs / f"points_seed{s}.json").read_text())}
+            records[s] = {"points": _record_points(args.runs, s)}
     ref_points = None
     if args.record is not None:
-        ref_points = {
-            s: json.loads((args.record / f"points_seed{s}.json").read_text()) for s in SEEDS
-        }
+        ref_points = {s: _record_points(args.record, s) for s in SEEDS}
     out = table(records, reference_160k=first_generation_160k(), budgets=tuple(args.budgets),
                 b50=args.b50, record_points=ref_points)  # fmt: skip
     if args.out is not None:
