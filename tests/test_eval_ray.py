@@ -1,6 +1,6 @@
 """Ray backends on one local cluster per module: paired evaluation on actors, OPD collection.
 
-``serial == process == ray`` per-unit outcomes on a small real evaluation, a killed actor
+``serial == ray`` per-unit outcomes on a small real evaluation, a killed actor
 named with its unit and a resume that loses no finished unit, and one OPD collection
 through TorchRL's ``RayCollector`` shaped like the local one, and a ``SIGKILL``-ed
 collection actor named by a typed error, every checkpoint kept. Skipped without Ray
@@ -44,10 +44,9 @@ def serial():
     return _run(_policies())
 
 
-def test_serial_process_and_ray_give_the_same_units(ray_cluster, serial):
-    proc = _run(_policies(), backend="process", num_workers=2)
+def test_ray_gives_the_serial_units(ray_cluster, serial):
+    """(``serial == process`` is ``test_parallel_eval``'s; not run again here.)"""
     on_ray = _run(_policies(), backend="ray", num_workers=2)
-    assert _strip(proc.units) == _strip(serial.units)
     assert _strip(on_ray.units) == _strip(serial.units)  # order, hashes, outcomes
     assert on_ray.summary() == serial.summary()
     assert ray_cluster.is_initialized()  # a running cluster is used and left running

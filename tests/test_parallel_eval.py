@@ -151,7 +151,7 @@ def test_worker_exception_is_reraised_with_its_unit():
         _run(
             {"a": pol, "b": pol},
             backend="process",
-            num_workers=2,
+            num_workers=1,
             seed_fn=lambda name, seed: seed + 100 if name == "b" else seed,
         )
     notes = "\n".join(getattr(info.value, "__notes__", []))
@@ -161,12 +161,12 @@ def test_worker_exception_is_reraised_with_its_unit():
 @pytest.mark.slow
 def test_killed_worker_is_named_and_resume_loses_nothing(serial, tmp_path):
     out = tmp_path / "paired.json"
-    # Each worker's copy of "adapted" dies on its 5th call: in its second unit
-    # (3 calls per episode), after its first unit was reported.
-    with pytest.raises(EvaluationWorkerError, match=r"worker \d \(pid \d+.*exit code 7.*seed="):
-        _run(_policies(die_on_call=5), backend="process", num_workers=2, out_path=out)
+    # The worker's copy of "adapted" dies on its 5th call: in its second unit (3 calls per
+    # episode), after its first unit was reported. The resume runs on two workers.
+    with pytest.raises(EvaluationWorkerError, match=r"worker 0 \(pid \d+.*exit code 7.*seed="):
+        _run(_policies(die_on_call=5), backend="process", num_workers=1, out_path=out)
     saved = json.loads(out.read_text())["units"]
-    assert 1 <= len(saved) < len(SEEDS) * len(BANKS)
+    assert [(u["seed"], u["bank"]) for u in saved] == [(0, 0)]  # the first unit only
     resumed = _run(_policies(), backend="process", num_workers=2, out_path=out)
     assert _strip(resumed.units) == _strip(serial.units)
     # the finished units were reused as they were (their wall times included), not re-run
