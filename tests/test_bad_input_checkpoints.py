@@ -251,6 +251,25 @@ def test_resume_refuses_fewer_rounds_or_any_other_change(change, models, tmp_pat
     assert OPDConfig.load(out / "config.json") == OPD
 
 
+def test_resume_may_change_the_collector_backend_and_records_it(tmp_path):
+    """How contexts are collected is not what is computed: the backend may change on resume."""
+    from torchrl_wamopd.trainers.opd_checkpoint import store_config
+
+    out = tmp_path / "run"
+    out.mkdir()
+    store_config(out, OPD, resume=False)
+    on_ray = OPDConfig(**{**OPD.flat_dict(), "collector_backend": "ray"})
+    store_config(out, on_ray, resume=True)
+    assert OPDConfig.load(out / "config.json") == on_ray
+    store_config(out, on_ray, resume=True)  # no change: nothing recorded
+    (change,) = read_json(out / "extensions.json")
+    assert change["collector_backend"] == ["local", "ray"]
+    lr = OPDConfig(**{**on_ray.flat_dict(), "collector_backend": "local", "lr": 1e-3})
+    with pytest.raises(ValueError, match=r"config differs .*'lr'.*collector backend may change"):
+        store_config(out, lr, resume=True)
+    assert OPDConfig.load(out / "config.json") == on_ray  # nothing written
+
+
 @pytest.mark.parametrize("torn", ["iter_002/state.json", "latest.json"])
 def test_torn_json_is_named_and_falls_back(torn, models, reference, tmp_path):
     out = tmp_path / "run"

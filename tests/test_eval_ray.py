@@ -198,7 +198,7 @@ def test_killed_opd_collection_actor_is_named_and_resume_loses_nothing(ray_clust
     torch.set_num_threads(1)  # as in the actor: the same float reductions
     try:
         run = tmp_path / "run"
-        first = trainer(env_fn, run)
+        first = trainer(env_fn, run, backend="local")  # round 0 here, the rest on Ray actors
         first.train(max_iterations=1)
         assert first.iteration == 1
         saved = digests(first.checkpoint_dir)
@@ -213,6 +213,8 @@ def test_killed_opd_collection_actor_is_named_and_resume_loses_nothing(ray_clust
         assert resumed.iteration == 1
         resumed.train()
         assert resumed.iteration == 2
+        changes = json.loads((run / "extensions.json").read_text())
+        assert [c["collector_backend"] for c in changes] == [["local", "ray"]]  # once, then equal
         whole = trainer(env_fn, tmp_path / "local", backend="local")  # the same contexts
         whole.train()
     finally:

@@ -17,6 +17,7 @@ lazy_exports(
             "beta_at",
             "extends_rounds",
             "opd_recipe",
+            "resumable",
         ),
         "torchrl_wamopd.trainers.mixing": ("BetaMixingPolicy",),
         "torchrl_wamopd.trainers.opd": ("OPDOptimizationStepper", "OPDTrainer", "make_logger"),
@@ -45,4 +46,5 @@ __all__ = [
     "make_logger",
     "opd_recipe",
     "release",
+    "resumable",
 ]

@@ -28,6 +28,7 @@ __all__ = [
     "OPDConfig",
     "beta_at",
     "extends_rounds",
+    "resumable",
     "opd_recipe",
     "recipe_trajectories",
 ]
@@ -79,6 +80,28 @@ def extends_rounds(stored: OPDConfig, config: OPDConfig) -> bool:
     if config.collect.beta_schedule == "linear":  # beta of every round depends on the count
         return False
     return replace(stored, rounds=config.rounds) == config
+
+
+def resumable(stored: OPDConfig, config: OPDConfig) -> bool:
+    """Whether a run stored with ``stored`` may go on under ``config``: the same config, or
+    the stored one with more rounds (:func:`extends_rounds`), up to the collector backend,
+    which changes how contexts are collected, not which (``"local"`` and ``"ray"`` collect
+    the same contexts bit for bit).
+
+    Examples:
+        >>> a = OPDConfig(mode="iterative", rounds=3)
+        >>> ray = replace(a, collect={"collector_backend": "ray"})
+        >>> resumable(a, ray), resumable(a, replace(ray, rounds=4)), resumable(ray, a)
+        (True, True, True)
+        >>> resumable(a, replace(ray, optim={"lr": 1e-3}))
+        False
+    """
+
+    def how_not_what(c: OPDConfig) -> OPDConfig:
+        return replace(c, collect=replace(c.collect, collector_backend="local"))
+
+    old, new = how_not_what(stored), how_not_what(config)
+    return old == new or extends_rounds(old, new)
 
 
 @sectioned

@@ -100,7 +100,8 @@ class OPDTrainer:
             the stored one, or the stored one with more ``rounds`` (iterative mode, a
             beta schedule other than ``linear``): that extends a finished run exactly
             as a fresh run with those rounds would have gone on, and is logged in
-            ``out_dir/extensions.json``.
+            ``out_dir/extensions.json``. The collector backend may change too (logged
+            there as well): ``"local"`` and ``"ray"`` collect the same contexts.
         progress: a tqdm progress bar over the iterations.
         logger: a TorchRL logger (default: ``make_logger(config.run.logger, out_dir)``).
         screen: run the screening evaluation each iteration (disable for speed).

@@ -23,7 +23,7 @@ import torch
 from tensordict import TensorDict, TensorDictBase
 
 from torchrl_wamopd.modules import WorldActionModel, load_lora_adapters, save_lora_adapters
-from torchrl_wamopd.trainers.config import OPDConfig, extends_rounds
+from torchrl_wamopd.trainers.config import OPDConfig, resumable
 from torchrl_wamopd.trainers.opd_ema import TRAIN_ADAPTERS, AdapterEMA
 from torchrl_wamopd.utils.io import atomic_dir, atomic_write_bytes, atomic_write_json, read_json
 
@@ -221,11 +221,7 @@ class OPDCheckpointer:
         if missing:
             raise ValueError(f"checkpoint state {path} lacks {missing}")
         stored = state.get("config")
-        if (
-            stored is not None
-            and (old := OPDConfig.from_dict(stored)) != self.config
-            and not (extends_rounds(old, self.config))
-        ):
+        if stored is not None and not resumable(OPDConfig.from_dict(stored), self.config):
             raise ValueError(f"checkpoint {d} was written by another config")
         needed = ("adapters.safetensors", "optimizer.pt", "rng.pt")
         for f in needed + ((TRAIN_ADAPTERS,) if self.ema is not None else ()):
@@ -287,6 +283,9 @@ class OPDCheckpointer:
 def store_config(out_dir: Path, config: OPDConfig, *, resume: bool) -> None:
     """Write ``out_dir/config.json``; resuming, first check ``config`` against the stored one.
 
+    A resume may change the collector backend (it changes how contexts are collected, not
+    which); ``config.json`` then holds the new one and ``extensions.json`` records the change.
+
     Raises:
         ValueError: resuming with a config that is neither the stored one nor the stored
             one with more rounds (:func:`~torchrl_wamopd.trainers.extends_rounds`); the
@@ -296,21 +295,27 @@ def store_config(out_dir: Path, config: OPDConfig, *, resume: bool) -> None:
     if resume and cfg_path.exists():
         stored = OPDConfig.load(cfg_path)
         if stored != config:
-            if not extends_rounds(stored, config):
+            if not resumable(stored, config):
                 now = config.flat_dict()
                 diff = {k: (v, now[k]) for k, v in stored.flat_dict().items() if now[k] != v}
                 raise ValueError(
                     f"cannot resume {out_dir}: config differs from the stored one {diff}"
                     " (only more rounds of an iterative run whose beta schedule does not"
-                    " depend on the round count may be added)"
+                    " depend on the round count may be added; the collector backend may change)"
                 )
-            record_extension(out_dir, stored.rounds, config.rounds)
+            if config.rounds != stored.rounds:
+                record_extension(
+                    out_dir, {"from_rounds": stored.rounds, "to_rounds": config.rounds}
+                )
+        a, b = stored.collect.collector_backend, config.collect.collector_backend
+        if a != b:
+            record_extension(out_dir, {"collector_backend": [a, b]})
     config.save(cfg_path)
 
 
-def record_extension(out_dir: Path, old: int, new: int) -> None:
-    """Append the extension to ``out_dir/extensions.json`` (what ``config.json`` no longer says)."""
+def record_extension(out_dir: Path, change: dict) -> None:
+    """Append ``change`` to ``out_dir/extensions.json`` (what ``config.json`` no longer says)."""
     path = out_dir / "extensions.json"
     done = read_json(path) if path.exists() else []
-    done.append({"from_rounds": old, "to_rounds": new, "time": time.strftime("%Y-%m-%d %H:%M:%S")})
+    done.append({**change, "time": time.strftime("%Y-%m-%d %H:%M:%S")})
     atomic_write_json(path, done)
