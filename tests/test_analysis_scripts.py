@@ -351,6 +351,28 @@ def test_ppo_scratch_table_recomputes_the_record(tmp_path, capsys):
     assert [r["budget"] for r in out["rows"]] == [160_000, 256_000, 400_000, 640_000, 1_024_000]
 
 
+def test_ppo_scratch_table_recomputes_amendment_18s_record(capsys):
+    """Amendment 18's outcome, from its committed points: the seed mean stays below 77.5 % at
+    every budget to B50' (one seed alone above it at 1 382 000), and its points at 160 000 -
+    1 024 000 equal amendment 8's unit for unit."""
+    rec = PUSH / "ppo_scratch50"
+    budgets = ["160000", "256000", "400000", "640000", "1024000", "1382000"]
+    args = [
+        str(rec),
+        "--budgets",
+        *budgets,
+        "--b50",
+        "1382000",
+        "--record",
+        str(PUSH / "ppo_scratch"),
+    ]
+    out = _script("ppo_scratch_table").main(args)
+    assert out == json.loads((rec / "ppo_scratch_table.json").read_text())
+    assert out["target_met"] and out["e_ppo"] is None and out["record_check"]["extends_record"]
+    assert out["rows"][-1]["successes"] == [76, 72, 140] and out["rows"][-1]["mean"] == 0.6
+    assert out["ratio_below"]["default"] < 1 / 50
+
+
 def test_host_check_finds_each_kind_of_difference(tmp_path, capsys):
     """Amendment 10b's host check: same weights, same outcomes, same scenes, or where not."""
     rec = GEN2 / "DrawSVG-v1" / "controls" / "fixed"
