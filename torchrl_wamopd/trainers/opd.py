@@ -96,12 +96,10 @@ class OPDTrainer:
     Keyword Args:
         config: the :class:`OPDConfig`.
         out_dir: run folder (config, logs, checkpoints, buffer, screening results).
-        resume: continue from the last checkpoint in ``out_dir``. The config must be
-            the stored one, or the stored one with more ``rounds`` (iterative mode, a
-            beta schedule other than ``linear``): that extends a finished run exactly
-            as a fresh run with those rounds would have gone on, and is logged in
-            ``out_dir/extensions.json``. The collector backend may change too (logged
-            there as well): ``"local"`` and ``"ray"`` collect the same contexts.
+        resume: continue from the last checkpoint in ``out_dir``, under the stored config
+            or one :func:`~torchrl_wamopd.trainers.resumable` accepts (more ``rounds`` of an
+            iterative run, whose schedule ignores the count, go on exactly as a fresh run
+            would; another collector backend), logged in ``out_dir/extensions.json``.
         progress: a tqdm progress bar over the iterations.
         logger: a TorchRL logger (default: ``make_logger(config.run.logger, out_dir)``).
         screen: run the screening evaluation each iteration (disable for speed).
