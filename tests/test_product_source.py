@@ -83,3 +83,13 @@ def test_the_pattern_leaves_product_words(text):
 def test_package_source_has_no_history_references():
     hits = history_references(skip=PENDING)
     assert not hits, "history references in package source:\n" + "\n".join(hits)
+
+
+#: The longest a package module may be: past it, a module is split by what its parts do.
+MAX_MODULE_LINES = 500
+
+
+def test_no_package_module_is_longer_than_the_limit():
+    long = {str(p.relative_to(PACKAGE)): n for p in sorted(PACKAGE.rglob("*.py"))
+            if (n := len(p.read_text().splitlines())) > MAX_MODULE_LINES}  # fmt: skip
+    assert not long, f"modules over {MAX_MODULE_LINES} lines (split them): {long}"
