@@ -28,9 +28,9 @@ __all__ = [
     "OPDConfig",
     "beta_at",
     "extends_rounds",
-    "resumable",
     "opd_recipe",
     "recipe_trajectories",
+    "resumable",
 ]
 
 _MODES = ("fixed_package", "iterative")

@@ -287,26 +287,22 @@ def store_config(out_dir: Path, config: OPDConfig, *, resume: bool) -> None:
     which); ``config.json`` then holds the new one and ``extensions.json`` records the change.
 
     Raises:
-        ValueError: resuming with a config that is neither the stored one nor the stored
-            one with more rounds (:func:`~torchrl_wamopd.trainers.extends_rounds`); the
-            message lists the fields that differ. Nothing is written then.
+        ValueError: resuming with a config :func:`~torchrl_wamopd.trainers.resumable`
+            refuses; the message lists the fields that differ. Nothing is written then.
     """
     cfg_path = out_dir / "config.json"
     if resume and cfg_path.exists():
         stored = OPDConfig.load(cfg_path)
-        if stored != config:
-            if not resumable(stored, config):
-                now = config.flat_dict()
-                diff = {k: (v, now[k]) for k, v in stored.flat_dict().items() if now[k] != v}
-                raise ValueError(
-                    f"cannot resume {out_dir}: config differs from the stored one {diff}"
-                    " (only more rounds of an iterative run whose beta schedule does not"
-                    " depend on the round count may be added; the collector backend may change)"
-                )
-            if config.rounds != stored.rounds:
-                record_extension(
-                    out_dir, {"from_rounds": stored.rounds, "to_rounds": config.rounds}
-                )
+        if not resumable(stored, config):
+            now = config.flat_dict()
+            diff = {k: (v, now[k]) for k, v in stored.flat_dict().items() if now[k] != v}
+            raise ValueError(
+                f"cannot resume {out_dir}: config differs from the stored one {diff}"
+                " (only more rounds of an iterative run whose beta schedule does not"
+                " depend on the round count may be added; the collector backend may change)"
+            )
+        if config.rounds != stored.rounds:
+            record_extension(out_dir, {"from_rounds": stored.rounds, "to_rounds": config.rounds})
         a, b = stored.collect.collector_backend, config.collect.collector_backend
         if a != b:
             record_extension(out_dir, {"collector_backend": [a, b]})
