@@ -683,13 +683,27 @@ _PACKAGE_ROWS = {  # record: (sources merged in order, candidate prefix, default
         "joint_table.json",
         8000,
     ),
+    "DrawSVG-v1/controls/shared": (
+        ["a", "b", "../fixed"],
+        "fixed_package_shared_s",
+        "fixed_package_s",
+        "shared_table.json",
+        8000,
+    ),
+    "PushCube-v1/controls/shared": (
+        [".", "../fixed_ao"],
+        "fixed_package_shared_s",
+        "fixed_package_ao_s",
+        "shared_table.json",
+        8000,
+    ),
 }
 
 
 @pytest.mark.parametrize("folder", sorted(_PACKAGE_ROWS))
-def test_amendments_15_and_17_package_rows_recompute(folder, tmp_path, capsys):
-    """A candidate package's seeds against the default's, from the records (OPD_PROTOCOL.md amendments 15
-    and 17): the merge of this host's evaluation with the record's default rows, the candidate − default
+def test_amendments_15_17_19_package_rows_recompute(folder, tmp_path, capsys):
+    """A candidate package's seeds against the default's, from the records (OPD_PROTOCOL.md amendments 15,
+    17 and 19): the merge of this host's evaluation with the record's default rows, the candidate − default
     table, each seed against the released student, and the training env steps of every seed."""
     rec = GEN2 / folder
     sources, cand, default, table_name, env_steps = _PACKAGE_ROWS[folder]

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import re
 from pathlib import Path
 
 from torchrl_wamopd.evaluation.result import PairedResult
@@ -23,7 +24,7 @@ from torchrl_wamopd.evaluation.statistics import seed_mean_difference
 
 
 def _by_unit(result: PairedResult, prefix: str) -> tuple[dict, list[str]]:
-    names = [n for n in result.policies if n.startswith(prefix)]
+    names = [n for n in result.policies if re.fullmatch(re.escape(prefix) + r"\d+", n)]
     units = {(u["seed"], u["bank"]): u for u in result.units}
     return units, names
 

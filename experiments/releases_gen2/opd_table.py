@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import re
 from pathlib import Path
 
 from torchrl_wamopd.evaluation.result import PairedResult
@@ -19,7 +20,7 @@ def main(argv=None) -> dict:
     p.add_argument("--prefix", default="opd_s", help="names of the OPD seeds' policies")
     args = p.parse_args(argv)
     result = PairedResult.from_json((args.eval_dir / "paired.json").read_text())
-    names = [n for n in result.policies if n.startswith(args.prefix)]
+    names = [n for n in result.policies if re.fullmatch(re.escape(args.prefix) + r"\d+", n)]
     rates = {n: result.success_rate(n) for n in result.policies}
     per_seed = {n: result.compare(n) for n in names + ["teacher"]}
     outcome = {n: [bool(x) for x in result.outcomes(n, "success")] for n in result.policies}
