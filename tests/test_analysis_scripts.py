@@ -742,3 +742,50 @@ def test_amendment_15_rule_keeps_the_default():
     assert not moves
     # DrawSVG-v1: the wide package loses
     assert d[0]["difference"] < 0 and d[0]["sign_flip_p"] < 0.05
+
+
+def test_amendment_20_six_seed_table_recomputes(tmp_path, capsys):
+    """PushCube-v1's seeds 3-5 of both arms (amendment 20), merged with amendment 19's seeds 0-2 and
+    the default's record: the seeds 3-5 table and the six-seed table D6 equal the committed files."""
+    push = GEN2 / "PushCube-v1" / "controls"
+    rec = push / "shared6"
+    merged = tmp_path / "merged"
+    _script("merge_evals").main(
+        [str(merged), str(rec / "a"), str(push / "shared"), str(push / "fixed_ao")]
+    )
+    got, ref = (json.loads((d / "paired.json").read_text()) for d in (merged, rec / "merged"))
+    got["config"].pop("merged_from"), ref["config"].pop("merged_from")
+    assert got == ref
+    table = _script("offpolicy_table").main
+    prefixes = ["--on-prefix", "fixed_package_shared_s", "--off-prefix", "fixed_package_ao_s"]
+    three = table([str(rec / "a"), str(rec / "a"), *prefixes, "--out", str(tmp_path / "3.json")])
+    six = table([str(merged), str(merged), *prefixes, "--out", str(tmp_path / "6.json")])
+    assert three == json.loads((rec / "seeds345_table.json").read_text())
+    assert six == json.loads((rec / "six_seed_table.json").read_text())
+    assert len(six["on_policy"]) == len(six["off_policy"]) == 6
+    for arm in ("shared", "default"):
+        for s in (3, 4, 5):
+            sel = json.loads((rec / f"selection_{arm}_seed{s}.json").read_text())
+            assert sel["history"][-1]["env_steps"] == 8000
+
+
+def test_amendments_19_and_20_keep_the_default():
+    """The rule of amendments 19-20: the default takes shared label noise only if it gains on DrawSVG-v1
+    (p < 0.05) and loses nothing on PushCube-v1 over six seeds (D6 >= 0). It gains on DrawSVG-v1 and D6
+    is below 0, so the packaged default keeps the teacher's own label noise."""
+    from torchrl_wamopd.trainers import DEFAULT_RECIPE, OPDConfig
+
+    draw = json.loads((GEN2 / "DrawSVG-v1/controls/shared/shared_table.json").read_text())[
+        "on_minus_off"
+    ]
+    six = json.loads((GEN2 / "PushCube-v1/controls/shared6/six_seed_table.json").read_text())
+    d6 = six["on_minus_off"]
+    assert draw["difference"] > 0 and draw["sign_flip_p"] < 0.05
+    moves = draw["difference"] > 0 and draw["sign_flip_p"] < 0.05 and d6["difference"] >= 0
+    assert not moves
+    default = OPDConfig(**DEFAULT_RECIPE)
+    assert (default.label.label_noise, default.screening.disagreement_noise) == ("independent",) * 2
+    gap = json.loads((GEN2 / "DrawSVG-v1/controls/shared/opd_table.json").read_text())[
+        "gap_recovery"
+    ]
+    assert gap >= 0.5  # the candidate's DrawSVG-v1 gap recovery, issue 41's target

@@ -68,6 +68,45 @@ def test_the_default_is_the_config_its_choice_measured():
     # other contexts: whole episodes of the horizon again (62 macro-steps on DrawSVG-v1)
     small = _opd(["--task", "DrawSVG-v1", "--contexts", "160"])
     assert (small.num_trajectories, small.contexts) == (3, 186)
+
+
+_GEN2 = RECIPES.parent / "releases_gen2"
+
+
+@pytest.mark.parametrize(
+    ("row", "task", "record"),
+    [
+        (
+            "fixed_package_shared",
+            "PushCube-v1",
+            "PushCube-v1/controls/shared/opd_config_seed0.json",
+        ),
+        ("fixed_package_shared", "DrawSVG-v1", "DrawSVG-v1/controls/shared/opd_config_seed0.json"),
+        (
+            "fixed_package_ao",
+            "PushCube-v1",
+            "PushCube-v1/controls/opd_config_fixed_package_ao_seed0.json",
+        ),
+        (
+            "fixed_package_joint",
+            "PushCube-v1",
+            "PushCube-v1/controls/joint_package/opd_config_seed0.json",
+        ),
+        ("fixed_package_wide", "DrawSVG-v1", "DrawSVG-v1/controls/wide/opd_config_seed0.json"),
+        ("fixed_package_whole", "DrawSVG-v1", "DrawSVG-v1/controls/whole/opd_config_seed0.json"),
+    ],
+)
+def test_each_package_control_reproduces_its_record(row, task, record):
+    """``controls.sh``'s command (``--recipe default --config controls/ROW.json``) gives the config
+    each package record ran with, once resolved as the trainer resolves it (the card temperature,
+    the horizon)."""
+    ctrl = _GEN2 / "controls" / f"{row}.json"
+    got = _opd(["--task", task, "--recipe", "default", "--config", str(ctrl), "--seed", "0"])
+    ran = OPDConfig.from_dict(json.loads((_GEN2 / record).read_text()))
+    got = got.resolved(ran.collect.act_noise_scale).to_dict()
+    assert got["screening"]["screening_macro_steps"] is None
+    got["screening"]["screening_macro_steps"] = ran.screening.screening_macro_steps
+    assert OPDConfig.from_dict(got) == ran
     # the iterative recipe the default replaced, as a file
     it = _opd(["--config", str(RECIPES / "iterative.json")])
     assert (it.mode, it.rounds, it.contexts, it.collect.beta_schedule) == (
