@@ -789,3 +789,38 @@ def test_amendments_19_and_20_keep_the_default():
         "gap_recovery"
     ]
     assert gap >= 0.5  # the candidate's DrawSVG-v1 gap recovery, issue 41's target
+
+
+def test_controls_sh_resumes_a_run_stopped_part_way(tmp_path):
+    """``controls.sh`` skips an OPD run only when its selection is final: ``selected/`` is rewritten
+    after every epoch, so a run stopped after epoch 1 (as amendment 14b found one) is resumed, not read
+    as finished. Runs written before ``complete`` existed are judged by their last iteration."""
+    import subprocess
+
+    from torchrl_wamopd.trainers import OPDConfig
+
+    script = (GEN2 / "controls.sh").read_text()
+    func = script[
+        script.index("finished() {") : script.index("\n}\n", script.index("finished() {")) + 3
+    ]
+
+    def finished(run: Path) -> bool:
+        cmd = f"{func}\nfinished {run}"
+        return subprocess.run(["bash", "-c", cmd], cwd=ROOT).returncode == 0
+
+    run = tmp_path / "seed0"
+    (run / "selected").mkdir(parents=True)
+    (run / "config.json").write_text(json.dumps(OPDConfig(epochs=3).to_dict()))
+    sel = run / "selected" / "selection.json"
+    assert not finished(run)  # no selection yet
+    for last, complete, want in [
+        (1, None, False),
+        (3, None, True),
+        (1, False, False),
+        (3, True, True),
+    ]:
+        body = {"history": [{"iteration": i} for i in range(last + 1)]}
+        if complete is not None:
+            body["complete"] = complete
+        sel.write_text(json.dumps(body))
+        assert finished(run) is want, (last, complete)

@@ -206,9 +206,12 @@ def test_resume_gives_identical_adapters(models, tmp_path):
     part = _trainer(models, tmp_path / "part")
     part.train(max_iterations=1)
     assert part.iteration == 1
+    sel = tmp_path / "part" / "selected" / "selection.json"
+    assert json.loads(sel.read_text())["complete"] is False  # a stopped run's choice so far
     resumed = _trainer(models, tmp_path / "part", resume=True)
     assert resumed.iteration == 1 and len(resumed.replay_buffer) == 6
     resumed.train()
+    assert json.loads(sel.read_text())["complete"] is True
     a, b = lora_state_dict(full.student), lora_state_dict(resumed.student)
     assert a and a.keys() == b.keys()
     for k in a:

@@ -17,6 +17,19 @@ T=${TASK:-PushCube-v1} G=runs/gen2 CORE=${CORE:-1}
 R=${REL:-$G/$T} C=$G/ctrl_$T CACHE=${CACHE:-$G/cache_$T}
 W="taskset -c $CORE .venv/bin/wamopd"
 mkdir -p "$C"
+# whether an OPD run folder holds its final selection (selection.json's `complete`; older runs: the last iteration)
+finished() {
+  [ -f "$1/selected/selection.json" ] && .venv/bin/python - "$1" <<'PY'
+import json, sys
+from pathlib import Path
+from torchrl_wamopd.trainers import OPDConfig
+run = Path(sys.argv[1])
+sel = json.loads((run / "selected" / "selection.json").read_text())
+last = max(e["iteration"] for e in sel["history"])
+done = sel.get("complete", last >= OPDConfig.from_dict(json.loads((run / "config.json").read_text())).iterations)
+sys.exit(0 if done else 1)
+PY
+}
 for row in ${ROWS:-action_only fixed_package off_policy_demos}; do
   for s in ${SEEDS:-0 1 2}; do
     case $row in
@@ -28,9 +41,10 @@ for row in ${ROWS:-action_only fixed_package off_policy_demos}; do
              --init-adapters "$C/dtf_opd/seed$s/selected/adapters.safetensors" --lora-alpha 16 --reward dense --frames 9600 \
              --seed "$s" --no-progress --out "$C/dtf/seed$s" > "$C/dtf$s.log" 2>&1 ;;
       eval) ;;
-      *) [ -f "$C/$row/seed$s/selected/adapters.safetensors" ] || $W opd --task $T --release "$R" \
+      *) run=$C/$row/seed$s  # a run stopped part-way is resumed, not taken for finished
+         finished "$run" || $W opd --task $T --release "$R" \
            --recipe default --config "experiments/releases_gen2/controls/$row.json" --seed "$s" \
-           --out "$C/$row/seed$s" > "$C/$row$s.log" 2>&1 ;;
+           --out "$run" $([ -f "$run/checkpoints/latest.json" ] && echo --resume) >> "$C/$row$s.log" 2>&1 ;;
     esac
   done
 done

@@ -240,9 +240,12 @@ class CheckpointSelector:
 
     def write(self, history: list[dict]) -> None:
         """Copy the selected checkpoint's adapters to ``selected/`` (each file atomically),
-        with ``selection.json`` (the choice, the start's entry and ``history``).
+        with ``selection.json`` (the choice, the start's entry, ``history`` and ``complete``).
 
-        Nothing is written before the first trained iteration.
+        It is rewritten after every trained iteration, so a run stopped part-way leaves the
+        choice among the iterations it finished: ``complete`` is ``True`` only once the last
+        of ``config.iterations`` is in ``history``. Nothing is written before the first
+        trained iteration.
         """
         if not any(e["iteration"] >= 1 for e in history):
             return
@@ -260,5 +263,10 @@ class CheckpointSelector:
         before = next((e for e in history if e["iteration"] == 0), None)
         atomic_write_json(
             sel / "selection.json",
-            {**choice, "before": before, "history": history},
+            {
+                **choice,
+                "complete": max(e["iteration"] for e in history) >= self.config.iterations,
+                "before": before,
+                "history": history,
+            },  # fmt: skip
         )
