@@ -268,5 +268,5 @@ class CheckpointSelector:
                 "complete": max(e["iteration"] for e in history) >= self.config.iterations,
                 "before": before,
                 "history": history,
-            },  # fmt: skip
+            },
         )
